@@ -1,0 +1,43 @@
+"""trialstats: from raw logs of human-in-the-loop driving experiments to statistics and a report.
+
+The data flows one way, one module per stage::
+
+    protocol -> logs -> route -> metrics -> validity -> table -> stats -> figures / report
+
+The public API is re-exported here; names are imported lazily so that ``import trialstats``
+stays fast for the CLI.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+__version__ = "0.1.0"
+
+#: public name -> module that defines it
+_EXPORTS = {
+    "load_protocol": "trialstats.protocol",
+    "parse_protocol": "trialstats.protocol",
+    "bundled_protocol_path": "trialstats.protocol",
+    "Protocol": "trialstats.protocol",
+    "Route": "trialstats.route",
+    "UsageError": "trialstats.errors",
+    "InputError": "trialstats.errors",
+    "TrialstatsError": "trialstats.errors",
+}
+
+__all__ = ["__version__", *_EXPORTS]
+
+
+def __getattr__(name: str) -> Any:
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'trialstats' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(__all__)

@@ -1,0 +1,1 @@
+"""Subcommands of the trialstats CLI, one module each."""

@@ -1,0 +1,372 @@
+"""Protocol files: the TOML description of a study (design, route, validity, metrics, analysis).
+
+Users write protocols by hand, so every key is checked: an unknown key, a wrong type or a missing
+required table is a :class:`~trialstats.errors.UsageError` naming the file and the key.
+The format is documented in ``docs/protocol.md``.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from trialstats.errors import UsageError
+
+Level = str | int | float
+
+#: Defaults of the optional tables; the study's values (paper Section IV-B).
+DEFAULT_VALIDITY = {"max_offroad_s": 5.0, "min_avg_speed_kmh": 18.0, "rollover": True}
+METRIC_NAMES = ("D2C", "TCT", "SE")
+TRANSFORMS = ("none", "log", "auto")
+P_ADJUST = ("holm", "bonferroni", "sidak", "fdr_bh", "none")
+
+
+@dataclass(frozen=True)
+class Factor:
+    """A within-subject factor: its name, levels in display order and optional reference level."""
+
+    name: str
+    levels: tuple[Level, ...]
+    reference: Level | None = None
+
+
+@dataclass(frozen=True)
+class Design:
+    subject: str
+    repetition: str
+    factors: tuple[Factor, ...]
+    #: the condition outside the factorial (e.g. DC at 0 ms), factor name -> level, or None
+    baseline: dict[str, Level] | None = None
+
+    @property
+    def factor_names(self) -> list[str]:
+        return [f.name for f in self.factors]
+
+    def factor(self, name: str) -> Factor:
+        for f in self.factors:
+            if f.name == name:
+                return f
+        raise KeyError(name)
+
+    def allowed_levels(self, name: str) -> tuple[Level, ...]:
+        """The factorial levels of ``name`` plus its baseline level, if any."""
+        levels = self.factor(name).levels
+        if self.baseline is not None and self.baseline[name] not in levels:
+            levels = (*levels, self.baseline[name])
+        return levels
+
+
+@dataclass(frozen=True)
+class RouteSpec:
+    width_m: float
+    start: tuple[float, float] = (0.0, 0.0)
+    heading_deg: float = 0.0
+    #: each ``{"straight": L}`` or ``{"arc_radius": R, "angle_deg": A}`` (A > 0 turns left)
+    segments: tuple[dict[str, float], ...] = ()
+    #: absolute path of a CSV with columns x, y (instead of segments)
+    centerline_csv: Path | None = None
+    #: a closed loop: start and finish coincide
+    closed: bool | None = None
+
+
+@dataclass(frozen=True)
+class Validity:
+    max_offroad_s: float = 5.0
+    min_avg_speed_kmh: float = 18.0
+    rollover: bool = True
+    #: |roll| above this (deg) counts as a rollover when the log has a ``roll`` column
+    rollover_roll_deg: float | None = None
+
+
+@dataclass(frozen=True)
+class MetricSpec:
+    name: str
+    transform: str = "none"  # none | log | auto
+    direction: str = "lower"  # lower | higher: which way is better
+    weight: float = 1.0 / 3.0  # sigma in Eq. 10
+
+
+@dataclass(frozen=True)
+class Analysis:
+    alpha: float = 0.05
+    p_adjust: str = "holm"
+    aggregate: str = "mean"
+    #: the factor whose levels are compared with its reference (e.g. method)
+    method_factor: str | None = None
+    #: the other factor of the normalized scores (e.g. delay)
+    delay_factor: str | None = None
+
+
+@dataclass(frozen=True)
+class Protocol:
+    name: str
+    design: Design
+    route: RouteSpec
+    validity: Validity = field(default_factory=Validity)
+    metrics: dict[str, MetricSpec] = field(default_factory=dict)
+    analysis: Analysis = field(default_factory=Analysis)
+    #: the ``[simulator]`` table as written; validated by ``trialstats.sim``
+    simulator: dict[str, Any] = field(default_factory=dict)
+    description: str = ""
+    #: where the protocol was read from (None when built in code)
+    path: Path | None = None
+    #: the file's text, so it can be copied verbatim next to simulated logs
+    source_text: str = ""
+
+    def metric(self, name: str) -> MetricSpec:
+        return self.metrics.get(name, MetricSpec(name))
+
+
+def _err(where: str, key: str, expected: str) -> UsageError:
+    return UsageError(f"{where}: key '{key}': expected {expected}")
+
+
+def _check_keys(table: dict[str, Any], allowed: set[str], where: str, prefix: str) -> None:
+    for key in table:
+        if key not in allowed:
+            known = ", ".join(sorted(allowed))
+            raise UsageError(f"{where}: unknown key '{prefix}{key}' (known: {known})")
+
+
+def _number(value: Any, where: str, key: str, positive: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        raise _err(where, key, "a number")
+    if positive and value <= 0:
+        raise _err(where, key, "a number > 0")
+    return float(value)
+
+
+def _string(value: Any, where: str, key: str) -> str:
+    if not isinstance(value, str) or not value:
+        raise _err(where, key, "a non-empty string")
+    return value
+
+
+def _level(value: Any, where: str, key: str) -> Level:
+    if isinstance(value, bool) or not isinstance(value, str | int | float):
+        raise _err(where, key, "a string or a number")
+    return value
+
+
+def _parse_design(raw: Any, where: str) -> Design:
+    if not isinstance(raw, dict):
+        raise UsageError(f"{where}: missing required table [design]")
+    _check_keys(raw, {"subject", "repetition", "factors", "baseline"}, where, "design.")
+    for key in ("subject", "repetition", "factors"):
+        if key not in raw:
+            raise UsageError(f"{where}: missing required key 'design.{key}'")
+    subject = _string(raw["subject"], where, "design.subject")
+    repetition = _string(raw["repetition"], where, "design.repetition")
+    if not isinstance(raw["factors"], list) or not raw["factors"]:
+        raise _err(where, "design.factors", "a non-empty list of {name, levels} tables")
+    factors: list[Factor] = []
+    for i, f in enumerate(raw["factors"]):
+        key = f"design.factors[{i}]"
+        if not isinstance(f, dict):
+            raise _err(where, key, "a table {name = ..., levels = [...]}")
+        _check_keys(f, {"name", "levels", "reference"}, where, f"{key}.")
+        if "name" not in f or "levels" not in f:
+            raise UsageError(f"{where}: '{key}' needs 'name' and 'levels'")
+        name = _string(f["name"], where, f"{key}.name")
+        levels = f["levels"]
+        if not isinstance(levels, list) or len(levels) < 2:
+            raise _err(where, f"{key}.levels", "a list of at least two levels")
+        lv = tuple(_level(v, where, f"{key}.levels") for v in levels)
+        if len(set(lv)) != len(lv):
+            raise _err(where, f"{key}.levels", "distinct levels")
+        ref = f.get("reference")
+        if ref is not None and ref not in lv:
+            raise _err(where, f"{key}.reference", f"one of the levels {list(lv)}")
+        factors.append(Factor(name, lv, ref))
+    names = [f.name for f in factors]
+    if len(set(names)) != len(names):
+        raise _err(where, "design.factors", "distinct factor names")
+    if subject in names or repetition in names or subject == repetition:
+        raise _err(where, "design", "subject, repetition and factor names all different")
+    baseline = raw.get("baseline")
+    if baseline is not None:
+        if not isinstance(baseline, dict) or set(baseline) != set(names):
+            raise _err(where, "design.baseline", f"a table with exactly the keys {names}")
+        baseline = {k: _level(v, where, f"design.baseline.{k}") for k, v in baseline.items()}
+    return Design(subject, repetition, tuple(factors), baseline)
+
+
+def _parse_route(raw: Any, where: str, base: Path) -> RouteSpec:
+    if not isinstance(raw, dict):
+        raise UsageError(f"{where}: missing required table [route]")
+    allowed = {"width_m", "start", "heading_deg", "segments", "centerline_csv", "closed"}
+    _check_keys(raw, allowed, where, "route.")
+    if "width_m" not in raw:
+        raise UsageError(f"{where}: missing required key 'route.width_m'")
+    width = _number(raw["width_m"], where, "route.width_m", positive=True)
+    start = raw.get("start", [0.0, 0.0])
+    if not isinstance(start, list) or len(start) != 2:
+        raise _err(where, "route.start", "[x, y] in metres")
+    start_xy = (_number(start[0], where, "route.start"), _number(start[1], where, "route.start"))
+    heading = _number(raw.get("heading_deg", 0.0), where, "route.heading_deg")
+    closed = raw.get("closed")
+    if closed is not None and not isinstance(closed, bool):
+        raise _err(where, "route.closed", "true or false")
+    has_seg, has_csv = "segments" in raw, "centerline_csv" in raw
+    if has_seg == has_csv:
+        raise UsageError(f"{where}: [route] needs exactly one of 'segments' or 'centerline_csv'")
+    if has_csv:
+        csv = base / _string(raw["centerline_csv"], where, "route.centerline_csv")
+        if not csv.is_file():
+            raise _err(where, "route.centerline_csv", f"an existing file (no {csv})")
+        return RouteSpec(width, start_xy, heading, (), csv, closed)
+    segs = raw["segments"]
+    if not isinstance(segs, list) or not segs:
+        raise _err(where, "route.segments", "a non-empty list of segment tables")
+    parsed: list[dict[str, float]] = []
+    for i, s in enumerate(segs):
+        key = f"route.segments[{i}]"
+        if not isinstance(s, dict):
+            raise _err(where, key, "{ straight = L } or { arc_radius = R, angle_deg = A }")
+        if set(s) == {"straight"}:
+            parsed.append({"straight": _number(s["straight"], where, key, positive=True)})
+        elif set(s) == {"arc_radius", "angle_deg"}:
+            r = _number(s["arc_radius"], where, f"{key}.arc_radius", positive=True)
+            a = _number(s["angle_deg"], where, f"{key}.angle_deg")
+            if a == 0:
+                raise _err(where, f"{key}.angle_deg", "a non-zero angle")
+            parsed.append({"arc_radius": r, "angle_deg": a})
+        else:
+            raise _err(where, key, "{ straight = L } or { arc_radius = R, angle_deg = A }")
+    return RouteSpec(width, start_xy, heading, tuple(parsed), None, closed)
+
+
+def _parse_validity(raw: Any, where: str) -> Validity:
+    if raw is None:
+        return Validity()
+    if not isinstance(raw, dict):
+        raise _err(where, "validity", "a table")
+    _check_keys(raw, {*DEFAULT_VALIDITY, "rollover_roll_deg"}, where, "validity.")
+    off = _number(raw.get("max_offroad_s", 5.0), where, "validity.max_offroad_s", positive=True)
+    slow = _number(raw.get("min_avg_speed_kmh", 18.0), where, "validity.min_avg_speed_kmh")
+    roll = raw.get("rollover", True)
+    if not isinstance(roll, bool):
+        raise _err(where, "validity.rollover", "true or false")
+    roll_deg = raw.get("rollover_roll_deg")
+    if roll_deg is not None:
+        roll_deg = _number(roll_deg, where, "validity.rollover_roll_deg", positive=True)
+    return Validity(off, slow, roll, roll_deg)
+
+
+def _parse_metrics(raw: Any, where: str) -> dict[str, MetricSpec]:
+    specs = {name: MetricSpec(name) for name in METRIC_NAMES}
+    if raw is None:
+        return specs
+    if not isinstance(raw, dict):
+        raise _err(where, "metrics", "a table")
+    _check_keys(raw, set(METRIC_NAMES), where, "metrics.")
+    for name, spec in raw.items():
+        key = f"metrics.{name}"
+        if not isinstance(spec, dict):
+            raise _err(where, key, "a table such as { transform = \"log\" }")
+        _check_keys(spec, {"transform", "direction", "weight"}, where, f"{key}.")
+        transform = spec.get("transform", "none")
+        if transform not in TRANSFORMS:
+            raise _err(where, f"{key}.transform", f"one of {list(TRANSFORMS)}")
+        direction = spec.get("direction", "lower")
+        if direction not in ("lower", "higher"):
+            raise _err(where, f"{key}.direction", "'lower' or 'higher' (which way is better)")
+        weight = _number(spec.get("weight", 1.0 / 3.0), where, f"{key}.weight")
+        if weight < 0:
+            raise _err(where, f"{key}.weight", "a number >= 0")
+        specs[name] = MetricSpec(name, transform, direction, weight)
+    return specs
+
+
+def _parse_analysis(raw: Any, where: str, design: Design) -> Analysis:
+    raw = {} if raw is None else raw
+    if not isinstance(raw, dict):
+        raise _err(where, "analysis", "a table")
+    allowed = {"alpha", "p_adjust", "aggregate", "method_factor", "delay_factor"}
+    _check_keys(raw, allowed, where, "analysis.")
+    alpha = _number(raw.get("alpha", 0.05), where, "analysis.alpha")
+    if not 0 < alpha < 1:
+        raise _err(where, "analysis.alpha", "a number between 0 and 1")
+    p_adjust = raw.get("p_adjust", "holm")
+    if p_adjust not in P_ADJUST:
+        raise _err(where, "analysis.p_adjust", f"one of {list(P_ADJUST)}")
+    aggregate = raw.get("aggregate", "mean")
+    if aggregate not in ("mean", "median"):
+        raise _err(where, "analysis.aggregate", "'mean' or 'median'")
+    names = design.factor_names
+    method = raw.get("method_factor")
+    if method is None:
+        with_ref = [f.name for f in design.factors if f.reference is not None]
+        method = with_ref[0] if len(with_ref) == 1 else None
+    elif method not in names:
+        raise _err(where, "analysis.method_factor", f"one of the factors {names}")
+    delay = raw.get("delay_factor")
+    if delay is None:
+        others = [n for n in names if n != method]
+        delay = others[0] if method is not None and len(others) == 1 else None
+    elif delay not in names or delay == method:
+        raise _err(where, "analysis.delay_factor", f"a factor of {names} other than the method")
+    if method is not None and design.factor(method).reference is None:
+        raise _err(where, "analysis.method_factor", f"a factor with a 'reference' level ({method})")
+    return Analysis(alpha, p_adjust, aggregate, method, delay)
+
+
+def parse_protocol(text: str, where: str = "<protocol>", base: Path | None = None) -> Protocol:
+    """Parse protocol TOML ``text``; ``where`` names it in errors, ``base`` resolves paths."""
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise UsageError(f"{where}: not valid TOML: {exc}") from None
+    allowed = {"name", "description", "design", "route", "validity", "metrics", "analysis",
+               "simulator"}
+    _check_keys(raw, allowed, where, "")
+    name = _string(raw.get("name", Path(where).stem), where, "name")
+    description = raw.get("description", "")
+    if not isinstance(description, str):
+        raise _err(where, "description", "a string")
+    design = _parse_design(raw.get("design"), where)
+    route = _parse_route(raw.get("route"), where, base or Path.cwd())
+    simulator = raw.get("simulator", {})
+    if not isinstance(simulator, dict):
+        raise _err(where, "simulator", "a table")
+    return Protocol(
+        name=name,
+        design=design,
+        route=route,
+        validity=_parse_validity(raw.get("validity"), where),
+        metrics=_parse_metrics(raw.get("metrics"), where),
+        analysis=_parse_analysis(raw.get("analysis"), where, design),
+        simulator=simulator,
+        description=description,
+        path=None,
+        source_text=text,
+    )
+
+
+def load_protocol(path: str | Path) -> Protocol:
+    """Read and validate a protocol file.
+
+    Raises :class:`~trialstats.errors.UsageError` with the file and key for any problem.
+
+    >>> from trialstats.protocol import load_protocol, bundled_protocol_path
+    >>> p = load_protocol(bundled_protocol_path())
+    >>> p.design.factor_names
+    ['method', 'delay_ms']
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise UsageError(f"{path}: no such protocol file")
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise UsageError(f"{path}: cannot read protocol: {exc}") from None
+    proto = parse_protocol(text, str(path), path.parent)
+    return Protocol(**{**proto.__dict__, "path": path.resolve()})
+
+
+def bundled_protocol_path() -> Path:
+    """The study's protocol shipped inside the package (a copy of ``protocols/eptgc.toml``)."""
+    return Path(__file__).parent / "data" / "eptgc.toml"

@@ -1,0 +1,341 @@
+"""Route geometry: the centreline as a dense polyline and the projection of paths onto it.
+
+A path point is described by ``(s, e)``: ``s`` the arc length along the centreline to the foot of
+the perpendicular, ``e`` the signed lateral offset (left of the driving direction positive).
+
+Projection follows the trial: each sample is searched only in a window of the centreline around
+the previous sample's ``s`` (see :meth:`Route.project_path`), so on a closed loop the start/finish
+and parts of the route that pass close to each other never capture the projection. On a closed
+loop ``s`` is *unwrapped*: it starts near 0 (slightly negative if the trial starts behind the start
+line) and keeps growing past the length ``L`` on a second lap.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from trialstats.errors import UsageError
+from trialstats.protocol import Protocol, RouteSpec
+
+#: largest spacing of the dense polyline (m); the issue asks for at most 0.25 m on arcs
+MAX_STEP_M = 0.25
+#: the tracking window: a sample may lie at most this far behind the previous sample's s ...
+WINDOW_BACK_M = 10.0
+#: ... or this far plus twice the distance travelled since it ahead (s runs faster than the
+#: vehicle on the inside of a curve: ds = dpath * R / (R - e))
+WINDOW_AHEAD_M = 10.0
+
+
+@dataclass(frozen=True)
+class Curve:
+    """One curved stretch of the route, by arc length."""
+
+    start_s: float
+    end_s: float
+    radius: float
+    angle_deg: float  # > 0 turns left
+
+    @property
+    def direction(self) -> str:
+        return "left" if self.angle_deg > 0 else "right"
+
+
+class Route:
+    """A centreline polyline with arc length, width and projection.
+
+    Build it with :meth:`from_spec` or :meth:`from_protocol`; ``xy`` is ``(N, 2)``, ``s`` the arc
+    length at each vertex, ``length`` the total length ``L``.
+
+    >>> from trialstats.protocol import load_protocol, bundled_protocol_path
+    >>> route = Route.from_protocol(load_protocol(bundled_protocol_path()))
+    >>> round(route.length, 2)
+    622.64
+    >>> s, e = route.project_path([10.0, 20.0], [1.0, -0.5])
+    >>> [round(v, 6) for v in s], [round(v, 6) for v in e]
+    ([10.0, 20.0], [1.0, -0.5])
+    """
+
+    def __init__(self, xy: np.ndarray, width_m: float, closed: bool,
+                 curves: tuple[Curve, ...] = (), curvature: np.ndarray | None = None) -> None:
+        xy = np.asarray(xy, dtype=float)
+        if xy.ndim != 2 or xy.shape[1] != 2 or len(xy) < 2:
+            raise UsageError("route: need at least two centreline points (x, y)")
+        seg = np.diff(xy, axis=0)
+        seglen = np.hypot(seg[:, 0], seg[:, 1])
+        keep = np.concatenate([[True], seglen > 1e-9])
+        xy = xy[keep]
+        if closed and np.hypot(*(xy[-1] - xy[0])) > 1e-6:
+            xy = np.vstack([xy, xy[:1]])
+        self.xy = xy
+        self.width_m = float(width_m)
+        self.closed = bool(closed)
+        self.curves = tuple(curves)
+        d = np.diff(xy, axis=0)
+        self._seg = d
+        self._seglen = np.hypot(d[:, 0], d[:, 1])
+        self.s = np.concatenate([[0.0], np.cumsum(self._seglen)])
+        self.length = float(self.s[-1])
+        self.heading = np.arctan2(d[:, 1], d[:, 0])  # per segment, rad
+        if curvature is None:
+            curvature = _polyline_curvature(xy, self.s)
+        self.curvature = np.asarray(curvature, dtype=float)  # per vertex, 1/m, left positive
+        self._tree = cKDTree(xy[:-1] if self.closed else xy)
+        self._max_seglen = float(self._seglen.max())
+
+    # -- construction -----------------------------------------------------------------------
+    @classmethod
+    def from_spec(cls, spec: RouteSpec, max_step: float = MAX_STEP_M) -> Route:
+        """Build the dense centreline of a protocol's ``[route]`` table."""
+        if spec.centerline_csv is not None:
+            return cls._from_csv(spec, max_step)
+        x, y = spec.start
+        h = math.radians(spec.heading_deg)
+        pts = [np.array([[x, y]])]
+        kappa = [np.array([0.0])]
+        curves: list[Curve] = []
+        s0 = 0.0
+        for seg in spec.segments:
+            if "straight" in seg:
+                length = seg["straight"]
+                n = max(1, math.ceil(length / max_step))
+                u = np.arange(1, n + 1) / n * length
+                pts.append(np.column_stack([x + u * math.cos(h), y + u * math.sin(h)]))
+                kappa.append(np.zeros(n))
+                x, y = x + length * math.cos(h), y + length * math.sin(h)
+            else:
+                r, a = seg["arc_radius"], math.radians(seg["angle_deg"])
+                length = r * abs(a)
+                n = max(1, math.ceil(length / max_step))
+                sign = 1.0 if a > 0 else -1.0
+                # centre of the turn lies to the left (sign > 0) or right of the heading
+                cx, cy = x - sign * r * math.sin(h), y + sign * r * math.cos(h)
+                phi = h + a * np.arange(1, n + 1) / n
+                px = cx + sign * r * np.sin(phi)
+                py = cy - sign * r * np.cos(phi)
+                pts.append(np.column_stack([px, py]))
+                k = np.full(n, sign / r)
+                k[-1] = 0.0 if n > 1 else k[-1]  # the exit vertex belongs to what follows
+                kappa.append(k)
+                curves.append(Curve(s0, s0 + length, r, seg["angle_deg"]))
+                h += a
+                x, y = float(px[-1]), float(py[-1])
+            s0 += length
+        xy = np.vstack(pts)
+        closed = spec.closed
+        if closed is None:
+            closed = bool(np.hypot(*(xy[-1] - xy[0])) < 0.01)
+        return cls(xy, spec.width_m, closed, tuple(curves), np.concatenate(kappa))
+
+    @classmethod
+    def _from_csv(cls, spec: RouteSpec, max_step: float) -> Route:
+        import pandas as pd
+
+        path = spec.centerline_csv
+        try:
+            df = pd.read_csv(path)
+        except Exception as exc:  # pandas raises many types for bad CSV
+            raise UsageError(f"{path}: cannot read centreline CSV: {exc}") from None
+        for col in ("x", "y"):
+            if col not in df.columns:
+                raise UsageError(f"{path}: centreline CSV lacks column '{col}'")
+        raw = df[["x", "y"]].to_numpy(dtype=float)
+        if not np.isfinite(raw).all():
+            raise UsageError(f"{path}: centreline CSV has non-numeric or missing x/y values")
+        closed = spec.closed
+        if closed is None:
+            closed = bool(np.hypot(*(raw[-1] - raw[0])) < 0.01)
+        if closed and np.hypot(*(raw[-1] - raw[0])) > 1e-9:
+            raw = np.vstack([raw, raw[:1]])
+        # resample so no step exceeds max_step (linear between the given points)
+        d = np.hypot(*np.diff(raw, axis=0).T)
+        s = np.concatenate([[0.0], np.cumsum(d)])
+        n = max(2, math.ceil(s[-1] / max_step) + 1)
+        u = np.linspace(0.0, s[-1], n)
+        xy = np.column_stack([np.interp(u, s, raw[:, 0]), np.interp(u, s, raw[:, 1])])
+        route = cls(xy, spec.width_m, closed)
+        return cls(xy, spec.width_m, closed, _curves_from_curvature(route), route.curvature)
+
+    @classmethod
+    def from_protocol(cls, protocol: Protocol) -> Route:
+        return cls.from_spec(protocol.route)
+
+    # -- queries along s --------------------------------------------------------------------
+    def _wrap(self, s: np.ndarray) -> np.ndarray:
+        s = np.asarray(s, dtype=float)
+        return np.mod(s, self.length) if self.closed else np.clip(s, 0.0, self.length)
+
+    def point_at(self, s: np.ndarray | float) -> np.ndarray:
+        """Centreline points at arc length ``s`` (shape ``(..., 2)``)."""
+        w = self._wrap(s)
+        return np.stack([np.interp(w, self.s, self.xy[:, 0]),
+                         np.interp(w, self.s, self.xy[:, 1])], axis=-1)
+
+    def heading_at(self, s: np.ndarray | float) -> np.ndarray:
+        """Direction of the centreline at ``s`` (rad, counter-clockwise from +x)."""
+        w = self._wrap(s)
+        i = np.clip(np.searchsorted(self.s, w, side="right") - 1, 0, len(self.heading) - 1)
+        return self.heading[i]
+
+    def curvature_at(self, s: np.ndarray | float) -> np.ndarray:
+        """Signed curvature at ``s`` (1/m, left turns positive), piecewise constant per vertex."""
+        w = self._wrap(s)
+        i = np.clip(np.searchsorted(self.s, w, side="right") - 1, 0, len(self.curvature) - 1)
+        return self.curvature[i]
+
+    # -- projection -------------------------------------------------------------------------
+    def project_near(self, x: np.ndarray, y: np.ndarray, s_lo: np.ndarray,
+                     s_hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Project points, each onto the part of the centreline with ``s_lo <= s <= s_hi``.
+
+        Vectorized over points (each with its own window). On a closed loop the window may
+        extend below 0 or past ``L``; the returned ``s`` is then on the same unwrapped scale.
+        """
+        x, y = np.atleast_1d(np.asarray(x, float)), np.atleast_1d(np.asarray(y, float))
+        s_lo, s_hi = np.broadcast_to(s_lo, x.shape), np.broadcast_to(s_hi, x.shape)
+        nseg = len(self._seglen)
+        span = float(np.max(s_hi - s_lo)) if x.size else 0.0
+        m = min(math.ceil(span / max(self._seglen.min(), 1e-9)) + 2, nseg)
+        lap = np.floor(s_lo / self.length) if self.closed else np.zeros_like(s_lo)
+        base = s_lo - lap * self.length if self.closed else np.clip(s_lo, 0, self.length)
+        first = np.clip(np.searchsorted(self.s, base, side="right") - 1, 0, nseg - 1)
+        k = first[:, None] + np.arange(m)[None, :]  # candidate segments (unwrapped index)
+        if self.closed:
+            wraps = k // nseg
+            idx = k % nseg
+        else:
+            wraps = np.zeros_like(k)
+            idx = np.minimum(k, nseg - 1)
+        a = self.xy[idx]
+        d = self._seg[idx]
+        L2 = self._seglen[idx] ** 2
+        px = x[:, None] - a[..., 0]
+        py = y[:, None] - a[..., 1]
+        t = np.clip((px * d[..., 0] + py * d[..., 1]) / L2, 0.0, 1.0)
+        s_cand = self.s[idx] + t * self._seglen[idx] + (lap[:, None] + wraps) * self.length
+        inside = (s_cand >= s_lo[:, None] - 1e-9) & (s_cand <= s_hi[:, None] + 1e-9)
+        # clamp candidates to the window so a segment that straddles its edge still counts
+        s_cl = np.clip(s_cand, s_lo[:, None], s_hi[:, None])
+        t_cl = (s_cl - self.s[idx] - (lap[:, None] + wraps) * self.length) / self._seglen[idx]
+        t_use = np.where(inside, t, np.clip(t_cl, 0.0, 1.0))
+        fx = a[..., 0] + t_use * d[..., 0]
+        fy = a[..., 1] + t_use * d[..., 1]
+        dist2 = (x[:, None] - fx) ** 2 + (y[:, None] - fy) ** 2
+        seg_in = (self.s[idx] + (lap[:, None] + wraps) * self.length <= s_hi[:, None] + 1e-9) & (
+            self.s[idx] + self._seglen[idx] + (lap[:, None] + wraps) * self.length
+            >= s_lo[:, None] - 1e-9)
+        dist2 = np.where(seg_in, dist2, np.inf)
+        j = np.argmin(dist2, axis=1)
+        rows = np.arange(len(x))
+        tj = t_use[rows, j]
+        ij = idx[rows, j]
+        s_out = self.s[ij] + tj * self._seglen[ij] + (lap + wraps[rows, j]) * self.length
+        cross = d[rows, j, 0] * (y - fy[rows, j]) - d[rows, j, 1] * (x - fx[rows, j])
+        e = np.sign(cross) * np.sqrt(dist2[rows, j])
+        return s_out, e
+
+    def _project_global(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Nearest point of the whole centreline (vertex by k-d tree, refined on its segments)."""
+        _, v = self._tree.query(np.column_stack([x, y]))
+        nseg = len(self._seglen)
+        if self.closed:
+            lo = self.s[v] - self._max_seglen
+            hi = self.s[v] + self._max_seglen
+        else:
+            lo = np.maximum(self.s[np.maximum(v, 0)] - self._max_seglen, 0.0)
+            hi = np.minimum(self.s[np.minimum(v, nseg)] + self._max_seglen, self.length)
+        return self.project_near(x, y, lo, hi)
+
+    def project_path(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Project a trial's path samples to ``(s, e)``, following ``s`` along the trial.
+
+        The first sample takes the globally nearest centreline point (on a closed loop, the one
+        nearest the start: ``-L/2 <= s < L/2``). Every later sample is projected within the
+        window ``[s_prev - WINDOW_BACK_M, s_prev + WINDOW_AHEAD_M + 2 * step]`` where ``step``
+        is the distance driven since the previous sample. For speed, the globally nearest points
+        are computed for all samples at once and kept wherever they fall inside that window
+        (where they do, they are also the window's nearest point); only the stretches where they
+        do not are searched sample by sample.
+        """
+        x = np.asarray(x, dtype=float)
+        y = np.asarray(y, dtype=float)
+        n = len(x)
+        if n == 0:
+            return np.empty(0), np.empty(0)
+        sg, eg = self._project_global(x, y)
+        if self.closed:
+            sg = np.where(sg >= self.length / 2, sg - self.length, sg)
+            sg = np.concatenate([sg[:1], sg[0] + np.cumsum(_wrap_delta(np.diff(sg), self.length))])
+        step = np.concatenate([[0.0], np.hypot(np.diff(x), np.diff(y))])
+        s, e = sg.copy(), eg.copy()
+        i = 1
+        while i < n:
+            lo = s[i - 1:-1] - WINDOW_BACK_M
+            hi = s[i - 1:-1] + WINDOW_AHEAD_M + 2.0 * step[i:]
+            bad = np.flatnonzero((s[i:] < lo) | (s[i:] > hi))
+            if bad.size == 0:
+                break
+            j = i + int(bad[0])
+            # sample by sample until the windowed answer meets the global one again
+            while j < n:
+                lo_j = s[j - 1] - WINDOW_BACK_M
+                hi_j = s[j - 1] + WINDOW_AHEAD_M + 2.0 * step[j]
+                sj, ej = self.project_near(x[j:j + 1], y[j:j + 1], np.array([lo_j]),
+                                           np.array([hi_j]))
+                s[j], e[j] = sj[0], ej[0]
+                shift = s[j] - sg[j]
+                if self.closed:
+                    laps = np.round(shift / self.length)
+                    same = abs(shift - laps * self.length) < 1e-6 and abs(e[j] - eg[j]) < 1e-6
+                else:
+                    laps, same = 0.0, abs(shift) < 1e-6
+                j += 1
+                if same:
+                    if j < n:
+                        s[j:] = sg[j:] + laps * self.length
+                        e[j:] = eg[j:]
+                        sg = sg.copy()
+                        sg[j:] = s[j:]
+                    break
+            i = j
+        return s, e
+
+
+def _wrap_delta(d: np.ndarray, period: float) -> np.ndarray:
+    return (d + period / 2) % period - period / 2
+
+
+def _polyline_curvature(xy: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """Signed curvature per vertex from the turning of the polyline (1/m)."""
+    d = np.diff(xy, axis=0)
+    h = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
+    if len(h) < 2:
+        return np.zeros(len(xy))
+    mid = 0.5 * (s[1:] + s[:-1])
+    k_mid = np.gradient(h, mid)
+    return np.interp(s, mid, k_mid)
+
+
+def _curves_from_curvature(route: Route, threshold: float = 1.0 / 200.0) -> tuple[Curve, ...]:
+    """Curved stretches of a centreline given as points: runs with |curvature| > threshold."""
+    k = route.curvature
+    on = np.abs(k) > threshold
+    curves = []
+    i = 0
+    while i < len(k):
+        if on[i]:
+            j = i
+            while j + 1 < len(k) and on[j + 1] and np.sign(k[j + 1]) == np.sign(k[i]):
+                j += 1
+            s0, s1 = route.s[i], route.s[j]
+            if s1 > s0:
+                angle = float(np.degrees(np.trapezoid(k[i:j + 1], route.s[i:j + 1])))
+                radius = abs(math.radians(angle)) and (s1 - s0) / abs(math.radians(angle))
+                curves.append(Curve(float(s0), float(s1), float(radius), angle))
+            i = j + 1
+        else:
+            i += 1
+    return tuple(curves)
