@@ -55,7 +55,7 @@ class Route:
     >>> round(route.length, 2)
     622.64
     >>> s, e = route.project_path([10.0, 20.0], [1.0, -0.5])
-    >>> [round(v, 6) for v in s], [round(v, 6) for v in e]
+    >>> [round(float(v), 6) for v in s], [round(float(v), 6) for v in e]
     ([10.0, 20.0], [1.0, -0.5])
     """
 
