@@ -1,0 +1,63 @@
+"""``trialstats metrics``: one row of per-trial metrics for every trial file in a logs folder."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from trialstats.errors import UsageError
+
+HELP = "per-trial metrics (D2C, TCT, SE, ...) and the validity filter for a folder of trial logs"
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    p = subparsers.add_parser(
+        "metrics",
+        help=HELP,
+        description=HELP.capitalize() + ". Every file found shows up as a row: analyzed, "
+        "excluded with a reason (offroad, rollover, slow, unfinished) or marked 'error' with a "
+        "one-line message. Formats: docs/log-format.md.",
+    )
+    p.add_argument("logs_dir", metavar="LOGS_DIR", type=Path,
+                   help="folder of trial logs (.csv, .csv.gz, .parquet), each with a sidecar "
+                   "<stem>.json; searched recursively")
+    p.add_argument("--protocol", metavar="FILE", type=Path, default=None,
+                   help="protocol TOML describing the study (default: LOGS_DIR/protocol.toml)")
+    p.add_argument("-o", "--output", metavar="OUT.csv", type=Path, required=True,
+                   help="where to write the metrics table (CSV, written atomically)")
+    p.add_argument("--strict", action="store_true",
+                   help="exit with status 1 if any file could not be analyzed (exclusion "
+                   "'error'); by default such files are reported in the table and the exit "
+                   "status is 0")
+    p.add_argument("-j", "--jobs", metavar="N", type=int, default=None,
+                   help="worker processes (default: all cores for large folders, 1 for small "
+                   "ones); the output does not depend on it")
+    p.set_defaults(func=run)
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    import sys
+
+    from trialstats._atomic import atomic_write_text
+    from trialstats.protocol import load_protocol
+    from trialstats.table import metrics_table, table_to_csv
+
+    logs_dir: Path = args.logs_dir
+    if not logs_dir.is_dir():
+        raise UsageError(f"{logs_dir}: no such folder")
+    if args.jobs is not None and args.jobs < 1:
+        raise UsageError(f"--jobs: expected a number >= 1, got {args.jobs}")
+    proto_path = args.protocol if args.protocol is not None else logs_dir / "protocol.toml"
+    if args.protocol is None and not proto_path.is_file():
+        raise UsageError(f"{proto_path}: no such protocol file (give one with --protocol FILE)")
+    protocol = load_protocol(proto_path)
+    table = metrics_table(logs_dir, protocol, jobs=args.jobs, show_progress=True)
+    atomic_write_text(args.output, table_to_csv(table))
+    n_err = int((table["exclusion"] == "error").sum()) if len(table) else 0
+    n_valid = int(table["valid"].sum()) if len(table) else 0
+    sys.stderr.write(f"{len(table)} files: {n_valid} valid, {len(table) - n_valid} excluded "
+                     f"({n_err} errors) -> {args.output}\n")
+    if args.strict and n_err:
+        return 1
+    return 0
