@@ -1,0 +1,45 @@
+"""``trialstats analyze``: logs (or a metrics table) in, every result and a PDF report out."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+HELP = "run the whole analysis and write CSV/JSON results, figures and report.pdf"
+
+DESCRIPTION = """\
+Run the whole analysis: per-trial metrics and validity, aggregation per subject and cell,
+assumption checks and transforms, the repeated-measures ANOVA per metric, pairwise comparisons
+and normalized scores. Writes metrics.csv, anova.csv, pairwise.csv, scores.csv, summary.json,
+figures/ (PDF + PNG) and report.pdf into --out, atomically (a failed run leaves no half report).
+"""
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    parser = subparsers.add_parser(
+        "analyze", help=HELP, description=DESCRIPTION,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument(
+        "input", metavar="INPUT", type=Path,
+        help="a logs folder (with protocol.toml unless --protocol is given) or a metrics CSV "
+        "as written by 'trialstats metrics' (then --protocol is required and no logs are read)",
+    )
+    parser.add_argument(
+        "--protocol", metavar="FILE", type=Path, default=None,
+        help="the study protocol (TOML); default: INPUT/protocol.toml for a logs folder",
+    )
+    parser.add_argument(
+        "--out", metavar="DIR", type=Path, default=Path("reports"),
+        help="output folder, replaced as a whole when the run succeeds (default: reports/)",
+    )
+    parser.set_defaults(func=run)
+    return parser
+
+
+def run(args: argparse.Namespace) -> int:
+    from trialstats.pipeline import analyze
+
+    result = analyze(args.input, protocol=args.protocol, out=args.out, show_progress=True)
+    print(result.describe())
+    return 0
