@@ -1,0 +1,89 @@
+"""``trialstats anova``: repeated-measures ANOVA of a tidy table (CSV in, CSV out).
+
+One block of rows per dependent variable, with ``metric`` and ``transform`` columns in front of
+the columns of :func:`trialstats.stats.rm_anova`. ``--pairwise`` also writes the pairwise simple
+effects (see ``docs/statistics.md``).
+"""
+
+from __future__ import annotations
+
+import argparse
+from typing import TYPE_CHECKING
+
+from trialstats.protocol import P_ADJUST, TRANSFORMS
+
+if TYPE_CHECKING:
+    import pandas as pd
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    p = subparsers.add_parser(
+        "anova",
+        help="repeated-measures ANOVA of a tidy table (CSV in, CSV out)",
+        description="Repeated-measures ANOVA (type III, Greenhouse-Geisser and Huynh-Feldt "
+        "corrections, Mauchly's test, partial and generalized eta squared) of one or more "
+        "dependent variables of a tidy table. Repetitions are aggregated per subject x cell; "
+        "subjects missing a cell are removed (listed on stderr).",
+    )
+    p.add_argument("table", metavar="TABLE.csv", help="tidy table, one row per trial")
+    p.add_argument("--dv", nargs="+", required=True, metavar="COL",
+                   help="dependent variable column(s); one ANOVA block each")
+    p.add_argument("--subject", required=True, metavar="COL", help="subject column")
+    p.add_argument("--within", nargs="+", required=True, metavar="COL",
+                   help="within-subject factor column(s), one to three")
+    p.add_argument("--transform", choices=TRANSFORMS, default="none",
+                   help="none, log (all values > 0) or auto (log when Levene rejects "
+                   "homogeneity at --alpha) (default: none)")
+    p.add_argument("--aggregate", choices=("mean", "median"), default="mean",
+                   help="how repetitions per subject x cell are combined (default: mean)")
+    p.add_argument("--alpha", type=float, default=0.05,
+                   help="significance level of the auto transform and the pairwise tests "
+                   "(default: 0.05)")
+    p.add_argument("--p-adjust", choices=P_ADJUST, default="holm",
+                   help="p-value adjustment of the pairwise comparisons (default: holm)")
+    p.add_argument("-o", "--output", required=True, metavar="ANOVA.csv",
+                   help="where to write the ANOVA table")
+    p.add_argument("--pairwise", metavar="PAIRS.csv", default=None,
+                   help="also write the pairwise simple effects (paired t-tests) here")
+    p.set_defaults(func=run)
+    return p
+
+
+def _read_table(path: str) -> pd.DataFrame:
+    import pandas as pd
+
+    from trialstats.errors import InputError, UsageError
+
+    try:
+        return pd.read_csv(path)
+    except FileNotFoundError:
+        raise UsageError(f"{path}: no such file") from None
+    except (OSError, UnicodeDecodeError, pd.errors.ParserError, pd.errors.EmptyDataError) as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise InputError(f"{path}: cannot read as CSV: {first}") from None
+
+
+def run(args: argparse.Namespace) -> int:
+    import sys
+
+    from trialstats._atomic import atomic_write_text
+    from trialstats.errors import UsageError
+    from trialstats.stats.analysis import anova_blocks
+
+    if not 0 < args.alpha < 1:
+        raise UsageError(f"--alpha: expected a number between 0 and 1, got {args.alpha}")
+    if not 1 <= len(args.within) <= 3:
+        raise UsageError(f"--within: expected one to three factors, got {len(args.within)}")
+    table = _read_table(args.table)
+    anova, pairwise, removed = anova_blocks(
+        table, dvs=args.dv, subject=args.subject, within=args.within,
+        transform=args.transform, aggregate=args.aggregate, alpha=args.alpha,
+        p_adjust=args.p_adjust, where=args.table, pairwise=args.pairwise is not None,
+    )
+    for row in removed.itertuples(index=False):
+        sys.stderr.write(f"trialstats anova: {row.metric}: removed subject {row.subject}: "
+                         f"{row.reason}\n")
+    atomic_write_text(args.output, anova.to_csv(index=False, lineterminator="\n"))
+    if args.pairwise is not None:
+        atomic_write_text(args.pairwise, pairwise.to_csv(index=False, lineterminator="\n"))
+    return 0
