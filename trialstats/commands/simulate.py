@@ -1,0 +1,57 @@
+"""``trialstats simulate``: stage a teleoperated-driving study in software, write its logs."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from trialstats.errors import UsageError
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    p = subparsers.add_parser(
+        "simulate",
+        help="simulate the study (DC, PTGC, ePTGC under delay) and write trial logs",
+        description="Simulate a human-in-the-loop teleoperated-driving experiment: every "
+        "participant drives every condition of the protocol's design (plus its baseline) "
+        "'--repetitions' times in a seeded random order. Writes, per trial, <stem>.parquet "
+        "(20 Hz log), <stem>.json (sidecar) and <stem>.gaze.parquet (90 Hz gaze), and "
+        "DIR/protocol.toml, a verbatim copy of the protocol. See docs/simulator.md.",
+    )
+    p.add_argument("--protocol", metavar="FILE", type=Path, default=None,
+                   help="protocol TOML (default: the bundled study protocol, eptgc)")
+    p.add_argument("--out", metavar="DIR", type=Path, required=True,
+                   help="output folder; replaced as a whole, atomically")
+    p.add_argument("--participants", metavar="N", type=int, default=9,
+                   help="number of simulated participants (default: 9)")
+    p.add_argument("--repetitions", metavar="R", type=int, default=3,
+                   help="repetitions of each condition per participant (default: 3)")
+    p.add_argument("--seed", metavar="S", type=int, default=0,
+                   help="random seed; the same seed gives byte-identical files (default: 0)")
+    p.add_argument("--jobs", metavar="J", type=int, default=None,
+                   help="worker processes (default: up to 2, by CPU count); "
+                   "the output does not depend on it")
+    p.set_defaults(func=run)
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    from trialstats.protocol import bundled_protocol_path, load_protocol
+    from trialstats.sim.runner import simulate_to_dir
+
+    if args.participants < 1:
+        raise UsageError(f"--participants: expected an integer >= 1, got {args.participants}")
+    if args.repetitions < 1:
+        raise UsageError(f"--repetitions: expected an integer >= 1, got {args.repetitions}")
+    if args.jobs is not None and args.jobs < 1:
+        raise UsageError(f"--jobs: expected an integer >= 1, got {args.jobs}")
+    if args.seed < 0:
+        raise UsageError(f"--seed: expected an integer >= 0, got {args.seed}")
+    path = args.protocol if args.protocol is not None else bundled_protocol_path()
+    if not Path(path).is_file():
+        raise UsageError(f"--protocol: no such file {path}")
+    protocol = load_protocol(path)
+    summary = simulate_to_dir(protocol, args.out, participants=args.participants,
+                              repetitions=args.repetitions, seed=args.seed, jobs=args.jobs)
+    print(summary)
+    return 0
