@@ -25,6 +25,7 @@ _EXPORTS = {
     "UsageError": "trialstats.errors",
     "InputError": "trialstats.errors",
     "TrialstatsError": "trialstats.errors",
+    "rm_anova_batch": "trialstats.stats",
 }
 
 __all__ = ["__version__", *_EXPORTS]
