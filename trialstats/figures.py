@@ -1,0 +1,390 @@
+"""The report's figures, built with matplotlib's object API (no pyplot, no global state).
+
+Each builder takes plain DataFrames or arrays and returns a :class:`matplotlib.figure.Figure`
+sized for an A4 page (6.3 in wide, 9 pt text), so it is legible when printed at 100 %.
+:func:`save_figure` writes it as PDF (vector) and PNG with fixed metadata, so the same figure
+gives byte-identical files.
+
+>>> import pandas as pd
+>>> cells = pd.DataFrame({"method": ["A", "B", "A", "B"], "delay": [1, 1, 2, 2],
+...                       "mean": [1.0, 2.0, 1.5, 3.0], "ci_low": [0.8, 1.7, 1.2, 2.6],
+...                       "ci_high": [1.2, 2.3, 1.8, 3.4]})
+>>> pairs = pd.DataFrame({"at": [2], "a": ["A"], "b": ["B"], "p_adj": [0.003]})
+>>> fig = comparison_figure(cells, pairs, method="method", delay="delay",
+...                         method_levels=["A", "B"], delay_levels=[1, 2], ylabel="y")
+>>> len(fig.axes)
+1
+"""
+
+from __future__ import annotations
+
+import io
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import matplotlib
+import numpy as np
+import pandas as pd
+from matplotlib.figure import Figure
+
+from trialstats._atomic import atomic_write_bytes
+
+matplotlib.use("Agg")  # never a window; safe in worker processes and on servers
+
+#: one text size for every figure: 9 pt at 100 % print size
+STYLE = {
+    "font.size": 9.0,
+    "axes.titlesize": 9.5,
+    "axes.labelsize": 9.0,
+    "xtick.labelsize": 8.5,
+    "ytick.labelsize": 8.5,
+    "legend.fontsize": 8.5,
+    "axes.spines.top": False,
+    "axes.spines.right": False,
+    "pdf.fonttype": 42,  # TrueType text: searchable and copyable in the PDF
+    "svg.hashsalt": "trialstats",
+    "path.simplify": True,
+}
+WIDTH_IN = 6.3
+#: the first three are the study's DC, PTGC, ePTGC; more levels continue with tab10
+PALETTE = ("#555555", "#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#8c564b", "#e377c2",
+           "#bcbd22", "#17becf", "#ff7f0e")
+MARKERS = ("o", "s", "^", "D", "v", "P", "X", "*", "h", "<")
+PNG_DPI = 200
+
+
+def color_of(i: int) -> str:
+    return PALETTE[i % len(PALETTE)]
+
+
+def stars(p: float) -> str:
+    """Significance stars: ``*`` p < .05, ``**`` p < .01, ``***`` p < .001 (else empty).
+
+    >>> stars(0.0004), stars(0.03), stars(0.2)
+    ('***', '*', '')
+    """
+    if not np.isfinite(p):
+        return ""
+    return "***" if p < 0.001 else "**" if p < 0.01 else "*" if p < 0.05 else ""
+
+
+def _new_figure(height_in: float, width_in: float = WIDTH_IN) -> Figure:
+    with matplotlib.rc_context(STYLE):
+        return Figure(figsize=(width_in, height_in), layout="constrained")
+
+
+def save_figure(fig: Figure, folder: str | Path, stem: str) -> list[Path]:
+    """Write ``fig`` as ``folder/stem.pdf`` and ``folder/stem.png`` (atomically, fixed metadata).
+
+    PDF without creation date and PNG without software tag: same figure, same bytes.
+    """
+    folder = Path(folder)
+    paths = []
+    with matplotlib.rc_context(STYLE):
+        for ext, meta in (("pdf", {"CreationDate": None}), ("png", {"Software": None})):
+            buf = io.BytesIO()
+            kw = {"dpi": PNG_DPI} if ext == "png" else {}
+            fig.savefig(buf, format=ext, metadata=meta, **kw)
+            path = folder / f"{stem}.{ext}"
+            atomic_write_bytes(path, buf.getvalue())
+            paths.append(path)
+    return paths
+
+
+def _level_label(value: object) -> str:
+    if isinstance(value, float) and value.is_integer():
+        return str(int(value))
+    return str(value)
+
+
+def _cell(cells: pd.DataFrame, method: str, delay: str, m: object, d: object) -> pd.Series | None:
+    hit = cells[(cells[method] == m) & (cells[delay] == d)]
+    return None if hit.empty else hit.iloc[0]
+
+
+# -- Figs. 5-7: means with 95 % CIs per method at each delay, significant pairs starred -------
+def comparison_figure(cells: pd.DataFrame, pairs: pd.DataFrame, *, method: str, delay: str,
+                      method_levels: Sequence[object], delay_levels: Sequence[object],
+                      ylabel: str, log_y: bool = False, title: str | None = None,
+                      delay_unit: str = "") -> Figure:
+    """Means with 95 % CIs of every method at every delay, with significant pairs marked.
+
+    ``cells``: one row per cell with columns ``method``, ``delay`` (as named), ``mean``,
+    ``ci_low``, ``ci_high``. ``pairs``: the significant pairs to mark, columns ``at`` (delay
+    level), ``a``, ``b`` (method levels) and ``p_adj``; a bracket with stars joins them.
+    """
+    fig = _new_figure(3.0)
+    with matplotlib.rc_context(STYLE):
+        ax = fig.add_subplot()
+        k = len(method_levels)
+        width = 0.8 / k
+        offset = {m: (i - (k - 1) / 2) * width for i, m in enumerate(method_levels)}
+        top_of_group: dict[object, float] = {}
+        lo_all, hi_all = np.inf, -np.inf
+        for i, m in enumerate(method_levels):
+            xs, ys, lo, hi = [], [], [], []
+            for j, d in enumerate(delay_levels):
+                c = _cell(cells, method, delay, m, d)
+                if c is None or not np.isfinite(c["mean"]):
+                    continue
+                xs.append(j + offset[m])
+                ys.append(float(c["mean"]))
+                lo.append(float(c["ci_low"]))
+                hi.append(float(c["ci_high"]))
+                top_of_group[d] = max(top_of_group.get(d, -np.inf), float(c["ci_high"]))
+            if not xs:
+                continue
+            ys_a, lo_a, hi_a = np.array(ys), np.array(lo), np.array(hi)
+            lo_all, hi_all = min(lo_all, lo_a.min()), max(hi_all, hi_a.max())
+            ax.errorbar(xs, ys_a, yerr=[ys_a - lo_a, hi_a - ys_a], fmt=MARKERS[i % len(MARKERS)],
+                        color=color_of(i), capsize=3, markersize=5, linewidth=1.2,
+                        label=_level_label(m))
+        if not np.isfinite(lo_all):
+            lo_all, hi_all = 0.0, 1.0
+        if log_y:
+            ax.set_yscale("log")
+            lo_all = max(lo_all, 1e-12)
+            span = np.log10(max(hi_all, lo_all * 1.0001)) - np.log10(lo_all)
+            step = max(span, 0.05) * 0.09
+
+            def up(y: float, n: float) -> float:
+                return y * 10 ** (step * n)
+        else:
+            step = max(hi_all - lo_all, 1e-12) * 0.09
+
+            def up(y: float, n: float) -> float:
+                return y + step * n
+        top = hi_all
+        for j, d in enumerate(delay_levels):
+            sel = pairs[pairs["at"] == d] if len(pairs) else pairs
+            base = top_of_group.get(d)
+            if base is None:
+                continue
+            # short brackets first so the long one arches over them
+            order = sorted(sel.itertuples(index=False),
+                           key=lambda r: abs(offset.get(r.a, 0) - offset.get(r.b, 0)))
+            for n, r in enumerate(order):
+                if r.a not in offset or r.b not in offset:
+                    continue
+                x1, x2 = j + offset[r.a], j + offset[r.b]
+                y = up(base, 0.6 + 1.25 * n)
+                ax.plot([x1, x1, x2, x2], [up(y, -0.25), y, y, up(y, -0.25)], color="black",
+                        linewidth=0.8)
+                ax.text((x1 + x2) / 2, up(y, -0.1), stars(float(r.p_adj)), ha="center",
+                        va="bottom", fontsize=9)
+                top = max(top, up(y, 0.7))
+        ax.set_ylim(top=up(top, 0.3))
+        ax.set_xticks(range(len(delay_levels)),
+                      [f"{_level_label(d)}{delay_unit}" for d in delay_levels])
+        ax.set_xlim(-0.6, len(delay_levels) - 0.4)
+        ax.set_xlabel(delay)
+        ax.set_ylabel(ylabel)
+        if title:
+            ax.set_title(title)
+        fig.legend(*ax.get_legend_handles_labels(), title=None, ncols=k, frameon=False,
+                   loc="outside upper center")
+        ax.grid(axis="y", linewidth=0.4, alpha=0.5)
+    return fig
+
+
+# -- interaction plot with the zero-delay baseline ---------------------------------------------
+@dataclass(frozen=True)
+class BaselinePoint:
+    """The baseline condition's mean and 95 % CI, drawn at its own delay level."""
+
+    label: str
+    delay: float
+    mean: float
+    ci_low: float
+    ci_high: float
+
+
+def interaction_figure(cells: pd.DataFrame, *, method: str, delay: str,
+                       method_levels: Sequence[object], delay_levels: Sequence[object],
+                       ylabel: str, baseline: BaselinePoint | None = None,
+                       log_y: bool = False, title: str | None = None) -> Figure:
+    """Mean (95 % CI) against delay, one line per method, the baseline as a reference line.
+
+    The x axis is numeric when every delay level is a number (so 0 ms sits where it belongs),
+    else categorical. ``cells`` has the columns of :func:`comparison_figure`.
+    """
+    fig = _new_figure(2.9)
+    numeric = all(isinstance(d, int | float) and not isinstance(d, bool) for d in delay_levels)
+    if baseline is not None and not numeric:
+        numeric = False
+    pos = ({d: float(d) for d in delay_levels} if numeric
+           else {d: float(i) for i, d in enumerate(delay_levels)})
+    spacing = (np.diff(sorted(pos.values())).min() if len(pos) > 1 else 1.0)
+    jitter = spacing * 0.04
+    with matplotlib.rc_context(STYLE):
+        ax = fig.add_subplot()
+        k = len(method_levels)
+        for i, m in enumerate(method_levels):
+            sub = cells[cells[method] == m]
+            xs, ys, lo, hi = [], [], [], []
+            for d in delay_levels:
+                c = _cell(sub, method, delay, m, d)
+                if c is None or not np.isfinite(c["mean"]):
+                    continue
+                xs.append(pos[d] + (i - (k - 1) / 2) * jitter)
+                ys.append(float(c["mean"]))
+                lo.append(float(c["ci_low"]))
+                hi.append(float(c["ci_high"]))
+            if not xs:
+                continue
+            y = np.array(ys)
+            ax.errorbar(xs, y, yerr=[y - np.array(lo), np.array(hi) - y], color=color_of(i),
+                        marker=MARKERS[i % len(MARKERS)], markersize=4.5, capsize=2.5,
+                        linewidth=1.3, label=_level_label(m))
+        if baseline is not None and np.isfinite(baseline.mean):
+            bx = baseline.delay if numeric else -1.0
+            ax.errorbar([bx], [baseline.mean],
+                        yerr=[[baseline.mean - baseline.ci_low],
+                              [baseline.ci_high - baseline.mean]],
+                        color="black", marker="*", markersize=9, capsize=2.5, linestyle="none",
+                        label=baseline.label)
+            ax.axhline(baseline.mean, color="black", linewidth=0.8, linestyle=":")
+            if not numeric:
+                ticks = [-1.0, *pos.values()]
+                labels = [_level_label(baseline.delay), *map(_level_label, delay_levels)]
+                ax.set_xticks(ticks, labels)
+        if numeric:
+            ticks = sorted({*pos.values(), *([baseline.delay] if baseline else [])})
+            ax.set_xticks(ticks, [_level_label(t) for t in ticks])
+        else:
+            if baseline is None:
+                ax.set_xticks(list(pos.values()), [_level_label(d) for d in delay_levels])
+        if log_y:
+            ax.set_yscale("log")
+        ax.set_xlabel(delay)
+        ax.set_ylabel(ylabel)
+        if title:
+            ax.set_title(title)
+        fig.legend(*ax.get_legend_handles_labels(), frameon=False,
+                   ncols=k + (baseline is not None), loc="outside upper center")
+        ax.grid(linewidth=0.4, alpha=0.5)
+        ax.margins(y=0.18)
+    return fig
+
+
+# -- Fig. 11: overall normalized score -----------------------------------------------------------
+def overall_score_figure(scores: pd.DataFrame, *, method: str, delay: str,
+                         method_levels: Sequence[object], delay_levels: Sequence[object],
+                         column: str = "P_overall", first_color: int = 1) -> Figure:
+    """Grouped bars of the overall normalized score (in %) per method at each delay.
+
+    ``scores`` has one row per (method, delay) with the ``column`` (a fraction). Bars are
+    labelled with their value; the colours continue the method palette from ``first_color``
+    (the reference method, which has no score, keeps colour 0).
+    """
+    fig = _new_figure(2.7)
+    with matplotlib.rc_context(STYLE):
+        ax = fig.add_subplot()
+        k = max(len(method_levels), 1)
+        width = 0.8 / k
+        for i, m in enumerate(method_levels):
+            xs, ys = [], []
+            for j, d in enumerate(delay_levels):
+                hit = scores[(scores[method] == m) & (scores[delay] == d)]
+                if hit.empty or not np.isfinite(hit[column].iloc[0]):
+                    continue
+                xs.append(j + (i - (k - 1) / 2) * width)
+                ys.append(100.0 * float(hit[column].iloc[0]))
+            bars = ax.bar(xs, ys, width=width * 0.92, color=color_of(i + first_color),
+                          label=_level_label(m))
+            ax.bar_label(bars, labels=[f"{v:.0f}" for v in ys], padding=1.5, fontsize=8)
+        ax.set_xticks(range(len(delay_levels)), [_level_label(d) for d in delay_levels])
+        ax.set_xlabel(delay)
+        ax.set_ylabel("overall score P (%)")
+        ax.axhline(0, color="black", linewidth=0.6)
+        ax.margins(y=0.15)
+        fig.legend(*ax.get_legend_handles_labels(), frameon=False, ncols=k,
+                   loc="outside upper center")
+        ax.grid(axis="y", linewidth=0.4, alpha=0.5)
+    return fig
+
+
+# -- Fig. 4: the route with sample trajectories --------------------------------------------------
+def _offset_line(xy: np.ndarray, dist: float) -> np.ndarray:
+    """The polyline shifted ``dist`` to its left (vertex normals from central differences)."""
+    d = np.gradient(xy, axis=0)
+    n = np.column_stack([-d[:, 1], d[:, 0]])
+    n /= np.maximum(np.hypot(n[:, 0], n[:, 1]), 1e-12)[:, None]
+    return xy + dist * n
+
+
+def route_figure(route: object, trajectories: Sequence[tuple[str, np.ndarray, np.ndarray]] = (),
+                 *, colors: Sequence[str] | None = None) -> Figure:
+    """The route (road edges, centreline, start, curve radii) with driven paths on top.
+
+    ``route`` is a :class:`trialstats.route.Route`; ``trajectories`` are ``(label, x, y)``.
+    """
+    xy = np.asarray(route.xy)
+    span = np.ptp(xy, axis=0)
+    height = float(np.clip(WIDTH_IN * span[1] / max(span[0], 1e-9), 3.0, 6.5))
+    fig = _new_figure(height)
+    with matplotlib.rc_context(STYLE):
+        ax = fig.add_subplot()
+        half = route.width_m / 2
+        for side in (-half, half):
+            edge = _offset_line(xy, side)
+            ax.plot(edge[:, 0], edge[:, 1], color="#999999", linewidth=0.8)
+        ax.plot(xy[:, 0], xy[:, 1], color="#bbbbbb", linewidth=0.6, linestyle="--",
+                label="centreline")
+        for i, (label, x, y) in enumerate(trajectories):
+            c = colors[i] if colors is not None else color_of(i)
+            ax.plot(x, y, color=c, linewidth=1.0, label=label)
+        start = xy[0]
+        ax.plot([start[0]], [start[1]], marker=">", color="black", markersize=7, linestyle="none",
+                label="start / finish")
+        for n, curve in enumerate(route.curves, start=1):
+            mid_s = (curve.start_s + curve.end_s) / 2
+            pm = np.asarray(route.point_at(mid_s)).reshape(2)
+            h = float(np.asarray(route.heading_at(mid_s)).reshape(-1)[0])
+            left = np.array([-np.sin(h), np.cos(h)])
+            # the label goes on the outside of the bend, away from its centre of curvature
+            out = -left if curve.angle_deg > 0 else left
+            tx, ty = pm + out * (route.width_m + 9.0)
+            ax.text(tx, ty, f"C{n}\nR {curve.radius:.0f} m", ha="center", va="center",
+                    fontsize=7.5, color="#333333")
+        ax.set_aspect("equal")
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+        ax.margins(0.08)
+        ax.legend(frameon=False, loc="center", fontsize=8)
+    return fig
+
+
+# -- Fig. 8: steering traces with curve entries and exits ----------------------------------------
+def steering_figure(route: object, traces: Sequence[tuple[str, np.ndarray, np.ndarray]],
+                    *, title: str | None = None, colors: Sequence[str] | None = None) -> Figure:
+    """Steering angle against distance along the route, one panel per trace.
+
+    ``traces`` are ``(label, s, steer)``: ``s`` the projected arc length (m), ``steer`` in
+    degrees. Green lines mark curve entries, blue lines curve exits (as in the study's Fig. 8).
+    """
+    n = max(len(traces), 1)
+    fig = _new_figure(1.25 + 1.45 * n)
+    with matplotlib.rc_context(STYLE):
+        axes = fig.subplots(n, 1, sharex=True, sharey=True, squeeze=False)[:, 0]
+        for i, (ax, (label, s, steer)) in enumerate(zip(axes, traces, strict=False)):
+            for curve in route.curves:
+                ax.axvline(curve.start_s, color="#2ca02c", linewidth=0.9)
+                ax.axvline(curve.end_s, color="#1f4fd8", linewidth=0.9, linestyle="--")
+            c = colors[i] if colors is not None else color_of(i)
+            ax.plot(s, steer, color=c, linewidth=0.8)
+            ax.axhline(0, color="black", linewidth=0.4)
+            ax.set_ylabel("steer (deg)")
+            ax.set_title(label, loc="left", fontsize=9)
+        axes[-1].set_xlabel("distance along the route s (m)")
+        axes[0].set_xlim(0, route.length)
+        if title:
+            fig.suptitle(title, fontsize=9.5)
+        from matplotlib.lines import Line2D
+
+        handles = [Line2D([], [], color="#2ca02c", linewidth=0.9, label="curve entry"),
+                   Line2D([], [], color="#1f4fd8", linewidth=0.9, linestyle="--",
+                          label="curve exit")]
+        fig.legend(handles=handles, frameon=False, loc="outside lower center", ncols=2)
+    return fig
