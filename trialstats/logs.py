@@ -1,0 +1,415 @@
+"""Trial logs: find them in a folder, read a log, its JSON sidecar and its gaze companion.
+
+A logs folder holds one file per trial (``.csv``, ``.csv.gz`` or ``.parquet``), each with a
+sidecar ``<stem>.json`` naming the participant, the repetition and the level of every factor, and
+optionally a gaze stream ``<stem>.gaze.csv`` / ``<stem>.gaze.csv.gz`` / ``<stem>.gaze.parquet``.
+The format is documented in ``docs/log-format.md``.
+
+Every reader raises :class:`~trialstats.errors.InputError` with a one-line message that names the
+file and, where it can, the row or column and what was expected.
+"""
+
+from __future__ import annotations
+
+import gzip
+import json
+import math
+import zlib
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from trialstats.errors import InputError
+from trialstats.protocol import Level, Protocol
+
+#: suffixes of trial logs, longest first so ``.csv.gz`` wins over ``.gz``
+TRIAL_SUFFIXES = (".csv.gz", ".parquet", ".csv")
+GAZE_TAG = ".gaze"
+PROTOCOL_NAME = "protocol.toml"
+
+REQUIRED_COLUMNS = ("t", "x", "y", "steer")
+OPTIONAL_COLUMNS = ("speed", "throttle", "brake", "steer_applied", "roll", "rollover")
+GAZE_COLUMNS = ("t", "gaze_x", "gaze_y")
+
+
+def trial_suffix(path: str | Path) -> str | None:
+    """The trial-log suffix of ``path`` (``'.csv.gz'``, ``'.parquet'``, ``'.csv'``) or None.
+
+    >>> trial_suffix("p01_r1.csv.gz"), trial_suffix("p01_r1.json")
+    ('.csv.gz', None)
+    """
+    name = Path(path).name
+    for suffix in TRIAL_SUFFIXES:
+        if name.endswith(suffix) and len(name) > len(suffix):
+            return suffix
+    return None
+
+
+def trial_stem(path: str | Path) -> str:
+    """The file name without its trial suffix: ``'a.csv.gz'`` -> ``'a'``.
+
+    >>> trial_stem("logs/p01_DC_200_r1.parquet")
+    'p01_DC_200_r1'
+    """
+    name = Path(path).name
+    suffix = trial_suffix(name)
+    return name[: -len(suffix)] if suffix else Path(name).stem
+
+
+def is_gaze_file(path: str | Path) -> bool:
+    """True for a gaze companion such as ``a.gaze.parquet`` (not a trial of its own)."""
+    suffix = trial_suffix(path)
+    return suffix is not None and trial_stem(path).endswith(GAZE_TAG)
+
+
+def sidecar_path(trial: str | Path) -> Path:
+    """``<stem>.json`` beside the trial log."""
+    trial = Path(trial)
+    return trial.with_name(trial_stem(trial) + ".json")
+
+
+def gaze_path(trial: str | Path) -> Path | None:
+    """The gaze companion beside ``trial`` if one exists (Parquet preferred), else None."""
+    trial = Path(trial)
+    stem = trial_stem(trial)
+    for suffix in (".parquet", ".csv.gz", ".csv"):
+        candidate = trial.with_name(f"{stem}{GAZE_TAG}{suffix}")
+        if candidate.is_file():
+            return candidate
+    return None
+
+
+def _visible_files(logs_dir: Path) -> list[Path]:
+    # hidden files and folders (.DS_Store, .ipynb_checkpoints, half-written .tmp) are not data
+    out = []
+    for p in logs_dir.rglob("*"):
+        rel = p.relative_to(logs_dir)
+        if any(part.startswith(".") for part in rel.parts) or not p.is_file():
+            continue
+        out.append(p)
+    return sorted(out, key=lambda q: q.relative_to(logs_dir).as_posix())
+
+
+def discover_trials(logs_dir: str | Path) -> list[Path]:
+    """Trial log files under ``logs_dir`` (recursively), sorted by their relative path.
+
+    Sidecars (``.json``), gaze companions (``*.gaze.*``), ``protocol.toml`` and hidden files are
+    not trials.
+
+    >>> import tempfile, pathlib
+    >>> d = pathlib.Path(tempfile.mkdtemp())
+    >>> for n in ["b.csv", "a.parquet", "a.json", "a.gaze.parquet", "protocol.toml"]:
+    ...     _ = (d / n).write_text("")
+    >>> [p.name for p in discover_trials(d)]
+    ['a.parquet', 'b.csv']
+    """
+    logs_dir = Path(logs_dir)
+    return [p for p in _visible_files(logs_dir)
+            if trial_suffix(p) is not None and not is_gaze_file(p)]
+
+
+def unmatched_files(logs_dir: str | Path) -> list[tuple[Path, str]]:
+    """Files under ``logs_dir`` that are neither a trial nor belong to one, with the reason.
+
+    These are orphan sidecars and gaze companions (no trial beside them) and files of an unknown
+    kind; ``protocol.toml`` at the top of the folder and hidden files are not listed.
+    """
+    logs_dir = Path(logs_dir)
+    files = _visible_files(logs_dir)
+    stems = {(p.parent, trial_stem(p)) for p in files
+             if trial_suffix(p) is not None and not is_gaze_file(p)}
+    out = []
+    for p in files:
+        if p == logs_dir / PROTOCOL_NAME or (trial_suffix(p) and not is_gaze_file(p)):
+            continue
+        expected = " or ".join(f"{{stem}}{s}" for s in TRIAL_SUFFIXES)
+        if p.name.endswith(".json"):
+            stem = p.name[: -len(".json")]
+            if (p.parent, stem) not in stems:
+                out.append((p, f"sidecar without a trial log (expected "
+                               f"{expected.format(stem=stem)} beside it)"))
+        elif is_gaze_file(p):
+            stem = trial_stem(p)[: -len(GAZE_TAG)]
+            if (p.parent, stem) not in stems:
+                out.append((p, f"gaze file without a trial log (expected "
+                               f"{expected.format(stem=stem)} beside it)"))
+        else:
+            out.append((p, "not a trial log, sidecar or gaze file (expected .csv, .csv.gz or "
+                           ".parquet with a .json sidecar)"))
+    return out
+
+
+# -- reading tables ----------------------------------------------------------------------------
+def _read_table(path: Path) -> pd.DataFrame:
+    """Read a CSV, gzipped CSV or Parquet file into a DataFrame, with one-line errors."""
+    suffix = trial_suffix(path)
+    try:
+        size = path.stat().st_size
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    if size == 0:
+        raise InputError(f"{path}: empty file")
+    if suffix == ".parquet":
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        try:
+            table = pq.read_table(path)
+        except (pa.ArrowException, OSError) as exc:
+            raise InputError(f"{path}: not a valid Parquet file ({_first_line(exc)})") from None
+        return table.to_pandas()
+    try:
+        if suffix == ".csv.gz":
+            with gzip.open(path, "rb") as fh:
+                data = fh.read()
+            if not data.strip():
+                raise InputError(f"{path}: empty file (nothing inside the gzip stream)")
+            import io
+
+            return pd.read_csv(io.BytesIO(data), engine="c")
+        return pd.read_csv(path, engine="c")
+    except (gzip.BadGzipFile, EOFError, zlib.error) as exc:
+        raise InputError(f"{path}: not a valid gzip file ({_first_line(exc)})") from None
+    except pd.errors.EmptyDataError:
+        raise InputError(f"{path}: empty file (no header line)") from None
+    except (pd.errors.ParserError, UnicodeDecodeError, ValueError) as exc:
+        raise InputError(f"{path}: not a valid CSV file ({_first_line(exc)})") from None
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return text[0] if text else type(exc).__name__
+
+
+def _row_name(path: Path, i: int) -> str:
+    # CSV rows are named by their line in the file (the header is line 1); Parquet by index
+    if trial_suffix(path) == ".parquet" or path.name.endswith(".parquet"):
+        return f"row {i}"
+    return f"line {i + 2}"
+
+
+def _numeric_column(df: pd.DataFrame, col: str, path: Path, allow_missing: bool) -> np.ndarray:
+    values = df[col]
+    if values.dtype == bool:
+        values = values.astype(float)
+    num = pd.to_numeric(values, errors="coerce").to_numpy(dtype=float, na_value=np.nan)
+    bad_text = np.isnan(num) & values.notna().to_numpy()
+    if bad_text.any():
+        i = int(np.flatnonzero(bad_text)[0])
+        raise InputError(f"{path}: {_row_name(path, i)}: column '{col}': expected a number, "
+                         f"got {values.iloc[i]!r}")
+    bad = ~np.isfinite(num) if not allow_missing else np.isinf(num)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        what = "missing" if np.isnan(num[i]) else "not finite"
+        raise InputError(f"{path}: {_row_name(path, i)}: column '{col}': value {what}, "
+                         "expected a finite number")
+    return num
+
+
+def validate_log(df: pd.DataFrame, path: str | Path = "<log>") -> pd.DataFrame:
+    """Check a trial log's columns; return them as float64 (known columns first, others after).
+
+    Required ``t``, ``x``, ``y``, ``steer``: finite numbers, ``t`` strictly increasing, at
+    least two rows. Optional ``speed``, ``throttle``, ``brake``, ``steer_applied``, ``roll``,
+    ``rollover`` may have missing values. Other columns are kept as they are.
+    """
+    path = Path(path)
+    missing = [c for c in REQUIRED_COLUMNS if c not in df.columns]
+    if missing:
+        have = ", ".join(map(str, df.columns)) or "none"
+        raise InputError(f"{path}: missing required column '{missing[0]}' "
+                         f"(required: {', '.join(REQUIRED_COLUMNS)}; found: {have})")
+    if len(df) < 2:
+        raise InputError(f"{path}: {len(df)} data rows, expected at least 2")
+    out: dict[str, Any] = {}
+    for col in REQUIRED_COLUMNS:
+        out[col] = _numeric_column(df, col, path, allow_missing=False)
+    for col in OPTIONAL_COLUMNS:
+        if col in df.columns:
+            out[col] = _numeric_column(df, col, path, allow_missing=True)
+    dt = np.diff(out["t"])
+    if (dt <= 0).any():
+        i = int(np.flatnonzero(dt <= 0)[0]) + 1
+        how = "repeats" if dt[i - 1] == 0 else "goes back"
+        raise InputError(f"{path}: {_row_name(path, i)}: t {how} ({out['t'][i]:g} after "
+                         f"{out['t'][i - 1]:g}), expected strictly increasing time")
+    if "rollover" in out:
+        r = out["rollover"]
+        bad = ~np.isnan(r) & (r != 0) & (r != 1)
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise InputError(f"{path}: {_row_name(path, i)}: column 'rollover': expected 0 or "
+                             f"1, got {r[i]:g}")
+    result = pd.DataFrame(out)
+    for col in df.columns:
+        if col not in result.columns:
+            result[col] = df[col].to_numpy()
+    return result
+
+
+def read_log(path: str | Path) -> pd.DataFrame:
+    """Read and validate one trial log (``.csv``, ``.csv.gz`` or ``.parquet``).
+
+    Returns a DataFrame with float64 columns ``t, x, y, steer`` and whichever optional columns
+    the file has. Raises :class:`~trialstats.errors.InputError` naming the file and the problem
+    (missing column, the line where ``t`` goes back, not valid gzip/Parquet/CSV, empty file).
+
+    >>> import tempfile, pathlib
+    >>> p = pathlib.Path(tempfile.mkdtemp()) / "trial.csv"
+    >>> _ = p.write_text("t,x,y,steer\\n0,0,0,1.5\\n0.05,0.4,0,2\\n")
+    >>> read_log(p)
+          t    x    y  steer
+    0  0.00  0.0  0.0    1.5
+    1  0.05  0.4  0.0    2.0
+    """
+    path = Path(path)
+    if trial_suffix(path) is None:
+        raise InputError(f"{path}: not a trial log (expected .csv, .csv.gz or .parquet)")
+    return validate_log(_read_table(path), path)
+
+
+# -- sidecars ----------------------------------------------------------------------------------
+def match_level(value: Any, levels: tuple[Level, ...]) -> Level | None:
+    """The protocol level that ``value`` (a JSON number or string) stands for, or None.
+
+    Numbers match numbers by value and strings by text: ``"200"``, ``200`` and ``200.0`` all
+    match the level ``200``; ``"dc"`` does not match ``"DC"``.
+
+    >>> match_level("400", (200, 400)), match_level(400.0, (200, 400)), match_level("x", ("y",))
+    (400, 400, None)
+    """
+    if isinstance(value, bool) or value is None:
+        return None
+    for level in levels:
+        if isinstance(level, str):
+            if isinstance(value, str) and value.strip() == level:
+                return level
+            if not isinstance(value, str) and str(value) == level:
+                return level
+        else:
+            num = value
+            if isinstance(value, str):
+                try:
+                    num = float(value.strip())
+                except ValueError:
+                    continue
+            if isinstance(num, int | float) and math.isfinite(num) and num == level:
+                return level
+    return None
+
+
+def _as_int(value: Any) -> int | None:
+    """``2``, ``2.0`` and ``"2"`` -> 2; anything else (``True``, ``2.5``, ``"b"``) -> None."""
+    if isinstance(value, bool):
+        return None
+    if isinstance(value, int):
+        return value
+    try:
+        as_float = float(value.strip()) if isinstance(value, str) else float(value)
+    except (TypeError, ValueError):
+        return None
+    return int(as_float) if math.isfinite(as_float) and as_float.is_integer() else None
+
+
+def _json_scalar(value: Any) -> Any:
+    # extra sidecar keys become table cells: keep scalars, write anything nested as JSON text
+    if value is None or isinstance(value, str | int | float | bool):
+        return value
+    return json.dumps(value, sort_keys=True, separators=(",", ":"))
+
+
+def read_sidecar(path: str | Path, protocol: Protocol) -> dict[str, Any]:
+    """Read a trial's JSON sidecar and match its keys to the protocol's design.
+
+    Returns ``{subject, factor names..., repetition, extra keys...}`` with each factor's value
+    replaced by the protocol's own level (so ``"200"`` becomes ``200``); the baseline
+    condition's levels count as the protocol's. Raises :class:`~trialstats.errors.InputError`
+    for a missing or unreadable sidecar, a missing key or a level the protocol does not have.
+
+    >>> import json, tempfile, pathlib
+    >>> from trialstats.protocol import load_protocol, bundled_protocol_path
+    >>> p = pathlib.Path(tempfile.mkdtemp()) / "t.json"
+    >>> _ = p.write_text(json.dumps({"participant": "P01", "method": "DC", "delay_ms": "0",
+    ...                              "repetition": 2, "note": "wet"}))
+    >>> read_sidecar(p, load_protocol(bundled_protocol_path()))
+    {'participant': 'P01', 'method': 'DC', 'delay_ms': 0, 'repetition': 2, 'note': 'wet'}
+    """
+    path = Path(path)
+    design = protocol.design
+    if not path.is_file():
+        raise InputError(f"{path}: no sidecar (expected a JSON object with the keys "
+                         f"{design.subject}, {', '.join(design.factor_names)}, "
+                         f"{design.repetition})")
+    try:
+        raw = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(f"{path}: cannot read sidecar: {_first_line(exc)}") from None
+    except json.JSONDecodeError as exc:
+        raise InputError(f"{path}: sidecar is not valid JSON (line {exc.lineno}: "
+                         f"{exc.msg})") from None
+    if not isinstance(raw, dict):
+        raise InputError(f"{path}: sidecar must be a JSON object, got {type(raw).__name__}")
+    return match_sidecar(raw, protocol, path)
+
+
+def match_sidecar(raw: Mapping[str, Any], protocol: Protocol,
+                  path: str | Path = "<sidecar>") -> dict[str, Any]:
+    """Validate a parsed sidecar object against the protocol (see :func:`read_sidecar`)."""
+    design = protocol.design
+    for key in (design.subject, *design.factor_names, design.repetition):
+        if key not in raw:
+            raise InputError(f"{path}: missing key '{key}'")
+    subject = raw[design.subject]
+    if isinstance(subject, bool) or not isinstance(subject, str | int) or subject == "":
+        raise InputError(f"{path}: key '{design.subject}': expected a non-empty string or an "
+                         f"integer, got {subject!r}")
+    out: dict[str, Any] = {design.subject: subject}
+    for name in design.factor_names:
+        levels = design.allowed_levels(name)
+        level = match_level(raw[name], levels)
+        if level is None:
+            raise InputError(f"{path}: key '{name}': level {raw[name]!r} is not in the "
+                             f"protocol (expected one of {list(levels)})")
+        out[name] = level
+    rep = raw[design.repetition]
+    rep_int = _as_int(rep)
+    if rep_int is None:
+        raise InputError(f"{path}: key '{design.repetition}': expected an integer, got {rep!r}")
+    out[design.repetition] = rep_int
+    for key in sorted(k for k in raw if k not in out):
+        out[key] = _json_scalar(raw[key])
+    return out
+
+
+# -- gaze --------------------------------------------------------------------------------------
+def read_gaze(path: str | Path) -> pd.DataFrame:
+    """Read a gaze companion (``t``, ``gaze_x``, ``gaze_y``; normalized screen coordinates).
+
+    ``t`` must be finite and strictly increasing; gaze coordinates may be missing (a blink or a
+    lost track). Raises :class:`~trialstats.errors.InputError` naming the file and the problem.
+    """
+    path = Path(path)
+    df = _read_table(path) if trial_suffix(path) else None
+    if df is None:
+        raise InputError(f"{path}: not a gaze file (expected .gaze.csv, .gaze.csv.gz or "
+                         ".gaze.parquet)")
+    for col in GAZE_COLUMNS:
+        if col not in df.columns:
+            raise InputError(f"{path}: missing required column '{col}' (required: "
+                             f"{', '.join(GAZE_COLUMNS)})")
+    if len(df) < 1:
+        raise InputError(f"{path}: no data rows")
+    out = {"t": _numeric_column(df, "t", path, allow_missing=False)}
+    for col in GAZE_COLUMNS[1:]:
+        out[col] = _numeric_column(df, col, path, allow_missing=True)
+    dt = np.diff(out["t"])
+    if (dt <= 0).any():
+        i = int(np.flatnonzero(dt <= 0)[0]) + 1
+        raise InputError(f"{path}: {_row_name(path, i)}: t goes back or repeats "
+                         f"({out['t'][i]:g} after {out['t'][i - 1]:g}), expected strictly "
+                         "increasing time")
+    return pd.DataFrame(out)

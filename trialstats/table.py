@@ -1,0 +1,172 @@
+"""The tidy metrics table: one row per file of a logs folder (the output of ``trialstats metrics``).
+
+Columns, in this order (docs/architecture.md): ``file`` (path relative to the logs folder, POSIX
+separators), the subject key, the factor names (protocol order), the repetition key, extra sidecar
+keys (sorted), ``D2C``, ``TCT``, ``SE``, ``avg_speed_kmh``, ``max_offroad_s``, ``rollover``,
+``valid``, ``exclusion``, ``message``. Rows are sorted by ``file``. Nothing is lost: a trial that
+cannot be analyzed, an orphan sidecar or gaze file and a file of unknown kind each get a row with
+``exclusion = "error"`` and a one-line ``message``.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Iterator, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from trialstats._progress import progress
+from trialstats.errors import InputError
+from trialstats.logs import discover_trials, read_log, read_sidecar, sidecar_path, unmatched_files
+from trialstats.metrics import METRIC_COLUMNS, trial_metrics
+from trialstats.protocol import Protocol
+from trialstats.route import Route
+
+TAIL_COLUMNS = (*METRIC_COLUMNS, "valid", "exclusion", "message")
+#: below this many trial files the work is done in this process (a pool costs more than it saves)
+PARALLEL_MIN_FILES = 64
+
+
+def _relative_message(message: str, full: Path, rel: str) -> str:
+    # messages name files relative to the logs folder, so the table does not depend on how the
+    # folder was spelled on the command line (same inputs -> byte-identical outputs)
+    sidecar = sidecar_path(full)
+    return message.replace(str(full), rel).replace(str(sidecar), sidecar_path(rel).as_posix())
+
+
+def analyze_file(path: Path, logs_dir: Path, protocol: Protocol, route: Route) -> dict[str, Any]:
+    """One row of the table for the trial log ``path`` (never raises for a bad file)."""
+    rel = path.relative_to(logs_dir).as_posix()
+    row: dict[str, Any] = {"file": rel}
+    errors = []
+    try:
+        row.update(read_sidecar(sidecar_path(path), protocol))
+    except InputError as exc:
+        errors.append(str(exc))
+    try:
+        log = read_log(path)
+    except InputError as exc:
+        errors.append(str(exc))
+    else:
+        if not errors:
+            row.update(trial_metrics(log, route, protocol))
+    if errors:
+        row.update({"valid": False, "exclusion": "error",
+                    "message": _relative_message("; ".join(errors), path, rel)})
+    return row
+
+
+# -- parallel work: each worker builds the route once ------------------------------------------
+_WORKER: tuple[Path, Protocol, Route] | None = None
+
+
+def _init_worker(logs_dir: Path, protocol: Protocol) -> None:
+    global _WORKER
+    _WORKER = (logs_dir, protocol, Route.from_protocol(protocol))
+
+
+def _analyze_chunk(paths: Sequence[Path]) -> list[dict[str, Any]]:
+    assert _WORKER is not None
+    logs_dir, protocol, route = _WORKER
+    return [analyze_file(p, logs_dir, protocol, route) for p in paths]
+
+
+def _default_jobs() -> int:
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def _rows(trials: list[Path], logs_dir: Path, protocol: Protocol, jobs: int | None,
+          show_progress: bool) -> Iterator[list[dict[str, Any]]]:
+    jobs = _default_jobs() if jobs is None else jobs
+    if jobs <= 1 or len(trials) < PARALLEL_MIN_FILES:
+        route = Route.from_protocol(protocol)
+        chunks = [trials[i:i + 16] for i in range(0, len(trials), 16)]
+        items: Any = ([analyze_file(p, logs_dir, protocol, route) for p in c] for c in chunks)
+        yield from (progress(items, len(chunks), "metrics") if show_progress else items)
+        return
+    # several chunks per worker balance the load; map() keeps the input order, so the result
+    # does not depend on the number of workers
+    size = max(1, math.ceil(len(trials) / (jobs * 8)))
+    chunks = [trials[i:i + size] for i in range(0, len(trials), size)]
+    import multiprocessing as mp
+
+    # fork (where there is one) starts workers without importing everything again
+    ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else None
+    with ProcessPoolExecutor(jobs, mp_context=ctx, initializer=_init_worker,
+                             initargs=(logs_dir, protocol)) as pool:
+        results = pool.map(_analyze_chunk, chunks)
+        yield from (progress(results, len(chunks), "metrics") if show_progress else results)
+
+
+def metrics_table(logs_dir: str | Path, protocol: Protocol, jobs: int | None = None,
+                  show_progress: bool = False) -> pd.DataFrame:
+    """The metrics of every trial under ``logs_dir``, one row per file found.
+
+    ``jobs`` worker processes (default: all cores for folders of at least
+    ``PARALLEL_MIN_FILES`` trials, else this process); the table does not depend on it.
+
+    >>> import tempfile
+    >>> from trialstats.protocol import load_protocol, bundled_protocol_path
+    >>> metrics_table(tempfile.mkdtemp(), load_protocol(bundled_protocol_path())).columns[:4]
+    Index(['file', 'participant', 'method', 'delay_ms'], dtype='str')
+    """
+    logs_dir = Path(logs_dir)
+    trials = discover_trials(logs_dir)
+    rows: list[dict[str, Any]] = []
+    for chunk in _rows(trials, logs_dir, protocol, jobs, show_progress):
+        rows.extend(chunk)
+    for path, reason in unmatched_files(logs_dir):
+        rel = path.relative_to(logs_dir).as_posix()
+        rows.append({"file": rel, "valid": False, "exclusion": "error",
+                     "message": f"{rel}: {reason}"})
+    rows.sort(key=lambda r: r["file"])
+    return _to_frame(rows, protocol)
+
+
+def _design_dtype(values: list[Any]) -> Any:
+    present = [v for v in values if v is not None and not (isinstance(v, float) and math.isnan(v))]
+    if present and all(isinstance(v, int) and not isinstance(v, bool) for v in present):
+        return "Int64"
+    if present and all(isinstance(v, int | float) and not isinstance(v, bool) for v in present):
+        return "Float64"
+    return "str"
+
+
+def _to_frame(rows: list[dict[str, Any]], protocol: Protocol) -> pd.DataFrame:
+    design = protocol.design
+    keys = [design.subject, *design.factor_names, design.repetition]
+    extra = sorted({k for r in rows for k in r} - {"file", *keys, *TAIL_COLUMNS})
+    columns = ["file", *keys, *extra, *TAIL_COLUMNS]
+    data: dict[str, Any] = {}
+    for col in columns:
+        values = [r.get(col) for r in rows]
+        if col in ("D2C", "TCT", "SE", "avg_speed_kmh", "max_offroad_s"):
+            data[col] = pd.Series(np.array([np.nan if v is None else v for v in values],
+                                           dtype=float))
+        elif col == "rollover":
+            data[col] = pd.Series(values, dtype="boolean")
+        elif col == "valid":
+            data[col] = pd.Series(values, dtype=bool)
+        elif col in ("file", "exclusion", "message"):
+            data[col] = pd.Series([v or "" for v in values], dtype="str")
+        elif col in keys:
+            dtype = _design_dtype(values)
+            if dtype == "str":
+                values = [None if v is None else str(v) for v in values]
+            data[col] = pd.Series(values, dtype=dtype)
+        else:
+            data[col] = pd.Series(values, dtype=object).infer_objects()
+    return pd.DataFrame(data, columns=columns)
+
+
+def table_to_csv(table: pd.DataFrame) -> str:
+    """The table as CSV text (``\\n`` line ends, floats in shortest round-trip form)."""
+    return table.to_csv(index=False, lineterminator="\n")

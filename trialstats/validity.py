@@ -1,0 +1,103 @@
+"""The validity filter (paper Section IV-B): which trials are excluded, and why.
+
+A trial is excluded when the vehicle was off the road for ``max_offroad_s`` seconds or longer in
+one go (``offroad``), rolled over (``rollover``, if the protocol counts it), averaged under
+``min_avg_speed_kmh`` (``slow``) or never reached the finish (``unfinished``). Several reasons
+are joined by ``;`` in that order. A file that cannot be analyzed at all gets ``error``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import Any
+
+import pandas as pd
+
+from trialstats.protocol import Validity
+
+#: every reason, in the order they are listed
+REASONS = ("offroad", "rollover", "slow", "unfinished", "error")
+
+
+def _number(value: Any) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        return math.nan
+    return v
+
+
+def exclusion_reasons(metrics: Mapping[str, Any], validity: Validity | None = None) -> list[str]:
+    """The reasons to exclude a trial, from its metrics (keys as in :func:`trial_metrics`).
+
+    Boundaries: off road for exactly ``max_offroad_s`` excludes; exactly ``min_avg_speed_kmh``
+    does not.
+
+    >>> exclusion_reasons({"TCT": 40.0, "avg_speed_kmh": 17.9, "max_offroad_s": 5.1,
+    ...                    "rollover": False})
+    ['offroad', 'slow']
+    >>> exclusion_reasons({"TCT": float("nan"), "avg_speed_kmh": float("nan"),
+    ...                    "max_offroad_s": 0.0, "rollover": True})
+    ['rollover', 'unfinished']
+    """
+    validity = validity or Validity()
+    reasons = []
+    if _number(metrics.get("max_offroad_s")) >= validity.max_offroad_s:
+        reasons.append("offroad")
+    rolled = metrics.get("rollover")
+    if validity.rollover and rolled is not None and not pd.isna(rolled) and bool(rolled):
+        reasons.append("rollover")
+    finished = math.isfinite(_number(metrics.get("TCT")))
+    if finished and _number(metrics.get("avg_speed_kmh")) < validity.min_avg_speed_kmh:
+        reasons.append("slow")
+    if not finished:
+        reasons.append("unfinished")
+    return reasons
+
+
+def exclusion_message(metrics: Mapping[str, Any], reasons: list[str],
+                      validity: Validity | None = None) -> str:
+    """A short human-readable explanation of ``reasons`` (empty for a valid trial).
+
+    >>> exclusion_message({"max_offroad_s": 6.25}, ["offroad"])
+    'off the road for 6.25 s in one go (limit 5 s)'
+    """
+    validity = validity or Validity()
+    parts = []
+    for reason in reasons:
+        if reason == "offroad":
+            parts.append(f"off the road for {_number(metrics.get('max_offroad_s')):.3g} s in one "
+                         f"go (limit {validity.max_offroad_s:g} s)")
+        elif reason == "rollover":
+            parts.append("the vehicle rolled over")
+        elif reason == "slow":
+            parts.append(f"average speed {_number(metrics.get('avg_speed_kmh')):.3g} km/h "
+                         f"(minimum {validity.min_avg_speed_kmh:g} km/h)")
+        elif reason == "unfinished":
+            parts.append("never reached the finish (s did not reach the route length)")
+    return "; ".join(parts)
+
+
+def apply_validity(table: pd.DataFrame, validity: Validity | None = None) -> pd.DataFrame:
+    """Recompute ``valid``, ``exclusion`` and ``message`` of a metrics table under ``validity``.
+
+    Rows marked ``error`` stay as they are. Useful to try other thresholds on a table already
+    written by ``trialstats metrics`` without reading the logs again.
+    """
+    out = table.copy()
+    valid, exclusion, message = [], [], []
+    for row in out.to_dict("records"):
+        if str(row.get("exclusion", "")).split(";")[0] == "error":
+            valid.append(False)
+            exclusion.append("error")
+            message.append(row.get("message", ""))
+            continue
+        reasons = exclusion_reasons(row, validity)
+        valid.append(not reasons)
+        exclusion.append(";".join(reasons))
+        message.append(exclusion_message(row, reasons, validity))
+    out["valid"] = pd.Series(valid, index=out.index, dtype=bool)
+    out["exclusion"] = pd.Series(exclusion, index=out.index, dtype="str")
+    out["message"] = pd.Series(message, index=out.index, dtype="str")
+    return out
