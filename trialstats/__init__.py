@@ -25,6 +25,14 @@ _EXPORTS = {
     "UsageError": "trialstats.errors",
     "InputError": "trialstats.errors",
     "TrialstatsError": "trialstats.errors",
+    "discover_trials": "trialstats.logs",
+    "read_log": "trialstats.logs",
+    "read_sidecar": "trialstats.logs",
+    "read_gaze": "trialstats.logs",
+    "trial_metrics": "trialstats.metrics",
+    "exclusion_reasons": "trialstats.validity",
+    "apply_validity": "trialstats.validity",
+    "metrics_table": "trialstats.table",
     "rm_anova_batch": "trialstats.stats",
 }
 

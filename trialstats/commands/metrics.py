@@ -14,7 +14,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     p = subparsers.add_parser(
         "metrics",
         help=HELP,
-        description=HELP.capitalize() + ". Every file found shows up as a row: analyzed, "
+        description=HELP[0].upper() + HELP[1:] + ". Every file found shows up as a row: analyzed, "
         "excluded with a reason (offroad, rollover, slow, unfinished) or marked 'error' with a "
         "one-line message. Formats: docs/log-format.md.",
     )
