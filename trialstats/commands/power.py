@@ -8,8 +8,14 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from trialstats.errors import UsageError
+
+if TYPE_CHECKING:
+    import pandas as pd
+
+    from trialstats.protocol import Level, Protocol
 
 
 def parse_participants(text: str) -> list[int]:
@@ -49,7 +55,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         "other factor) for a range of participant counts. The truth comes from a pilot metrics "
         "table (cell means and subject x cell covariance, parametric bootstrap) or from an "
         "effects file (docs/power.md). Writes a CSV, a power-curve figure (PDF and PNG next to "
-        "the CSV) and prints the smallest number of participants reaching 80%% power.",
+        "the CSV) and prints the smallest number of participants reaching 80% power.",
     )
     p.add_argument("--protocol", required=True, type=Path, metavar="FILE",
                    help="the study's protocol TOML (design, metrics, analysis.alpha)")
@@ -74,6 +80,79 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from trialstats.power import run_power_command
+    import pandas as pd
 
-    return run_power_command(args)
+    from trialstats._atomic import atomic_write_text
+    from trialstats.figures import save_figure
+    from trialstats.power import power_curve, power_figure, smallest_n
+    from trialstats.protocol import load_protocol
+    from trialstats.synth.effects import fit_pilot, load_effects
+    from trialstats.synth.model import WithinDesign
+
+    participants = parse_participants(args.participants)
+    if args.sims < 1:
+        raise UsageError(f"--sims {args.sims}: expected a positive number of simulations")
+    if not 0 < args.target < 1:
+        raise UsageError(f"--target {args.target}: expected a power between 0 and 1")
+    if args.output.suffix.lower() != ".csv":
+        raise UsageError(f"-o {args.output}: expected a .csv file name")
+    protocol = load_protocol(args.protocol)
+    design = WithinDesign.from_protocol(protocol)
+    if args.effects is not None:
+        truths = load_effects(args.effects, protocol)
+        source = f"effects file {args.effects}"
+    else:
+        if not args.pilot.is_file():
+            raise UsageError(f"{args.pilot}: no such pilot metrics table")
+        try:
+            table = pd.read_csv(args.pilot)
+        except (OSError, ValueError, UnicodeDecodeError) as exc:
+            raise UsageError(f"{args.pilot}: cannot read as CSV: {exc}") from None
+        truths, info = fit_pilot(table, protocol, where=str(args.pilot))
+        source = f"pilot {args.pilot} (" + ", ".join(
+            f"{m}: {v['participants']} participants, transform {v['transform']}"
+            for m, v in info.items()) + ")"
+    analysis = protocol.analysis
+    method, other = analysis.method_factor, analysis.delay_factor
+    reference = design_reference(protocol, method)
+    curve = power_curve(design, truths, participants, sims=args.sims, seed=args.seed,
+                        alpha=analysis.alpha, method=method, reference=reference, other=other)
+    atomic_write_text(args.output, curve.to_csv(index=False, lineterminator="\n"))
+    fig = power_figure(curve, args.target)
+    figures = save_figure(fig, args.output.parent, args.output.stem)
+    print_table(curve, source, args.sims)
+    for row in smallest_n(curve, args.target).itertuples():
+        if pd.isna(row.n_needed):
+            answer = f"does not reach {args.target:.0%} power with up to " \
+                     f"{row.max_participants} participants"
+        else:
+            first = " (the fewest evaluated)" if row.n_needed == participants[0] else ""
+            answer = f"reaches {args.target:.0%} power with {row.n_needed} participants{first}"
+        print(f"{row.metric} {row.effect}: {answer}")
+    print(f"wrote {args.output}, " + ", ".join(str(f) for f in figures))
+    return 0
+
+
+def design_reference(protocol: Protocol, method: str | None) -> Level | None:
+    """The reference level of the method factor (the comparisons' baseline), or None."""
+    if method is None:
+        return None
+    return protocol.design.factor(method).reference
+
+
+def print_table(curve: pd.DataFrame, source: str, sims: int) -> None:
+    """Power in percent, one row per metric and effect, one column per participant count."""
+    from rich.console import Console
+    from rich.table import Table
+
+    counts = sorted(set(curve["participants"]))
+    table = Table(title=f"Power (%) from {source}, {sims} simulated studies per count",
+                  title_justify="left")
+    table.add_column("metric")
+    table.add_column("effect")
+    for n in counts:
+        table.add_column(str(n), justify="right")
+    for (metric, effect), g in curve.groupby(["metric", "effect"], sort=False):
+        by_n = dict(zip(g["participants"], g["power"], strict=True))
+        table.add_row(metric, effect, *(f"{100 * by_n[n]:.0f}" for n in counts))
+    Console(width=max(100, 30 + 5 * len(counts))).print(table)
