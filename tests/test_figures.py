@@ -1,0 +1,133 @@
+"""The figures draw what they are given, mark what is significant, and save byte-identically."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from trialstats import figures as F
+from trialstats.protocol import bundled_protocol_path, load_protocol
+from trialstats.route import Route
+
+METHODS = ["DC", "PTGC", "ePTGC"]
+DELAYS = [200, 400, 600]
+
+
+@pytest.fixture(scope="module")
+def route() -> Route:
+    return Route.from_protocol(load_protocol(bundled_protocol_path()))
+
+
+def _cells() -> pd.DataFrame:
+    rows = []
+    for i, m in enumerate(METHODS):
+        for j, d in enumerate(DELAYS):
+            mean = 10.0 + 3 * j - 2 * i
+            rows.append({"method": m, "delay_ms": d, "mean": mean, "ci_low": mean - 1.0 - i / 10,
+                         "ci_high": mean + 1.5})
+    return pd.DataFrame(rows)
+
+
+def _bracket_lines(ax) -> list:
+    # a bracket is one 4-vertex black line; error bars and markers are other artists
+    return [ln for ln in ax.lines if len(ln.get_xdata()) == 4]
+
+
+@pytest.mark.parametrize("log_y", [False, True])
+def test_comparison_draws_means_cis_and_one_bracket_per_pair(log_y: bool) -> None:
+    cells = _cells()
+    pairs = pd.DataFrame({"at": [200, 600, 600], "a": ["DC", "DC", "PTGC"],
+                          "b": ["ePTGC", "PTGC", "ePTGC"], "p_adj": [0.0005, 0.02, 0.004]})
+    fig = F.comparison_figure(cells, pairs, method="method", delay="delay_ms",
+                              method_levels=METHODS, delay_levels=DELAYS, ylabel="y",
+                              log_y=log_y)
+    ax = fig.axes[0]
+    brackets = _bracket_lines(ax)
+    assert len(brackets) == 3
+    labels = sorted(t.get_text() for t in ax.texts)
+    assert labels == ["*", "**", "***"]
+    # every bracket lies above the CIs of its delay group
+    top = cells.groupby("delay_ms")["ci_high"].max()
+    for ln, at in zip(sorted(brackets, key=lambda b: b.get_xdata()[0]), [200, 600, 600],
+                      strict=True):
+        assert min(ln.get_ydata()) > top[at]
+    # the plotted means are the cells' means, method by method
+    drawn = {}
+    for coll in ax.containers:
+        line = coll.lines[0]
+        drawn[coll.get_label()] = np.asarray(line.get_ydata(), float)
+    for m in METHODS:
+        expected = cells[cells.method == m].sort_values("delay_ms")["mean"].to_numpy()
+        np.testing.assert_allclose(drawn[m], expected)
+    assert ax.get_yscale() == ("log" if log_y else "linear")
+
+
+def test_comparison_without_pairs_has_no_brackets() -> None:
+    empty = pd.DataFrame(columns=["at", "a", "b", "p_adj"])
+    fig = F.comparison_figure(_cells(), empty, method="method", delay="delay_ms",
+                              method_levels=METHODS, delay_levels=DELAYS, ylabel="y")
+    assert _bracket_lines(fig.axes[0]) == [] and len(fig.axes[0].texts) == 0
+
+
+def test_stars_thresholds() -> None:
+    assert [F.stars(p) for p in (0.0009, 0.001, 0.0099, 0.01, 0.049, 0.05, np.nan)] == \
+        ["***", "**", "**", "*", "*", "", ""]
+
+
+def test_interaction_puts_baseline_at_its_delay() -> None:
+    base = F.BaselinePoint("DC at 0 ms", 0, 7.0, 6.0, 8.0)
+    fig = F.interaction_figure(_cells(), method="method", delay="delay_ms",
+                               method_levels=METHODS, delay_levels=DELAYS, ylabel="y",
+                               baseline=base)
+    ax = fig.axes[0]
+    xs = {c.get_label(): np.asarray(c.lines[0].get_xdata(), float) for c in ax.containers}
+    assert xs["DC at 0 ms"].tolist() == [0.0]
+    # the method lines sit at their delays (a small dodge, well below the level spacing)
+    for m in METHODS:
+        assert np.all(np.abs(xs[m] - np.array(DELAYS)) < 20)
+    assert any(ln.get_linestyle() == ":" and ln.get_ydata()[0] == 7.0 for ln in ax.lines)
+
+
+def test_overall_score_bars_are_percentages() -> None:
+    scores = pd.DataFrame({"method": ["PTGC", "PTGC", "ePTGC", "ePTGC"],
+                           "delay_ms": [200, 400, 200, 400], "P_overall": [0.0, 0.3, 0.1, 0.6]})
+    fig = F.overall_score_figure(scores, method="method", delay="delay_ms",
+                                 method_levels=["PTGC", "ePTGC"], delay_levels=[200, 400])
+    heights = sorted(round(p.get_height(), 9) for p in fig.axes[0].patches)
+    assert heights == [0.0, 10.0, 30.0, 60.0]
+
+
+def test_route_edges_are_half_a_width_from_the_centreline(route: Route) -> None:
+    fig = F.route_figure(route, [("path", route.xy[:, 0], route.xy[:, 1])])
+    ax = fig.axes[0]
+    edges = ax.lines[:2]
+    for edge in edges:
+        _, e = route.project_path(edge.get_xdata()[::25], edge.get_ydata()[::25])
+        np.testing.assert_allclose(np.abs(e), route.width_m / 2, atol=0.05)
+    assert sum("R " in t.get_text() for t in ax.texts) == len(route.curves) == 6
+
+
+def test_steering_marks_every_curve_entry_and_exit(route: Route) -> None:
+    s = np.linspace(0, route.length, 500)
+    fig = F.steering_figure(route, [(m, s, np.sin(s / 30)) for m in METHODS])
+    assert len(fig.axes) == 3
+    for ax in fig.axes:
+        verticals = sorted(ln.get_xdata()[0] for ln in ax.lines
+                           if len(ln.get_xdata()) == 2 and ln.get_xdata()[0] == ln.get_xdata()[1])
+        expected = sorted([c.start_s for c in route.curves] + [c.end_s for c in route.curves])
+        np.testing.assert_allclose(verticals, expected)
+
+
+def test_save_figure_is_byte_identical(tmp_path) -> None:
+    outs = []
+    for run in ("a", "b"):
+        fig = F.comparison_figure(_cells(), pd.DataFrame(columns=["at", "a", "b", "p_adj"]),
+                                  method="method", delay="delay_ms", method_levels=METHODS,
+                                  delay_levels=DELAYS, ylabel="y")
+        paths = F.save_figure(fig, tmp_path / run, "cmp")
+        outs.append([p.read_bytes() for p in paths])
+    assert [p.suffix for p in paths] == [".pdf", ".png"]
+    assert outs[0] == outs[1]
+    assert outs[0][0].startswith(b"%PDF") and outs[0][1].startswith(b"\x89PNG")
+    assert b"CreationDate" not in outs[0][0]
