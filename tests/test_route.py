@@ -187,7 +187,8 @@ def test_centerline_csv(tmp_path) -> None:
     assert np.diff(route.s).max() <= MAX_STEP_M + 1e-9
     assert len(route.curves) == 1 and route.curves[0].direction == "left"
     s, e = route.project_path(np.array([0.0, 10.0]), np.array([0.5, 0.5]))
-    assert e[0] == pytest.approx(0.5, abs=1e-3) and s[0] == pytest.approx(0.0, abs=1e-3)
+    # the CSV's first chord turns by 0.016 rad already: s of the foot is 0.5 * 0.016 m
+    assert e[0] == pytest.approx(0.5, abs=1e-3) and s[0] == pytest.approx(0.0, abs=0.01)
 
 
 def test_bad_centerline_csv(tmp_path) -> None:
