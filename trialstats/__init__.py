@@ -34,6 +34,12 @@ _EXPORTS = {
     "apply_validity": "trialstats.validity",
     "metrics_table": "trialstats.table",
     "rm_anova_batch": "trialstats.stats",
+    "rm_anova": "trialstats.stats",
+    "run_analysis": "trialstats.stats",
+    "AnalysisResult": "trialstats.stats",
+    "aggregate_cells": "trialstats.stats",
+    "pairwise_tests": "trialstats.stats",
+    "normalized_scores": "trialstats.stats",
 }
 
 __all__ = ["__version__", *_EXPORTS]

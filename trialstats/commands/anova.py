@@ -67,23 +67,40 @@ def run(args: argparse.Namespace) -> int:
     import sys
 
     from trialstats._atomic import atomic_write_text
-    from trialstats.errors import UsageError
-    from trialstats.stats.analysis import anova_blocks
+    from trialstats.errors import InputError, UsageError
+    from trialstats.protocol import MetricSpec
+    from trialstats.stats.analysis import run_analysis
 
     if not 0 < args.alpha < 1:
         raise UsageError(f"--alpha: expected a number between 0 and 1, got {args.alpha}")
     if not 1 <= len(args.within) <= 3:
         raise UsageError(f"--within: expected one to three factors, got {len(args.within)}")
+    if len(set(args.dv)) != len(args.dv):
+        raise UsageError(f"--dv: a column is named twice in {args.dv}")
     table = _read_table(args.table)
-    anova, pairwise, removed = anova_blocks(
-        table, dvs=args.dv, subject=args.subject, within=args.within,
-        transform=args.transform, aggregate=args.aggregate, alpha=args.alpha,
-        p_adjust=args.p_adjust, where=args.table, pairwise=args.pairwise is not None,
-    )
-    for row in removed.itertuples(index=False):
-        sys.stderr.write(f"trialstats anova: {row.metric}: removed subject {row.subject}: "
+    metrics = {dv: MetricSpec(dv, transform=args.transform) for dv in args.dv}
+    try:
+        result = run_analysis(table, subject=args.subject, within=args.within, metrics=metrics,
+                              alpha=args.alpha, p_adjust=args.p_adjust,
+                              aggregate=args.aggregate)
+    except UsageError as exc:  # name the file: the message says "table: ..."
+        raise UsageError(_in_file(str(exc), args.table)) from None
+    except InputError as exc:
+        raise InputError(_in_file(str(exc), args.table)) from None
+    for row in result.removed.itertuples(index=False):
+        sys.stderr.write(f"trialstats anova: {args.table}: removed subject {row.subject}: "
                          f"{row.reason}\n")
-    atomic_write_text(args.output, anova.to_csv(index=False, lineterminator="\n"))
+    for row in result.transforms.itertuples(index=False):
+        if row.requested == "auto":
+            sys.stderr.write(f"trialstats anova: {row.metric}: transform {row.chosen}: "
+                             f"{row.reason}\n")
+    atomic_write_text(args.output, result.anova.to_csv(index=False, lineterminator="\n"))
     if args.pairwise is not None:
-        atomic_write_text(args.pairwise, pairwise.to_csv(index=False, lineterminator="\n"))
+        atomic_write_text(args.pairwise,
+                          result.pairwise.to_csv(index=False, lineterminator="\n"))
     return 0
+
+
+def _in_file(message: str, path: str) -> str:
+    return f"{path}:{message[len('table:'):]}" if message.startswith("table:") else (
+        f"{path}: {message}")

@@ -16,7 +16,10 @@ import itertools
 from collections.abc import Sequence
 
 import numpy as np
+import pandas as pd
 from scipy import stats
+
+from trialstats.errors import UsageError
 
 #: the statistics of every effect, in output order
 STATISTICS = ("SS", "df1", "df2", "MS", "F", "p", "eps_gg", "p_gg", "eps_hf", "p_hf",
@@ -106,7 +109,7 @@ def rm_anova_batch(Y: np.ndarray, factors: Sequence[str]) -> dict[str, dict[str,
 
     >>> rng = np.random.default_rng(0)
     >>> out = rm_anova_batch(rng.normal(size=(4, 9, 3, 5)), factors=["method", "delay"])
-    >>> sorted(out), out["method:delay"]["df1"][0], out["method:delay"]["df2"][0]
+    >>> sorted(out), float(out["method:delay"]["df1"][0]), float(out["method:delay"]["df2"][0])
     (['delay', 'method', 'method:delay'], 8.0, 64.0)
     """
     Y = np.asarray(Y, dtype=float)
@@ -176,4 +179,53 @@ def rm_anova_batch(Y: np.ndarray, factors: Sequence[str]) -> dict[str, dict[str,
             "W_mauchly": W, "chi2_mauchly": chi2, "p_mauchly": p_m,
             "eta2_p": eta2_p, "eta2_g": eta2_g,
         }
+    return out
+
+
+def anova_frame(Y: np.ndarray, within: Sequence[str]) -> pd.DataFrame:
+    """The ANOVA table of one complete dataset Y (n, k1, ...): one row per source."""
+    res = rm_anova_batch(np.asarray(Y, dtype=float)[None], within)
+    rows = [{"source": source, **{k: float(v[0]) for k, v in st.items()}}
+            for source, st in res.items()]
+    return pd.DataFrame(rows, columns=["source", *STATISTICS])
+
+
+def rm_anova(
+    data: pd.DataFrame,
+    dv: str,
+    subject: str,
+    within: str | Sequence[str],
+    transform: str = "none",
+    aggregate: str = "mean",
+    *,
+    alpha: float = 0.05,
+) -> pd.DataFrame:
+    """Repeated-measures ANOVA of a tidy table (pingouin's ``rm_anova``, for 1 to 3 factors).
+
+    Repetitions are aggregated per subject x cell (``aggregate``: mean or median), subjects
+    missing a cell are removed, and ``transform`` (none, log or auto: log when Brown-Forsythe
+    rejects homogeneity at ``alpha``) is applied to the subject x cell values. Returns one row
+    per source with the columns ``source`` and :data:`STATISTICS`. ``.attrs`` holds the
+    ``transform`` decision (a dict), ``removed`` and ``cell_counts`` (DataFrames).
+
+    >>> import pingouin as pg
+    >>> df = pg.read_dataset("rm_anova2")
+    >>> aov = rm_anova(df, dv="Performance", subject="Subject", within=["Time", "Metric"])
+    >>> aov[["source", "df1", "df2", "F"]].round(3)
+            source  df1   df2       F
+    0         Time  1.0   9.0  33.852
+    1       Metric  2.0  18.0  26.959
+    2  Time:Metric  2.0  18.0  12.632
+    """
+    from trialstats.stats.aggregate import aggregate_cells
+    from trialstats.stats.assumptions import apply_transform, choose_transform
+
+    within = [within] if isinstance(within, str) else list(within)
+    if not 1 <= len(within) <= 3:
+        raise UsageError(f"within: expected one to three factors, got {within}")
+    agg = aggregate_cells(data, dv, subject, within, aggregate=aggregate)
+    raw_rows = pd.to_numeric(data[dv], errors="coerce").to_numpy(dtype=float)
+    decision = choose_transform(agg.Y, transform, alpha, dv, raw_rows)
+    out = anova_frame(apply_transform(agg.Y, decision["chosen"]), within)
+    out.attrs.update(transform=decision, removed=agg.removed, cell_counts=agg.cell_counts)
     return out
