@@ -1,0 +1,574 @@
+"""``analyze``: a logs folder (or a metrics table) in, every result and the PDF report out.
+
+The stages are the library's: :func:`trialstats.table.metrics_table` (or a metrics CSV read by
+:func:`read_metrics_csv`), :func:`trialstats.stats.run_analysis` on the valid trials, the figures
+of :mod:`trialstats.figures` and the report of :mod:`trialstats.report`. The output folder is
+built beside its destination and moved into place only when everything succeeded
+(:func:`trialstats._atomic.atomic_dir`). The outputs and their columns: ``docs/report.md``.
+
+>>> import tempfile, pathlib
+>>> from trialstats.pipeline import resolve_input
+>>> d = pathlib.Path(tempfile.mkdtemp())
+>>> resolve_input(d, None)
+Traceback (most recent call last):
+...
+trialstats.errors.UsageError: ... no such protocol file (give one with --protocol FILE)
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import platform
+import sys
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from trialstats._atomic import atomic_dir, atomic_write_text
+from trialstats.errors import InputError, UsageError
+from trialstats.protocol import Protocol, load_protocol
+
+#: what summary.json says made it; an existing --out folder is replaced only if it says so
+GENERATOR = "trialstats analyze"
+SOFTWARE = ("numpy", "pandas", "scipy", "statsmodels", "pingouin", "matplotlib", "typst")
+#: reasons a trial can be excluded for, in the order the accounting lists them
+#: (``missing``: a metrics CSV row without a value of some metric and without a ``valid`` column)
+EXCLUSION_REASONS = ("offroad", "rollover", "slow", "unfinished", "missing", "error")
+
+
+@dataclass(frozen=True)
+class Source:
+    """Where the data come from: a logs folder or a metrics CSV, and the protocol file."""
+
+    kind: str  # "logs" | "table"
+    path: Path
+    protocol_path: Path
+
+
+def resolve_input(input_path: str | Path, protocol: str | Path | None) -> Source:
+    """Decide what ``INPUT`` is and which protocol applies; a usage error if that cannot work."""
+    path = Path(input_path)
+    if path.is_dir():
+        proto = Path(protocol) if protocol is not None else path / "protocol.toml"
+        if not proto.is_file():
+            hint = "" if protocol is not None else " (give one with --protocol FILE)"
+            raise UsageError(f"{proto}: no such protocol file{hint}")
+        return Source("logs", path, proto)
+    if path.is_file():
+        if path.suffix.lower() != ".csv":
+            raise UsageError(f"{path}: expected a logs folder or a metrics table (.csv)")
+        if protocol is None:
+            raise UsageError(f"{path}: a metrics table needs --protocol FILE (the study protocol)")
+        if not Path(protocol).is_file():
+            raise UsageError(f"{protocol}: no such protocol file")
+        return Source("table", path, Path(protocol))
+    raise UsageError(f"{path}: no such folder or file")
+
+
+# -- a metrics table given as CSV -------------------------------------------------------------
+def _line(i: int) -> int:
+    return i + 2  # CSV line of data row i: the header is line 1
+
+
+def read_metrics_csv(path: str | Path, protocol: Protocol) -> pd.DataFrame:
+    """Read a metrics table (as ``trialstats metrics`` writes it, or a hand-made one).
+
+    Required: the subject, repetition and factor columns and one column per metric of the
+    protocol. Optional: ``file`` (else ``<name>:<line>``), ``valid`` and ``exclusion``; without
+    ``valid`` the protocol's validity rules are applied where their columns exist, and a row
+    lacking a metric value is excluded as ``missing``. Levels are matched to the protocol's
+    (``"200"`` and ``200.0`` are the level ``200``); anything else is an
+    :class:`~trialstats.errors.InputError` naming the line and the column.
+    """
+    from trialstats.logs import match_level
+
+    path = Path(path)
+    try:
+        raw = pd.read_csv(path, dtype=str, keep_default_na=False)
+    except (OSError, UnicodeDecodeError, pd.errors.ParserError, pd.errors.EmptyDataError) as exc:
+        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        raise InputError(f"{path}: cannot read as CSV: {first}") from None
+    design = protocol.design
+    metrics = list(protocol.metrics)
+    keys = [design.subject, *design.factor_names, design.repetition]
+    missing = [c for c in [*keys, *metrics] if c not in raw.columns]
+    if missing:
+        raise InputError(f"{path}: missing column(s) {', '.join(missing)} (expected the subject, "
+                         f"repetition, factor and metric columns: {', '.join(keys + metrics)})")
+    n = len(raw)
+    if n == 0:
+        raise InputError(f"{path}: no data rows")
+    out: dict[str, Any] = {}
+    if "file" in raw.columns:
+        out["file"] = raw["file"].astype("str")
+    else:
+        out["file"] = pd.Series([f"{path.name}:{_line(i)}" for i in range(n)], dtype="str")
+    for key in keys:
+        col = raw[key].str.strip()
+        if (col == "").any():
+            i = int(np.flatnonzero((col == "").to_numpy())[0])
+            raise InputError(f"{path}: line {_line(i)}, column '{key}': empty value")
+        if key in design.factor_names:
+            allowed = design.allowed_levels(key)
+            values = []
+            for i, v in enumerate(col):
+                level = match_level(v, allowed)
+                if level is None:
+                    raise InputError(f"{path}: line {_line(i)}, column '{key}': '{v}' is not a "
+                                     f"level (expected one of {', '.join(map(str, allowed))})")
+                values.append(level)
+            is_int = all(isinstance(v, int) for v in values)
+            out[key] = pd.Series(values, dtype="Int64" if is_int else
+                                 "Float64" if all(isinstance(v, float) for v in values) else "str")
+        elif key == design.repetition:
+            nums = pd.to_numeric(col, errors="coerce")
+            if nums.notna().all() and (nums == nums.round()).all():
+                out[key] = nums.astype("Int64")
+            else:
+                out[key] = col.astype("str")
+        else:
+            out[key] = col.astype("str")
+    optional_numeric = ["avg_speed_kmh", "max_offroad_s"]
+    for name in [*metrics, *[c for c in optional_numeric if c in raw.columns]]:
+        text = raw[name].str.strip()
+        nums = pd.to_numeric(text.where(text != "", None), errors="coerce")
+        bad = nums.isna() & (text != "") & ~text.str.lower().isin(["nan", "na"])
+        if bad.any():
+            i = int(np.flatnonzero(bad.to_numpy())[0])
+            raise InputError(f"{path}: line {_line(i)}, column '{name}': '{text.iloc[i]}' is "
+                             "not a number")
+        out[name] = nums.astype(float)
+    if "rollover" in raw.columns:
+        out["rollover"] = _bool_column(raw["rollover"], path, "rollover", allow_empty=True)
+    table = pd.DataFrame(out)
+    if "valid" in raw.columns:
+        table["valid"] = _bool_column(raw["valid"], path, "valid").astype(bool)
+        excl = raw["exclusion"] if "exclusion" in raw.columns else pd.Series([""] * n)
+        table["exclusion"] = excl.astype("str").to_numpy()
+        msg = raw["message"] if "message" in raw.columns else pd.Series([""] * n)
+        table["message"] = msg.astype("str").to_numpy()
+    else:
+        table = _derive_validity(table, protocol, metrics)
+    return table
+
+
+def _bool_column(col: pd.Series, path: Path, name: str, allow_empty: bool = False) -> pd.Series:
+    truth = {"true": True, "1": True, "yes": True, "false": False, "0": False, "no": False}
+    values = []
+    for i, v in enumerate(col.str.strip().str.lower()):
+        if v == "" and allow_empty:
+            values.append(pd.NA)
+        elif v in truth:
+            values.append(truth[v])
+        else:
+            raise InputError(f"{path}: line {_line(i)}, column '{name}': '{v}' is not true/false")
+    return pd.Series(values, dtype="boolean")
+
+
+def _derive_validity(table: pd.DataFrame, protocol: Protocol, metrics: list[str]) -> pd.DataFrame:
+    from trialstats.validity import apply_validity
+
+    has_rules = any(c in table.columns for c in ("avg_speed_kmh", "max_offroad_s", "rollover"))
+    if has_rules:
+        table = apply_validity(table, protocol.validity)
+    else:
+        table["valid"] = True
+        table["exclusion"] = ""
+        table["message"] = ""
+    lacking = table[metrics].isna().any(axis=1) & table["valid"]
+    if lacking.any():
+        names = table.loc[lacking, metrics].isna()
+        table.loc[lacking, "valid"] = False
+        table.loc[lacking, "exclusion"] = "missing"
+        table.loc[lacking, "message"] = [
+            "no value of " + ", ".join(m for m in metrics if row[m]) for _, row in names.iterrows()
+        ]
+    return table
+
+
+# -- the run ----------------------------------------------------------------------------------
+@dataclass
+class AnalyzeResult:
+    """What :func:`analyze` wrote, and the objects it wrote it from."""
+
+    out: Path
+    table: pd.DataFrame
+    analysis: Any
+    summary: dict[str, Any]
+    #: the data the report was typeset from (every number in report.pdf comes from here)
+    report_data: dict[str, Any] = field(default_factory=dict)
+    outputs: list[str] = field(default_factory=list)
+
+    def describe(self) -> str:
+        c = self.summary["counts"]
+        return (f"{self.out}: {c['files']} files, {c['valid']} valid, {c['excluded']} excluded "
+                f"({c['by_reason'].get('error', 0)} unreadable); wrote {len(self.outputs)} files "
+                "incl. report.pdf")
+
+
+def _say(show: bool, text: str) -> None:
+    if show:
+        sys.stderr.write(f"trialstats analyze: {text}\n")
+        sys.stderr.flush()
+
+
+def check_out(out: Path, source: Source) -> None:
+    """Refuse an output folder whose replacement would destroy something that is not a report."""
+    out_abs = out.resolve()
+    inp = source.path.resolve()
+    if out_abs == inp or out_abs in inp.parents:
+        raise UsageError(f"--out {out}: the output folder would replace the input {source.path}")
+    if out_abs == Path.cwd().resolve() or out_abs in Path.cwd().resolve().parents:
+        raise UsageError(f"--out {out}: refusing to replace the current folder or a parent")
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out}: exists and is not a folder")
+    if out.is_dir() and any(out.iterdir()):
+        summary = out / "summary.json"
+        try:
+            made_by = json.loads(summary.read_text(encoding="utf-8")).get("generator")
+        except (OSError, ValueError, AttributeError):
+            made_by = None
+        if made_by != GENERATOR:
+            raise UsageError(f"--out {out}: not empty and not a trialstats report (no "
+                             "summary.json from 'trialstats analyze'); choose another folder")
+
+
+def analyze(input_path: str | Path, protocol: str | Path | None = None,
+            out: str | Path = "reports", jobs: int | None = None,
+            show_progress: bool = False) -> AnalyzeResult:
+    """Run the whole analysis of a logs folder or metrics CSV and write every output to ``out``.
+
+    ``protocol`` defaults to ``INPUT/protocol.toml`` for a logs folder and is required for a
+    CSV. Bad trial files do not stop the run: they are listed in the accounting with their
+    messages. Same inputs give byte-identical outputs.
+    """
+    from trialstats.report import build_report_data, make_figures, render_pdf
+    from trialstats.stats import run_analysis
+
+    source = resolve_input(input_path, protocol)
+    out = Path(out)
+    check_out(out, source)
+    proto = load_protocol(source.protocol_path)
+    if source.kind == "logs":
+        from trialstats.table import metrics_table
+
+        _say(show_progress, f"reading the trial logs in {source.path}")
+        table = metrics_table(source.path, proto, jobs=jobs, show_progress=show_progress)
+        if table.empty:
+            raise InputError(f"{source.path}: no trial logs found (.csv, .csv.gz or .parquet "
+                             "with a sidecar .json)")
+    else:
+        table = read_metrics_csv(source.path, proto)
+    counts = accounting(table, proto)
+    _say(show_progress, f"{counts['files']} files, {counts['valid']} valid; statistics")
+    design, an = proto.design, proto.analysis
+    valid = table[table["valid"].astype(bool)].reset_index(drop=True)
+    if valid.empty:
+        raise InputError(f"{source.path}: no valid trials to analyze "
+                         f"({counts['files']} files, all excluded)")
+    reference = design.factor(an.method_factor).reference if an.method_factor else None
+    analysis = run_analysis(
+        _ordered(valid, proto), subject=design.subject, within=design.factor_names,
+        metrics=dict(proto.metrics), baseline=design.baseline, method=an.method_factor,
+        delay=an.delay_factor, alpha=an.alpha, p_adjust=an.p_adjust, aggregate=an.aggregate,
+        reference=reference,
+    )
+    samples = sample_trials(table, proto, source) if source.kind == "logs" else None
+    with atomic_dir(out) as work:
+        _say(show_progress, "figures")
+        figures = make_figures(analysis, proto, samples, work / "figures")
+        outputs = write_tables(work, table, analysis)
+        summary = build_summary(source, proto, table, analysis, counts, figures)
+        atomic_write_text(work / "summary.json", _dumps(summary))
+        _say(show_progress, "report")
+        data = build_report_data(proto, table, analysis, counts, figures, samples, summary)
+        (work / "report.pdf").write_bytes(render_pdf(data, work))
+        outputs = sorted([*outputs, "summary.json", "report.pdf",
+                          *[f"figures/{p.name}" for p in sorted((work / "figures").iterdir())]])
+    return AnalyzeResult(out, table, analysis, summary, data, outputs)
+
+
+# -- data accounting --------------------------------------------------------------------------
+def design_cells(protocol: Protocol) -> list[dict[str, Any]]:
+    """Every cell of the design in display order (factorial first, then the baseline)."""
+    import itertools
+
+    design = protocol.design
+    names = design.factor_names
+    cells = [dict(zip(names, combo, strict=True))
+             for combo in itertools.product(*(f.levels for f in design.factors))]
+    if design.baseline is not None and dict(design.baseline) not in cells:
+        cells.append({n: design.baseline[n] for n in names})
+    return cells
+
+
+def _reasons(exclusion: object) -> list[str]:
+    text = "" if exclusion is None or (isinstance(exclusion, float) and math.isnan(exclusion)) \
+        else str(exclusion)
+    return [r for r in text.split(";") if r]
+
+
+def accounting(table: pd.DataFrame, protocol: Protocol) -> dict[str, Any]:
+    """Counts of the data: files, valid, excluded by each rule, valid trials per cell.
+
+    A trial excluded for several reasons counts once under each of them.
+
+    >>> import pandas as pd
+    >>> from trialstats.protocol import load_protocol, bundled_protocol_path
+    >>> p = load_protocol(bundled_protocol_path())
+    >>> t = pd.DataFrame({"file": ["a", "b", "c"], "participant": ["P1", "P1", None],
+    ...                   "method": ["DC", "DC", None], "delay_ms": [0, 200, None],
+    ...                   "valid": [True, False, False],
+    ...                   "exclusion": ["", "offroad;slow", "error"], "message": ["", "x", "y"]})
+    >>> c = accounting(t, p)
+    >>> c["files"], c["valid"], c["by_reason"]
+    (3, 1, {'offroad': 1, 'rollover': 0, 'slow': 1, 'unfinished': 0, 'error': 1})
+    """
+    design = protocol.design
+    valid = table["valid"].astype(bool).to_numpy()
+    by_reason = {r: 0 for r in EXCLUSION_REASONS if r != "missing"}
+    excluded_files = []
+    for row, ok in zip(table.itertuples(index=False), valid, strict=True):
+        reasons = _reasons(getattr(row, "exclusion", ""))
+        for r in reasons:
+            by_reason[r] = by_reason.get(r, 0) + 1
+        if not ok:
+            excluded_files.append({"file": str(row.file), "exclusion": ";".join(reasons),
+                                   "message": str(getattr(row, "message", "") or "")})
+    cells = []
+    names = design.factor_names
+    for cell in design_cells(protocol):
+        hit = np.ones(len(table), dtype=bool)
+        for n in names:
+            hit &= (table[n] == cell[n]).fillna(False).to_numpy(dtype=bool)
+        cells.append({**cell, "files": int(hit.sum()), "valid": int((hit & valid).sum())})
+    subjects = table[design.subject].dropna().astype(str).unique().tolist()
+    return {
+        "files": len(table),
+        "valid": int(valid.sum()),
+        "excluded": int((~valid).sum()),
+        "by_reason": by_reason,
+        "cells": cells,
+        "subjects": sorted(subjects),
+        "excluded_files": excluded_files,
+    }
+
+
+# -- sample trials for Figs. 4 and 8 ----------------------------------------------------------
+@dataclass(frozen=True)
+class SampleTrial:
+    """One trial's path and steering, projected onto the route."""
+
+    label: str
+    file: str
+    x: np.ndarray
+    y: np.ndarray
+    s: np.ndarray
+    steer: np.ndarray
+
+
+@dataclass(frozen=True)
+class Samples:
+    subject: str
+    delay: Any
+    trials: list[SampleTrial]
+    route: Any
+
+
+def large_delay(levels: Sequence[Any]) -> Any:
+    """The "large delay" of Fig. 8: the level three quarters of the way up the sorted levels
+    (800 ms of 200-1000 ms, the study's case)."""
+    ordered = sorted(levels)
+    return ordered[round(0.75 * (len(ordered) - 1))]
+
+
+def sample_trials(table: pd.DataFrame, protocol: Protocol, source: Source) -> Samples | None:
+    """One participant's valid trials of every method at a large delay (Figs. 4 and 8).
+
+    The delay is :func:`large_delay` (then the others, largest first, if no participant has a
+    valid trial of every method there); the participant is the first, in sorted order, with a
+    valid trial of every method at that delay; of several repetitions the first is taken. None
+    when the protocol has no method and delay factors or no participant qualifies.
+    """
+    from trialstats.logs import read_log
+    from trialstats.route import Route
+
+    method, delay = protocol.analysis.method_factor, protocol.analysis.delay_factor
+    if method is None or delay is None:
+        return None
+    design = protocol.design
+    methods = list(design.factor(method).levels)
+    levels = list(design.factor(delay).levels)
+    first = large_delay(levels)
+    order = [first, *sorted((lv for lv in levels if lv != first), reverse=True)]
+    ok = table[table["valid"].astype(bool)]
+    for d in order:
+        at = ok[ok[delay] == d]
+        for subject in sorted(at[design.subject].astype(str).unique()):
+            rows = at[at[design.subject].astype(str) == subject]
+            picked = []
+            for m in methods:
+                mine = rows[rows[method] == m].sort_values([design.repetition, "file"])
+                if mine.empty:
+                    break
+                picked.append((m, str(mine["file"].iloc[0])))
+            if len(picked) != len(methods):
+                continue
+            route = Route.from_protocol(protocol)
+            trials = []
+            for m, rel in picked:
+                log = read_log(source.path / rel)
+                x, y = log["x"].to_numpy(float), log["y"].to_numpy(float)
+                s, _ = route.project_path(x, y)
+                keep = s <= route.length  # up to the finish
+                trials.append(SampleTrial(str(m), rel, x[keep], y[keep], s[keep],
+                                          log["steer"].to_numpy(float)[keep]))
+            return Samples(subject, d, trials, route)
+    return None
+
+
+# -- writing ----------------------------------------------------------------------------------
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, Mapping):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.generic):
+        value = value.item()
+    if value is pd.NA or value is None:
+        return None
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, Path):
+        return value.as_posix()
+    return value
+
+
+def _dumps(obj: Any) -> str:
+    return json.dumps(_jsonable(obj), indent=2, ensure_ascii=False, allow_nan=False) + "\n"
+
+
+def records(df: pd.DataFrame | None) -> list[dict[str, Any]]:
+    """A DataFrame as JSON-ready records (NaN -> null)."""
+    if df is None or len(df) == 0:
+        return []
+    return [_jsonable(r) for r in df.astype(object).to_dict("records")]
+
+
+def sha256_file(path: Path) -> str:
+    h = hashlib.sha256()
+    with path.open("rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def input_files(source: Source) -> list[dict[str, Any]]:
+    """Every input file with its size and SHA-256 (paths relative to the input folder)."""
+    if source.kind == "table":
+        return [{"file": source.path.name, "bytes": source.path.stat().st_size,
+                 "sha256": sha256_file(source.path)}]
+    out = []
+    for p in sorted(source.path.rglob("*"), key=lambda q: q.relative_to(source.path).as_posix()):
+        rel = p.relative_to(source.path)
+        if p.is_file() and not any(part.startswith(".") for part in rel.parts):
+            out.append({"file": rel.as_posix(), "bytes": p.stat().st_size,
+                        "sha256": sha256_file(p)})
+    return out
+
+
+def software_versions() -> dict[str, str]:
+    from trialstats import __version__
+
+    versions = {"trialstats": __version__, "python": platform.python_version()}
+    for name in SOFTWARE:
+        try:
+            versions[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:  # pragma: no cover - all are dependencies
+            versions[name] = "not installed"
+    return versions
+
+
+def protocol_summary(protocol: Protocol, source: Source) -> dict[str, Any]:
+    path = source.protocol_path
+    try:
+        shown = path.resolve().relative_to(source.path.resolve()).as_posix() \
+            if source.kind == "logs" else path.name
+    except ValueError:
+        shown = path.name  # outside the input: the name only (no absolute paths in outputs)
+    d = protocol.design
+    return {
+        "file": shown,
+        "sha256": sha256_file(path),
+        "name": protocol.name,
+        "description": protocol.description,
+        "design": {"subject": d.subject, "repetition": d.repetition,
+                   "factors": [{"name": f.name, "levels": list(f.levels),
+                                "reference": f.reference} for f in d.factors],
+                   "baseline": d.baseline},
+        "validity": dict(protocol.validity.__dict__),
+        "metrics": {k: dict(v.__dict__) for k, v in protocol.metrics.items()},
+        "analysis": dict(protocol.analysis.__dict__),
+    }
+
+
+def _ordered(table: pd.DataFrame, protocol: Protocol) -> pd.DataFrame:
+    """The factor columns as categoricals in the protocol's level order (the statistics keep
+    a categorical's order), so tables and figures list levels as the protocol does."""
+    out = table.copy()
+    for f in protocol.design.factors:
+        levels = list(protocol.design.allowed_levels(f.name))
+        present = [v for v in levels if (out[f.name] == v).any()]
+        out[f.name] = pd.Categorical(out[f.name].astype(object), categories=present)
+    return out
+
+
+#: the tables written as CSV, and the AnalysisResult field each comes from
+CSV_OUTPUTS = {"anova.csv": "anova", "pairwise.csv": "pairwise", "scores.csv": "scores",
+               "descriptives.csv": "descriptives", "assumptions.csv": "assumptions"}
+
+
+def frame_to_csv(df: pd.DataFrame) -> str:
+    """CSV text with ``\n`` line ends; floats in shortest round-trip form (as metrics.csv)."""
+    out = df.copy()
+    for col in out.columns:
+        if isinstance(out[col].dtype, pd.CategoricalDtype):
+            out[col] = out[col].astype(object)
+    return out.to_csv(index=False, lineterminator="\n")
+
+
+def write_tables(work: Path, table: pd.DataFrame, analysis: Any) -> list[str]:
+    """metrics.csv (as ``trialstats metrics`` writes it) and the analysis tables."""
+    from trialstats.table import table_to_csv
+
+    atomic_write_text(work / "metrics.csv", table_to_csv(table))
+    for name, attr in CSV_OUTPUTS.items():
+        atomic_write_text(work / name, frame_to_csv(getattr(analysis, attr)))
+    return ["metrics.csv", *CSV_OUTPUTS]
+
+
+def build_summary(source: Source, protocol: Protocol, table: pd.DataFrame, analysis: Any,
+                  counts: Mapping[str, Any], figures: Sequence[Mapping[str, Any]]
+                  ) -> dict[str, Any]:
+    """summary.json: inputs with SHA-256, protocol, software, decisions, removals, counts."""
+    return {
+        "generator": GENERATOR,
+        "software": software_versions(),
+        "input": {"kind": source.kind, "name": source.path.name},
+        "inputs": input_files(source),
+        "protocol": protocol_summary(protocol, source),
+        "counts": {k: v for k, v in counts.items() if k != "excluded_files"},
+        "excluded_files": counts["excluded_files"],
+        "transforms": records(analysis.transforms),
+        "removed": records(analysis.removed),
+        "figures": [{"stem": f["stem"], "files": [f"figures/{f['stem']}.pdf",
+                                                   f"figures/{f['stem']}.png"],
+                     "caption": f["caption"]} for f in figures],
+    }

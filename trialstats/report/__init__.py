@@ -1,0 +1,120 @@
+"""The PDF report: its content as data (:func:`build_report_data`), typeset by Typst.
+
+``build_report_data`` takes the results the CSV files are written from and returns a JSON-ready
+dict (title, blocks of headings, paragraphs, tables of formatted cells, figures);
+:func:`render_pdf` typesets it with the bundled template ``report.typ``. Every number of the
+report is in that dict, so a test can hold it against the CSV files.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import pandas as pd
+
+from trialstats.report.content import (
+    accounting_section,
+    anova_table,
+    apa_paragraph,
+    assumptions_blocks,
+    descriptives_table,
+    figure,
+    heading,
+    note,
+    pairs_sentence,
+    pairs_table,
+    par,
+    protocol_section,
+    scores_paragraph,
+    signed_table,
+    table_iv,
+    table_v,
+)
+from trialstats.report.plots import UNITS, make_figures
+from trialstats.report.render import render_pdf, render_pngs
+
+__all__ = ["build_report_data", "make_figures", "render_pdf", "render_pngs"]
+
+
+def _figure_blocks(figures: Sequence[Mapping[str, Any]], kind: str,
+                   metric: str | None = None) -> list[dict[str, Any]]:
+    return [figure(f"figures/{f['stem']}.pdf", f["caption"]) for f in figures
+            if f["kind"] == kind and f.get("metric") == metric]
+
+
+def build_report_data(protocol: Any, table: pd.DataFrame, analysis: Any,
+                      counts: Mapping[str, Any], figures: Sequence[Mapping[str, Any]],
+                      samples: Any, summary: Mapping[str, Any]) -> dict[str, Any]:
+    """Everything the report shows, as text, in reading order."""
+    from trialstats import __version__
+
+    a = protocol.analysis
+    method, delay = a.method_factor, a.delay_factor
+    names = protocol.design.factor_names
+    transforms = {r["metric"]: r for r in analysis.transforms.astype(object).to_dict("records")}
+    labels = {m: (f"log({m})" if transforms.get(m, {}).get("chosen") == "log" else m)
+              for m in protocol.metrics}
+    blocks: list[dict[str, Any]] = []
+    blocks += protocol_section(protocol, summary)
+    blocks += accounting_section(protocol, counts, analysis.removed, method, delay)
+
+    blocks.append(heading("Route and sample trials"))
+    if samples is None:
+        blocks.append(par("No trial logs were read (the input is a metrics table), so the route "
+                          "is shown without trajectories and there are no steering traces."))
+    blocks += _figure_blocks(figures, "route")
+    blocks += _figure_blocks(figures, "steering")
+
+    results: list[str] = []
+    for metric in protocol.metrics:
+        label = labels[metric]
+        unit = f" ({UNITS[metric]})" if metric in UNITS else ""
+        anova = analysis.anova[analysis.anova["metric"] == metric]
+        blocks.append({"kind": "pagebreak"})
+        blocks.append(heading(f"{metric}" + (f", analyzed as {label}" if label != metric
+                                              else "")))
+        desc = analysis.descriptives
+        raw = desc[(desc["metric"] == metric) & (desc["scale"] == "raw")]
+        blocks.append(descriptives_table(raw, metric, names, unit))
+        blocks += assumptions_blocks(
+            analysis.assumptions[analysis.assumptions["metric"] == metric],
+            transforms.get(metric), label, a.alpha)
+        blocks.append(anova_table(anova, label))
+        paragraph = apa_paragraph(anova, label, a.alpha)
+        blocks.append(par(paragraph))
+        results.append(paragraph)
+        pw = analysis.pairwise[analysis.pairwise["metric"] == metric]
+        if method is not None and delay is not None:
+            blocks.append(pairs_table(pw, method, delay, label, a.p_adjust))
+            sentence = pairs_sentence(pw, method, delay,
+                                      protocol.design.factor(method).reference)
+            if sentence:
+                blocks.append(par(sentence))
+                results.append(sentence)
+        blocks += _figure_blocks(figures, "comparison", metric)
+        blocks += _figure_blocks(figures, "interaction", metric)
+
+    blocks.append({"kind": "pagebreak"})
+    blocks.append(heading("Summary across the metrics"))
+    blocks.append(table_iv(analysis.anova, labels))
+    scores = analysis.scores
+    if scores is not None and len(scores) and method is not None and delay is not None:
+        metrics = list(protocol.metrics)
+        blocks.append(table_v(scores, metrics, method, delay))
+        blocks.append(signed_table(scores, metrics, method, delay))
+        blocks += _figure_blocks(figures, "overall")
+        sentence = scores_paragraph(scores, method, delay)
+        blocks.append(par(sentence))
+        results.append(sentence)
+    blocks.append(heading("Results in APA style"))
+    blocks.append(note("Generated from the numbers above; p values and degrees of freedom of "
+                       "the F tests are Greenhouse-Geisser corrected."))
+    blocks += [par(t) for t in results]
+    return {
+        "title": f"trialstats report: {protocol.name}",
+        "subtitle": (f"{counts['files']} trial files, {counts['valid']} valid, "
+                     f"{len(counts['subjects'])} subjects"),
+        "version": __version__,
+        "blocks": blocks,
+    }
