@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pandas as pd
 import pingouin as pg
 import pytest
 from statsmodels.stats.anova import AnovaRM
 
-from trialstats.stats import rm_anova_batch
+from trialstats.errors import InputError, UsageError
+from trialstats.stats import STATISTICS, rm_anova, rm_anova_batch
 
 TOL = dict(rtol=1e-8, atol=1e-10)
 
@@ -134,3 +137,207 @@ def test_bad_shapes_are_rejected() -> None:
         rm_anova_batch(np.zeros((2, 5, 1)), ["A"])
     with pytest.raises(ValueError, match="NaN"):
         rm_anova_batch(np.full((1, 5, 3), np.nan), ["A"])
+
+
+# --- published values and documented examples ---------------------------------------------
+
+DATA = Path(__file__).parent / "data"
+
+
+def test_maxwell_delaney_table_12_1_published_F() -> None:
+    # Maxwell & Delaney, Table 12.1 (via afex md_12.1): F = 40.72, 33.77, 45.31
+    df = pd.read_csv(DATA / "md_12_1.csv")
+    aov = rm_anova(df, dv="rt", subject="id", within=["angle", "noise"]).set_index("source")
+    assert aov.loc["angle", "F"] == pytest.approx(40.72, abs=0.005)
+    assert aov.loc["noise", "F"] == pytest.approx(33.77, abs=0.005)
+    assert aov.loc["angle:noise", "F"] == pytest.approx(45.31, abs=0.005)
+    assert (aov.loc["angle:noise", "df1"], aov.loc["angle:noise", "df2"]) == (2, 18)
+
+
+#: JASP's published RM-ANOVA of Field's attitude data (jasp-stats/jaspAnova,
+#: tests/testthat/test-anovarepeatedmeasures.R, "Within subjects table" and "Sphericity"):
+#: SS, F, p, GG and HF df1 and p, Mauchly W, chi2 and p.
+JASP_ATTITUDE = {
+    "drink": dict(SS=2092.34444444444, F=5.10598105687077, p=0.0108629307294978,
+                  gg_df1=1.15422864073086, p_gg=0.0297686804863521, hf_df1=1.18148845405137,
+                  p_hf=0.028813909529067, W=0.267241056560857, chi2=23.7528754979348,
+                  p_mauchly=6.95230186958065e-06, ss_error=7785.87777777778),
+    "imagery": dict(SS=21628.6777777778, F=122.564824909945, p=2.68019659683571e-17,
+                    gg_df1=1.49488144635967, p_gg=1.75728558571484e-13,
+                    hf_df1=1.59368408969683, p_hf=3.14280380271786e-14, W=0.662101262364057,
+                    chi2=7.42206186804268, p_mauchly=0.0244523015633462,
+                    ss_error=3352.87777777778),
+    "drink:imagery": dict(SS=2624.42222222222, F=17.1549223629789, p=4.58904028152479e-10,
+                          gg_df1=3.19359175963514, p_gg=1.90024850184092e-08,
+                          hf_df1=3.91435133471376, p_hf=6.80963952075043e-10,
+                          W=0.595043993796251, chi2=9.04133890303752,
+                          p_mauchly=0.435658665786593, ss_error=2906.68888888889),
+}
+
+
+def test_attitude_matches_jasp_published_table() -> None:
+    df = pd.read_csv(DATA / "attitude_long.csv")
+    aov = rm_anova(df, dv="att", subject="participant",
+                   within=["drink", "imagery"]).set_index("source")
+    tol = dict(rel=1e-8)
+    for source, ref in JASP_ATTITUDE.items():
+        r = aov.loc[source]
+        assert r["SS"] == pytest.approx(ref["SS"], **tol)
+        assert r["SS"] / r["eta2_p"] - r["SS"] == pytest.approx(ref["ss_error"], **tol)
+        assert r["F"] == pytest.approx(ref["F"], **tol)
+        assert r["p"] == pytest.approx(ref["p"], **tol)
+        assert r["df1"] * r["eps_gg"] == pytest.approx(ref["gg_df1"], **tol)
+        assert r["p_gg"] == pytest.approx(ref["p_gg"], **tol)
+        assert r["df1"] * r["eps_hf"] == pytest.approx(ref["hf_df1"], **tol)
+        assert r["p_hf"] == pytest.approx(ref["p_hf"], **tol)
+        assert r["W_mauchly"] == pytest.approx(ref["W"], **tol)
+        assert r["chi2_mauchly"] == pytest.approx(ref["chi2"], **tol)
+        assert r["p_mauchly"] == pytest.approx(ref["p_mauchly"], **tol)
+
+
+def test_pingouin_documented_examples() -> None:
+    # pingouin's rm_anova docstring: one-way F = 12.043878, ng2 = 0.025784 on "rm_anova"
+    # (NaN rows dropped, averaged over the other factor); two-way "rm_anova2" F = 33.852,
+    # 26.959, 12.632 and interaction eps = 0.727
+    one = rm_anova(pg.read_dataset("rm_anova"), dv="DesireToKill", subject="Subject",
+                   within="Disgustingness")
+    assert one["F"][0] == pytest.approx(12.043878, abs=1e-6)
+    assert one["eta2_g"][0] == pytest.approx(0.025784, abs=1e-6)
+    two = rm_anova(pg.read_dataset("rm_anova2"), dv="Performance", subject="Subject",
+                   within=["Time", "Metric"]).set_index("source")
+    assert two["F"].round(3).tolist() == [33.852, 26.959, 12.632]
+    assert round(two.loc["Time:Metric", "eps_gg"], 3) == 0.727
+
+
+def test_obk_within_part_matches_pingouin_and_statsmodels() -> None:
+    # O'Brien & Kaiser's data, the 3 x 5 within part (the study's shape), between factors ignored
+    df = pd.read_csv(DATA / "obk_long.csv")
+    ours = rm_anova(df, dv="value", subject="id", within=["phase", "hour"]).set_index("source")
+    ref = pg.rm_anova(df, dv="value", within=["phase", "hour"], subject="id", effsize="ng2")
+    sm = AnovaRM(df, "value", "id", within=["phase", "hour"]).fit().anova_table
+    for i, source in enumerate(["phase", "hour", "phase:hour"]):
+        np.testing.assert_allclose(ours.loc[source, "F"], ref["F"][i], **TOL)
+        np.testing.assert_allclose(ours.loc[source, "p_gg"], ref["p_GG_corr"][i], **TOL)
+        np.testing.assert_allclose(ours.loc[source, "eta2_g"], ref["ng2"][i], **TOL)
+        np.testing.assert_allclose(ours.loc[source, "p_mauchly"], ref["p_spher"][i], **TOL)
+        np.testing.assert_allclose(ours.loc[source, "F"], sm.loc[source, "F Value"], **TOL)
+
+
+# --- the tidy-table front end -------------------------------------------------------------
+
+def _with_repetitions(rng: np.random.Generator, n: int = 8) -> pd.DataFrame:
+    rows = []
+    for s in range(n):
+        u = rng.normal(scale=2.0)
+        for a in ("a1", "a2", "a3"):
+            for b in (200, 400):
+                for rep in range(int(rng.integers(1, 4))):  # 1 to 3 repetitions per cell
+                    y = 10 + u + (a == "a2") * 1.5 + (b == 400) * 0.8 + rng.normal()
+                    rows.append({"subject": f"P{s}", "a": a, "b": b, "rep": rep, "y": y})
+    return pd.DataFrame(rows)
+
+
+@pytest.mark.parametrize("how", ["mean", "median"])
+def test_listwise_deletion_with_repetitions(how: str) -> None:
+    df = _with_repetitions(np.random.default_rng(3))
+    drop = (df["subject"] == "P2") & (df["a"] == "a3") & (df["b"] == 400)
+    df = df[~drop]
+    aov = rm_anova(df, dv="y", subject="subject", within=["a", "b"], aggregate=how)
+    removed = aov.attrs["removed"]
+    assert removed["subject"].tolist() == ["P2"]
+    assert "a=a3, b=400" in removed["reason"][0]
+    # oracle: aggregate by hand, drop P2, pingouin
+    cells = df.groupby(["subject", "a", "b"], as_index=False)["y"].agg(how)
+    cells = cells[cells["subject"] != "P2"]
+    ref = pg.rm_anova(cells, dv="y", within=["a", "b"], subject="subject", effsize="ng2")
+    np.testing.assert_allclose(aov["F"], ref["F"], **TOL)
+    np.testing.assert_allclose(aov["eta2_g"], ref["ng2"], **TOL)
+    counts = aov.attrs["cell_counts"].set_index(["subject", "a", "b"])
+    sizes = df.groupby(["subject", "a", "b"]).size()
+    assert counts.loc[("P2", "a3", 400), "n_trials"] == 0
+    assert not counts.loc[("P2", "a1", 200), "complete"]
+    for key, size in sizes.items():
+        assert counts.loc[key, "n_trials"] == size
+
+
+def test_three_factor_tidy_matches_statsmodels() -> None:
+    rng = np.random.default_rng(11)
+    Y = _random(rng, 7, (2, 3, 2))
+    names = ["F1", "F2", "F3"]
+    df = _long(Y, names)
+    ours = rm_anova(df, dv="y", subject="subject", within=names).set_index("source")
+    sm = AnovaRM(df, "y", "subject", within=names).fit().anova_table
+    assert list(ours.index) == ["F1", "F2", "F3", "F1:F2", "F1:F3", "F2:F3", "F1:F2:F3"]
+    np.testing.assert_allclose(ours["F"], sm.loc[ours.index, "F Value"], **TOL)
+
+
+def test_log_transform_is_anova_of_logged_cell_means() -> None:
+    df = _with_repetitions(np.random.default_rng(5))
+    aov = rm_anova(df, dv="y", subject="subject", within=["a", "b"], transform="log")
+    cells = df.groupby(["subject", "a", "b"], as_index=False)["y"].mean()
+    cells["y"] = np.log(cells["y"])
+    ref = pg.rm_anova(cells, dv="y", within=["a", "b"], subject="subject")
+    np.testing.assert_allclose(aov["F"], ref["F"], **TOL)
+    assert aov.attrs["transform"]["chosen"] == "log"
+
+
+def test_log_of_non_positive_values_names_metric_and_count() -> None:
+    df = _with_repetitions(np.random.default_rng(5))
+    df.loc[df.index[:3], "y"] = [0.0, -1.0, -2.0]
+    with pytest.raises(InputError, match=r"y: cannot log-transform: 3 of \d+ values are <= 0"):
+        rm_anova(df, dv="y", subject="subject", within=["a", "b"], transform="log")
+
+
+def test_fewer_than_two_complete_subjects_is_an_error() -> None:
+    df = _long(np.arange(12.0).reshape(3, 4), ["A"])
+    df = df[~((df["subject"] != "s00") & (df["A"] == "A3"))]
+    with pytest.raises(InputError, match="1 subject"):
+        rm_anova(df, dv="y", subject="subject", within="A")
+
+
+def test_bad_inputs_name_the_column_and_row() -> None:
+    df = _long(np.arange(12.0).reshape(3, 4), ["A"]).astype({"y": object})
+    with pytest.raises(UsageError, match="no column 'z'"):
+        rm_anova(df, dv="z", subject="subject", within="A")
+    df.loc[5, "y"] = "n/a"
+    with pytest.raises(InputError, match=r"column 'y', data row 6: expected a number"):
+        rm_anova(df, dv="y", subject="subject", within="A")
+
+
+# --- invariances ------------------------------------------------------------------------
+
+def _all_stats(aov: pd.DataFrame) -> np.ndarray:
+    return aov[list(STATISTICS)].to_numpy(dtype=float)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_invariances(seed: int) -> None:
+    rng = np.random.default_rng(300 + seed)
+    Y = _random(rng, 9, (3, 5))
+    df = _long(Y, ["m", "d"])
+    base = _all_stats(rm_anova(df, dv="y", subject="subject", within=["m", "d"]))
+    # a constant added per subject
+    shifted = df.copy()
+    shifted["y"] += shifted["subject"].map({s: rng.normal(scale=50) for s in df["subject"]})
+    # a permutation of subjects (new names, shuffled rows)
+    perm = df.copy()
+    names = rng.permutation(df["subject"].unique())
+    perm["subject"] = perm["subject"].map(dict(zip(df["subject"].unique(), names, strict=True)))
+    perm = perm.sample(frac=1.0, random_state=seed)
+    # a relabelling of the levels that changes their order
+    relab = df.copy()
+    relab["m"] = relab["m"].map({"m0": "z", "m1": "a", "m2": "k"})
+    relab["d"] = relab["d"].map({f"d{i}": f"x{(7 * i) % 5}" for i in range(5)})
+    # a constant added to every value
+    offset = df.assign(y=df["y"] + 1e4)
+    for other in (perm, relab, offset, shifted):
+        got = _all_stats(rm_anova(other, dv="y", subject="subject", within=["m", "d"]))
+        if other is shifted:
+            # generalized eta squared has the subjects' SS in its denominator (Bakeman 2005):
+            # it is the one statistic that subject offsets must change
+            g = list(STATISTICS).index("eta2_g")
+            assert not np.allclose(got[:, g], base[:, g])
+            got, want = np.delete(got, g, axis=1), np.delete(base, g, axis=1)
+        else:
+            want = base
+        np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12)
