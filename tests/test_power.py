@@ -15,6 +15,7 @@ from statsmodels.stats.multitest import multipletests
 from trialstats.cli import main
 from trialstats.errors import UsageError
 from trialstats.power import (
+    adjust_batch,
     analytic_power,
     holm_adjust,
     noncentrality,
@@ -50,6 +51,16 @@ def test_holm_matches_statsmodels(p):
     ours = holm_adjust(p)
     for i in range(len(p)):
         np.testing.assert_allclose(ours[i], multipletests(p[i], method="holm")[1], atol=1e-12)
+
+
+@pytest.mark.filterwarnings("ignore:divide by zero:RuntimeWarning")  # statsmodels' sidak, p=1
+@pytest.mark.parametrize("method", ["holm", "bonferroni", "sidak", "fdr_bh"])
+@given(p=arrays(float, (3, 5), elements=st.floats(0, 1)))
+@settings(max_examples=25, deadline=None)
+def test_every_adjustment_matches_statsmodels(method, p):
+    ours = adjust_batch(p, method)
+    for i in range(len(p)):
+        np.testing.assert_allclose(ours[i], multipletests(p[i], method=method)[1], atol=1e-10)
 
 
 def test_noncentrality_is_the_textbook_formula():

@@ -89,11 +89,32 @@ def holm_adjust(p: np.ndarray) -> np.ndarray:
     statsmodels' multipletests does one family per call; this is its formula vectorized over
     many simulated studies (checked against it in the tests).
     """
+    return adjust_batch(p, "holm")
+
+
+def adjust_batch(p: np.ndarray, method: str = "holm") -> np.ndarray:
+    """Adjusted p values along the last axis for ``holm``, ``bonferroni``, ``sidak``,
+    ``fdr_bh`` or ``none`` -- statsmodels' multipletests formulas, vectorized over families
+    (one call per simulated study would dominate the run time)."""
     p = np.asarray(p, dtype=float)
     m = p.shape[-1]
+    if method == "none":
+        return p.copy()
+    if method == "bonferroni":
+        return np.minimum(p * m, 1.0)
+    if method == "sidak":
+        with np.errstate(divide="ignore"):  # p = 1 gives log1p(-1) = -inf, hence 1
+            return -np.expm1(m * np.log1p(-p))  # 1 - (1 - p)^m without cancellation
+    if method not in ("holm", "fdr_bh"):
+        raise ValueError(f"p_adjust: expected holm, bonferroni, sidak, fdr_bh or none, "
+                         f"not {method!r}")
     order = np.argsort(p, axis=-1, kind="stable")
     sorted_p = np.take_along_axis(p, order, axis=-1)
-    adj = np.maximum.accumulate(sorted_p * (m - np.arange(m)), axis=-1)
+    rank = np.arange(1, m + 1)
+    if method == "holm":
+        adj = np.maximum.accumulate(sorted_p * (m - rank + 1), axis=-1)
+    else:  # Benjamini-Hochberg step-up: cumulative minimum from the largest p down
+        adj = np.minimum.accumulate((sorted_p * m / rank)[..., ::-1], axis=-1)[..., ::-1]
     adj = np.minimum(adj, 1.0)
     out = np.empty_like(adj)
     np.put_along_axis(out, order, adj, axis=-1)
@@ -138,9 +159,10 @@ def _cell_index(design: WithinDesign, comp: Comparison, level: Level) -> tuple[i
     return tuple(idx)
 
 
-def pairwise_holm_pvalues(Y: np.ndarray, design: WithinDesign,
-                          families: Sequence[Sequence[Comparison]]) -> list[np.ndarray]:
-    """Holm-adjusted paired-t p values per family: arrays of shape ``(B, len(family))``."""
+def pairwise_adjusted_pvalues(Y: np.ndarray, design: WithinDesign,
+                              families: Sequence[Sequence[Comparison]],
+                              p_adjust: str = "holm") -> list[np.ndarray]:
+    """Adjusted paired-t p values per family: arrays of shape ``(B, len(family))``."""
     if len(design.names) != 2:
         raise ValueError("pairwise comparisons need a two-factor design")
     out = []
@@ -148,7 +170,7 @@ def pairwise_holm_pvalues(Y: np.ndarray, design: WithinDesign,
         diffs = np.stack([Y[(slice(None), slice(None), *_cell_index(design, c, c.a))]
                           - Y[(slice(None), slice(None), *_cell_index(design, c, c.b))]
                           for c in fam], axis=1)  # (B, m, n)
-        out.append(holm_adjust(paired_t_pvalues(diffs)))
+        out.append(adjust_batch(paired_t_pvalues(diffs), p_adjust))
     return out
 
 
@@ -156,14 +178,15 @@ def pairwise_holm_pvalues(Y: np.ndarray, design: WithinDesign,
 def power_curve(design: WithinDesign, truths: dict[str, MetricTruth],
                 participants: Sequence[int], sims: int = 2000, seed: int = 0,
                 alpha: float = 0.05, method: str | None = None, reference: Level | None = None,
-                other: str | None = None) -> pd.DataFrame:
+                other: str | None = None, p_adjust: str = "holm") -> pd.DataFrame:
     """Estimated power per metric, effect and number of participants.
 
     ANOVA effects: ``power`` is the share of simulated studies with Greenhouse-Geisser corrected
     p < alpha (the safe test when sphericity is unknown), ``power_uncorrected`` that of the
     uncorrected F. Pairwise: with ``method``, ``reference`` and ``other`` given, the power of
-    each level of ``method`` vs ``reference`` at each level of ``other`` (paired t, Holm over
-    the method pairs at that level). ``mc_se`` is the Monte Carlo standard error.
+    each level of ``method`` vs ``reference`` at each level of ``other`` (paired t, adjusted
+    by ``p_adjust`` over all method pairs at that level, the analysis' family). ``mc_se`` is
+    the Monte Carlo standard error.
     Columns: ``metric, effect, kind, participants, sims, power, mc_se, power_uncorrected``.
     Seeded per (seed, metric, participants): the same call gives the same table.
     """
@@ -185,8 +208,8 @@ def power_curve(design: WithinDesign, truths: dict[str, MetricTruth],
                     h = hits.setdefault(("anova", source), [0.0, 0.0])
                     h[0] += float(np.sum(res[source]["p_gg"] < alpha))
                     h[1] += float(np.sum(res[source]["p"] < alpha))
-                for fam, padj in zip(families, pairwise_holm_pvalues(Y, design, families),
-                                     strict=True):
+                adjusted = pairwise_adjusted_pvalues(Y, design, families, p_adjust)
+                for fam, padj in zip(families, adjusted, strict=True):
                     for j, comp in enumerate(fam):
                         if reference is not None and comp.b != reference and comp.a != reference:
                             continue

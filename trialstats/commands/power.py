@@ -116,7 +116,8 @@ def run(args: argparse.Namespace) -> int:
     method, other = analysis.method_factor, analysis.delay_factor
     reference = design_reference(protocol, method)
     curve = power_curve(design, truths, participants, sims=args.sims, seed=args.seed,
-                        alpha=analysis.alpha, method=method, reference=reference, other=other)
+                        alpha=analysis.alpha, method=method, reference=reference, other=other,
+                        p_adjust=analysis.p_adjust)
     atomic_write_text(args.output, curve.to_csv(index=False, lineterminator="\n"))
     fig = power_figure(curve, args.target)
     figures = save_figure(fig, args.output.parent, args.output.stem)

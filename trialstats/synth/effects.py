@@ -27,7 +27,6 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
-from scipy import stats
 
 from trialstats.errors import InputError, UsageError
 from trialstats.protocol import Protocol
@@ -186,9 +185,9 @@ def subject_cell_means(table: pd.DataFrame, protocol: Protocol, metric: str,
     """Valid factorial trials of ``metric`` averaged per subject x cell (protocol aggregate),
     complete subjects only, transformed as the protocol says: (subjects x cells frame, transform).
 
-    ``transform = "auto"`` logs the metric when Brown-Forsythe's test (scipy.stats.levene,
-    median-centred) rejects equal variances across cells at the protocol's alpha, as the study
-    did for D2C.
+    The transform is decided by ``trialstats.stats.assumptions.choose_transform`` as in the
+    analysis (``auto``: log when Brown-Forsythe rejects equal variances across cells at the
+    protocol's alpha, as the study did for D2C).
     """
     design = protocol.design
     wd = WithinDesign.from_protocol(protocol)
@@ -214,16 +213,15 @@ def subject_cell_means(table: pd.DataFrame, protocol: Protocol, metric: str,
     if len(wide) < 2:
         raise InputError(f"{where}: {metric}: fewer than two participants with a valid trial in "
                          "every cell")
-    transform = protocol.metric(metric).transform
-    if transform == "auto":
-        groups = [wide[c].to_numpy() for c in wide.columns]
-        _, p = stats.levene(*groups, center="median")
-        transform = "log" if p < protocol.analysis.alpha else "none"
+    # the analysis' own transform decision (trialstats.stats), so power is planned on the
+    # scale the study will be analysed on
+    from trialstats.stats.assumptions import choose_transform
+
+    y_raw = wide.to_numpy(dtype=float).reshape(len(wide), *wd.shape)
+    decision = choose_transform(y_raw, protocol.metric(metric).transform,
+                                protocol.analysis.alpha, metric, df[metric].to_numpy(), where)
+    transform = decision["chosen"]
     if transform == "log":
-        bad = int((wide.to_numpy() <= 0).sum())
-        if bad:
-            raise InputError(f"{where}: {metric}: log transform needs values > 0, "
-                             f"{bad} subject-cell means are <= 0")
         wide = np.log(wide)
     return wide, transform
 
