@@ -1,0 +1,157 @@
+"""Simulator parameters: documented defaults, overridable in the protocol's ``[simulator]`` table.
+
+Every parameter is a plain number with a default here; ``docs/simulator.md`` gives its source or
+rationale. A protocol may override any of them::
+
+    [simulator]
+    rollover_lat_acc = 7.0
+    jitter_ms = 20.0
+
+Unknown keys and values of the wrong type are one-line :class:`~trialstats.errors.UsageError`
+messages naming the protocol file and the key.
+
+>>> from trialstats.protocol import parse_protocol, load_protocol, bundled_protocol_path
+>>> cfg = SimConfig.from_protocol(load_protocol(bundled_protocol_path()))
+>>> cfg.wheelbase_m, cfg.dt_s
+(2.8, 0.01)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+from trialstats.errors import UsageError
+from trialstats.protocol import Protocol
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """All parameters of the simulator (SI units unless the name says otherwise)."""
+
+    # -- time --------------------------------------------------------------------------------
+    # fixed rates (not configurable: the log format and the noise streams depend on them)
+    dt_s: ClassVar[float] = 0.01  # vehicle integration step (100 Hz)
+    log_every: ClassVar[int] = 5  # log every 5th step: 20 Hz
+    operator_every: ClassVar[int] = 10  # operator, predictor, AOI at 10 Hz (the study's rate)
+    gaze_per_tick: ClassVar[int] = 9  # 9 gaze samples per 0.1 s: the eye tracker's 90 Hz
+    time_limit_s: float = 200.0  # a trial not finished by then is unfinished
+    overrun_m: float = 5.0  # keep driving this far past the finish line
+    start_speed: float = 0.0  # at rest at the route start
+
+    # -- vehicle (kinematic bicycle) ---------------------------------------------------------
+    wheelbase_m: float = 2.8
+    cg_to_rear_m: float = 1.4
+    steering_ratio: float = 15.0  # steering-wheel degrees per road-wheel degree
+    road_wheel_limit_deg: float = 30.0
+    actuator_tau_s: float = 0.1  # first-order lag of the steering actuator
+    actuator_rate_deg_s: float = 720.0  # steering-wheel degrees per second
+    accel_max: float = 3.0  # full throttle (m/s^2)
+    brake_max: float = 8.0  # full brake (m/s^2)
+    drag_coeff: float = 4.0e-4  # aerodynamic drag per unit mass (1/m): a = -c v^2
+    rolling_decel: float = 0.15  # rolling resistance (m/s^2)
+    rollover_lat_acc: float = 7.5  # lateral acceleration (m/s^2, roll-filtered) that rolls over
+    roll_gain_deg: float = 0.6  # quasi-static roll per m/s^2 of lateral acceleration
+    roll_tau_s: float = 0.25  # roll response lag
+
+    # -- network -----------------------------------------------------------------------------
+    uplink_share: float = 0.5  # share of the round-trip delay on the uplink
+    jitter_ms: float = 0.0  # sd of per-packet extra delay (the study's FIFO had none)
+    loss: float = 0.0  # probability that a packet is lost
+
+    # -- operator: population means of the random effects ------------------------------------
+    near_dist_m: float = 6.0  # near point (Salvucci & Gray 2004)
+    far_time_s: float = 1.4  # far point as a time headway
+    k_far: float = 5.0  # steering-wheel rad per rad of far-angle change
+    k_near: float = 3.5  # steering-wheel rad per rad of near-angle change
+    k_int: float = 2.0  # steering-wheel rad per rad*s of near angle
+    gain_sd: float = 0.15  # log-sd of a participant's gain factor
+    perc_noise_deg: float = 0.25  # perceptual noise on the near and far angles
+    motor_noise_deg: float = 3.0  # per-tick steering noise (steering-wheel degrees)
+    delay_softening: float = 0.8  # gains x 1 / (1 + c * perceived delay in s)
+    delay_perception_sd: float = 0.25  # log-sd of the perceived delay around the true one
+    prediction_skill: float = 0.35  # share of the delay a participant extrapolates internally
+    prediction_cap_s: float = 0.25  # ... at most this far ahead
+    v_pref: float = 13.0  # preferred speed on straights (m/s)
+    v_pref_sd: float = 0.08  # log-sd across participants
+    lat_acc_comfort: float = 3.0  # lateral acceleration chosen in curves (m/s^2)
+    speed_delay_slowing: float = 0.45  # speed x 1 / (1 + c * perceived delay in s)
+    speed_preview_s: float = 3.0  # curvature ahead considered for speed choice
+    speed_gain: float = 0.5  # throttle per m/s of speed error
+    learning: float = 0.25  # noise x (1 - learning * order) and skill x (1 + ...)
+
+    # -- gaze --------------------------------------------------------------------------------
+    camera_height_m: float = 1.4
+    camera_hfov_deg: float = 100.0
+    camera_vfov_deg: float = 60.0
+    look_ahead_s: float = 1.5  # guiding fixations 1-2 s ahead (participant mean)
+    look_ahead_sd_s: float = 0.25
+    fixation_noise: float = 0.008  # normalized screen units (about 0.8 deg)
+    glance_prob: float = 0.03  # per 0.1 s: start a glance away from the road
+    blink_prob: float = 0.015  # per 0.1 s: a blink (all samples of the tick missing)
+    dropout_prob: float = 0.01  # per sample: a lost track
+    aoi_window_s: float = 0.3  # gaze samples per AOI fit
+
+    # -- guidance (PTGC / ePTGC, Stanley) ----------------------------------------------------
+    horizon_s: float = 3.0  # prediction horizon; must exceed the largest delay
+    pred_dt_s: float = 0.1  # spacing of the predicted trajectory's points
+    trend_s: float = 0.5  # PTGC: commands' trend measured over this window ...
+    trend_hold_s: float = 1.0  # ... and extrapolated for this long
+    road_margin_m: float = 1.0  # predicted path kept this far inside the road edges
+    intention_deg: float = 12.0  # ePTGC: AOI bearing beyond which a turn is classified
+    intention_sd_max: float = 0.06  # ... AOI sd x above which the last class is kept
+    command_weight: float = 0.25  # ePTGC: share of the commands' curvature in the path
+    stanley_k: float = 1.5  # Stanley gain (Hoffmann et al. 2007)
+    stanley_soft: float = 1.0  # softening speed (m/s)
+
+    @classmethod
+    def from_protocol(cls, protocol: Protocol) -> SimConfig:
+        """Defaults overridden by the protocol's ``[simulator]`` table (validated)."""
+        return cls.from_mapping(protocol.simulator, str(protocol.path or "<protocol>"))
+
+    @classmethod
+    def from_mapping(cls, raw: dict[str, Any], where: str = "<simulator>") -> SimConfig:
+        """Defaults overridden by ``raw``; unknown keys and bad values are UsageErrors."""
+        fields = {f.name: f for f in dataclasses.fields(cls)}
+        values: dict[str, Any] = {}
+        for key, value in raw.items():
+            if key not in fields:
+                raise UsageError(f"{where}: unknown key 'simulator.{key}' (see docs/simulator.md"
+                                 " for the known ones)")
+            default = getattr(cls, key)
+            if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(
+                    value):
+                raise UsageError(f"{where}: key 'simulator.{key}': expected a number")
+            if isinstance(default, int) and not float(value).is_integer():
+                raise UsageError(f"{where}: key 'simulator.{key}': expected an integer")
+            if value < 0:
+                raise UsageError(f"{where}: key 'simulator.{key}': expected a number >= 0")
+            values[key] = type(default)(value)
+        cfg = cls(**values)
+        cfg._check(where)
+        return cfg
+
+    def _check(self, where: str) -> None:
+        positive = ("time_limit_s", "wheelbase_m", "steering_ratio", "road_wheel_limit_deg",
+                    "actuator_tau_s",
+                    "horizon_s", "pred_dt_s", "rollover_lat_acc", "camera_height_m")
+        for key in positive:
+            if getattr(self, key) <= 0:
+                raise UsageError(f"{where}: key 'simulator.{key}': expected a number > 0")
+        for key in ("uplink_share", "loss"):
+            if not 0 <= getattr(self, key) <= (1 if key == "uplink_share" else 0.9):
+                raise UsageError(f"{where}: key 'simulator.{key}': expected a number in "
+                                 f"[0, {1 if key == 'uplink_share' else 0.9}]")
+        if not 0 < self.cg_to_rear_m < self.wheelbase_m:
+            raise UsageError(f"{where}: key 'simulator.cg_to_rear_m': expected a number "
+                             "between 0 and the wheelbase")
+        if not 0 < self.camera_hfov_deg < 170 or not 0 < self.camera_vfov_deg < 170:
+            raise UsageError(f"{where}: key 'simulator.camera_hfov_deg'/'camera_vfov_deg': "
+                             "expected an angle in (0, 170)")
+
+    @property
+    def tick_s(self) -> float:
+        """Duration of one operator tick (0.1 s)."""
+        return self.dt_s * self.operator_every

@@ -1,0 +1,162 @@
+"""Gaze at 90 Hz on the delayed front camera, its 10 Hz area of interest and intention classifier.
+
+Screen coordinates are normalized: ``gaze_x`` 0 (left) to 1 (right), ``gaze_y`` 0 (top) to
+1 (bottom), the horizon at ``gaze_y = 0.5``; the camera is a pinhole at the operator's eye height
+with the configured fields of view, looking along the vehicle's heading *as the delayed video
+shows it*.
+
+Targets (per 0.1 s tick): a guiding fixation on the road centre 1-2 s ahead (Land and Lee 1994;
+Lappi 2014), or, when a curve lies within that preview, the tangent point of its inner edge
+(Land and Lee 1994). Between ticks the eye pursues the moving target; a change of target is a
+saccade that lands within about 30 ms. Occasional glances leave the road; fixation noise is
+Gaussian; blinks lose whole ticks and the tracker loses single samples (NaN).
+
+The area of interest (AOI) is a bivariate Gaussian fitted to the last ``aoi_window_s`` of valid
+samples at 10 Hz (mean x, mean y, sd x, sd y; paper Section II). The intention classifier turns it
+into straight / left / right from the AOI's bearing; it knows nothing of the route, so glances,
+noise and a drift off the centreline make it err.
+
+>>> import numpy as np
+>>> gx, gy = project_to_screen(np.array([20.0]), np.array([2.0]), SimConfig())
+>>> round(float(gx[0]), 3), round(float(gy[0]), 3)
+(0.458, 0.561)
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from trialstats.route import Route
+from trialstats.sim.config import SimConfig
+from trialstats.sim.operator import to_vehicle_frame
+
+STRAIGHT, LEFT, RIGHT = 0, 1, -1
+CURVE_KAPPA = 1.0 / 150.0  # curvature above which the road counts as a curve (1/m)
+
+
+def project_to_screen(X: np.ndarray, Y: np.ndarray, cfg: SimConfig) -> tuple[np.ndarray, ...]:
+    """Ground point (forward X, left Y, m) -> normalized screen coordinates (x right, y down)."""
+    X = np.maximum(X, 1.0)
+    tx = 2.0 * math.tan(math.radians(cfg.camera_hfov_deg) / 2.0)
+    ty = 2.0 * math.tan(math.radians(cfg.camera_vfov_deg) / 2.0)
+    gx = 0.5 - (Y / X) / tx
+    gy = 0.5 + (cfg.camera_height_m / X) / ty
+    return np.clip(gx, 0.0, 1.0), np.clip(gy, 0.0, 1.0)
+
+
+def screen_to_ground(gx: np.ndarray, gy: np.ndarray, cfg: SimConfig) -> tuple[np.ndarray, ...]:
+    """Inverse of :func:`project_to_screen` on the ground plane (distance capped at 60 m)."""
+    tx = 2.0 * math.tan(math.radians(cfg.camera_hfov_deg) / 2.0)
+    ty = 2.0 * math.tan(math.radians(cfg.camera_vfov_deg) / 2.0)
+    below = np.maximum((gy - 0.5) * ty, cfg.camera_height_m / 60.0)
+    X = cfg.camera_height_m / below
+    return X, X * (0.5 - gx) * tx
+
+
+def gaze_targets(route: Route, x: np.ndarray, y: np.ndarray, psi: np.ndarray, v: np.ndarray,
+                 s: np.ndarray, look_ahead: np.ndarray, cfg: SimConfig) -> tuple[np.ndarray, ...]:
+    """Where each operator looks in the delayed image: (gx, gy) of the fixation target."""
+    preview = np.maximum(v * look_ahead, 6.0)
+    # a curve within the preview (or the one being driven): look at its tangent point
+    u = np.linspace(0.0, 1.0, 12)[None, :]
+    k_ahead = route.curvature_at(s[:, None] + u * (preview * 1.3 + 5.0)[:, None])
+    in_curve = np.abs(k_ahead) > CURVE_KAPPA
+    has_curve = in_curve.any(axis=1)
+    first = np.argmax(in_curve, axis=1)
+    side = np.sign(k_ahead[np.arange(len(s)), first])
+    s_edge = s[:, None] + np.linspace(2.0, 40.0, 39)[None, :]
+    c = route.point_at(s_edge)
+    h = route.heading_at(s_edge)
+    half = 0.5 * route.width_m
+    ex = c[..., 0] - np.sin(h) * half * side[:, None]
+    ey = c[..., 1] + np.cos(h) * half * side[:, None]
+    X, Y = to_vehicle_frame(ex, ey, x[:, None], y[:, None], psi[:, None])
+    on_curve = np.abs(route.curvature_at(s_edge)) > CURVE_KAPPA
+    bearing = np.where((X > 3.0) & on_curve, side[:, None] * np.arctan2(Y, X), -np.inf)
+    j = np.argmax(bearing, axis=1)
+    rows = np.arange(len(s))
+    tp_ok = has_curve & np.isfinite(bearing[rows, j])
+    g = route.point_at(s + preview)
+    gX, gY = to_vehicle_frame(g[..., 0], g[..., 1], x, y, psi)
+    tX = np.where(tp_ok, X[rows, j], gX)
+    tY = np.where(tp_ok, Y[rows, j], gY)
+    return project_to_screen(tX, tY, cfg)
+
+
+class GazeBatch:
+    """Eye movements of a batch of operators and the ePTGC intention classifier."""
+
+    def __init__(self, cfg: SimConfig, n: int, fix_noise: np.ndarray) -> None:
+        self.cfg = cfg
+        self.m = cfg.gaze_per_tick
+        self.window = max(self.m, round(cfg.aoi_window_s * 90.0))
+        self.hist_x = np.full((n, self.window), np.nan)
+        self.hist_y = np.full((n, self.window), np.nan)
+        self.prev = None  # last tick's target (gx, gy)
+        self.glance_left = np.zeros(n, dtype=np.int64)
+        self.glance_at = np.zeros((n, 2))
+        self.fix_noise = fix_noise
+        self.intent = np.zeros(n, dtype=np.int64)
+        self.aoi = np.tile([0.5, 0.56, 0.0, 0.0], (n, 1))  # mean x, mean y, sd x, sd y
+        ramp = np.minimum(1.0, (np.arange(self.m) + 1.0) / 3.0)  # saccade lands in ~30 ms
+        self.ramp = ramp[None, :]
+
+    def tick(self, target: tuple[np.ndarray, np.ndarray], normals: np.ndarray,
+             uniforms: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The tick's 9 samples per trial (NaN when lost); also refits the AOI and the intent.
+
+        ``normals``: (n, >= 2*m) standard normals; ``uniforms``: (n, >= m + 5) in [0, 1).
+        """
+        cfg, m = self.cfg, self.m
+        tx, ty = target
+        # glances away from the road: a few ticks on a random spot of the upper screen
+        start = (self.glance_left == 0) & (uniforms[:, m] < cfg.glance_prob)
+        self.glance_left = np.where(start, 2 + (uniforms[:, m + 1] * 4).astype(np.int64),
+                                    np.maximum(self.glance_left - 1, 0))
+        self.glance_at = np.where(start[:, None],
+                                  np.column_stack([0.1 + 0.8 * uniforms[:, m + 2],
+                                                   0.15 + 0.3 * uniforms[:, m + 3]]),
+                                  self.glance_at)
+        glancing = self.glance_left > 0
+        tx = np.where(glancing, self.glance_at[:, 0], tx)
+        ty = np.where(glancing, self.glance_at[:, 1], ty)
+        px, py = (tx, ty) if self.prev is None else self.prev
+        self.prev = (tx, ty)
+        gx = px[:, None] + (tx - px)[:, None] * self.ramp
+        gy = py[:, None] + (ty - py)[:, None] * self.ramp
+        sd = self.fix_noise[:, None]
+        gx = gx + sd * normals[:, :m]
+        gy = gy + sd * normals[:, m:2 * m]
+        lost = (uniforms[:, :m] < cfg.dropout_prob) | (uniforms[:, m + 4] < cfg.blink_prob)[:, None]
+        gx = np.where(lost, np.nan, np.clip(gx, 0.0, 1.0))
+        gy = np.where(lost, np.nan, np.clip(gy, 0.0, 1.0))
+        self.hist_x = np.concatenate([self.hist_x[:, m:], gx], axis=1)
+        self.hist_y = np.concatenate([self.hist_y[:, m:], gy], axis=1)
+        self._fit_aoi()
+        return gx, gy
+
+    def _fit_aoi(self) -> None:
+        ok = np.isfinite(self.hist_x)
+        cnt = ok.sum(axis=1)
+        has = cnt >= 3
+        c = np.maximum(cnt, 1)
+        hx = np.where(ok, self.hist_x, 0.0)
+        hy = np.where(ok, self.hist_y, 0.0)
+        mx, my = hx.sum(axis=1) / c, hy.sum(axis=1) / c
+        sx = np.sqrt(np.where(ok, (hx - mx[:, None]) ** 2, 0.0).sum(axis=1) / c)
+        sy = np.sqrt(np.where(ok, (hy - my[:, None]) ** 2, 0.0).sum(axis=1) / c)
+        fit = np.column_stack([mx, my, sx, sy])
+        self.aoi = np.where(has[:, None], fit, self.aoi)
+        # the classifier: bearing of the AOI centre; a scattered AOI keeps the last class
+        bearing = self.aoi_bearing()
+        thr = math.radians(self.cfg.intention_deg)
+        cls = np.where(bearing > thr, LEFT, np.where(bearing < -thr, RIGHT, STRAIGHT))
+        steady = has & (self.aoi[:, 2] <= self.cfg.intention_sd_max)
+        self.intent = np.where(steady, cls, self.intent)
+
+    def aoi_bearing(self) -> np.ndarray:
+        """Bearing of the AOI centre (rad, left positive) in the delayed camera."""
+        tx = 2.0 * math.tan(math.radians(self.cfg.camera_hfov_deg) / 2.0)
+        return np.arctan((0.5 - self.aoi[:, 0]) * tx)

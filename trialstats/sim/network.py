@@ -1,0 +1,85 @@
+"""The communication network: one FIFO queue per direction, vectorized over a batch of trials.
+
+The study's network is a first-in-first-out pipeline whose length sets the delay (paper IV-A).
+Here every packet gets an arrival time ``send + delay (+ jitter)``; arrival times are made
+monotone with a running maximum, so a late packet holds back the ones behind it and nothing ever
+overtakes (FIFO order). A receiver uses the newest packet that has arrived and was not lost.
+Packets live in a ring buffer, so the memory is the queue's length, not the trial's.
+
+>>> import numpy as np
+>>> link = FifoLink(n=1, capacity=8, fields={"v": ()})
+>>> for k in range(4):
+...     link.send(t_send=0.1 * k, delay=np.array([0.2]), jitter=np.zeros(1),
+...               lost=np.zeros(1, bool), v=np.array([float(k)]))
+>>> link.receive(0.35)                  # packets 0 (0.2 s) and 1 (0.3 s) have arrived
+array([ True])
+>>> link.latest("v")
+array([1.])
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+class FifoLink:
+    """A batch of ``n`` FIFO queues carrying packets with the given fields.
+
+    ``fields`` maps a name to the per-packet shape (``()`` for a scalar). ``capacity`` must exceed
+    the number of packets in flight (delay / send period plus a margin).
+    """
+
+    def __init__(self, n: int, capacity: int, fields: dict[str, tuple[int, ...]]) -> None:
+        self.n = n
+        self.capacity = capacity
+        self.buf = {name: np.zeros((n, capacity, *shape)) for name, shape in fields.items()}
+        # the newest good packet's values, copied out so a full ring can never overwrite them
+        self.current = {name: np.zeros((n, *shape)) for name, shape in fields.items()}
+        self.arrival = np.full((n, capacity), np.inf)
+        self.lost = np.zeros((n, capacity), dtype=bool)
+        self.sent = 0  # packets sent so far (the same count in every queue of the batch)
+        self.last_arrival = np.full(n, -np.inf)
+        self.next = np.zeros(n, dtype=np.int64)  # index of the first packet not yet arrived
+        self.good = np.full(n, -1, dtype=np.int64)  # newest arrived packet that was not lost
+        self._rows = np.arange(n)
+
+    def send(self, t_send: float, delay: np.ndarray, jitter: np.ndarray, lost: np.ndarray,
+             **values: np.ndarray) -> None:
+        """Enqueue one packet per queue; ``|jitter|`` (s) adds to ``delay``."""
+        k = self.sent
+        slot = k % self.capacity
+        if self.sent - int(self.next.min()) >= self.capacity:
+            raise RuntimeError("FifoLink capacity exceeded: raise it (a bug, not a user error)")
+        arrival = np.maximum(t_send + delay + np.abs(jitter), self.last_arrival)
+        self.last_arrival = arrival
+        self.arrival[:, slot] = arrival
+        self.lost[:, slot] = lost
+        for name, v in values.items():
+            self.buf[name][:, slot] = v
+        self.sent += 1
+
+    def receive(self, t: float) -> np.ndarray:
+        """Take in every packet that has arrived by time ``t``; True where a new one came."""
+        before = self.good.copy()
+        while True:
+            pending = self.next < self.sent
+            slot = self.next % self.capacity
+            arrived = pending & (self.arrival[self._rows, slot] <= t + 1e-9)
+            if not arrived.any():
+                break
+            ok = arrived & ~self.lost[self._rows, slot]
+            if ok.any():
+                rows = self._rows[ok]
+                for name, buf in self.buf.items():
+                    self.current[name][rows] = buf[rows, slot[ok]]
+            self.good = np.where(ok, self.next, self.good)
+            self.next = self.next + arrived
+        return self.good != before
+
+    def latest(self, name: str) -> np.ndarray:
+        """The field ``name`` of the newest good packet per queue (zeros before the first)."""
+        return self.current[name]
+
+    @property
+    def has_packet(self) -> np.ndarray:
+        return self.good >= 0

@@ -1,0 +1,135 @@
+"""The human operator: random effects per participant, noise per trial, two-point steering.
+
+Each participant gets parameters drawn from population distributions (:func:`draw_participant`);
+each trial adds its own noise and the effects of practice (trial order) and of the delay the
+operator perceives (:func:`trial_parameters`). At 10 Hz the operator looks at the *delayed*
+downlink only, extrapolates it a little by an internal model of the vehicle (a human's partial
+delay compensation), and
+
+* steers by the two-point visual control model of Salvucci and Gray (2004)::
+
+      d(phi) = k_far * d(theta_far) + k_near * d(theta_near) + k_int * theta_near * dt
+
+  with perceptual noise on the angles and motor noise on the wheel, gains softened as the
+  perceived delay grows;
+* chooses a speed from the largest curvature within a few seconds ahead (a comfortable lateral
+  acceleration) and slows down as the perceived delay grows; throttle and brake follow the speed
+  error.
+
+>>> import numpy as np
+>>> p = draw_participant(np.random.default_rng(1), SimConfig())
+>>> sorted(p)[:3]
+['fix_noise', 'gain', 'lat_acc']
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from trialstats.route import Route
+from trialstats.sim.config import SimConfig
+
+
+def draw_participant(rng: np.random.Generator, cfg: SimConfig) -> dict[str, float]:
+    """One participant's random effects (multiplicative, log-normal around the means)."""
+    def ln(sd: float) -> float:
+        return float(np.exp(rng.normal(0.0, sd)))
+
+    return {
+        "gain": ln(cfg.gain_sd),
+        "look_ahead": float(np.clip(rng.normal(cfg.look_ahead_s, cfg.look_ahead_sd_s), 1.0, 2.0)),
+        "v_pref": cfg.v_pref * ln(cfg.v_pref_sd),
+        "lat_acc": cfg.lat_acc_comfort * ln(0.1),
+        "skill": float(np.clip(cfg.prediction_skill * ln(0.3), 0.0, 0.8)),
+        "softening": cfg.delay_softening * ln(0.25),
+        "slowing": cfg.speed_delay_slowing * ln(0.25),
+        "noise": ln(0.2),
+        "fix_noise": cfg.fixation_noise * ln(0.2),
+    }
+
+
+def trial_parameters(rng: np.random.Generator, cfg: SimConfig, person: dict[str, float],
+                     delay_s: float, practice: float) -> dict[str, float]:
+    """A trial's operator parameters; ``practice`` runs from 0 (first trial) to 1 (last)."""
+    perceived = delay_s * float(np.exp(rng.normal(0.0, cfg.delay_perception_sd)))
+    learn = cfg.learning * practice
+    soften = 1.0 / (1.0 + person["softening"] * perceived)
+    return {
+        "perceived_delay": perceived,
+        "gain": person["gain"] * soften * float(np.exp(rng.normal(0.0, 0.05))),
+        "noise": person["noise"] * (1.0 - learn),
+        "skill": min(person["skill"] * (1.0 + learn), 0.9),
+        "v_pref": person["v_pref"] * float(np.exp(rng.normal(0.0, 0.03))) * (1.0 + 0.2 * learn)
+        / (1.0 + person["slowing"] * perceived),
+        "lat_acc": person["lat_acc"] * (1.0 + 0.2 * learn),
+        "look_ahead": person["look_ahead"],
+        "fix_noise": person["fix_noise"],
+    }
+
+
+def to_vehicle_frame(px: np.ndarray, py: np.ndarray, x: np.ndarray, y: np.ndarray,
+                     psi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """World points -> (forward X, left Y) in the frame of a pose; broadcasts over points."""
+    dx, dy = px - x, py - y
+    c, s = np.cos(psi), np.sin(psi)
+    return dx * c + dy * s, -dx * s + dy * c
+
+
+class OperatorBatch:
+    """The operators of a batch of trials: their memory between 10 Hz ticks."""
+
+    def __init__(self, cfg: SimConfig, route: Route, params: dict[str, np.ndarray]) -> None:
+        self.cfg, self.route, self.p = cfg, route, params
+        n = len(params["gain"])
+        self.steer = np.zeros(n)  # steering-wheel degrees
+        self.theta_near = np.full(n, np.nan)
+        self.theta_far = np.full(n, np.nan)
+        self.s_seen = np.zeros(n)
+        self.s_pred = np.zeros(n)
+        self.sw_limit = cfg.road_wheel_limit_deg * cfg.steering_ratio
+
+    def locate(self, x: np.ndarray, y: np.ndarray, s_prev: np.ndarray,
+               back: float = 3.0, ahead: float = 8.0) -> np.ndarray:
+        s, _ = self.route.project_near(x, y, s_prev - back, s_prev + ahead)
+        return s
+
+    def tick(self, seen: dict[str, np.ndarray], noise: np.ndarray) -> tuple[np.ndarray, ...]:
+        """One 10 Hz decision from the delayed view ``seen`` (x, y, psi, v, yaw_rate).
+
+        ``noise``: standard normals, columns 0-2 used here. Returns steer (deg), throttle, brake.
+        """
+        cfg, p, route = self.cfg, self.p, self.route
+        x, y, psi, v, yr = (seen[k] for k in ("x", "y", "psi", "v", "yaw_rate"))
+        self.s_seen = self.locate(x, y, self.s_seen)
+        # internal model: extrapolate the seen pose by part of the perceived delay
+        tau = np.minimum(p["skill"] * p["perceived_delay"], cfg.prediction_cap_s)
+        psi_p = psi + yr * tau
+        xp = x + v * tau * np.cos(psi + 0.5 * yr * tau)
+        yp = y + v * tau * np.sin(psi + 0.5 * yr * tau)
+        self.s_pred = self.locate(xp, yp, self.s_seen, back=1.0, ahead=8.0)
+        # two-point visual control (Salvucci and Gray 2004)
+        near = route.point_at(self.s_pred + cfg.near_dist_m)
+        far = route.point_at(self.s_pred + np.maximum(v * cfg.far_time_s, 10.0))
+        nx, ny = to_vehicle_frame(near[..., 0], near[..., 1], xp, yp, psi_p)
+        fx, fy = to_vehicle_frame(far[..., 0], far[..., 1], xp, yp, psi_p)
+        perc = np.radians(cfg.perc_noise_deg) * p["noise"]
+        th_near = np.arctan2(ny, nx) + perc * noise[:, 0]
+        th_far = np.arctan2(fy, fx) + perc * noise[:, 1]
+        first = np.isnan(self.theta_near)
+        d_near = np.where(first, 0.0, th_near - self.theta_near)
+        d_far = np.where(first, 0.0, th_far - self.theta_far)
+        self.theta_near, self.theta_far = th_near, th_far
+        dt = cfg.tick_s
+        d_phi = p["gain"] * (cfg.k_far * d_far + cfg.k_near * d_near + cfg.k_int * th_near * dt)
+        steer = self.steer + np.degrees(d_phi) + cfg.motor_noise_deg * p["noise"] * noise[:, 2]
+        self.steer = np.clip(steer, -self.sw_limit, self.sw_limit)
+        # speed from the curvature ahead (comfortable lateral acceleration) and the delay
+        ahead = self.s_pred[:, None] + np.linspace(0.0, 1.0, 16)[None, :] * (
+            v * cfg.speed_preview_s + 10.0)[:, None]
+        kappa = np.abs(route.curvature_at(ahead)).max(axis=1)
+        v_des = np.minimum(p["v_pref"], np.sqrt(p["lat_acc"] / np.maximum(kappa, 1e-4)))
+        v_now = v + 0.0  # speed is seen on the delayed speedometer
+        u = cfg.speed_gain * (v_des - v_now)
+        throttle = np.clip(u, 0.0, 1.0)
+        brake = np.clip(-0.6 * u, 0.0, 1.0)
+        return self.steer.copy(), throttle, brake

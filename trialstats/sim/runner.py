@@ -1,0 +1,331 @@
+"""The experiment: the schedule of trials and the batch simulation loop.
+
+:func:`schedule` lays out the protocol's design (every factorial condition plus the baseline,
+times the repetitions, in a random order per participant). :func:`simulate_batch` runs any list
+of trials together, vectorized over the batch; each trial draws its noise from its own seeded
+generator, so a trial's result does not depend on which other trials share its batch (or worker
+process). :func:`simulate_to_dir` writes a whole experiment.
+
+>>> from trialstats.protocol import load_protocol, bundled_protocol_path
+>>> trials = schedule(load_protocol(bundled_protocol_path()), participants=9, repetitions=3)
+>>> len(trials), trials[0].participant, sorted({t.method for t in trials})
+(432, 'P01', ['DC', 'PTGC', 'ePTGC'])
+"""
+
+from __future__ import annotations
+
+import os
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from trialstats.errors import UsageError
+from trialstats.protocol import Protocol
+from trialstats.route import Route
+from trialstats.sim.config import SimConfig
+from trialstats.sim.gaze import GazeBatch, gaze_targets
+from trialstats.sim.guidance import (
+    StanleyTracker,
+    align_to_vehicle,
+    bound_to_road,
+    eptgc_curvature,
+    integrate_path,
+    ptgc_curvature,
+)
+from trialstats.sim.network import FifoLink
+from trialstats.sim.operator import OperatorBatch, draw_participant, trial_parameters
+from trialstats.sim.vehicle import VehicleBatch
+
+METHODS = ("DC", "PTGC", "ePTGC")
+#: standard normals and uniforms each trial draws per operator tick
+#: normals: 0-2 operator, 3-20 gaze, 21 uplink jitter, 22-31 downlink jitter (one per step)
+#: uniforms: 0-8 sample dropout, 9-12 glances, 13 blink, 14 uplink loss, 15-24 downlink loss
+N_NORMAL, N_UNIFORM = 32, 25
+NOISE_BLOCK = 200  # ticks of noise drawn at a time
+
+
+@dataclass(frozen=True)
+class Trial:
+    """One simulated trial: who, what condition, which repetition, when, which seed."""
+
+    participant: str
+    method: str
+    delay_ms: float
+    repetition: int
+    order: int  # 1-based position in the participant's session
+    n_trials: int  # trials in the participant's session
+    seed: int
+    person_seed: int
+
+    @property
+    def stem(self) -> str:
+        delay = int(self.delay_ms) if float(self.delay_ms).is_integer() else self.delay_ms
+        return f"{self.participant}_t{self.order:02d}_{self.method}_{delay}ms_r{self.repetition}"
+
+
+def _design_keys(protocol: Protocol) -> tuple[str, str]:
+    """The protocol's method and delay factors (by the analysis settings, else by name)."""
+    design = protocol.design
+    method = protocol.analysis.method_factor
+    delay = protocol.analysis.delay_factor
+    if method is None or delay is None or len(design.factors) != 2:
+        raise UsageError(f"{protocol.path or '<protocol>'}: key 'design.factors': the simulator "
+                         "needs exactly two factors, a method (levels among DC, PTGC, ePTGC, "
+                         "with a reference) and a delay in ms")
+    bad = [lv for lv in design.allowed_levels(method) if lv not in METHODS]
+    if bad:
+        raise UsageError(f"{protocol.path or '<protocol>'}: key 'design.factors' ({method}): "
+                         f"the simulator knows the methods {list(METHODS)}, not {bad}")
+    for lv in design.allowed_levels(delay):
+        if isinstance(lv, str) or lv < 0:
+            raise UsageError(f"{protocol.path or '<protocol>'}: key 'design.factors' ({delay}):"
+                             f" expected delays in ms >= 0, got {lv!r}")
+    return method, delay
+
+
+def schedule(protocol: Protocol, participants: int = 9, repetitions: int = 3,
+             seed: int = 0) -> list[Trial]:
+    """Every participant's trials in a random order (seeded), participants in turn."""
+    method_f, delay_f = _design_keys(protocol)
+    design = protocol.design
+    conditions = [(m, d) for m in design.factor(method_f).levels
+                  for d in design.factor(delay_f).levels]
+    if design.baseline is not None:
+        conditions.append((design.baseline[method_f], design.baseline[delay_f]))
+    root = np.random.SeedSequence(seed)
+    people = root.spawn(participants)
+    trials: list[Trial] = []
+    for i, person in enumerate(people):
+        order_seq, person_seq, *trial_seqs = person.spawn(2 + len(conditions) * repetitions)
+        rng = np.random.default_rng(order_seq)
+        cells = [(m, d, r) for r in range(1, repetitions + 1) for m, d in conditions]
+        order = rng.permutation(len(cells))
+        for pos, c in enumerate(order):
+            m, d, r = cells[int(c)]
+            trials.append(Trial(
+                participant=f"P{i + 1:02d}", method=str(m), delay_ms=float(d), repetition=r,
+                order=pos + 1, n_trials=len(cells),
+                seed=int(trial_seqs[pos].generate_state(1)[0]),
+                person_seed=int(person_seq.generate_state(1)[0])))
+    return trials
+
+
+class _Noise:
+    """Per-trial random streams, drawn in blocks so the loop stays vectorized."""
+
+    def __init__(self, rngs: list[np.random.Generator]) -> None:
+        self.rngs = rngs
+        self.start = -NOISE_BLOCK
+
+    def at(self, tick: int) -> tuple[np.ndarray, np.ndarray]:
+        if tick >= self.start + NOISE_BLOCK:
+            self.start = tick
+            self.normal = np.stack([r.standard_normal((NOISE_BLOCK, N_NORMAL)) for r in self.rngs])
+            self.uniform = np.stack([r.random((NOISE_BLOCK, N_UNIFORM)) for r in self.rngs])
+        k = tick - self.start
+        return self.normal[:, k], self.uniform[:, k]
+
+
+@dataclass
+class TrialResult:
+    trial: Trial
+    log: dict[str, np.ndarray]
+    gaze: dict[str, np.ndarray]
+    finished: bool
+    rolled_over: bool
+
+
+def simulate_batch(protocol: Protocol, trials: list[Trial], cfg: SimConfig | None = None,
+                   route: Route | None = None) -> list[TrialResult]:
+    """Simulate ``trials`` together; returns each trial's 20 Hz log and 90 Hz gaze."""
+    cfg = cfg or SimConfig.from_protocol(protocol)
+    route = route or Route.from_protocol(protocol)
+    n = len(trials)
+    if n == 0:
+        return []
+    delays = np.array([t.delay_ms for t in trials]) / 1000.0
+    if delays.max() + 0.3 >= cfg.horizon_s:
+        raise UsageError(f"{protocol.path or '<protocol>'}: key 'simulator.horizon_s': the "
+                         f"prediction horizon ({cfg.horizon_s} s) must exceed the largest delay"
+                         f" ({delays.max():g} s) by more than 0.3 s")
+    method = np.array([METHODS.index(t.method) for t in trials])
+    guided = method > 0
+    eptgc = method == 2
+    rngs = [np.random.default_rng(t.seed) for t in trials]
+    persons = {t.person_seed: draw_participant(np.random.default_rng(t.person_seed), cfg)
+               for t in trials}
+    params = [trial_parameters(r, cfg, persons[t.person_seed], t.delay_ms / 1000.0,
+                               (t.order - 1) / max(t.n_trials - 1, 1))
+              for r, t in zip(rngs, trials, strict=True)]
+    p = {k: np.array([q[k] for q in params]) for k in params[0]}
+    noise = _Noise(rngs)
+
+    dt, every = cfg.dt_s, cfg.operator_every
+    tick_s = cfg.tick_s
+    d_up = delays * cfg.uplink_share
+    d_down = delays - d_up
+    jitter = cfg.jitter_ms / 1000.0
+    slack = 4.0 * jitter + 0.3
+    down = FifoLink(n, int((d_down.max() + slack) / dt) + 8,
+                    {k: () for k in ("x", "y", "psi", "v", "yaw_rate", "t")})
+    taus = np.arange(round(cfg.horizon_s / cfg.pred_dt_s) + 1) * cfg.pred_dt_s
+    n_pts = len(taus)
+    up = FifoLink(n, int((d_up.max() + slack) / tick_s) + 8,
+                  {"steer": (), "throttle": (), "brake": (), "t_seen": (), "traj": (n_pts, 2)})
+
+    x0, y0 = route.point_at(0.0)
+    psi0 = float(route.heading_at(0.0))
+    car = VehicleBatch(cfg, n, np.full(n, x0), np.full(n, y0), np.full(n, psi0),
+                       np.full(n, cfg.start_speed))
+    op = OperatorBatch(cfg, route, p)
+    eyes = GazeBatch(cfg, n, p["fix_noise"])
+    tracker = StanleyTracker(cfg, n, n_pts)
+    n_hist = max(2, round(cfg.trend_s / tick_s) + 1)
+    steer_hist = np.zeros((n, n_hist))
+
+    n_steps = round(cfg.time_limit_s / dt)
+    n_log = n_steps // cfg.log_every + 2
+    cols = ("t", "x", "y", "steer", "speed", "throttle", "brake", "steer_applied", "roll",
+            "rollover")
+    log = {c: np.zeros((n, n_log)) for c in cols}
+    n_log_i = np.zeros(n, dtype=np.int64)
+    n_ticks = n_steps // every + 1
+    gaze_x = np.full((n, n_ticks, cfg.gaze_per_tick), np.nan, dtype=np.float32)
+    gaze_y = np.full((n, n_ticks, cfg.gaze_per_tick), np.nan, dtype=np.float32)
+    n_tick_i = np.zeros(n, dtype=np.int64)
+
+    active = np.ones(n, dtype=bool)
+    finished = np.zeros(n, dtype=bool)
+    s_car = np.zeros(n)
+    steer = np.zeros(n)
+    throttle = np.zeros(n)
+    brake = np.zeros(n)
+    no_loss = np.zeros(n, dtype=bool)
+    zeros = np.zeros(n)
+    rows = np.arange(n)
+
+    for step in range(n_steps + 1):
+        t = step * dt
+        if step % cfg.log_every == 0:
+            # progress along the loop, finish and rollover are decided at the 20 Hz log rate
+            s_car = np.where(active, op.locate(car.x, car.y, s_car, back=2.0, ahead=6.0), s_car)
+            j = n_log_i
+            for c, val in (("t", t), ("x", car.x), ("y", car.y), ("steer", op.steer),
+                           ("speed", car.v), ("throttle", throttle), ("brake", brake),
+                           ("steer_applied", car.sw), ("roll", car.roll_deg),
+                           ("rollover", car.rolled.astype(float))):
+                log[c][rows[active], j[active]] = np.broadcast_to(val, (n,))[active]
+            n_log_i = n_log_i + active
+            done = active & (s_car >= route.length + cfg.overrun_m)
+            finished |= done
+            active &= ~(done | car.rolled)
+            if not active.any():
+                break
+        normals, uniforms = noise.at(step // every)
+        sub = step % every
+        down.send(t, d_down, jitter * normals[:, 22 + sub] if jitter else zeros,
+                  uniforms[:, 15 + sub] < cfg.loss if cfg.loss else no_loss,
+                  x=car.x, y=car.y, psi=car.psi, v=car.v, yaw_rate=car.yaw_rate,
+                  t=np.full(n, t))
+        if step % every == 0:
+            k = step // every
+            down.receive(t)
+            seen = {kk: down.latest(kk) for kk in ("x", "y", "psi", "v", "yaw_rate")}
+            t_seen = down.latest("t")
+            steer, throttle, brake = op.tick(seen, normals)
+            steer = np.where(down.has_packet, steer, 0.0)
+            throttle = np.where(down.has_packet, throttle, 0.0)
+            op.steer = steer
+            steer_hist = np.concatenate([steer_hist[:, 1:], steer[:, None]], axis=1)
+            if k == 0:
+                steer_hist[:] = steer[:, None]
+            target = gaze_targets(route, seen["x"], seen["y"], seen["psi"], seen["v"],
+                                  op.s_seen, p["look_ahead"], cfg)
+            gx, gy = eyes.tick(target, normals[:, 3:3 + 2 * cfg.gaze_per_tick], uniforms)
+            gaze_x[rows[active], n_tick_i[active]] = gx[active]
+            gaze_y[rows[active], n_tick_i[active]] = gy[active]
+            n_tick_i = n_tick_i + active
+            # the guided methods' predicted trajectory, from the seen pose
+            v_pred = np.maximum(seen["v"], 2.0)
+            k_pt = ptgc_curvature(steer_hist, cfg, taus)
+            k_ep = eptgc_curvature(eyes.aoi, eyes.intent, steer, cfg, n_pts)
+            kappa = np.where(eptgc[:, None], k_ep, k_pt)
+            xs, ys = integrate_path(seen["x"], seen["y"], seen["psi"], v_pred, kappa,
+                                    cfg.pred_dt_s)
+            up_lost = uniforms[:, 14] < cfg.loss if cfg.loss else no_loss
+            up.send(t, d_up, jitter * normals[:, 21] if jitter else zeros, up_lost,
+                    steer=steer, throttle=throttle, brake=brake, t_seen=t_seen,
+                    traj=np.stack([xs, ys], axis=-1))
+        fresh = up.receive(t) & guided
+        has_cmd = up.has_packet
+        if fresh.any():
+            f = np.flatnonzero(fresh)
+            kept = np.round((t - up.latest("t_seen")[f]) / cfg.pred_dt_s).astype(np.int64)
+            path = align_to_vehicle(up.latest("traj")[f], kept, car.x[f], car.y[f], car.psi[f])
+            along = np.concatenate([np.zeros((len(f), 1)), np.cumsum(np.hypot(
+                *np.moveaxis(np.diff(path, axis=1), -1, 0)), axis=1)], axis=1)
+            bx, by = bound_to_road(route, path[..., 0], path[..., 1],
+                                   s_car[f, None] + along, cfg.road_margin_m)
+            tracker.load(f, np.stack([bx, by], axis=-1))
+        fx, fy = car.front_axle()
+        sw_guided = tracker.steer(fx, fy, car.psi, car.v)
+        sw_cmd = np.where(guided, sw_guided, up.latest("steer"))
+        sw_cmd = np.where(has_cmd, sw_cmd, 0.0)
+        car.step(sw_cmd, up.latest("throttle"), up.latest("brake"), active)
+    results = []
+    for i, tr in enumerate(trials):
+        m = int(n_log_i[i])
+        trial_log = {c: log[c][i, :m].copy() for c in cols}
+        g = int(n_tick_i[i]) * cfg.gaze_per_tick
+        tg = (np.arange(g) / (cfg.gaze_per_tick / tick_s))
+        results.append(TrialResult(tr, trial_log, {"t": tg, "gaze_x": gaze_x[i].ravel()[:g],
+                                                   "gaze_y": gaze_y[i].ravel()[:g]},
+                                   bool(finished[i]), bool(car.rolled[i])))
+    return results
+
+
+def simulate_to_dir(protocol: Protocol, out: str | os.PathLike[str], participants: int = 9,
+                    repetitions: int = 3, seed: int = 0, jobs: int | None = None) -> str:
+    """Simulate the protocol's experiment into folder ``out`` (replaced atomically).
+
+    Returns a one-line summary. Work is split over ``jobs`` processes (default: up to 2).
+    """
+    from trialstats._atomic import atomic_dir
+    from trialstats.sim.writer import write_protocol, write_trial
+
+    cfg = SimConfig.from_protocol(protocol)
+    trials = schedule(protocol, participants, repetitions, seed)
+    jobs = jobs or min(2, os.cpu_count() or 1)
+    results = run_trials(protocol, trials, cfg, jobs)
+    with atomic_dir(out) as work:
+        write_protocol(work, protocol)
+        from trialstats._progress import progress
+
+        for res in progress(results, total=len(results), description="writing logs"):
+            write_trial(Path(work), res)
+    n_fin = sum(r.finished for r in results)
+    n_roll = sum(r.rolled_over for r in results)
+    return (f"simulated {len(results)} trials ({n_fin} finished, {n_roll} rolled over) "
+            f"into {out}")
+
+
+def _batch_worker(args: tuple[Protocol, list[Trial], SimConfig]) -> list[TrialResult]:
+    protocol, trials, cfg = args
+    return simulate_batch(protocol, trials, cfg)
+
+
+def run_trials(protocol: Protocol, trials: list[Trial], cfg: SimConfig,
+               jobs: int = 1) -> list[TrialResult]:
+    """Simulate ``trials`` in ``jobs`` processes (interleaved halves); results in input order."""
+    if jobs <= 1 or len(trials) < 2:
+        return simulate_batch(protocol, trials, cfg)
+    parts = [trials[i::jobs] for i in range(jobs)]
+    with ProcessPoolExecutor(max_workers=jobs) as pool:
+        outs = list(pool.map(_batch_worker, [(protocol, part, cfg) for part in parts]))
+    merged: list[TrialResult | None] = [None] * len(trials)
+    for i, out in enumerate(outs):
+        for j, res in enumerate(out):
+            merged[i + j * jobs] = res
+    return [r for r in merged if r is not None]

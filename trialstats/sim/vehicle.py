@@ -1,0 +1,87 @@
+"""The vehicle: a kinematic bicycle with a lagged steering actuator, vectorized over trials.
+
+State per trial: position of the centre of gravity ``x, y`` (m), heading ``psi`` (rad), speed
+``v`` (m/s), the steering-wheel angle that reached the actuator ``sw`` (deg) and the roll-filtered
+lateral acceleration ``ay_f`` (m/s^2). One call of :meth:`VehicleBatch.step` advances every trial
+by ``dt``; finished trials are frozen by the ``active`` mask.
+
+>>> import numpy as np
+>>> from trialstats.sim.config import SimConfig
+>>> car = VehicleBatch(SimConfig(), n=1, x=np.zeros(1), y=np.zeros(1), psi=np.zeros(1),
+...                    v=np.full(1, 10.0))
+>>> for _ in range(100):
+...     car.step(sw_cmd=np.zeros(1), throttle=np.zeros(1), brake=np.zeros(1),
+...              active=np.ones(1, bool))
+>>> round(float(car.x[0]), 1), round(float(car.y[0]), 6)   # 1 s straight, slowing a little
+(9.8, 0.0)
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from trialstats.sim.config import SimConfig
+
+
+class VehicleBatch:
+    """``n`` vehicles integrated together (explicit Euler at ``cfg.dt_s``)."""
+
+    def __init__(self, cfg: SimConfig, n: int, x: np.ndarray, y: np.ndarray, psi: np.ndarray,
+                 v: np.ndarray) -> None:
+        self.cfg = cfg
+        self.x, self.y, self.psi, self.v = (np.array(a, dtype=float) for a in (x, y, psi, v))
+        self.sw = np.zeros(n)  # steering-wheel degrees at the actuator (steer_applied)
+        self.ay = np.zeros(n)
+        self.ay_f = np.zeros(n)
+        self.yaw_rate = np.zeros(n)
+        self.rolled = np.zeros(n, dtype=bool)
+        self._lr_over_l = cfg.cg_to_rear_m / cfg.wheelbase_m
+        self._sw_limit = cfg.road_wheel_limit_deg * cfg.steering_ratio
+        self._rate = cfg.actuator_rate_deg_s * cfg.dt_s
+        self._lag = 1.0 - math.exp(-cfg.dt_s / cfg.actuator_tau_s)
+        self._roll_lag = 1.0 - math.exp(-cfg.dt_s / cfg.roll_tau_s)
+
+    @property
+    def roll_deg(self) -> np.ndarray:
+        """Quasi-static body roll from the filtered lateral acceleration (deg, left positive)."""
+        return -self.cfg.roll_gain_deg * self.ay_f
+
+    def front_axle(self) -> tuple[np.ndarray, np.ndarray]:
+        lf = self.cfg.wheelbase_m - self.cfg.cg_to_rear_m
+        return self.x + lf * np.cos(self.psi), self.y + lf * np.sin(self.psi)
+
+    def step(self, sw_cmd: np.ndarray, throttle: np.ndarray, brake: np.ndarray,
+             active: np.ndarray) -> None:
+        """Advance active trials by one step; set ``rolled`` where the rollover threshold is hit."""
+        cfg, dt = self.cfg, self.cfg.dt_s
+        # actuator: first-order lag with a rate limit, then the road-wheel limit
+        target = np.clip(sw_cmd, -self._sw_limit, self._sw_limit)
+        dsw = np.clip((target - self.sw) * self._lag, -self._rate, self._rate)
+        sw = self.sw + dsw
+        delta = np.radians(sw / cfg.steering_ratio)
+        # longitudinal: throttle, brake, drag and rolling resistance; no reversing
+        v = self.v
+        acc = (cfg.accel_max * throttle - cfg.brake_max * brake - cfg.drag_coeff * v * v
+               - cfg.rolling_decel * (v > 0))
+        v_new = np.maximum(v + acc * dt, 0.0)
+        # kinematic bicycle about the centre of gravity (slip angle beta)
+        tan_d = np.tan(delta)
+        beta = np.arctan(self._lr_over_l * tan_d)
+        yaw_rate = v * np.cos(beta) * tan_d / cfg.wheelbase_m
+        ay = v * yaw_rate
+        x = self.x + v * np.cos(self.psi + beta) * dt
+        y = self.y + v * np.sin(self.psi + beta) * dt
+        psi = self.psi + yaw_rate * dt
+        ay_f = self.ay_f + (ay - self.ay_f) * self._roll_lag
+        a = active
+        self.sw = np.where(a, sw, self.sw)
+        self.v = np.where(a, v_new, self.v)
+        self.x = np.where(a, x, self.x)
+        self.y = np.where(a, y, self.y)
+        self.psi = np.where(a, psi, self.psi)
+        self.yaw_rate = np.where(a, yaw_rate, self.yaw_rate)
+        self.ay = np.where(a, ay, self.ay)
+        self.ay_f = np.where(a, ay_f, self.ay_f)
+        self.rolled |= a & (np.abs(self.ay_f) > cfg.rollover_lat_acc)

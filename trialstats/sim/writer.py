@@ -1,0 +1,74 @@
+"""Writing a simulated trial: ``<stem>.parquet``, ``<stem>.json``, ``<stem>.gaze.parquet``.
+
+The format is the one ``trialstats metrics`` reads (docs/log-format.md). To keep a whole study
+small (the repository's ``sample_logs/``), values are rounded to a resolution far below what any
+metric can see (1 mm, 0.01 deg, 1e-4 screen units) and stored as float32 in Parquet with zstd.
+Files are written without timestamps or pandas metadata, so the same seed gives the same bytes.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from trialstats._atomic import atomic_write_bytes, atomic_write_text
+from trialstats.protocol import Protocol
+
+#: column -> decimals kept in the log
+LOG_DECIMALS = {"x": 3, "y": 3, "steer": 2, "speed": 3, "throttle": 3, "brake": 3,
+                "steer_applied": 2, "roll": 2}
+GAZE_DECIMALS = 4
+
+
+def _parquet_bytes(columns: dict[str, np.ndarray]) -> bytes:
+    table = pa.table(columns)
+    buf = io.BytesIO()
+    pq.write_table(table, buf, compression="zstd", compression_level=9,
+                   use_byte_stream_split=[k for k, v in columns.items()
+                                          if np.asarray(v).dtype.kind == "f"],
+                   write_statistics=False, store_schema=False)
+    return buf.getvalue()
+
+
+def log_columns(log: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The 20 Hz log as it is stored: t (s) at 1 ms, rounded float32 values, rollover 0/1."""
+    out = {"t": np.round(log["t"], 3)}
+    for col, dec in LOG_DECIMALS.items():
+        out[col] = np.round(log[col], dec).astype(np.float32)
+    out["rollover"] = log["rollover"].astype(np.int8)
+    return out
+
+
+def gaze_columns(gaze: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The 90 Hz gaze as stored: t (s, float64), gaze_x and gaze_y (float32, NaN when lost)."""
+    return {"t": np.round(gaze["t"], 6),
+            "gaze_x": np.round(gaze["gaze_x"].astype(float), GAZE_DECIMALS).astype(np.float32),
+            "gaze_y": np.round(gaze["gaze_y"].astype(float), GAZE_DECIMALS).astype(np.float32)}
+
+
+def sidecar(result) -> dict:
+    """The trial's sidecar: design keys, then the simulator's extra keys."""
+    tr = result.trial
+    delay = int(tr.delay_ms) if float(tr.delay_ms).is_integer() else tr.delay_ms
+    return {"participant": tr.participant, "method": tr.method, "delay_ms": delay,
+            "repetition": tr.repetition, "trial_order": tr.order, "sim_seed": tr.seed}
+
+
+def write_trial(folder: Path, result) -> None:
+    """Write one trial's three files into ``folder`` (each atomically)."""
+    stem = result.trial.stem
+    atomic_write_bytes(folder / f"{stem}.parquet", _parquet_bytes(log_columns(result.log)))
+    atomic_write_text(folder / f"{stem}.json",
+                      json.dumps(sidecar(result), indent=2) + "\n")
+    atomic_write_bytes(folder / f"{stem}.gaze.parquet",
+                       _parquet_bytes(gaze_columns(result.gaze)))
+
+
+def write_protocol(folder: Path, protocol: Protocol) -> None:
+    """``protocol.toml``: a verbatim copy of the protocol the logs were simulated with."""
+    atomic_write_text(Path(folder) / "protocol.toml", protocol.source_text)
