@@ -1,0 +1,104 @@
+"""`trialstats anova`: CSV in, CSV out, one-line errors, exit codes."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from trialstats.cli import main
+
+DATA = Path(__file__).parent / "data"
+
+
+def _run(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str]:
+    code = main(list(argv))
+    return code, capsys.readouterr().err
+
+
+def test_published_F_and_pairwise_file(tmp_path: Path, capsys) -> None:
+    out, pairs = tmp_path / "aov.csv", tmp_path / "pairs.csv"
+    code, err = _run(capsys, "anova", str(DATA / "md_12_1.csv"), "--dv", "rt", "--subject",
+                     "id", "--within", "angle", "noise", "-o", str(out), "--pairwise", str(pairs))
+    assert code == 0 and err == ""
+    aov = pd.read_csv(out)
+    assert list(aov.columns[:3]) == ["metric", "transform", "source"]
+    assert aov["F"].round(2).tolist() == [40.72, 33.77, 45.31]  # Maxwell & Delaney 12.1
+    pw = pd.read_csv(pairs)
+    assert len(pw) == 2 * 3 + 3 * 1 and set(pw["p_adjust"]) == {"holm"}
+
+
+def test_several_dvs_one_block_each_and_byte_identical_reruns(tmp_path: Path, capsys) -> None:
+    src = pd.read_csv(DATA / "md_12_1.csv")
+    src["rt2"] = src["rt"] ** 1.5
+    table = tmp_path / "t.csv"
+    src.to_csv(table, index=False)
+    args = ["anova", str(table), "--dv", "rt", "rt2", "--subject", "id", "--within", "angle",
+            "noise", "--transform", "log", "--p-adjust", "bonferroni"]
+    assert _run(capsys, *args, "-o", str(tmp_path / "a.csv"))[0] == 0
+    assert _run(capsys, *args, "-o", str(tmp_path / "b.csv"))[0] == 0
+    a = (tmp_path / "a.csv").read_bytes()
+    assert a == (tmp_path / "b.csv").read_bytes()
+    aov = pd.read_csv(tmp_path / "a.csv")
+    assert aov["metric"].tolist() == ["rt"] * 3 + ["rt2"] * 3
+    assert set(aov["transform"]) == {"log"}
+    # log(rt ** 1.5) = 1.5 log(rt): the same F
+    assert aov["F"][:3].tolist() == pytest.approx(aov["F"][3:].tolist(), rel=1e-9)
+
+
+def test_removed_subjects_are_reported(tmp_path: Path, capsys) -> None:
+    src = pd.read_csv(DATA / "md_12_1.csv")
+    src = src[~((src["id"] == 4) & (src["angle"] == 8) & (src["noise"] == "present"))]
+    table = tmp_path / "t.csv"
+    src.to_csv(table, index=False)
+    code, err = _run(capsys, "anova", str(table), "--dv", "rt", "--subject", "id", "--within",
+                     "angle", "noise", "-o", str(tmp_path / "a.csv"))
+    assert code == 0
+    assert "removed subject 4: rt: missing 1 of 6 cells: angle=8, noise=present" in err
+    assert pd.read_csv(tmp_path / "a.csv")["df2"].tolist() == [16, 8, 16]
+
+
+@pytest.mark.parametrize("argv,message", [
+    (["--dv", "nope", "--subject", "id", "--within", "angle"], "no column 'nope'"),
+    (["--dv", "rt", "--subject", "id", "--within", "angle", "--alpha", "2"], "--alpha"),
+])
+def test_usage_errors_exit_2_with_one_line(tmp_path: Path, capsys, argv, message) -> None:
+    code, err = _run(capsys, "anova", str(DATA / "md_12_1.csv"), *argv, "-o",
+                     str(tmp_path / "a.csv"))
+    assert code == 2 and message in err and err.count("\n") == 1
+    assert not (tmp_path / "a.csv").exists()
+
+
+def test_bad_option_value_exits_2(tmp_path: Path, capsys) -> None:
+    with pytest.raises(SystemExit) as exc:
+        main(["anova", str(DATA / "md_12_1.csv"), "--dv", "rt", "--subject", "id", "--within",
+              "angle", "--transform", "sqrt", "-o", str(tmp_path / "a.csv")])
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and "invalid choice" in err and err.count("\n") == 1
+
+
+def test_missing_file_is_a_usage_error(tmp_path: Path, capsys) -> None:
+    code, err = _run(capsys, "anova", str(tmp_path / "none.csv"), "--dv", "rt", "--subject",
+                     "id", "--within", "angle", "-o", str(tmp_path / "a.csv"))
+    assert code == 2 and "none.csv: no such file" in err
+
+
+def test_bad_values_exit_1_naming_file_and_row(tmp_path: Path, capsys) -> None:
+    table = tmp_path / "t.csv"
+    shutil.copy(DATA / "md_12_1.csv", table)
+    text = table.read_text().splitlines()
+    text[3] = text[3].rsplit(",", 1)[0] + ",fast"
+    table.write_text("\n".join(text) + "\n")
+    code, err = _run(capsys, "anova", str(table), "--dv", "rt", "--subject", "id", "--within",
+                     "angle", "noise", "-o", str(tmp_path / "a.csv"))
+    assert code == 1 and err.count("\n") == 1
+    assert f"{table}: column 'rt', data row 3: expected a number, got 'fast'" in err
+    src = pd.read_csv(DATA / "md_12_1.csv")
+    src.loc[0, "rt"] = 0
+    src.to_csv(table, index=False)
+    code, err = _run(capsys, "anova", str(table), "--dv", "rt", "--subject", "id", "--within",
+                     "angle", "noise", "--transform", "log", "-o", str(tmp_path / "a.csv"))
+    assert code == 1 and "rt: cannot log-transform: 1 of 60 values are <= 0" in err
+    assert not (tmp_path / "a.csv").exists()
