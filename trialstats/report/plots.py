@@ -64,7 +64,8 @@ def make_figures(analysis: Any, protocol: Any, samples: Any, folder: Path) -> li
         traces = [(f"{t.label} ({t.file})", t.s, t.steer) for t in samples.trials]
         save(F.steering_figure(samples.route, traces, colors=colors), "steering", "steering",
              f"Steering angle of {where} along the route, one panel per {method}; green lines "
-             "mark curve entries, dashed blue lines curve exits (as the study's Fig. 8).")
+             "mark curve entries, dashed blue lines curve exits (as the study's Fig. 8). Files: "
+             + ", ".join(t.file for t in samples.trials) + ".")
     else:
         route = Route.from_protocol(protocol)
         save(F.route_figure(route, []), "route", "route",

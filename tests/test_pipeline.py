@@ -1,0 +1,318 @@
+"""``analyze`` end to end on small designs: outputs, oracle statistics, accounting, safety.
+
+The helpers here (a small protocol, a metrics CSV and trial logs along its route) are also used
+by test_report.py and test_cli_analyze.py.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pingouin as pg
+import pytest
+
+from trialstats.errors import InputError, UsageError
+from trialstats.pipeline import analyze, large_delay, read_metrics_csv
+from trialstats.protocol import load_protocol
+from trialstats.route import Route
+
+METHODS = ["DC", "PTGC", "ePTGC"]
+DELAYS = [200, 600, 1000]
+
+MINI_PROTOCOL = """\
+name = "mini"
+description = "A small version of the study: three methods, three delays, a square loop."
+[design]
+subject = "participant"
+repetition = "repetition"
+factors = [
+  { name = "method", levels = ["DC", "PTGC", "ePTGC"], reference = "DC" },
+  { name = "delay_ms", levels = [200, 600, 1000] },
+]
+baseline = { method = "DC", delay_ms = 0 }
+[route]
+width_m = 7.0
+closed = true
+segments = [
+  { straight = 40.0 }, { arc_radius = 10.0, angle_deg = 90.0 },
+  { straight = 40.0 }, { arc_radius = 10.0, angle_deg = 90.0 },
+  { straight = 40.0 }, { arc_radius = 10.0, angle_deg = 90.0 },
+  { straight = 40.0 }, { arc_radius = 10.0, angle_deg = 90.0 },
+]
+[metrics]
+D2C = { transform = "log" }
+TCT = { transform = "none" }
+SE = { transform = "none" }
+"""
+
+
+def write_protocol(folder: Path) -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / "protocol.toml"
+    path.write_text(MINI_PROTOCOL, encoding="utf-8")
+    return path
+
+
+def _conditions() -> list[tuple[str, int]]:
+    return [(m, d) for m in METHODS for d in DELAYS] + [("DC", 0)]
+
+
+def make_metrics_csv(path: Path, n_subjects: int = 6, repetitions: int = 2,
+                     seed: int = 0) -> pd.DataFrame:
+    """A metrics table with clear method and delay effects and a few invalid trials."""
+    rng = np.random.default_rng(seed)
+    rows = []
+    for s in range(1, n_subjects + 1):
+        subj = rng.normal(0, 1)
+        for m, d in _conditions():
+            gain = d / 1000 * (1 - 0.4 * METHODS.index(m))
+            for rep in range(1, repetitions + 1):
+                rows.append({
+                    "file": f"P{s:02d}_{m}_{d}_r{rep}.csv", "participant": f"P{s:02d}",
+                    "method": m, "delay_ms": d, "repetition": rep,
+                    "D2C": float(np.exp(5 + gain + 0.1 * subj + rng.normal(0, 0.15))),
+                    "TCT": float(60 + 25 * gain + 2 * subj + rng.normal(0, 2)),
+                    "SE": float(6 + 5 * gain + subj + rng.normal(0, 1)),
+                    "valid": True, "exclusion": "", "message": ""})
+    table = pd.DataFrame(rows)
+    bad = [3, 17]
+    table.loc[bad, "valid"] = False
+    table.loc[bad, "exclusion"] = "slow"
+    table.loc[bad, "message"] = "average speed 12 km/h (minimum 18 km/h)"
+    table.to_csv(path, index=False)
+    return table
+
+
+def make_logs(folder: Path, n_subjects: int = 3, seed: int = 0) -> Path:
+    """Trial logs (CSV + sidecar) along the mini route, one per condition and subject, plus an
+    off-road trial, an unreadable log and an orphan sidecar."""
+    rng = np.random.default_rng(seed)
+    protocol = load_protocol(write_protocol(folder))
+    route = Route.from_protocol(protocol)
+    for s in range(1, n_subjects + 1):
+        for m, d in _conditions():
+            gain = d / 1000 * (1 - 0.4 * METHODS.index(m))
+            amp = 0.3 + 1.5 * gain + rng.uniform(0, 0.2)
+            speed = 9.0 - 2.0 * gain + rng.uniform(-0.3, 0.3)
+            _write_trial(folder, route, f"P{s:02d}_{m}_{d}", amp, speed, 8 + 10 * gain,
+                         {"participant": f"P{s:02d}", "method": m, "delay_ms": d,
+                          "repetition": 1})
+    # a second repetition of one trial that leaves the road for good: excluded (offroad)
+    _write_trial(folder, route, "P01_DC_200_r2", 0.5, 9.0, 10.0,
+                 {"participant": "P01", "method": "DC", "delay_ms": 200, "repetition": 2},
+                 offroad_from_s=60.0)
+    (folder / "P02_PTGC_600_r2.csv").write_text("t,x,y\n0,0\n", encoding="utf-8")
+    (folder / "P02_PTGC_600_r2.json").write_text(json.dumps(
+        {"participant": "P02", "method": "PTGC", "delay_ms": 600, "repetition": 2}))
+    (folder / "orphan.json").write_text("{}", encoding="utf-8")
+    return folder
+
+
+def _write_trial(folder: Path, route: Route, stem: str, amp: float, speed: float,
+                 steer_amp: float, sidecar: dict, offroad_from_s: float | None = None) -> None:
+    s = np.arange(0.0, route.length + 6.0, speed * 0.1)
+    e = amp * np.sin(2 * np.pi * s / 37.0)
+    if offroad_from_s is not None:
+        e = np.where(s > offroad_from_s, 6.0, e)
+    heading = route.heading_at(s)
+    xy = route.point_at(s)
+    x = xy[:, 0] - np.sin(heading) * e
+    y = xy[:, 1] + np.cos(heading) * e
+    steer = steer_amp * np.sin(2 * np.pi * s / 23.0)
+    t = np.arange(len(s)) * 0.1
+    pd.DataFrame({"t": t, "x": x, "y": y, "steer": steer}).to_csv(
+        folder / f"{stem}.csv", index=False)
+    (folder / f"{stem}.json").write_text(json.dumps(sidecar), encoding="utf-8")
+
+
+@pytest.fixture(scope="module")
+def csv_run(tmp_path_factory):
+    root = tmp_path_factory.mktemp("csv")
+    table = make_metrics_csv(root / "metrics_in.csv")
+    proto = write_protocol(root / "proto")
+    result = analyze(root / "metrics_in.csv", protocol=proto, out=root / "out")
+    return root, table, result
+
+
+@pytest.fixture(scope="module")
+def logs_run(tmp_path_factory):
+    root = tmp_path_factory.mktemp("logs")
+    logs = make_logs(root / "logs")
+    result = analyze(logs, out=root / "out")
+    return root, logs, result
+
+
+def test_csv_input_writes_every_output(csv_run) -> None:
+    root, _, _result = csv_run
+    out = root / "out"
+    for name in ("metrics.csv", "anova.csv", "pairwise.csv", "scores.csv", "summary.json",
+                 "report.pdf", "descriptives.csv", "assumptions.csv"):
+        assert (out / name).is_file(), name
+    assert (out / "report.pdf").read_bytes().startswith(b"%PDF")
+    stems = {p.stem for p in (out / "figures").iterdir()}
+    assert {"route", "overall_score", "D2C_comparison", "SE_interaction"} <= stems
+    for stem in stems:  # every figure as PDF and PNG
+        assert (out / "figures" / f"{stem}.pdf").is_file()
+        assert (out / "figures" / f"{stem}.png").is_file()
+    assert not list(root.glob(".out.*")), "no build folder left behind"
+    anova = pd.read_csv(out / "anova.csv")
+    assert list(anova.columns[:3]) == ["metric", "transform", "source"]
+    assert anova.loc[anova.metric == "D2C", "transform"].unique().tolist() == ["log"]
+    scores = pd.read_csv(out / "scores.csv")
+    assert list(scores.columns[:2]) == ["method", "delay_ms"]
+    assert scores.columns[-1] == "P_overall"
+    assert set(scores["method"]) == {"PTGC", "ePTGC"}
+
+
+@pytest.mark.parametrize("metric, transform", [("TCT", "none"), ("D2C", "log")])
+def test_anova_matches_pingouin(csv_run, metric: str, transform: str) -> None:
+    root, table, _ = csv_run
+    valid = table[table["valid"] & (table["delay_ms"] > 0)].copy()
+    if transform == "log":
+        agg = valid.groupby(["participant", "method", "delay_ms"], as_index=False)[metric].mean()
+        agg[metric] = np.log(agg[metric])  # the log of the subject x cell mean
+    else:
+        agg = valid.groupby(["participant", "method", "delay_ms"], as_index=False)[metric].mean()
+    ref = pg.rm_anova(agg, dv=metric, within=["method", "delay_ms"], subject="participant",
+                      effsize="np2")
+    ours = pd.read_csv(root / "out" / "anova.csv")
+    ours = ours[ours.metric == metric].reset_index(drop=True)
+    np.testing.assert_allclose(ours["F"], ref["F"], rtol=1e-8)
+    np.testing.assert_allclose(ours["p_gg"], ref["p_GG_corr"], rtol=1e-6)
+    np.testing.assert_allclose(ours["eta2_p"], ref["np2"], rtol=1e-8)
+
+
+def test_summary_lists_inputs_with_sha256_and_counts(csv_run) -> None:
+    root, table, _result = csv_run
+    summary = json.loads((root / "out" / "summary.json").read_text())
+    assert summary["generator"] == "trialstats analyze"
+    [entry] = summary["inputs"]
+    assert entry["file"] == "metrics_in.csv"
+    assert entry["sha256"] == hashlib.sha256((root / "metrics_in.csv").read_bytes()).hexdigest()
+    assert summary["counts"]["files"] == len(table)
+    assert summary["counts"]["valid"] == int(table["valid"].sum())
+    assert summary["counts"]["by_reason"]["slow"] == 2
+    assert {t["metric"]: t["chosen"] for t in summary["transforms"]} == \
+        {"D2C": "log", "TCT": "none", "SE": "none"}
+    assert {"numpy", "pandas", "scipy", "pingouin", "typst", "trialstats"} <= \
+        set(summary["software"])
+    text = (root / "out" / "summary.json").read_text()
+    assert str(root) not in text, "no absolute paths in the outputs"
+
+
+def test_same_inputs_give_byte_identical_outputs(csv_run, tmp_path) -> None:
+    root, _, _ = csv_run
+    analyze(root / "metrics_in.csv", protocol=root / "proto" / "protocol.toml",
+            out=tmp_path / "again")
+    first = sorted(p.relative_to(root / "out") for p in (root / "out").rglob("*") if p.is_file())
+    second = sorted(p.relative_to(tmp_path / "again") for p in (tmp_path / "again").rglob("*")
+                    if p.is_file())
+    assert first == second
+    for rel in first:
+        assert (root / "out" / rel).read_bytes() == (tmp_path / "again" / rel).read_bytes(), rel
+
+
+def test_logs_input_accounts_for_every_file(logs_run) -> None:
+    root, logs, result = logs_run
+    metrics = pd.read_csv(root / "out" / "metrics.csv")
+    trial_files = sorted(p.name for p in logs.iterdir()
+                         if p.suffix == ".csv" or (p.suffix == ".json" and p.stem == "orphan"))
+    assert sorted(metrics["file"]) == trial_files
+    c = result.summary["counts"]
+    assert c["by_reason"]["error"] == 2 and c["by_reason"]["offroad"] == 1
+    assert c["valid"] == 30 and c["files"] == 33
+    listed = {f["file"]: f for f in result.summary["excluded_files"]}
+    assert listed["P02_PTGC_600_r2.csv"]["exclusion"] == "error"
+    assert listed["P02_PTGC_600_r2.csv"]["message"]
+    assert listed["orphan.json"]["exclusion"] == "error"
+    names = {e["file"] for e in result.summary["inputs"]}
+    assert "protocol.toml" in names and "orphan.json" in names and "P01_DC_0.json" in names
+    assert (root / "out" / "report.pdf").is_file()
+
+
+def test_logs_input_draws_route_and_steering_of_one_participant(logs_run) -> None:
+    root, _logs, result = logs_run
+    stems = {p.stem for p in (root / "out" / "figures").iterdir()}
+    assert {"route", "steering"} <= stems
+    text = json.dumps(result.report_data)
+    # the first participant with a valid trial of every method at the large delay (1000 ms)
+    assert large_delay(DELAYS) == 1000 and large_delay([200, 400, 600, 800, 1000]) == 800
+    assert "participant P01 at delay_ms = 1000" in text
+    assert "P01_ePTGC_1000.csv" in text
+
+
+def test_metrics_csv_is_what_trialstats_metrics_writes(logs_run, tmp_path) -> None:
+    from trialstats.table import metrics_table, table_to_csv
+
+    root, logs, _ = logs_run
+    direct = table_to_csv(metrics_table(logs, load_protocol(logs / "protocol.toml")))
+    assert (root / "out" / "metrics.csv").read_text() == direct
+
+
+def test_csv_levels_and_values_are_checked(tmp_path) -> None:
+    proto = load_protocol(write_protocol(tmp_path / "p"))
+    table = make_metrics_csv(tmp_path / "ok.csv", n_subjects=3, repetitions=1)
+    good = read_metrics_csv(tmp_path / "ok.csv", proto)
+    assert good["delay_ms"].tolist() == table["delay_ms"].tolist()
+    bad = table.astype({"delay_ms": object})
+    bad.loc[4, "delay_ms"] = 300
+    bad.to_csv(tmp_path / "bad.csv", index=False)
+    with pytest.raises(InputError, match=r"bad.csv: line 6, column 'delay_ms': '300' is not a "
+                       r"level"):
+        read_metrics_csv(tmp_path / "bad.csv", proto)
+    table.drop(columns=["SE"]).to_csv(tmp_path / "nose.csv", index=False)
+    with pytest.raises(InputError, match=r"missing column.*SE"):
+        read_metrics_csv(tmp_path / "nose.csv", proto)
+    odd = table.astype({"TCT": object})
+    odd.loc[0, "TCT"] = "fast"
+    odd.to_csv(tmp_path / "odd.csv", index=False)
+    with pytest.raises(InputError, match=r"line 2, column 'TCT': 'fast' is not a number"):
+        read_metrics_csv(tmp_path / "odd.csv", proto)
+
+
+def test_csv_without_valid_column_excludes_rows_lacking_a_metric(tmp_path) -> None:
+    proto = load_protocol(write_protocol(tmp_path / "p"))
+    table = make_metrics_csv(tmp_path / "t.csv", n_subjects=3, repetitions=1)
+    plain = table.drop(columns=["file", "valid", "exclusion", "message"])
+    plain.loc[2, "SE"] = np.nan
+    plain.to_csv(tmp_path / "plain.csv", index=False)
+    got = read_metrics_csv(tmp_path / "plain.csv", proto)
+    assert got["valid"].tolist() == [i != 2 for i in range(len(plain))]
+    assert got.loc[2, "exclusion"] == "missing" and "SE" in got.loc[2, "message"]
+    assert got.loc[0, "file"] == "plain.csv:2"
+
+
+def test_out_folder_that_is_not_a_report_is_refused(tmp_path) -> None:
+    make_metrics_csv(tmp_path / "m.csv", n_subjects=3, repetitions=1)
+    proto = write_protocol(tmp_path / "p")
+    keep = tmp_path / "precious"
+    keep.mkdir()
+    (keep / "thesis.tex").write_text("do not delete")
+    with pytest.raises(UsageError, match="not a trialstats report"):
+        analyze(tmp_path / "m.csv", protocol=proto, out=keep)
+    assert (keep / "thesis.tex").read_text() == "do not delete"
+    with pytest.raises(UsageError, match="would replace the input"):
+        analyze(tmp_path / "p", out=tmp_path / "p")
+
+
+def test_failed_run_leaves_the_previous_report_untouched(tmp_path, monkeypatch) -> None:
+    import trialstats.report as report
+
+    make_metrics_csv(tmp_path / "m.csv", n_subjects=3)
+    proto = write_protocol(tmp_path / "p")
+    analyze(tmp_path / "m.csv", protocol=proto, out=tmp_path / "out")
+    before = {p: p.read_bytes() for p in (tmp_path / "out").rglob("*") if p.is_file()}
+
+    def boom(*args, **kwargs):
+        raise RuntimeError("typesetting failed")
+
+    monkeypatch.setattr(report, "render_pdf", boom)
+    with pytest.raises(RuntimeError):
+        analyze(tmp_path / "m.csv", protocol=proto, out=tmp_path / "out")
+    after = {p: p.read_bytes() for p in (tmp_path / "out").rglob("*") if p.is_file()}
+    assert after == before
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".out")] == []
