@@ -147,8 +147,9 @@ def print_table(curve: pd.DataFrame, source: str, sims: int) -> None:
     from rich.table import Table
 
     counts = sorted(set(curve["participants"]))
-    table = Table(title=f"Power (%) from {source}, {sims} simulated studies per count",
-                  title_justify="left")
+    # the source line is printed plainly: a rich title would wrap long paths mid-word
+    print(f"power (%) from {source}; {sims} simulated studies per participant count")
+    table = Table()
     table.add_column("metric")
     table.add_column("effect")
     for n in counts:
