@@ -40,6 +40,16 @@ _EXPORTS = {
     "aggregate_cells": "trialstats.stats",
     "pairwise_tests": "trialstats.stats",
     "normalized_scores": "trialstats.stats",
+    "WithinDesign": "trialstats.synth",
+    "MetricTruth": "trialstats.synth",
+    "cell_means": "trialstats.synth",
+    "simulate_batch": "trialstats.synth",
+    "simulate_trials": "trialstats.synth",
+    "write_trial_logs": "trialstats.synth",
+    "load_effects": "trialstats.synth",
+    "fit_pilot": "trialstats.synth",
+    "power_curve": "trialstats.power",
+    "analytic_power": "trialstats.power",
 }
 
 __all__ = ["__version__", *_EXPORTS]
