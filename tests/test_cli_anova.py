@@ -102,3 +102,20 @@ def test_bad_values_exit_1_naming_file_and_row(tmp_path: Path, capsys) -> None:
                      "angle", "noise", "--transform", "log", "-o", str(tmp_path / "a.csv"))
     assert code == 1 and "rt: cannot log-transform: 1 of 60 values are <= 0" in err
     assert not (tmp_path / "a.csv").exists()
+
+
+def test_outputs_may_not_overwrite_the_input(tmp_path: Path, capsys) -> None:
+    table = tmp_path / "t.csv"
+    shutil.copy(DATA / "md_12_1.csv", table)
+    before = table.read_bytes()
+    code, err = _run(capsys, "anova", str(table), "--dv", "rt", "--subject", "id", "--within",
+                     "angle", "-o", str(table))
+    assert code == 2 and "overwrite the input" in err and table.read_bytes() == before
+
+
+def test_empty_file_is_an_input_error(tmp_path: Path, capsys) -> None:
+    table = tmp_path / "empty.csv"
+    table.write_text("")
+    code, err = _run(capsys, "anova", str(table), "--dv", "rt", "--subject", "id", "--within",
+                     "angle", "-o", str(tmp_path / "a.csv"))
+    assert code == 1 and f"{table}: cannot read as CSV" in err and err.count("\n") == 1

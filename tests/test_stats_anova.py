@@ -8,6 +8,8 @@ import numpy as np
 import pandas as pd
 import pingouin as pg
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from statsmodels.stats.anova import AnovaRM
 
 from trialstats.errors import InputError, UsageError
@@ -117,8 +119,8 @@ def test_batch_equals_one_at_a_time() -> None:
     whole = rm_anova_batch(Y, ["A", "B"])
     for b in range(5):
         one = rm_anova_batch(Y[b:b + 1], ["A", "B"])
-        for source, st in one.items():
-            for key, v in st.items():
+        for source, stat in one.items():
+            for key, v in stat.items():
                 np.testing.assert_allclose(whole[source][key][b], v[0], rtol=1e-12, atol=1e-14)
 
 
@@ -341,3 +343,21 @@ def test_invariances(seed: int) -> None:
         else:
             want = base
         np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12)
+
+
+@settings(max_examples=25, deadline=None)
+@given(n=st.integers(2, 8), k1=st.integers(2, 4), k2=st.integers(2, 3),
+       seed=st.integers(0, 2**31 - 1))
+def test_sums_of_squares_add_up_to_the_total(n: int, k1: int, k2: int, seed: int) -> None:
+    # the balanced two-way within design partitions the total SS exactly:
+    # SS_total = SS_subjects + sum over effects of (SS_effect + SS_error of the effect)
+    Y = np.random.default_rng(seed).normal(size=(1, n, k1, k2)) * 3 + 5
+    res = rm_anova_batch(Y, ["A", "B"])
+    total = np.sum((Y - Y.mean()) ** 2)
+    subj = k1 * k2 * np.sum((Y.mean(axis=(2, 3)) - Y.mean()) ** 2)
+    parts = subj + sum(r["SS"][0] + r["SS"][0] * r["df2"][0] / (r["F"][0] * r["df1"][0])
+                       for r in res.values())
+    assert parts == pytest.approx(total, rel=1e-9)
+    for r in res.values():
+        assert 1 / r["df1"][0] - 1e-12 <= r["eps_gg"][0] <= r["eps_hf"][0] + 1e-12
+        assert r["eps_hf"][0] <= 1.0

@@ -77,6 +77,15 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--within: expected one to three factors, got {len(args.within)}")
     if len(set(args.dv)) != len(args.dv):
         raise UsageError(f"--dv: a column is named twice in {args.dv}")
+    from pathlib import Path
+
+    outputs = [Path(args.output).resolve()]
+    if args.pairwise is not None:
+        outputs.append(Path(args.pairwise).resolve())
+    if Path(args.table).resolve() in outputs:
+        raise UsageError(f"{args.table}: the output would overwrite the input table")
+    if len(set(outputs)) < len(outputs):
+        raise UsageError("-o and --pairwise name the same file")
     table = _read_table(args.table)
     metrics = {dv: MetricSpec(dv, transform=args.transform) for dv in args.dv}
     try:

@@ -165,7 +165,10 @@ def rm_anova_batch(Y: np.ndarray, factors: Sequence[str]) -> dict[str, dict[str,
             den = d * (n - 1 - d * eps_gg)
             # HF is capped at 1 (car, afex, pingouin); a non-positive denominator only arises
             # when n - 1 <= d and means the estimate is beyond any bound, so it is 1 too.
+            # HF >= GG holds exactly (d * eps_gg >= 1); the floor only stops rounding at
+            # eps_gg = 1/d with n = 2 from giving a negative HF.
             eps_hf = np.where(den > 0, np.minimum(num / np.where(den > 0, den, 1.0), 1.0), 1.0)
+            eps_hf = np.maximum(eps_hf, eps_gg)
             p_gg = stats.f.sf(F, df1 * eps_gg, df2 * eps_gg)
             p_hf = stats.f.sf(F, df1 * eps_hf, df2 * eps_hf)
             eta2_p = ss / (ss + ss_err)
