@@ -217,3 +217,14 @@ def test_missing_pilot_column_is_a_one_line_error(tmp_path, capsys):
                  "-o", str(tmp_path / "p.csv")])
     err = capsys.readouterr().err
     assert code == 1 and str(pilot) in err and "missing column(s) ['method']" in err
+
+
+def test_one_factor_design_has_anova_power_only_and_matches_analytic_power():
+    d = WithinDesign.from_levels({"delay_ms": [200, 600, 1000]})
+    mu, cov = np.array([0.0, 0.4, 0.8]), compound_symmetry(3, 1.0, 1.0)
+    curve = power_curve(d, {"y": MetricTruth(mu, cov)}, [10], sims=4000, seed=2,
+                        method="delay_ms", other=None)
+    assert curve["kind"].tolist() == ["anova"]
+    expected = analytic_power(d, mu, cov, 10, "delay_ms")
+    lo, hi = stats.binom.interval(0.99, 4000, expected)
+    assert lo / 4000 <= curve["power_uncorrected"].iloc[0] <= hi / 4000

@@ -163,6 +163,8 @@ def pairwise_adjusted_pvalues(Y: np.ndarray, design: WithinDesign,
                               families: Sequence[Sequence[Comparison]],
                               p_adjust: str = "holm") -> list[np.ndarray]:
     """Adjusted paired-t p values per family: arrays of shape ``(B, len(family))``."""
+    if not families:
+        return []
     if len(design.names) != 2:
         raise ValueError("pairwise comparisons need a two-factor design")
     out = []
@@ -190,38 +192,49 @@ def power_curve(design: WithinDesign, truths: dict[str, MetricTruth],
     Columns: ``metric, effect, kind, participants, sims, power, mc_se, power_uncorrected``.
     Seeded per (seed, metric, participants): the same call gives the same table.
     """
-    from trialstats.stats import rm_anova_batch
+    from trialstats._progress import progress
 
     families = []
-    if method is not None and other is not None:
+    # the comparisons are simple effects of a two-factor design (as in trialstats.stats)
+    if method is not None and other is not None and len(design.names) == 2:
         families = method_pairs(design, method, other)
     rows = []
-    for mi, (metric, truth) in enumerate(truths.items()):
-        for n in participants:
-            rng = np.random.default_rng([seed, mi, n])
-            hits: dict[tuple[str, str], list[float]] = {}
-            for start in range(0, sims, CHUNK):
-                b = min(CHUNK, sims - start)
-                Y = simulate_batch(truth.means, truth.cov, n, b, rng)
-                res = rm_anova_batch(Y, factors=list(design.names))
-                for source in design.sources:
-                    h = hits.setdefault(("anova", source), [0.0, 0.0])
-                    h[0] += float(np.sum(res[source]["p_gg"] < alpha))
-                    h[1] += float(np.sum(res[source]["p"] < alpha))
-                adjusted = pairwise_adjusted_pvalues(Y, design, families, p_adjust)
-                for fam, padj in zip(families, adjusted, strict=True):
-                    for j, comp in enumerate(fam):
-                        if reference is not None and comp.b != reference and comp.a != reference:
-                            continue
-                        h = hits.setdefault(("pairwise", comp.label), [0.0, np.nan])
-                        h[0] += float(np.sum(padj[:, j] < alpha))
-            for (kind, effect), (k_gg, k_unc) in hits.items():
-                pw = k_gg / sims
-                rows.append({"metric": metric, "effect": effect, "kind": kind,
-                             "participants": n, "sims": sims, "power": pw,
-                             "mc_se": float(np.sqrt(pw * (1 - pw) / sims)),
-                             "power_uncorrected": k_unc / sims})
+    jobs = [(mi, metric, truth, n) for mi, (metric, truth) in enumerate(truths.items())
+            for n in participants]
+    for mi, metric, truth, n in progress(jobs, total=len(jobs), description="power"):
+        rng = np.random.default_rng([seed, mi, n])
+        hits = _rejections(design, truth, n, sims, rng, alpha, families, reference, p_adjust)
+        for (kind, effect), (k_gg, k_unc) in hits.items():
+            pw = k_gg / sims
+            rows.append({"metric": metric, "effect": effect, "kind": kind,
+                         "participants": n, "sims": sims, "power": pw,
+                         "mc_se": float(np.sqrt(pw * (1 - pw) / sims)),
+                         "power_uncorrected": k_unc / sims})
     return pd.DataFrame(rows)
+
+
+def _rejections(design: WithinDesign, truth: MetricTruth, n: int, sims: int,
+                rng: np.random.Generator, alpha: float, families: list[list[Comparison]],
+                reference: Level | None, p_adjust: str) -> dict[tuple[str, str], list[float]]:
+    """Rejection counts of one (metric, n) point: (kind, effect) -> [count, count uncorrected]."""
+    from trialstats.stats import rm_anova_batch
+
+    hits: dict[tuple[str, str], list[float]] = {}
+    for start in range(0, sims, CHUNK):
+        Y = simulate_batch(truth.means, truth.cov, n, min(CHUNK, sims - start), rng)
+        res = rm_anova_batch(Y, factors=list(design.names))
+        for source in design.sources:
+            h = hits.setdefault(("anova", source), [0.0, 0.0])
+            h[0] += float(np.sum(res[source]["p_gg"] < alpha))
+            h[1] += float(np.sum(res[source]["p"] < alpha))
+        adjusted = pairwise_adjusted_pvalues(Y, design, families, p_adjust)
+        for fam, padj in zip(families, adjusted, strict=True):
+            for j, comp in enumerate(fam):
+                if reference is not None and reference not in (comp.a, comp.b):
+                    continue
+                h = hits.setdefault(("pairwise", comp.label), [0.0, np.nan])
+                h[0] += float(np.sum(padj[:, j] < alpha))
+    return hits
 
 
 def smallest_n(curve: pd.DataFrame, target: float = 0.8) -> pd.DataFrame:
