@@ -361,3 +361,13 @@ def test_sums_of_squares_add_up_to_the_total(n: int, k1: int, k2: int, seed: int
     for r in res.values():
         assert 1 / r["df1"][0] - 1e-12 <= r["eps_gg"][0] <= r["eps_hf"][0] + 1e-12
         assert r["eps_hf"][0] <= 1.0
+
+
+@pytest.mark.parametrize("name", ["md_12_1.csv", "attitude.csv", "attitude_long.csv",
+                                  "obk_long.csv"])
+def test_data_copies_match_the_shared_originals(name: str) -> None:
+    # CI puts shared/ beside the repository; elsewhere the copies stand alone
+    original = Path(__file__).resolve().parents[2] / "shared" / "datasets" / name
+    if not original.is_file():
+        pytest.skip(f"{original} not present")
+    assert (DATA / name).read_bytes() == original.read_bytes()
