@@ -47,6 +47,8 @@ STYLE = {
     "path.simplify": True,
 }
 WIDTH_IN = 6.3
+#: the route map is drawn smaller: it is a map, not a chart to read values off
+ROUTE_WIDTH_IN = 4.2
 #: the first three are the study's DC, PTGC, ePTGC; more levels continue with tab10
 PALETTE = ("#555555", "#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#8c564b", "#e377c2",
            "#bcbd22", "#17becf", "#ff7f0e")
@@ -322,8 +324,9 @@ def route_figure(route: object, trajectories: Sequence[tuple[str, np.ndarray, np
     """
     xy = np.asarray(route.xy)
     span = np.ptp(xy, axis=0)
-    height = float(np.clip(WIDTH_IN * span[1] / max(span[0], 1e-9), 3.0, 6.5))
-    fig = _new_figure(height)
+    width = ROUTE_WIDTH_IN
+    height = float(np.clip(width * span[1] / max(span[0], 1e-9), 2.5, ROUTE_WIDTH_IN))
+    fig = _new_figure(height, width)
     with matplotlib.rc_context(STYLE):
         ax = fig.add_subplot()
         half = route.width_m / 2
@@ -345,13 +348,16 @@ def route_figure(route: object, trajectories: Sequence[tuple[str, np.ndarray, np
             left = np.array([-np.sin(h), np.cos(h)])
             # the label goes on the outside of the bend, away from its centre of curvature
             out = -left if curve.angle_deg > 0 else left
-            tx, ty = pm + out * (route.width_m + 9.0)
+            # clear of the road edge by about 5 % of the route's size, whatever its scale
+            tx, ty = pm + out * (route.width_m / 2 + 0.055 * float(span.max()))
             ax.text(tx, ty, f"C{n}\nR {curve.radius:.0f} m", ha="center", va="center",
                     fontsize=7.5, color="#333333")
+            ax.update_datalim([(tx, ty)])  # so autoscaling keeps the labels inside the axes
         ax.set_aspect("equal")
         ax.set_xlabel("x (m)")
         ax.set_ylabel("y (m)")
-        ax.margins(0.08)
+        ax.margins(0.06)
+        ax.autoscale_view()
         ax.legend(frameon=False, loc="center", fontsize=8)
     return fig
 
@@ -365,7 +371,7 @@ def steering_figure(route: object, traces: Sequence[tuple[str, np.ndarray, np.nd
     degrees. Green lines mark curve entries, blue lines curve exits (as in the study's Fig. 8).
     """
     n = max(len(traces), 1)
-    fig = _new_figure(1.25 + 1.45 * n)
+    fig = _new_figure(0.8 + 1.05 * n)
     with matplotlib.rc_context(STYLE):
         axes = fig.subplots(n, 1, sharex=True, sharey=True, squeeze=False)[:, 0]
         for i, (ax, (label, s, steer)) in enumerate(zip(axes, traces, strict=False)):

@@ -39,7 +39,8 @@ __all__ = ["build_report_data", "make_figures", "render_pdf", "render_pngs"]
 
 def _figure_blocks(figures: Sequence[Mapping[str, Any]], kind: str,
                    metric: str | None = None) -> list[dict[str, Any]]:
-    return [figure(f"figures/{f['stem']}.pdf", f["caption"]) for f in figures
+    return [figure(f"figures/{f['stem']}.pdf", f["caption"], f.get("width", "100%"))
+            for f in figures
             if f["kind"] == kind and f.get("metric") == metric]
 
 

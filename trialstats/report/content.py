@@ -190,15 +190,21 @@ def _by_metric(df: pd.DataFrame | None, metric: str) -> pd.DataFrame:
 def descriptives_table(desc: pd.DataFrame, metric: str, names: Sequence[str],
                        unit: str) -> dict[str, Any]:
     nd = decimals_for(desc["mean"])
+    is_base = desc["baseline"].astype(bool).to_numpy() if "baseline" in desc.columns \
+        else np.zeros(len(desc), dtype=bool)
+    ordered = pd.concat([desc[is_base], desc[~is_base]])  # the baseline first, as a reference
     rows = []
-    for r in desc.astype(object).to_dict("records"):
+    for r in ordered.astype(object).to_dict("records"):
         rows.append([*(level_text(r[n]) for n in names), str(r["n_subjects"]),
                      str(r["n_trials"]), fmt_num(r["mean"], nd), fmt_num(r["sd"], nd),
                      f"[{fmt_num(r['ci_low'], nd)}, {fmt_num(r['ci_high'], nd)}]"])
+    n_base = int(is_base.sum())
     return table(f"Descriptive statistics of {metric}{unit} per cell: subjects, valid trials, "
-                 "mean and SD over the subjects' cell values, 95% CI of the mean.",
+                 "mean and SD over the subjects' cell values, 95% CI of the mean"
+                 + ("; the baseline condition in bold." if n_base else "."),
                  [*names, "subjects", "trials", "mean", "SD", "95% CI"], rows,
-                 align=[*["l"] * len(names), "r", "r", "r", "r", "r"])
+                 align=[*["l"] * len(names), "r", "r", "r", "r", "r"],
+                 bold_rows=list(range(n_base)))
 
 
 def anova_table(anova: pd.DataFrame, label: str) -> dict[str, Any]:

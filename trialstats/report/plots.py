@@ -50,16 +50,23 @@ def make_figures(analysis: Any, protocol: Any, samples: Any, folder: Path) -> li
 
     def save(fig: Any, stem: str, kind: str, caption: str, metric: str | None = None) -> None:
         F.save_figure(fig, folder, stem)
-        records.append({"stem": stem, "kind": kind, "metric": metric, "caption": caption})
+        # shown at the size it was drawn, relative to the 6.3 in of a full-width figure
+        width = f"{100 * fig.get_figwidth() / F.WIDTH_IN:.0f}%"
+        records.append({"stem": stem, "kind": kind, "metric": metric, "caption": caption,
+                        "width": width})
 
     from trialstats.route import Route
 
+    route = samples.route if samples is not None else Route.from_protocol(protocol)
+    n_curves = len(route.curves)
+    curves = (f"curves C1-C{n_curves}" if n_curves > 1 else "curve C1" if n_curves else
+              "no curves")
     if samples is not None:
         colors = [F.color_of(i) for i in range(len(samples.trials))]
         traj = [(t.label, t.x, t.y) for t in samples.trials]
         where = f"participant {samples.subject} at {delay} = {level_text(samples.delay)}"
         save(F.route_figure(samples.route, traj, colors=colors), "route", "route",
-             f"The route (road edges, dashed centreline, curves C1-C6 with their radii) and the "
+             f"The route (road edges, dashed centreline, {curves} with their radii) and the "
              f"paths driven by {where} with each {method} (as the study's Fig. 4).")
         traces = [(f"{t.label} ({t.file})", t.s, t.steer) for t in samples.trials]
         save(F.steering_figure(samples.route, traces, colors=colors), "steering", "steering",
@@ -67,9 +74,8 @@ def make_figures(analysis: Any, protocol: Any, samples: Any, folder: Path) -> li
              "mark curve entries, dashed blue lines curve exits (as the study's Fig. 8). Files: "
              + ", ".join(t.file for t in samples.trials) + ".")
     else:
-        route = Route.from_protocol(protocol)
         save(F.route_figure(route, []), "route", "route",
-             "The route: road edges, dashed centreline, curves C1-C6 with their radii (as the "
+             f"The route: road edges, dashed centreline, {curves} with their radii (as the "
              "study's Fig. 4; no trajectories because no logs were read).")
 
     if method is None or delay is None:
