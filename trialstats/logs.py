@@ -143,8 +143,16 @@ def unmatched_files(logs_dir: str | Path) -> list[tuple[Path, str]]:
 
 
 # -- reading tables ----------------------------------------------------------------------------
-def _read_table(path: Path) -> pd.DataFrame:
-    """Read a CSV, gzipped CSV or Parquet file into a DataFrame, with one-line errors."""
+#: a file's columns by name: Arrow arrays (Parquet) or pandas Series (CSV)
+RawColumns = dict[str, Any]
+
+
+def _read_columns(path: Path) -> RawColumns:
+    """Read a CSV, gzipped CSV or Parquet file into columns, with one-line errors.
+
+    Parquet stays in Arrow until a column is needed: converting the whole table to pandas
+    costs as much as reading it, and the metrics only need numpy arrays (bench_metrics.py).
+    """
     suffix = trial_suffix(path)
     try:
         size = path.stat().st_size
@@ -157,10 +165,13 @@ def _read_table(path: Path) -> pd.DataFrame:
         import pyarrow.parquet as pq
 
         try:
-            table = pq.read_table(path)
+            # ParquetFile.read skips the dataset layer of pq.read_table, which costs more than
+            # the read itself on files of a few thousand rows; threads only add overhead there,
+            # and the table's process pool keeps every core busy (benchmarks/bench_metrics.py)
+            table = pq.ParquetFile(path).read(use_threads=False)
         except (pa.ArrowException, OSError) as exc:
             raise InputError(f"{path}: not a valid Parquet file ({_first_line(exc)})") from None
-        return table.to_pandas()
+        return {str(name): table.column(i) for i, name in enumerate(table.column_names)}
     try:
         if suffix == ".csv.gz":
             with gzip.open(path, "rb") as fh:
@@ -169,14 +180,16 @@ def _read_table(path: Path) -> pd.DataFrame:
                 raise InputError(f"{path}: empty file (nothing inside the gzip stream)")
             import io
 
-            return pd.read_csv(io.BytesIO(data), engine="c")
-        return pd.read_csv(path, engine="c")
+            df = pd.read_csv(io.BytesIO(data), engine="c")
+        else:
+            df = pd.read_csv(path, engine="c")
     except (gzip.BadGzipFile, EOFError, zlib.error) as exc:
         raise InputError(f"{path}: not a valid gzip file ({_first_line(exc)})") from None
     except pd.errors.EmptyDataError:
         raise InputError(f"{path}: empty file (no header line)") from None
     except (pd.errors.ParserError, UnicodeDecodeError, ValueError) as exc:
         raise InputError(f"{path}: not a valid CSV file ({_first_line(exc)})") from None
+    return {str(name): df[name] for name in df.columns}
 
 
 def _first_line(exc: BaseException) -> str:
@@ -186,22 +199,35 @@ def _first_line(exc: BaseException) -> str:
 
 def _row_name(path: Path, i: int) -> str:
     # CSV rows are named by their line in the file (the header is line 1); Parquet by index
-    if trial_suffix(path) == ".parquet" or path.name.endswith(".parquet"):
+    if path.name.endswith(".parquet"):
         return f"row {i}"
     return f"line {i + 2}"
 
 
-def _numeric_column(df: pd.DataFrame, col: str, path: Path, allow_missing: bool) -> np.ndarray:
-    values = df[col]
-    if values.dtype == bool:
-        values = values.astype(float)
-    num = pd.to_numeric(values, errors="coerce").to_numpy(dtype=float, na_value=np.nan)
-    bad_text = np.isnan(num) & values.notna().to_numpy()
-    if bad_text.any():
-        i = int(np.flatnonzero(bad_text)[0])
-        raise InputError(f"{path}: {_row_name(path, i)}: column '{col}': expected a number, "
-                         f"got {values.iloc[i]!r}")
-    bad = ~np.isfinite(num) if not allow_missing else np.isinf(num)
+def _float_column(values: Any, col: str, path: Path, allow_missing: bool) -> np.ndarray:
+    num = None
+    if not isinstance(values, pd.Series):  # an Arrow array
+        import pyarrow as pa
+
+        t = values.type
+        if t == pa.float64() and values.null_count == 0:
+            num = values.to_numpy()  # no copy
+        elif pa.types.is_floating(t) or pa.types.is_integer(t) or pa.types.is_boolean(t):
+            num = values.cast(pa.float64()).to_numpy()  # nulls become NaN
+        else:
+            values = values.to_pandas()
+    if num is None:
+        if values.dtype == bool:
+            values = values.astype(float)
+        num = pd.to_numeric(values, errors="coerce").to_numpy(dtype=float, na_value=np.nan)
+        bad_text = np.isnan(num) & values.notna().to_numpy()
+        if bad_text.any():
+            i = int(np.flatnonzero(bad_text)[0])
+            raise InputError(f"{path}: {_row_name(path, i)}: column '{col}': expected a "
+                             f"number, got {values.iloc[i]!r}")
+    if np.isfinite(num).all():
+        return num
+    bad = np.isinf(num) if allow_missing else ~np.isfinite(num)
     if bad.any():
         i = int(np.flatnonzero(bad)[0])
         what = "missing" if np.isnan(num[i]) else "not finite"
@@ -210,53 +236,66 @@ def _numeric_column(df: pd.DataFrame, col: str, path: Path, allow_missing: bool)
     return num
 
 
-def validate_log(df: pd.DataFrame, path: str | Path = "<log>") -> pd.DataFrame:
-    """Check a trial log's columns; return them as float64 (known columns first, others after).
+def read_log_arrays(path: str | Path, raw: RawColumns | None = None) -> dict[str, np.ndarray]:
+    """The known columns of a trial log, validated, as float64 arrays (see :func:`read_log`).
 
     Required ``t``, ``x``, ``y``, ``steer``: finite numbers, ``t`` strictly increasing, at
     least two rows. Optional ``speed``, ``throttle``, ``brake``, ``steer_applied``, ``roll``,
-    ``rollover`` may have missing values. Other columns are kept as they are.
+    ``rollover`` (0 or 1) may have missing values (NaN). Other columns are not returned.
     """
     path = Path(path)
-    missing = [c for c in REQUIRED_COLUMNS if c not in df.columns]
+    if raw is None:
+        if trial_suffix(path) is None:
+            raise InputError(f"{path}: not a trial log (expected .csv, .csv.gz or .parquet)")
+        raw = _read_columns(path)
+    missing = [c for c in REQUIRED_COLUMNS if c not in raw]
     if missing:
-        have = ", ".join(map(str, df.columns)) or "none"
+        have = ", ".join(raw) or "none"
         raise InputError(f"{path}: missing required column '{missing[0]}' "
                          f"(required: {', '.join(REQUIRED_COLUMNS)}; found: {have})")
-    if len(df) < 2:
-        raise InputError(f"{path}: {len(df)} data rows, expected at least 2")
-    out: dict[str, Any] = {}
-    for col in REQUIRED_COLUMNS:
-        out[col] = _numeric_column(df, col, path, allow_missing=False)
+    n = len(raw["t"])
+    if n < 2:
+        raise InputError(f"{path}: {n} data rows, expected at least 2")
+    out = {col: _float_column(raw[col], col, path, allow_missing=False)
+           for col in REQUIRED_COLUMNS}
     for col in OPTIONAL_COLUMNS:
-        if col in df.columns:
-            out[col] = _numeric_column(df, col, path, allow_missing=True)
-    dt = np.diff(out["t"])
-    if (dt <= 0).any():
-        i = int(np.flatnonzero(dt <= 0)[0]) + 1
-        how = "repeats" if dt[i - 1] == 0 else "goes back"
-        raise InputError(f"{path}: {_row_name(path, i)}: t {how} ({out['t'][i]:g} after "
-                         f"{out['t'][i - 1]:g}), expected strictly increasing time")
+        if col in raw:
+            out[col] = _float_column(raw[col], col, path, allow_missing=True)
+    t = out["t"]
+    back = t[1:] <= t[:-1]
+    if back.any():
+        i = int(np.flatnonzero(back)[0]) + 1
+        how = "repeats" if t[i] == t[i - 1] else "goes back"
+        raise InputError(f"{path}: {_row_name(path, i)}: t {how} ({t[i]:g} after "
+                         f"{t[i - 1]:g}), expected strictly increasing time")
     if "rollover" in out:
         r = out["rollover"]
-        bad = ~np.isnan(r) & (r != 0) & (r != 1)
+        bad = (r != 0) & (r != 1) & ~np.isnan(r)
         if bad.any():
             i = int(np.flatnonzero(bad)[0])
             raise InputError(f"{path}: {_row_name(path, i)}: column 'rollover': expected 0 or "
                              f"1, got {r[i]:g}")
-    result = pd.DataFrame(out)
-    for col in df.columns:
-        if col not in result.columns:
-            result[col] = df[col].to_numpy()
-    return result
+    return out
+
+
+def validate_log(df: pd.DataFrame, path: str | Path = "<log>") -> pd.DataFrame:
+    """Check a trial log given as a DataFrame; return it with the known columns as float64
+    (known columns first, other columns after, unchanged). Raises as :func:`read_log`."""
+    raw = {str(c): df[c] for c in df.columns}
+    out: dict[str, Any] = dict(read_log_arrays(path, raw))
+    for col in raw:
+        if col not in out:
+            out[col] = raw[col].to_numpy()
+    return pd.DataFrame(out)
 
 
 def read_log(path: str | Path) -> pd.DataFrame:
     """Read and validate one trial log (``.csv``, ``.csv.gz`` or ``.parquet``).
 
-    Returns a DataFrame with float64 columns ``t, x, y, steer`` and whichever optional columns
-    the file has. Raises :class:`~trialstats.errors.InputError` naming the file and the problem
-    (missing column, the line where ``t`` goes back, not valid gzip/Parquet/CSV, empty file).
+    Returns a DataFrame with float64 columns ``t, x, y, steer``, whichever optional columns
+    the file has, then any other columns as they are. Raises
+    :class:`~trialstats.errors.InputError` naming the file and the problem (a missing column,
+    the line where ``t`` goes back, not valid gzip/Parquet/CSV, an empty file).
 
     >>> import tempfile, pathlib
     >>> p = pathlib.Path(tempfile.mkdtemp()) / "trial.csv"
@@ -269,7 +308,13 @@ def read_log(path: str | Path) -> pd.DataFrame:
     path = Path(path)
     if trial_suffix(path) is None:
         raise InputError(f"{path}: not a trial log (expected .csv, .csv.gz or .parquet)")
-    return validate_log(_read_table(path), path)
+    raw = _read_columns(path)
+    out: dict[str, Any] = dict(read_log_arrays(path, raw))
+    for col, values in raw.items():
+        if col not in out:
+            out[col] = values if isinstance(values, pd.Series) else values.to_pandas()
+    return pd.DataFrame({k: (v.to_numpy() if isinstance(v, pd.Series) else v)
+                         for k, v in out.items()})
 
 
 # -- sidecars ----------------------------------------------------------------------------------
@@ -393,23 +438,23 @@ def read_gaze(path: str | Path) -> pd.DataFrame:
     lost track). Raises :class:`~trialstats.errors.InputError` naming the file and the problem.
     """
     path = Path(path)
-    df = _read_table(path) if trial_suffix(path) else None
-    if df is None:
+    if trial_suffix(path) is None:
         raise InputError(f"{path}: not a gaze file (expected .gaze.csv, .gaze.csv.gz or "
                          ".gaze.parquet)")
+    raw = _read_columns(path)
     for col in GAZE_COLUMNS:
-        if col not in df.columns:
+        if col not in raw:
             raise InputError(f"{path}: missing required column '{col}' (required: "
                              f"{', '.join(GAZE_COLUMNS)})")
-    if len(df) < 1:
+    if len(raw["t"]) < 1:
         raise InputError(f"{path}: no data rows")
-    out = {"t": _numeric_column(df, "t", path, allow_missing=False)}
+    out = {"t": _float_column(raw["t"], "t", path, allow_missing=False)}
     for col in GAZE_COLUMNS[1:]:
-        out[col] = _numeric_column(df, col, path, allow_missing=True)
-    dt = np.diff(out["t"])
-    if (dt <= 0).any():
-        i = int(np.flatnonzero(dt <= 0)[0]) + 1
+        out[col] = _float_column(raw[col], col, path, allow_missing=True)
+    t = out["t"]
+    back = t[1:] <= t[:-1]
+    if back.any():
+        i = int(np.flatnonzero(back)[0]) + 1
         raise InputError(f"{path}: {_row_name(path, i)}: t goes back or repeats "
-                         f"({out['t'][i]:g} after {out['t'][i - 1]:g}), expected strictly "
-                         "increasing time")
+                         f"({t[i]:g} after {t[i - 1]:g}), expected strictly increasing time")
     return pd.DataFrame(out)

@@ -28,6 +28,10 @@ WINDOW_BACK_M = 10.0
 #: ... or this far plus twice the distance travelled since it ahead (s runs faster than the
 #: vehicle on the inside of a curve: ds = dpath * R / (R - e))
 WINDOW_AHEAD_M = 10.0
+#: the k-d tree is asked only for every ANCHOR_EVERY-th sample; samples in between are searched
+#: among the 2 * LOCAL_HALF + 1 vertices around a guess interpolated between their anchors
+ANCHOR_EVERY = 8
+LOCAL_HALF = 4
 
 
 @dataclass(frozen=True)
@@ -84,6 +88,16 @@ class Route:
             curvature = _polyline_curvature(xy, self.s)
         self.curvature = np.asarray(curvature, dtype=float)  # per vertex, 1/m, left positive
         self._tree = cKDTree(xy[:-1] if self.closed else xy)
+        # the tree's vertices padded by LOCAL_HALF on both sides (wrapped on a closed loop,
+        # repeated ends on an open route) for the local search of _nearest_vertex
+        nv = self._tree.n
+        idx = np.arange(-LOCAL_HALF, nv + LOCAL_HALF)
+        idx = idx % nv if self.closed else np.clip(idx, 0, nv - 1)
+        self._padded = (xy[idx, 0].copy(), xy[idx, 1].copy(), idx)
+        # segment starts, directions and squared lengths as contiguous 1-D arrays (gathers
+        # from them are several times faster than from the (N, 2) arrays)
+        self._seg_arrays = (xy[:-1, 0].copy(), xy[:-1, 1].copy(), d[:, 0].copy(),
+                            d[:, 1].copy(), self._seglen ** 2)
         self._max_seglen = float(self._seglen.max())
 
     # -- construction -----------------------------------------------------------------------
@@ -237,17 +251,83 @@ class Route:
         e = np.sign(cross) * np.sqrt(dist2[rows, j])
         return s_out, e
 
+    def _nearest_vertex(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Index of the nearest centreline vertex of each point of a path (samples in order).
+
+        A k-d tree query costs about 0.3 us a point, more than everything else a trial needs,
+        so the tree is asked only for every ``ANCHOR_EVERY``-th sample (the anchors). A sample
+        in between is searched among the vertices around an index interpolated between its
+        two anchors; the answer is kept only if it is a strict local minimum inside that window
+        and the two anchors are close along the route (the path did not jump). Along a
+        centreline the distance to a point has a single minimum near the foot of the
+        perpendicular, so such a local minimum is the nearest vertex of that stretch; every
+        other sample is asked of the tree.
+        """
+        n = len(x)
+        pts = np.column_stack([x, y])
+        if n <= 2 * ANCHOR_EVERY:
+            return self._tree.query(pts)[1]
+        nv = self._tree.n
+        anchors = np.arange(0, n, ANCHOR_EVERY)
+        if anchors[-1] != n - 1:
+            anchors = np.append(anchors, n - 1)
+        va = self._tree.query(pts[anchors])[1]
+        block = np.minimum(np.searchsorted(anchors, np.arange(n), side="right") - 1,
+                           len(anchors) - 2)
+        a, b = anchors[block], anchors[block + 1]
+        dv = va[block + 1] - va[block]
+        if self.closed:
+            dv = (dv + nv // 2) % nv - nv // 2
+        guess = va[block] + np.rint((np.arange(n) - a) / (b - a) * dv).astype(np.intp)
+        # candidates index the padded vertex arrays (no modulo or clipping per candidate)
+        start = (guess % nv if self.closed else np.clip(guess, 0, nv - 1))
+        cand = start[:, None] + np.arange(2 * LOCAL_HALF + 1)
+        px, py, pidx = self._padded
+        d2 = (px[cand] - x[:, None]) ** 2 + (py[cand] - y[:, None]) ** 2
+        j = np.argmin(d2, axis=1)
+        v = pidx[cand[np.arange(n), j]]
+        at_edge = (j == 0) | (j == 2 * LOCAL_HALF)
+        if not self.closed:  # the ends of an open route are real minima
+            at_edge &= (v != 0) & (v != nv - 1)
+        # anchors further apart (in vertices) than the path between them could explain
+        step = np.hypot(np.diff(x), np.diff(y))
+        path_len = np.concatenate([[0.0], np.cumsum(step)])
+        jump = np.abs(dv) * self._max_seglen > 2.0 * (path_len[b] - path_len[a]) + 2.0
+        redo = np.flatnonzero(at_edge | jump)
+        if redo.size:
+            v[redo] = self._tree.query(pts[redo])[1]
+        return v
+
     def _project_global(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Nearest point of the whole centreline (vertex by k-d tree, refined on its segments)."""
-        _, v = self._tree.query(np.column_stack([x, y]))
+        """Nearest point of the whole centreline: nearest vertex by k-d tree, then the foot of
+        the perpendicular on the two segments that meet at it.
+
+        Specialized rather than ``project_near`` with a tiny window: this runs on every sample
+        of every trial and the general windowed search costs twice as much (see
+        benchmarks/bench_metrics.py). Returns ``s`` in ``[0, L)`` on a closed loop.
+        """
+        v = self._nearest_vertex(x, y)
         nseg = len(self._seglen)
         if self.closed:
-            lo = self.s[v] - self._max_seglen
-            hi = self.s[v] + self._max_seglen
+            segs = (np.stack([v - 1, v]) % nseg)  # the vertex index v < nseg on a closed loop
         else:
-            lo = np.maximum(self.s[np.maximum(v, 0)] - self._max_seglen, 0.0)
-            hi = np.minimum(self.s[np.minimum(v, nseg)] + self._max_seglen, self.length)
-        return self.project_near(x, y, lo, hi)
+            segs = np.stack([np.clip(v - 1, 0, nseg - 1), np.clip(v, 0, nseg - 1)])
+        sx, sy, sdx, sdy, slen2 = self._seg_arrays
+        ax, ay, dx, dy = sx[segs], sy[segs], sdx[segs], sdy[segs]
+        seglen = self._seglen[segs]
+        px, py = x - ax, y - ay
+        u = np.clip((px * dx + py * dy) / slen2[segs], 0.0, 1.0)
+        fx, fy = px - u * dx, py - u * dy  # from the foot to the point
+        dist2 = fx * fx + fy * fy
+        pick = (dist2[1] < dist2[0]).astype(np.intp)  # the earlier segment wins a tie
+        cols = np.arange(len(x))
+        seg = segs[pick, cols]
+        s = self.s[seg] + u[pick, cols] * seglen[pick, cols]
+        cross = dx[pick, cols] * fy[pick, cols] - dy[pick, cols] * fx[pick, cols]
+        e = np.copysign(np.sqrt(dist2[pick, cols]), cross)
+        if self.closed:
+            s = np.where(s >= self.length, s - self.length, s)
+        return s, e
 
     def project_path(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Project a trial's path samples to ``(s, e)``, following ``s`` along the trial.

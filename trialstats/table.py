@@ -22,8 +22,14 @@ import pandas as pd
 
 from trialstats._progress import progress
 from trialstats.errors import InputError
-from trialstats.logs import discover_trials, read_log, read_sidecar, sidecar_path, unmatched_files
-from trialstats.metrics import METRIC_COLUMNS, trial_metrics
+from trialstats.logs import (
+    discover_trials,
+    read_log_arrays,
+    read_sidecar,
+    sidecar_path,
+    unmatched_files,
+)
+from trialstats.metrics import METRIC_COLUMNS, metrics_from_projection
 from trialstats.protocol import Protocol
 from trialstats.route import Route
 
@@ -49,12 +55,15 @@ def analyze_file(path: Path, logs_dir: Path, protocol: Protocol, route: Route) -
     except InputError as exc:
         errors.append(str(exc))
     try:
-        log = read_log(path)
+        log = read_log_arrays(path)  # numpy, not pandas: this runs for every trial
     except InputError as exc:
         errors.append(str(exc))
     else:
         if not errors:
-            row.update(trial_metrics(log, route, protocol))
+            s, e = route.project_path(log["x"], log["y"])
+            row.update(metrics_from_projection(
+                log["t"], log["x"], log["y"], s, e, log["steer"], route, protocol.validity,
+                rollover=log.get("rollover"), roll=log.get("roll")))
     if errors:
         row.update({"valid": False, "exclusion": "error",
                     "message": _relative_message("; ".join(errors), path, rel)})

@@ -1,0 +1,155 @@
+"""Benchmark: the whole ``trialstats metrics`` command against merely reading the files.
+
+Generates N trial logs (default 2,000; about 100 s at 20 Hz each, Parquet with a JSON sidecar) in
+a temporary folder, then times, in the same run and on the same warm page cache:
+
+* baseline: ``pyarrow.parquet.read_table`` of every trial file, serially in this process;
+* the command: ``python -m trialstats.cli metrics LOGS -o OUT.csv`` as a fresh process
+  (interpreter start, imports, route, reading, projection, metrics, CSV), default ``--jobs``;
+* the same command with ``--jobs 1``;
+* a per-stage breakdown of the serial work in this process (read, project, metrics).
+
+Goal (issue 2): command / baseline <= 1.5. Usage::
+
+    python benchmarks/bench_metrics.py [--n 2000] [--keep DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from trialstats.logs import discover_trials, read_log_arrays, read_sidecar, sidecar_path
+from trialstats.metrics import metrics_from_projection
+from trialstats.protocol import bundled_protocol_path, load_protocol
+from trialstats.route import Route
+
+
+def generate(folder: Path, n: int, seed: int = 1) -> None:
+    """N laps of the study route at ~6.2 m/s with smooth random offsets and steering noise."""
+    proto = load_protocol(bundled_protocol_path())
+    route = Route.from_protocol(proto)
+    rng = np.random.default_rng(seed)
+    methods = ["DC", "PTGC", "ePTGC"]
+    delays = [200, 400, 600, 800, 1000]
+    shutil.copy(bundled_protocol_path(), folder / "protocol.toml")
+    for i in range(n):
+        duration = rng.uniform(95.0, 105.0)
+        t = np.arange(0.0, duration + 3.0, 0.05)
+        v = route.length / duration
+        s = t * v
+        # sum of a few slow sinusoids: lateral wander within about +-2.5 m
+        e = np.zeros_like(s)
+        for _ in range(4):
+            e += rng.uniform(0.2, 0.6) * np.sin(s / rng.uniform(5.0, 40.0) + rng.uniform(0, 6))
+        p = route.point_at(s)
+        h = route.heading_at(s)
+        x = p[:, 0] - np.sin(h) * e
+        y = p[:, 1] + np.cos(h) * e
+        steer = 30.0 * np.sin(t / 3.0) + rng.normal(0.0, 2.0, len(t))
+        table = pa.table({"t": t, "x": x, "y": y, "steer": steer,
+                          "speed": np.full(len(t), v), "throttle": np.full(len(t), 0.3),
+                          "brake": np.zeros(len(t)), "steer_applied": steer,
+                          "roll": np.zeros(len(t)), "rollover": np.zeros(len(t), np.int8)})
+        stem = f"p{i % 9 + 1:02d}_{i:05d}"
+        pq.write_table(table, folder / f"{stem}.parquet")
+        meta = {"participant": f"P{i % 9 + 1:02d}", "method": methods[i % 3],
+                "delay_ms": delays[(i // 3) % 5], "repetition": i % 3 + 1}
+        (folder / f"{stem}.json").write_text(json.dumps(meta))
+
+
+def bare_read(folder: Path) -> float:
+    start = time.perf_counter()
+    for path in sorted(folder.glob("*.parquet")):
+        pq.read_table(path)
+    return time.perf_counter() - start
+
+
+def run_command(folder: Path, out: Path, jobs: int | None) -> float:
+    cmd = [sys.executable, "-m", "trialstats.cli", "metrics", str(folder), "-o", str(out)]
+    if jobs is not None:
+        cmd += ["--jobs", str(jobs)]
+    start = time.perf_counter()
+    subprocess.run(cmd, check=True, stderr=subprocess.DEVNULL)
+    return time.perf_counter() - start
+
+
+def stages(folder: Path) -> dict[str, float]:
+    proto = load_protocol(folder / "protocol.toml")
+    route = Route.from_protocol(proto)
+    totals = dict.fromkeys(("read_log_arrays", "read_sidecar", "project_path", "metrics"), 0.0)
+    for path in discover_trials(folder):
+        t0 = time.perf_counter()
+        log = read_log_arrays(path)
+        t1 = time.perf_counter()
+        read_sidecar(sidecar_path(path), proto)
+        t2 = time.perf_counter()
+        x, y = log["x"], log["y"]
+        s, e = route.project_path(x, y)
+        t3 = time.perf_counter()
+        metrics_from_projection(log["t"], x, y, s, e, log["steer"], route, proto.validity,
+                                log["rollover"], log["roll"])
+        t4 = time.perf_counter()
+        totals["read_log_arrays"] += t1 - t0
+        totals["read_sidecar"] += t2 - t1
+        totals["project_path"] += t3 - t2
+        totals["metrics"] += t4 - t3
+    return totals
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, default=2000, help="number of trial logs (default 2000)")
+    ap.add_argument("--keep", type=Path, default=None,
+                    help="generate into this folder and keep it (default: a temporary folder)")
+    args = ap.parse_args()
+    work = args.keep or Path(tempfile.mkdtemp(prefix="bench_metrics_"))
+    work.mkdir(parents=True, exist_ok=True)
+    try:
+        t = time.perf_counter()
+        if not any(work.glob("*.parquet")):
+            generate(work, args.n)
+        n = len(list(work.glob("*.parquet")))
+        samples = sum(pq.read_metadata(p).num_rows for p in work.glob("*.parquet"))
+        print(f"{n} logs, {samples / n:.0f} samples each on average "
+              f"(generated in {time.perf_counter() - t:.1f} s); {os.cpu_count()} cores")
+        bare_read(work)  # warm the page cache
+        base = min(bare_read(work), bare_read(work))
+        out = work.parent / f"{work.name}_metrics.csv"
+        cmd = min(run_command(work, out, None), run_command(work, out, None))
+        cmd1 = run_command(work, out, 1)
+        table = pd.read_csv(out)
+        assert len(table) == n and table["valid"].all(), "benchmark logs should all be valid"
+        parts = stages(work)
+        rows = [("pyarrow read_table, serial (baseline)", base),
+                ("trialstats metrics (default jobs)", cmd),
+                ("trialstats metrics --jobs 1", cmd1)]
+        print(f"\n{'what':<42}{'seconds':>10}{'ratio':>8}")
+        for name, sec in rows:
+            print(f"{name:<42}{sec:>10.2f}{sec / base:>8.2f}")
+        print("\nserial work in this process, by stage:")
+        for name, sec in parts.items():
+            print(f"  {name:<40}{sec:>10.2f}{sec / base:>8.2f}")
+        print(f"\ngoal: command / baseline <= 1.5 -> {cmd / base:.2f} "
+              f"({'met' if cmd / base <= 1.5 else 'missed'})")
+        out.unlink(missing_ok=True)
+    finally:
+        if args.keep is None:
+            shutil.rmtree(work, ignore_errors=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
