@@ -19,6 +19,7 @@ from trialstats.synth import (
     ar1_covariance,
     cell_means,
     compound_symmetry,
+    random_slopes_covariance,
     simulate_batch,
 )
 from trialstats.synth.model import unequal_variances
@@ -53,15 +54,29 @@ def test_uncorrected_f_has_its_nominal_size_under_sphericity(levels, n, seed):
         assert lo <= rate <= hi, f"{source}: rejection rate {rate:.4f} outside [{lo}, {hi}]"
 
 
-def test_gg_is_never_liberal_when_sphericity_is_broken():
+def _ar1_unequal():
     # strongly autocorrelated delays with growing variance: epsilon of delay ~ 0.4
-    cov = unequal_variances(ar1_covariance(STUDY, 1.0, 0.9, factor="delay_ms", subject_sd=1.0),
-                            np.tile(np.linspace(1.0, 3.0, 5), 3))
+    return unequal_variances(ar1_covariance(STUDY, 1.0, 0.9, factor="delay_ms", subject_sd=1.0),
+                             np.tile(np.linspace(1.0, 3.0, 5), 3))
+
+
+def _random_slopes():
+    # each driver has his own slope over the delay (SD 0.004 per ms): epsilon of delay ~ 0.34
+    return compound_symmetry(15, 1.0, 1.0) + random_slopes_covariance(STUDY, "delay_ms", 0.004)
+
+
+@pytest.mark.parametrize(("make_cov", "liberal", "seed"), [
+    (_ar1_unequal, ["delay_ms", "method:delay_ms"], 21),
+    (_random_slopes, ["delay_ms"], 22),
+])
+def test_gg_is_never_liberal_when_sphericity_is_broken(make_cov, liberal, seed):
+    cov = make_cov()
     _, hi = binomial_interval(B)
-    uncorrected = null_rates(STUDY, cov, 12, 21, "p")
-    corrected = null_rates(STUDY, cov, 12, 21, "p_gg")
+    uncorrected = null_rates(STUDY, cov, 12, seed, "p")
+    corrected = null_rates(STUDY, cov, 12, seed, "p_gg")
     # the uncorrected F is liberal here, so the check below has something to catch ...
-    assert uncorrected["delay_ms"] > hi and uncorrected["method:delay_ms"] > hi
+    for source in liberal:
+        assert uncorrected[source] > hi, f"{source}: uncorrected {uncorrected[source]:.4f}"
     # ... and Greenhouse-Geisser stays at or below alpha (up to Monte Carlo error)
     for source, rate in corrected.items():
         assert rate <= hi, f"{source}: GG rejection rate {rate:.4f} > {hi}"

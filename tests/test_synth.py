@@ -107,3 +107,53 @@ def test_trial_noise_and_subject_variance_add_up():
     df = simulate_trials(DESIGN, {"y": truth}, n_subjects=300, repetitions=2, seed=2)
     # var of a single trial = subject 4 + residual 1 + trial 9
     assert df["y"].var() == pytest.approx(14.0, rel=0.06)
+
+
+def test_written_logs_have_the_chosen_metrics(tmp_path):
+    from trialstats.logs import read_log, read_sidecar
+    from trialstats.protocol import bundled_protocol_path, load_protocol
+    from trialstats.route import Route
+    from trialstats.synth import write_trial_logs
+
+    protocol = load_protocol(bundled_protocol_path())
+    route = Route.from_protocol(protocol)
+    truths = {"D2C": MetricTruth(cell_means(DESIGN, np.log(300.0)), compound_symmetry(15, .2, .1),
+                                 scale="lognormal"),
+              "TCT": MetricTruth(cell_means(DESIGN, 90.0), compound_symmetry(15, 5.0, 2.0)),
+              "SE": MetricTruth(cell_means(DESIGN, 12.0), compound_symmetry(15, 2.0, 1.0))}
+    table = simulate_trials(DESIGN, truths, 1, 1, seed=3).iloc[:4].copy()
+    table["valid"] = [True, True, True, False]
+    a = write_trial_logs(table, protocol, tmp_path / "a", seed=1, fmt="csv")
+    write_trial_logs(table, protocol, tmp_path / "b", seed=1, fmt="csv")
+    names = sorted(p.name for p in (tmp_path / "a").iterdir())
+    assert names == sorted(["protocol.toml", *a["file"],
+                            *[f.replace(".csv", ".json") for f in a["file"]]])
+    for name in names:  # seeded: byte-identical
+        assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes()
+    for row in a.to_dict("records"):
+        log = read_log(tmp_path / "a" / row["file"])
+        side = read_sidecar(tmp_path / "a" / row["file"].replace(".csv", ".json"), protocol)
+        assert side == {k: row[k] for k in ("participant", "method", "delay_ms", "repetition")}
+        # independent check of the definitions: s advances linearly in time to L at TCT,
+        # offsets from the centreline integrate to D2C, |steer| averages to SE
+        t, x, y, steer = (log[c].to_numpy() for c in ("t", "x", "y", "steer"))
+        done = t <= row["TCT"] + 1e-6  # the CSV keeps 6 decimals
+        assert t[done][-1] == pytest.approx(row["TCT"], abs=1e-6)
+        s = t[done] / row["TCT"] * route.length
+        e = np.hypot(*(np.column_stack([x[done], y[done]]) - route.point_at(s)).T)
+        assert np.trapezoid(e, s) == pytest.approx(row["D2C"], rel=2e-3)  # |e| sampled
+        assert np.trapezoid(np.abs(steer[done]), t[done]) / row["TCT"] == pytest.approx(
+            row["SE"], rel=2e-2)
+    slow = a[~a["valid"]].iloc[0]
+    assert route.length / slow["TCT"] * 3.6 < protocol.validity.min_avg_speed_kmh
+    assert (tmp_path / "a" / "protocol.toml").read_text() == protocol.source_text
+
+
+def test_a_d2c_beyond_the_road_is_refused():
+    from trialstats.protocol import bundled_protocol_path, load_protocol
+    from trialstats.route import Route
+    from trialstats.synth.logs import trial_log
+
+    route = Route.from_protocol(load_protocol(bundled_protocol_path()))
+    with pytest.raises(ValueError, match="beyond 90% of the half road width"):
+        trial_log(route, 5000.0, 90.0, 10.0, np.random.default_rng(0))
