@@ -171,7 +171,7 @@ def load_effects(path: str | Path, protocol: Protocol) -> dict[str, MetricTruth]
     return out
 
 
-def _match_levels(values: pd.Series, levels: tuple, where: str, column: str) -> pd.Series:
+def _match_levels(values: pd.Series, levels: tuple) -> pd.Series:
     """Map a column read from CSV onto the protocol's levels (CSV gives text or numbers)."""
     by_text = {str(lv): lv for lv in levels}
     text = values.astype(str).str.strip()
@@ -200,7 +200,7 @@ def subject_cell_means(table: pd.DataFrame, protocol: Protocol, metric: str,
     valid = df["valid"].astype(str).str.strip().str.lower().isin(["true", "1"])
     df = df[valid]
     for name, levels in zip(wd.names, wd.levels, strict=True):
-        df[name] = _match_levels(df[name], levels, where, name)
+        df[name] = _match_levels(df[name], levels)
     df = df.dropna(subset=list(wd.names))  # the baseline and other non-factorial trials
     df[metric] = pd.to_numeric(df[metric], errors="coerce")
     df = df.dropna(subset=[metric])
