@@ -274,12 +274,19 @@ def analyze(input_path: str | Path, protocol: str | Path | None = None,
         raise InputError(f"{source.path}: no valid trials to analyze "
                          f"({counts['files']} files, all excluded)")
     reference = design.factor(an.method_factor).reference if an.method_factor else None
-    analysis = run_analysis(
-        _ordered(valid, proto), subject=design.subject, within=design.factor_names,
-        metrics=dict(proto.metrics), baseline=design.baseline, method=an.method_factor,
-        delay=an.delay_factor, alpha=an.alpha, p_adjust=an.p_adjust, aggregate=an.aggregate,
-        reference=reference,
-    )
+    try:
+        analysis = run_analysis(
+            _ordered(valid, proto), subject=design.subject, within=design.factor_names,
+            metrics=dict(proto.metrics), baseline=design.baseline, method=an.method_factor,
+            delay=an.delay_factor, alpha=an.alpha, p_adjust=an.p_adjust,
+            aggregate=an.aggregate, reference=reference,
+        )
+    except InputError as exc:
+        # too few complete subjects and the like: say so with the accounting behind it
+        excluded = ", ".join(f"{r} {n}" for r, n in counts["by_reason"].items() if n)
+        raise InputError(f"{source.path}: cannot run the analysis: {exc} ({counts['valid']} of "
+                         f"{counts['files']} trials valid; excluded: {excluded or 'none'})"
+                         ) from None
     samples = sample_trials(table, proto, source) if source.kind == "logs" else None
     with atomic_dir(out) as work:
         _say(show_progress, "figures")
@@ -350,7 +357,13 @@ def accounting(table: pd.DataFrame, protocol: Protocol) -> dict[str, Any]:
             hit &= (table[n] == cell[n]).fillna(False).to_numpy(dtype=bool)
         cells.append({**cell, "files": int(hit.sum()), "valid": int((hit & valid).sum())})
     subjects = table[design.subject].dropna().astype(str).unique().tolist()
+    # a factorial level without any valid trial drops out of the analysis: say so
+    missing_levels = {f.name: [lv for lv in f.levels
+                               if not ((table[f.name] == lv).fillna(False).to_numpy(bool)
+                                       & valid).any()]
+                      for f in design.factors}
     return {
+        "missing_levels": {k: v for k, v in missing_levels.items() if v},
         "files": len(table),
         "valid": int(valid.sum()),
         "excluded": int((~valid).sum()),

@@ -134,6 +134,10 @@ def accounting_section(protocol: Any, counts: Mapping[str, Any], removed: pd.Dat
     blocks.append(table("Files and trials. A trial excluded for several reasons counts under "
                         "each of them.", ["", "count"], rows, bold_rows=[len(rows) - 1]))
     blocks.append(cells_table(protocol, counts, method, delay))
+    for factor, levels in counts.get("missing_levels", {}).items():
+        blocks.append(note(f"No valid trial at {factor} = "
+                           + ", ".join(level_text(v) for v in levels)
+                           + ": the analysis runs without this level."))
     subjects = counts["subjects"]
     if removed is None or len(removed) == 0:
         blocks.append(par(f"All {len(subjects)} subjects have at least one valid trial in every "
