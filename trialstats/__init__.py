@@ -50,6 +50,8 @@ _EXPORTS = {
     "fit_pilot": "trialstats.synth",
     "power_curve": "trialstats.power",
     "analytic_power": "trialstats.power",
+    "analyze": "trialstats.pipeline",
+    "read_metrics_csv": "trialstats.pipeline",
 }
 
 __all__ = ["__version__", *_EXPORTS]
