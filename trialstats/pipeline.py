@@ -398,7 +398,8 @@ class Samples:
 def large_delay(levels: Sequence[Any]) -> Any:
     """The "large delay" of Fig. 8: the level three quarters of the way up the sorted levels
     (800 ms of 200-1000 ms, the study's case)."""
-    ordered = sorted(levels)
+    numeric = all(isinstance(v, int | float) and not isinstance(v, bool) for v in levels)
+    ordered = sorted(levels) if numeric else list(levels)  # else the protocol's order
     return ordered[round(0.75 * (len(ordered) - 1))]
 
 
@@ -420,7 +421,9 @@ def sample_trials(table: pd.DataFrame, protocol: Protocol, source: Source) -> Sa
     methods = list(design.factor(method).levels)
     levels = list(design.factor(delay).levels)
     first = large_delay(levels)
-    order = [first, *sorted((lv for lv in levels if lv != first), reverse=True)]
+    rest = [lv for lv in levels if lv != first]
+    numeric = all(isinstance(v, int | float) and not isinstance(v, bool) for v in rest)
+    order = [first, *(sorted(rest, reverse=True) if numeric else reversed(rest))]
     ok = table[table["valid"].astype(bool)]
     for d in order:
         at = ok[ok[delay] == d]
