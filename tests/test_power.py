@@ -152,13 +152,25 @@ def _pilot_table(n_subjects: int, seed: int) -> pd.DataFrame:
 def test_fit_pilot_gives_the_means_and_covariance_of_subject_cell_means():
     pilot = _pilot_table(9, seed=8)
     truths, info = fit_pilot(pilot, PROTOCOL, metrics=["TCT"])
-    assert info["TCT"] == {"participants": 9, "transform": "none"}
+    assert info["TCT"] == {"participants": 9, "transform": "none", "removed": []}
     valid = pilot[pilot["valid"] & (pilot["delay_ms"] != 0)]
     wide = valid.pivot_table(index="participant", columns=["method", "delay_ms"],
                              values="TCT", aggfunc="mean")
     wide = wide[[(m, d) for m in ["DC", "PTGC", "ePTGC"] for d in [200, 400, 600, 800, 1000]]]
     np.testing.assert_allclose(truths["TCT"].means.ravel(), wide.mean().to_numpy())
     np.testing.assert_allclose(truths["TCT"].cov, np.cov(wide.to_numpy(), rowvar=False))
+
+
+def test_fit_pilot_leaves_out_incomplete_participants():
+    pilot = _pilot_table(5, seed=9)
+    pilot.loc[(pilot["participant"] == "P02") & (pilot["method"] == "PTGC")
+              & (pilot["delay_ms"] == 600), "valid"] = False
+    truths, info = fit_pilot(pilot, PROTOCOL, metrics=["TCT"])
+    assert info["TCT"]["participants"] == 4 and info["TCT"]["removed"] == ["P02"]
+    kept = pilot[(pilot["participant"] != "P02") & pilot["valid"] & (pilot["delay_ms"] > 0)]
+    assert truths["TCT"].means[0, 0] == pytest.approx(
+        kept[(kept["method"] == "DC") & (kept["delay_ms"] == 200)]
+        .groupby("participant")["TCT"].mean().mean())
 
 
 def test_fit_pilot_auto_logs_a_heteroscedastic_metric():

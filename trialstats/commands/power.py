@@ -110,7 +110,10 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(f"{args.pilot}: cannot read as CSV: {exc}") from None
         truths, info = fit_pilot(table, protocol, where=str(args.pilot))
         source = f"pilot {args.pilot} (" + ", ".join(
-            f"{m}: {v['participants']} participants, transform {v['transform']}"
+            f"{m}: {v['participants']} participants"
+            + (f" ({', '.join(v['removed'])} left out: a cell without a valid trial)"
+               if v["removed"] else "")
+            + f", transform {v['transform']}"
             for m, v in info.items()) + ")"
     analysis = protocol.analysis
     method, other = analysis.method_factor, analysis.delay_factor

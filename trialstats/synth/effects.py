@@ -209,10 +209,11 @@ def subject_cell_means(table: pd.DataFrame, protocol: Protocol, metric: str,
     wide = cells.unstack(list(wd.names))
     wide = wide.reindex(columns=pd.MultiIndex.from_tuples(wd.cells()) if len(wd.names) > 1
                         else [c[0] for c in wd.cells()])
+    n_all = wide.shape[0]
     wide = wide.dropna(axis=0, how="any").sort_index()
     if len(wide) < 2:
-        raise InputError(f"{where}: {metric}: fewer than two participants with a valid trial in "
-                         "every cell")
+        raise InputError(f"{where}: {metric}: {len(wide)} of {n_all} participants have a valid "
+                         f"trial in every one of the {wd.n_cells} cells; need at least 2")
     # the analysis' own transform decision (trialstats.stats), so power is planned on the
     # scale the study will be analysed on
     from trialstats.stats.assumptions import choose_transform
@@ -230,10 +231,11 @@ def fit_pilot(table: pd.DataFrame, protocol: Protocol, metrics: list[str] | None
               where: str = "<pilot>") -> tuple[dict[str, MetricTruth], dict[str, dict]]:
     """Cell means and subject x cell covariance of a pilot, per metric (parametric bootstrap).
 
-    Returns ``(truths, info)``; ``info[metric]`` has ``participants`` (complete subjects used)
-    and ``transform``. With fewer subjects than cells the covariance is singular; the
-    generator handles that (eigen-decomposition), but the simulated studies then vary only
-    in the directions the pilot saw: a small pilot gives a rough curve.
+    Returns ``(truths, info)``; ``info[metric]`` has ``participants`` (complete subjects used),
+    ``removed`` (the others: a cell without a valid trial) and ``transform``. With fewer
+    subjects than cells the covariance is singular; the generator handles that
+    (eigen-decomposition), but the simulated studies then vary only in the directions the
+    pilot saw: a small pilot gives a rough curve.
     """
     wd = WithinDesign.from_protocol(protocol)
     truths, info = {}, {}
@@ -242,7 +244,9 @@ def fit_pilot(table: pd.DataFrame, protocol: Protocol, metrics: list[str] | None
         y = wide.to_numpy(dtype=float)
         truths[metric] = MetricTruth(y.mean(axis=0).reshape(wd.shape),
                                      np.cov(y, rowvar=False, ddof=1))
-        info[metric] = {"participants": len(wide), "transform": transform}
+        everyone = sorted(map(str, table[protocol.design.subject].dropna().unique()))
+        removed = [p for p in everyone if p not in set(map(str, wide.index))]
+        info[metric] = {"participants": len(wide), "transform": transform, "removed": removed}
     if not truths:
         raise InputError(f"{where}: none of the metrics {list(protocol.metrics)} is a column")
     return truths, info
