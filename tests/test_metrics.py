@@ -260,3 +260,34 @@ def test_several_reasons_are_joined_in_order() -> None:
     m = trial_metrics(log.assign(rollover=flags), ROUTE, STUDY)
     assert m["exclusion"] == "offroad;rollover;slow"
     assert "8 s" in m["message"] and "km/h" in m["message"]
+
+
+def test_offroad_on_both_sides_within_one_interval() -> None:
+    # e goes from +1 to -1 between two samples: the path crosses the road, so the two
+    # off-road stretches (edge at 0.75) are separate episodes of 0.375 s each
+    t = np.array([0.0, 1.0, 2.0, 3.0])
+    e = np.array([0.0, 1.0, -1.0, 0.0])
+    assert max_offroad_s(t, e, 1.5) == pytest.approx(0.375)
+
+
+def test_worked_example_of_the_docs() -> None:
+    """docs/log-format.md: a 20 m straight, five samples, every metric by hand."""
+    proto = parse_protocol(
+        'name = "example"\n[design]\nsubject = "participant"\nrepetition = "repetition"\n'
+        'factors = [{ name = "method", levels = ["DC", "PTGC"] }]\n'
+        '[route]\nwidth_m = 1.5\nsegments = [{ straight = 20.0 }]\n')
+    route = Route.from_protocol(proto)
+    log = pd.DataFrame({"t": [0.0, 1.0, 2.0, 3.0, 4.0], "x": [0.0, 5.0, 10.0, 15.0, 22.0],
+                        "y": [0.0, 1.0, -1.0, 0.0, 0.0], "steer": [0.0, 10.0, -10.0, 0.0, 0.0]})
+    m = trial_metrics(log, route, proto)
+    # the finish s = 20 lies 5/7 of the way from t = 3 (s = 15) to t = 4 (s = 22): past the
+    # route's end the last segment continues straight, so s is not clamped at L
+    assert m["TCT"] == pytest.approx(3 + 5 / 7)
+    # three triangles of 5 m x 1 m / 2 (the middle one split at the centreline), then e = 0
+    assert m["D2C"] == pytest.approx(7.5)
+    # |steer| makes three triangles of 1 s x 10 deg / 2 = 15 deg s, over 3.714 s
+    assert m["SE"] == pytest.approx(15 / (3 + 5 / 7))
+    path = 2 * math.sqrt(26) + math.sqrt(29) + 5
+    assert m["avg_speed_kmh"] == pytest.approx(path / (3 + 5 / 7) * 3.6)
+    assert m["max_offroad_s"] == pytest.approx(0.375)
+    assert m["valid"] and m["rollover"] is False

@@ -199,3 +199,25 @@ def test_bad_centerline_csv(tmp_path) -> None:
         '[route]\nwidth_m = 3.0\ncenterline_csv = "c.csv"\n')
     with pytest.raises(UsageError, match=r"c\.csv.*column 'x'"):
         Route.from_protocol(load_protocol(tmp_path / "p.toml"))
+
+
+def test_open_route_extends_beyond_its_ends() -> None:
+    proto = parse_protocol(
+        'name = "line"\n[design]\nsubject = "p"\nrepetition = "r"\n'
+        'factors = [{ name = "m", levels = ["a", "b"] }]\n'
+        '[route]\nwidth_m = 4.0\nsegments = [{ straight = 20.0 }, '
+        '{ arc_radius = 10.0, angle_deg = 90.0 }]\n')
+    route = Route.from_protocol(proto)
+    # before the start along -x, past the end (heading north from (30, 10)) along +y
+    x = np.array([-3.0, 0.0, 10.0, 29.0, 30.5, 30.5])
+    y = np.array([1.0, 1.0, -1.0, 9.0, 12.0, 18.0])
+    s, e = route.project_path(x, y)
+    end = 20.0 + 10.0 * math.pi / 2
+    # the extension continues the last chord, which is 0.0125 rad off north: centimetres
+    assert s[0] == pytest.approx(-3.0) and e[0] == pytest.approx(1.0)
+    assert s[-2] == pytest.approx(end + 2.0, abs=0.02) and e[-2] == pytest.approx(-0.5, abs=0.03)
+    assert s[-1] == pytest.approx(end + 8.0, abs=0.02)
+    s_near, e_near = route.project_near(np.array([30.5]), np.array([18.0]),
+                                        np.array([end - 5]), np.array([end + 20]))
+    assert s_near[0] == pytest.approx(s[-1], abs=1e-9)
+    assert e_near[0] == pytest.approx(e[-1], abs=1e-9)

@@ -158,6 +158,13 @@ def max_offroad_s(t: np.ndarray, e: np.ndarray, width_m: float,
     2.0
     """
     t_c, e_c = cut_at(t, t_end, e)
+    # where e changes sign between two samples the path crosses the centreline (and the road):
+    # insert that crossing so |e| is linear between samples, as e is
+    flip = np.flatnonzero(e_c[:-1] * e_c[1:] < 0)
+    if flip.size:
+        t_zero = t_c[flip] + (t_c[flip + 1] - t_c[flip]) * e_c[flip] / (e_c[flip] - e_c[flip + 1])
+        t_c = np.insert(t_c, flip + 1, t_zero)
+        e_c = np.insert(e_c, flip + 1, 0.0)
     g = np.abs(e_c) - width_m / 2.0  # > 0 off the road
     on = g > 0
     if not on.any():

@@ -228,19 +228,22 @@ class Route:
         L2 = self._seglen[idx] ** 2
         px = x[:, None] - a[..., 0]
         py = y[:, None] - a[..., 1]
-        t = np.clip((px * d[..., 0] + py * d[..., 1]) / L2, 0.0, 1.0)
+        # an open route's first and last segments extend as straight lines beyond its ends,
+        # so samples before the start have s < 0 and samples past the finish s > L
+        t_lo, t_hi = self._t_bounds(idx)
+        t = np.clip((px * d[..., 0] + py * d[..., 1]) / L2, t_lo, t_hi)
         s_cand = self.s[idx] + t * self._seglen[idx] + (lap[:, None] + wraps) * self.length
         inside = (s_cand >= s_lo[:, None] - 1e-9) & (s_cand <= s_hi[:, None] + 1e-9)
         # clamp candidates to the window so a segment that straddles its edge still counts
         s_cl = np.clip(s_cand, s_lo[:, None], s_hi[:, None])
         t_cl = (s_cl - self.s[idx] - (lap[:, None] + wraps) * self.length) / self._seglen[idx]
-        t_use = np.where(inside, t, np.clip(t_cl, 0.0, 1.0))
+        t_use = np.where(inside, t, np.clip(t_cl, t_lo, t_hi))
         fx = a[..., 0] + t_use * d[..., 0]
         fy = a[..., 1] + t_use * d[..., 1]
         dist2 = (x[:, None] - fx) ** 2 + (y[:, None] - fy) ** 2
-        seg_in = (self.s[idx] + (lap[:, None] + wraps) * self.length <= s_hi[:, None] + 1e-9) & (
-            self.s[idx] + self._seglen[idx] + (lap[:, None] + wraps) * self.length
-            >= s_lo[:, None] - 1e-9)
+        seg_start = self.s[idx] + (lap[:, None] + wraps) * self.length + t_lo * self._seglen[idx]
+        seg_end = self.s[idx] + (lap[:, None] + wraps) * self.length + t_hi * self._seglen[idx]
+        seg_in = (seg_start <= s_hi[:, None] + 1e-9) & (seg_end >= s_lo[:, None] - 1e-9)
         dist2 = np.where(seg_in, dist2, np.inf)
         j = np.argmin(dist2, axis=1)
         rows = np.arange(len(x))
@@ -250,6 +253,14 @@ class Route:
         cross = d[rows, j, 0] * (y - fy[rows, j]) - d[rows, j, 1] * (x - fx[rows, j])
         e = np.sign(cross) * np.sqrt(dist2[rows, j])
         return s_out, e
+
+    def _t_bounds(self, seg: np.ndarray) -> tuple[np.ndarray | float, np.ndarray | float]:
+        """Range of the foot's position on each segment: [0, 1], but unbounded beyond the ends
+        of an open route (its first segment backwards, its last one forwards)."""
+        if self.closed:
+            return 0.0, 1.0
+        last = len(self._seglen) - 1
+        return np.where(seg == 0, -np.inf, 0.0), np.where(seg == last, np.inf, 1.0)
 
     def _nearest_vertex(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Index of the nearest centreline vertex of each point of a path (samples in order).
@@ -316,7 +327,8 @@ class Route:
         ax, ay, dx, dy = sx[segs], sy[segs], sdx[segs], sdy[segs]
         seglen = self._seglen[segs]
         px, py = x - ax, y - ay
-        u = np.clip((px * dx + py * dy) / slen2[segs], 0.0, 1.0)
+        t_lo, t_hi = self._t_bounds(segs)
+        u = np.clip((px * dx + py * dy) / slen2[segs], t_lo, t_hi)
         fx, fy = px - u * dx, py - u * dy  # from the foot to the point
         dist2 = fx * fx + fy * fy
         pick = (dist2[1] < dist2[0]).astype(np.intp)  # the earlier segment wins a tie
