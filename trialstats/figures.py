@@ -348,17 +348,29 @@ def route_figure(route: object, trajectories: Sequence[tuple[str, np.ndarray, np
             left = np.array([-np.sin(h), np.cos(h)])
             # the label goes on the outside of the bend, away from its centre of curvature
             out = -left if curve.angle_deg > 0 else left
-            # clear of the road edge by about 5 % of the route's size, whatever its scale
-            tx, ty = pm + out * (route.width_m / 2 + 0.055 * float(span.max()))
-            ax.text(tx, ty, f"C{n}\nR {curve.radius:.0f} m", ha="center", va="center",
-                    fontsize=7.5, color="#333333")
-            ax.update_datalim([(tx, ty)])  # so autoscaling keeps the labels inside the axes
+            # clear of the road edge by 3 % of the route's size, whatever its scale, and
+            # anchored on the side facing the road so the text never runs back onto it
+            tx, ty = pm + out * (route.width_m / 2 + 0.03 * float(span.max()))
+            ha = "left" if out[0] > 0.35 else "right" if out[0] < -0.35 else "center"
+            va = "bottom" if out[1] > 0.35 else "top" if out[1] < -0.35 else "center"
+            ax.text(tx, ty, f"C{n}\nR {curve.radius:.0f} m", ha=ha, va=va,
+                    fontsize=7.5, color="#333333", linespacing=1.1)
         ax.set_aspect("equal")
         ax.set_xlabel("x (m)")
         ax.set_ylabel("y (m)")
-        ax.margins(0.06)
+        ax.margins(0.04)
         ax.autoscale_view()
-        ax.legend(frameon=False, loc="center", fontsize=8)
+        # grow the limits until the curve labels' boxes fit (two passes: the scale changes)
+        for _ in range(2):
+            fig.draw_without_rendering()
+            inv = ax.transData.inverted()
+            for text in ax.texts:
+                box = inv.transform(text.get_window_extent().expanded(1.1, 1.2))
+                ax.update_datalim(box)
+            ax.autoscale_view()
+        handles, labels = ax.get_legend_handles_labels()
+        fig.legend(handles, labels, frameon=False, loc="outside lower center", fontsize=8,
+                   ncols=min(len(labels), 3))
     return fig
 
 
