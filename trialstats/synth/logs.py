@@ -1,8 +1,8 @@
 """Trial logs along a protocol's route whose D2C, TCT and SE are chosen values.
 
 Each trial of a tidy table (from :func:`trialstats.synth.simulate_trials`) becomes a log in the
-format of ``docs/log-format.md``: ``<stem>.parquet`` (or ``.csv``) with ``t, x, y, steer`` and
-the sidecar ``<stem>.json``, plus ``protocol.toml`` at the top of the folder. The mechanisms:
+format of ``docs/log-format.md``: ``<stem>.parquet`` (or ``.csv``) with ``t, x, y, steer,
+speed`` and the sidecar ``<stem>.json``, plus ``protocol.toml`` at the top of the folder. The mechanisms:
 
 - *TCT*: the vehicle advances along the centreline at a constant ``ds/dt = L / TCT`` and is
   sampled at ``RATE_HZ`` from ``t = 0`` to two seconds past the finish, so ``s`` first reaches
@@ -61,13 +61,13 @@ def _abs_integral(y: np.ndarray, x: np.ndarray) -> float:
 
 def trial_log(route: Route, d2c: float, tct: float, se: float,
               rng: np.random.Generator) -> pd.DataFrame:
-    """One trial's samples ``t, x, y, steer`` with exactly these D2C (m^2), TCT (s), SE (deg).
+    """One trial's samples ``t, x, y, steer, speed`` with these D2C (m^2), TCT (s), SE (deg).
 
     >>> from trialstats.protocol import load_protocol, bundled_protocol_path
     >>> route = Route.from_protocol(load_protocol(bundled_protocol_path()))
     >>> log = trial_log(route, 300.0, 90.0, 12.0, np.random.default_rng(0))
     >>> list(log.columns), float(log["t"].iloc[-1])
-    (['t', 'x', 'y', 'steer'], 92.0)
+    (['t', 'x', 'y', 'steer', 'speed'], 92.0)
     """
     if not (d2c > 0 and tct > 0 and se > 0) or not all(map(math.isfinite, (d2c, tct, se))):
         raise ValueError(f"D2C, TCT and SE must be finite and > 0, got {d2c}, {tct}, {se}")
@@ -95,7 +95,9 @@ def trial_log(route: Route, d2c: float, tct: float, se: float,
     steer = (STEERING_RATIO * np.degrees(np.arctan(WHEELBASE_M * kappa))
              + 0.3 * se * np.sin(2 * np.pi * t / rng.uniform(3.0, 6.0)))
     steer = steer * (se / (_abs_integral(steer[upto], t[upto]) / tct))
-    return pd.DataFrame({"t": t, "x": x, "y": y, "steer": steer})
+    # the speed a vehicle on this path has (m/s), for readers that plot or check it
+    speed = np.hypot(np.gradient(x, t), np.gradient(y, t))
+    return pd.DataFrame({"t": t, "x": x, "y": y, "steer": steer, "speed": speed})
 
 
 def write_trial_logs(table: pd.DataFrame, protocol: Protocol, folder: str | Path,
