@@ -2,7 +2,8 @@
 
 Each trial of a tidy table (from :func:`trialstats.synth.simulate_trials`) becomes a log in the
 format of ``docs/log-format.md``: ``<stem>.parquet`` (or ``.csv``) with ``t, x, y, steer,
-speed`` and the sidecar ``<stem>.json``, plus ``protocol.toml`` at the top of the folder. The mechanisms:
+speed`` and the sidecar ``<stem>.json``, plus ``protocol.toml`` at the top of the folder.
+The mechanisms:
 
 - *TCT*: the vehicle advances along the centreline at a constant ``ds/dt = L / TCT`` and is
   sampled at ``RATE_HZ`` from ``t = 0`` to two seconds past the finish, so ``s`` first reaches
