@@ -81,3 +81,17 @@ def test_run_writes_the_report_summary_on_stdout_progress_on_stderr(tmp_path) ->
                  str(tmp_path / "reports")]) == 0
     assert not (tmp_path / "reports" / "stale.txt").exists()
     assert (tmp_path / "reports" / "report.pdf").is_file()
+
+
+def test_data_too_thin_exits_1_but_writes_the_accounting(tmp_path, capsys) -> None:
+    table = make_metrics_csv(tmp_path / "m.csv", n_subjects=2, repetitions=1)
+    table.loc[(table["participant"] == "P02") & (table["delay_ms"] == 600), "valid"] = False
+    table.to_csv(tmp_path / "m.csv", index=False)
+    code = main(["analyze", str(tmp_path / "m.csv"), "--protocol",
+                 str(write_protocol(tmp_path / "p")), "--out", str(tmp_path / "out")])
+    assert code == 1
+    err = capsys.readouterr().err
+    errors = [ln for ln in err.splitlines() if ": error: " in ln]
+    assert len(errors) == 1 and err.splitlines()[-1] == errors[0] and "Traceback" not in err
+    assert "cannot run the analysis" in errors[0] and "report.pdf" in errors[0]
+    assert (tmp_path / "out" / "report.pdf").is_file()

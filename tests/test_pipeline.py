@@ -316,3 +316,23 @@ def test_failed_run_leaves_the_previous_report_untouched(tmp_path, monkeypatch) 
     after = {p: p.read_bytes() for p in (tmp_path / "out").rglob("*") if p.is_file()}
     assert after == before
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".out")] == []
+
+
+def test_data_too_thin_for_statistics_still_gives_the_accounting(tmp_path) -> None:
+    table = make_metrics_csv(tmp_path / "m.csv", n_subjects=3, repetitions=1)
+    # only P01 keeps a valid trial in every cell: no ANOVA is possible with one subject
+    thin = (table["participant"] != "P01") & (table["method"] == "ePTGC") & \
+        (table["delay_ms"] == 1000)
+    table.loc[thin, ["valid", "exclusion"]] = [False, "offroad"]
+    table.to_csv(tmp_path / "m.csv", index=False)
+    result = analyze(tmp_path / "m.csv", protocol=write_protocol(tmp_path / "p"),
+                     out=tmp_path / "out")
+    assert result.error is not None and "need at least 2" in result.error
+    assert "excluded: offroad 2" in result.error
+    names = sorted(p.name for p in (tmp_path / "out").iterdir())
+    assert names == ["figures", "metrics.csv", "report.pdf", "summary.json"]
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["analysis_error"] == result.error.split(": ", 1)[1]
+    assert summary["counts"]["by_reason"]["offroad"] == 2
+    text = json.dumps(result.report_data)
+    assert "No statistics" in text and "Data accounting" in text

@@ -205,6 +205,8 @@ class AnalyzeResult:
     #: the data the report was typeset from (every number in report.pdf comes from here)
     report_data: dict[str, Any] = field(default_factory=dict)
     outputs: list[str] = field(default_factory=list)
+    #: why the statistics could not run (the report then has the accounting only), or None
+    error: str | None = None
 
     def describe(self) -> str:
         c = self.summary["counts"]
@@ -247,10 +249,12 @@ def analyze(input_path: str | Path, protocol: str | Path | None = None,
 
     ``protocol`` defaults to ``INPUT/protocol.toml`` for a logs folder and is required for a
     CSV. Bad trial files do not stop the run: they are listed in the accounting with their
-    messages. Same inputs give byte-identical outputs.
+    messages. When the data cannot support the statistics (no valid trial, fewer than two
+    subjects with every cell), metrics.csv, summary.json, the route figure and a report of the
+    data accounting are still written and ``error`` of the result says why. Same inputs give
+    byte-identical outputs.
     """
     from trialstats.report import build_report_data, make_figures, render_pdf
-    from trialstats.stats import run_analysis
 
     source = resolve_input(input_path, protocol)
     out = Path(out)
@@ -268,38 +272,47 @@ def analyze(input_path: str | Path, protocol: str | Path | None = None,
         table = read_metrics_csv(source.path, proto)
     counts = accounting(table, proto)
     _say(show_progress, f"{counts['files']} files, {counts['valid']} valid; statistics")
-    design, an = proto.design, proto.analysis
-    valid = table[table["valid"].astype(bool)].reset_index(drop=True)
-    if valid.empty:
-        raise InputError(f"{source.path}: no valid trials to analyze "
-                         f"({counts['files']} files, all excluded)")
-    reference = design.factor(an.method_factor).reference if an.method_factor else None
-    try:
-        analysis = run_analysis(
-            _ordered(valid, proto), subject=design.subject, within=design.factor_names,
-            metrics=dict(proto.metrics), baseline=design.baseline, method=an.method_factor,
-            delay=an.delay_factor, alpha=an.alpha, p_adjust=an.p_adjust,
-            aggregate=an.aggregate, reference=reference,
-        )
-    except InputError as exc:
-        # too few complete subjects and the like: say so with the accounting behind it
-        excluded = ", ".join(f"{r} {n}" for r, n in counts["by_reason"].items() if n)
-        raise InputError(f"{source.path}: cannot run the analysis: {exc} ({counts['valid']} of "
-                         f"{counts['files']} trials valid; excluded: {excluded or 'none'})"
-                         ) from None
+    analysis, error = _statistics(table, proto, counts)
     samples = sample_trials(table, proto, source) if source.kind == "logs" else None
     with atomic_dir(out) as work:
         _say(show_progress, "figures")
         figures = make_figures(analysis, proto, samples, work / "figures")
         outputs = write_tables(work, table, analysis)
-        summary = build_summary(source, proto, table, analysis, counts, figures)
+        summary = build_summary(source, proto, table, analysis, counts, figures, error)
         atomic_write_text(work / "summary.json", _dumps(summary))
         _say(show_progress, "report")
-        data = build_report_data(proto, table, analysis, counts, figures, samples, summary)
+        data = build_report_data(proto, table, analysis, counts, figures, samples, summary,
+                                 error=error)
         (work / "report.pdf").write_bytes(render_pdf(data, work))
         outputs = sorted([*outputs, "summary.json", "report.pdf",
                           *[f"figures/{p.name}" for p in sorted((work / "figures").iterdir())]])
-    return AnalyzeResult(out, table, analysis, summary, data, outputs)
+    return AnalyzeResult(out, table, analysis, summary, data, outputs,
+                         f"{source.path}: {error}" if error else None)
+
+
+def _statistics(table: pd.DataFrame, protocol: Protocol,
+                counts: Mapping[str, Any]) -> tuple[Any, str | None]:
+    """``run_analysis`` on the valid trials, or None and why it cannot run (too few complete
+    subjects and the like: data problems, which the report's accounting then explains)."""
+    from trialstats.stats import run_analysis
+
+    design, an = protocol.design, protocol.analysis
+    valid = table[table["valid"].astype(bool)].reset_index(drop=True)
+    excluded = ", ".join(f"{r} {n}" for r, n in counts["by_reason"].items() if n)
+    why = f"{counts['valid']} of {counts['files']} trials valid; excluded: {excluded or 'none'}"
+    if valid.empty:
+        return None, f"no valid trials to analyze ({why})"
+    reference = design.factor(an.method_factor).reference if an.method_factor else None
+    try:
+        analysis = run_analysis(
+            _ordered(valid, protocol), subject=design.subject, within=design.factor_names,
+            metrics=dict(protocol.metrics), baseline=design.baseline, method=an.method_factor,
+            delay=an.delay_factor, alpha=an.alpha, p_adjust=an.p_adjust,
+            aggregate=an.aggregate, reference=reference,
+        )
+    except InputError as exc:
+        return None, f"cannot run the analysis: {exc} ({why})"
+    return analysis, None
 
 
 # -- data accounting --------------------------------------------------------------------------
@@ -565,25 +578,28 @@ def write_tables(work: Path, table: pd.DataFrame, analysis: Any) -> list[str]:
     from trialstats.table import table_to_csv
 
     atomic_write_text(work / "metrics.csv", table_to_csv(table))
+    if analysis is None:
+        return ["metrics.csv"]
     for name, attr in CSV_OUTPUTS.items():
         atomic_write_text(work / name, frame_to_csv(getattr(analysis, attr)))
     return ["metrics.csv", *CSV_OUTPUTS]
 
 
 def build_summary(source: Source, protocol: Protocol, table: pd.DataFrame, analysis: Any,
-                  counts: Mapping[str, Any], figures: Sequence[Mapping[str, Any]]
-                  ) -> dict[str, Any]:
+                  counts: Mapping[str, Any], figures: Sequence[Mapping[str, Any]],
+                  error: str | None = None) -> dict[str, Any]:
     """summary.json: inputs with SHA-256, protocol, software, decisions, removals, counts."""
     return {
         "generator": GENERATOR,
+        "analysis_error": error,
         "software": software_versions(),
         "input": {"kind": source.kind, "name": source.path.name},
         "inputs": input_files(source),
         "protocol": protocol_summary(protocol, source),
         "counts": {k: v for k, v in counts.items() if k != "excluded_files"},
         "excluded_files": counts["excluded_files"],
-        "transforms": records(analysis.transforms),
-        "removed": records(analysis.removed),
+        "transforms": records(analysis.transforms) if analysis is not None else [],
+        "removed": records(analysis.removed) if analysis is not None else [],
         "figures": [{"stem": f["stem"], "files": [f"figures/{f['stem']}.pdf",
                                                    f"figures/{f['stem']}.png"],
                      "caption": f["caption"]} for f in figures],

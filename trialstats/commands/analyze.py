@@ -38,8 +38,15 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 
 
 def run(args: argparse.Namespace) -> int:
+    import sys
+
     from trialstats.pipeline import analyze
 
     result = analyze(args.input, protocol=args.protocol, out=args.out, show_progress=True)
     print(result.describe())
+    if result.error is not None:
+        # the data could not support the statistics; the report still shows the accounting
+        sys.stderr.write(f"trialstats analyze: error: {result.error} (the data accounting is "
+                         f"in {args.out}/report.pdf)\n")
+        return 1
     return 0

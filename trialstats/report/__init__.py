@@ -46,27 +46,43 @@ def _figure_blocks(figures: Sequence[Mapping[str, Any]], kind: str,
 
 def build_report_data(protocol: Any, table: pd.DataFrame, analysis: Any,
                       counts: Mapping[str, Any], figures: Sequence[Mapping[str, Any]],
-                      samples: Any, summary: Mapping[str, Any]) -> dict[str, Any]:
-    """Everything the report shows, as text, in reading order."""
-    from trialstats import __version__
+                      samples: Any, summary: Mapping[str, Any],
+                      error: str | None = None) -> dict[str, Any]:
+    """Everything the report shows, as text, in reading order.
 
+    With ``analysis`` None (the statistics could not run, ``error`` says why) the report has
+    the protocol, the data accounting and the route only.
+    """
     a = protocol.analysis
     method, delay = a.method_factor, a.delay_factor
     names = protocol.design.factor_names
-    transforms = {r["metric"]: r for r in analysis.transforms.astype(object).to_dict("records")}
-    labels = {m: (f"log({m})" if transforms.get(m, {}).get("chosen") == "log" else m)
-              for m in protocol.metrics}
     blocks: list[dict[str, Any]] = []
     blocks += protocol_section(protocol, summary)
-    blocks += accounting_section(protocol, counts, analysis.removed, method, delay)
+    removed = analysis.removed if analysis is not None else None
+    if error is not None:
+        blocks.append(note(f"No statistics: {error}. The data accounting below shows which "
+                           "trials were excluded and why."))
+    blocks += accounting_section(protocol, counts, removed, method, delay)
 
     blocks.append(heading("Route and sample trials"))
-    if samples is None:
+    if samples is None and summary["input"]["kind"] == "table":
         blocks.append(par("No trial logs were read (the input is a metrics table), so the route "
                           "is shown without trajectories and there are no steering traces."))
+    elif samples is None and (method is None or delay is None):
+        blocks.append(par("The protocol names no method and delay factors, so there are no "
+                          "sample trials to draw."))
+    elif samples is None:
+        blocks.append(par("No participant has a valid trial of every method at one delay "
+                          "level, so the route is shown without trajectories and there are no "
+                          "steering traces."))
     blocks += _figure_blocks(figures, "route")
     blocks += _figure_blocks(figures, "steering")
 
+    if analysis is None:
+        return _document(protocol, counts, blocks)
+    transforms = {r["metric"]: r for r in analysis.transforms.astype(object).to_dict("records")}
+    labels = {m: (f"log({m})" if transforms.get(m, {}).get("chosen") == "log" else m)
+              for m in protocol.metrics}
     results: list[str] = []
     for metric in protocol.metrics:
         label = labels[metric]
@@ -112,6 +128,13 @@ def build_report_data(protocol: Any, table: pd.DataFrame, analysis: Any,
     blocks.append(note("Generated from the numbers above; p values and degrees of freedom of "
                        "the F tests are Greenhouse-Geisser corrected."))
     blocks += [par(t) for t in results]
+    return _document(protocol, counts, blocks)
+
+
+def _document(protocol: Any, counts: Mapping[str, Any],
+              blocks: list[dict[str, Any]]) -> dict[str, Any]:
+    from trialstats import __version__
+
     return {
         "title": f"trialstats report: {protocol.name}",
         "subtitle": (f"{counts['files']} trial files, {counts['valid']} valid, "

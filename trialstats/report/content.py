@@ -137,9 +137,11 @@ def accounting_section(protocol: Any, counts: Mapping[str, Any], removed: pd.Dat
     for factor, levels in counts.get("missing_levels", {}).items():
         blocks.append(note(f"No valid trial at {factor} = "
                            + ", ".join(level_text(v) for v in levels)
-                           + ": the analysis runs without this level."))
+                           + ": this level drops out of the analysis."))
     subjects = counts["subjects"]
-    if removed is None or len(removed) == 0:
+    if removed is None:
+        pass  # no statistics ran: nobody was removed from them
+    elif len(removed) == 0:
         blocks.append(par(f"All {len(subjects)} subjects have at least one valid trial in every "
                           "cell of the design, so none was removed from the ANOVA."))
     else:

@@ -78,7 +78,7 @@ def make_figures(analysis: Any, protocol: Any, samples: Any, folder: Path) -> li
              f"The route: road edges, dashed centreline, {curves} with their radii (as the "
              "study's Fig. 4; no trajectories because no logs were read).")
 
-    if method is None or delay is None:
+    if analysis is None or method is None or delay is None:
         return records
     methods = list(design.factor(method).levels)
     delays = list(design.factor(delay).levels)
