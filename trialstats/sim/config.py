@@ -37,7 +37,7 @@ class SimConfig:
     log_every: ClassVar[int] = 5  # log every 5th step: 20 Hz
     operator_every: ClassVar[int] = 10  # operator, predictor, AOI at 10 Hz (the study's rate)
     gaze_per_tick: ClassVar[int] = 9  # 9 gaze samples per 0.1 s: the eye tracker's 90 Hz
-    time_limit_s: float = 200.0  # a trial not finished by then is unfinished
+    time_limit_s: float = 150.0  # unfinished by then (slower than 15 km/h: invalid anyway)
     overrun_m: float = 5.0  # keep driving this far past the finish line
     start_speed: float = 0.0  # at rest at the route start
 
@@ -62,7 +62,7 @@ class SimConfig:
     loss: float = 0.0  # probability that a packet is lost
 
     # -- operator: population means of the random effects ------------------------------------
-    near_dist_m: float = 6.0  # near point (Salvucci & Gray 2004)
+    near_dist_m: float = 4.0  # near point (Salvucci & Gray 2004)
     far_time_s: float = 1.4  # far point as a time headway
     k_far: float = 5.0  # steering-wheel rad per rad of far-angle change
     k_near: float = 3.5  # steering-wheel rad per rad of near-angle change
@@ -78,13 +78,17 @@ class SimConfig:
     v_pref_sd: float = 0.08  # log-sd across participants
     lat_acc_comfort: float = 3.0  # lateral acceleration chosen in curves (m/s^2)
     speed_delay_slowing: float = 0.45  # speed x 1 / (1 + c * perceived delay in s)
-    speed_preview_s: float = 3.0  # curvature ahead considered for speed choice
+    speed_preview_m: float = 50.0  # curvature ahead considered for speed choice ...
+    decel_comfort: float = 2.0  # ... reached by braking at most this hard (m/s^2)
+    caution: float = 0.5  # speed x 1 / (1 + c * recent mean |lateral error seen| in m)
+    caution_tau_s: float = 3.0  # memory of that impression
+    gain_speed_ref: float = 8.0  # above this speed the gains fall as 1/v (crossover model)
     speed_gain: float = 0.5  # throttle per m/s of speed error
     learning: float = 0.25  # noise x (1 - learning * order) and skill x (1 + ...)
 
     # -- gaze --------------------------------------------------------------------------------
     camera_height_m: float = 1.4
-    camera_hfov_deg: float = 100.0
+    camera_hfov_deg: float = 120.0
     camera_vfov_deg: float = 60.0
     look_ahead_s: float = 1.5  # guiding fixations 1-2 s ahead (participant mean)
     look_ahead_sd_s: float = 0.25
@@ -98,10 +102,11 @@ class SimConfig:
     horizon_s: float = 3.0  # prediction horizon; must exceed the largest delay
     pred_dt_s: float = 0.1  # spacing of the predicted trajectory's points
     trend_s: float = 0.5  # PTGC: commands' trend measured over this window ...
-    trend_hold_s: float = 1.0  # ... and extrapolated for this long
+    trend_hold_s: float = 0.5  # ... and extrapolated for this long
     road_margin_m: float = 1.0  # predicted path kept this far inside the road edges
     intention_deg: float = 12.0  # ePTGC: AOI bearing beyond which a turn is classified
     intention_sd_max: float = 0.06  # ... AOI sd x above which the last class is kept
+    tp_offset_m: float = 3.5  # ePTGC: the path passes a tangent point this far out (half road)
     command_weight: float = 0.25  # ePTGC: share of the commands' curvature in the path
     stanley_k: float = 1.5  # Stanley gain (Hoffmann et al. 2007)
     stanley_soft: float = 1.0  # softening speed (m/s)

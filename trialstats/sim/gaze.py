@@ -28,9 +28,9 @@ import math
 
 import numpy as np
 
-from trialstats.route import Route
 from trialstats.sim.config import SimConfig
 from trialstats.sim.operator import to_vehicle_frame
+from trialstats.sim.road import RoadTable
 
 STRAIGHT, LEFT, RIGHT = 0, 1, -1
 CURVE_KAPPA = 1.0 / 150.0  # curvature above which the road counts as a curve (1/m)
@@ -55,34 +55,36 @@ def screen_to_ground(gx: np.ndarray, gy: np.ndarray, cfg: SimConfig) -> tuple[np
     return X, X * (0.5 - gx) * tx
 
 
-def gaze_targets(route: Route, x: np.ndarray, y: np.ndarray, psi: np.ndarray, v: np.ndarray,
+def gaze_targets(road: RoadTable, x: np.ndarray, y: np.ndarray, psi: np.ndarray, v: np.ndarray,
                  s: np.ndarray, look_ahead: np.ndarray, cfg: SimConfig) -> tuple[np.ndarray, ...]:
-    """Where each operator looks in the delayed image: (gx, gy) of the fixation target."""
+    """Where each operator looks in the delayed image: ((gx, gy), looking at a tangent point)."""
     preview = np.maximum(v * look_ahead, 6.0)
     # a curve within the preview (or the one being driven): look at its tangent point
     u = np.linspace(0.0, 1.0, 12)[None, :]
-    k_ahead = route.curvature_at(s[:, None] + u * (preview * 1.3 + 5.0)[:, None])
+    k_ahead = road.curvature(s[:, None] + u * (preview * 1.3 + 5.0)[:, None])
     in_curve = np.abs(k_ahead) > CURVE_KAPPA
     has_curve = in_curve.any(axis=1)
     first = np.argmax(in_curve, axis=1)
     side = np.sign(k_ahead[np.arange(len(s)), first])
-    s_edge = s[:, None] + np.linspace(2.0, 40.0, 39)[None, :]
-    c = route.point_at(s_edge)
-    h = route.heading_at(s_edge)
-    half = 0.5 * route.width_m
-    ex = c[..., 0] - np.sin(h) * half * side[:, None]
-    ey = c[..., 1] + np.cos(h) * half * side[:, None]
+    # the tangent point: the inner-edge point whose bearing is the least towards the inside
+    # (nearer edge points lie further inside, those beyond it are hidden behind it)
+    # (looked for within the preview, where the operator's attention is)
+    reach = preview * 1.3 + 5.0
+    s_edge = s[:, None] + np.linspace(0.05, 1.0, 40)[None, :] * reach[:, None]
+    cx, cy, ch, sh, _ = road.frame(s_edge)
+    half = 0.5 * road.width_m
+    ex = cx - sh * half * side[:, None]
+    ey = cy + ch * half * side[:, None]
     X, Y = to_vehicle_frame(ex, ey, x[:, None], y[:, None], psi[:, None])
-    on_curve = np.abs(route.curvature_at(s_edge)) > CURVE_KAPPA
-    bearing = np.where((X > 3.0) & on_curve, side[:, None] * np.arctan2(Y, X), -np.inf)
-    j = np.argmax(bearing, axis=1)
+    bearing = np.where(X > 2.0, side[:, None] * np.arctan2(Y, X), np.inf)
+    j = np.argmin(bearing, axis=1)
     rows = np.arange(len(s))
     tp_ok = has_curve & np.isfinite(bearing[rows, j])
-    g = route.point_at(s + preview)
-    gX, gY = to_vehicle_frame(g[..., 0], g[..., 1], x, y, psi)
+    g = road.point(s + preview)
+    gX, gY = to_vehicle_frame(g[0], g[1], x, y, psi)
     tX = np.where(tp_ok, X[rows, j], gX)
     tY = np.where(tp_ok, Y[rows, j], gY)
-    return project_to_screen(tX, tY, cfg)
+    return project_to_screen(tX, tY, cfg), tp_ok
 
 
 class GazeBatch:
@@ -99,20 +101,24 @@ class GazeBatch:
         self.glance_at = np.zeros((n, 2))
         self.fix_noise = fix_noise
         self.intent = np.zeros(n, dtype=np.int64)
+        self.candidate = np.zeros(n, dtype=np.int64)
         self.aoi = np.tile([0.5, 0.56, 0.0, 0.0], (n, 1))  # mean x, mean y, sd x, sd y
         ramp = np.minimum(1.0, (np.arange(self.m) + 1.0) / 3.0)  # saccade lands in ~30 ms
         self.ramp = ramp[None, :]
 
-    def tick(self, target: tuple[np.ndarray, np.ndarray], normals: np.ndarray,
-             uniforms: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def tick(self, target: tuple[np.ndarray, np.ndarray], on_curve: np.ndarray,
+             normals: np.ndarray, uniforms: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The tick's 9 samples per trial (NaN when lost); also refits the AOI and the intent.
+
+        ``on_curve``: looking at a tangent point; drivers rarely look away in curves, so no
+        glance starts then (Land and Lee 1994: most fixations in a curve are near the TP).
 
         ``normals``: (n, >= 2*m) standard normals; ``uniforms``: (n, >= m + 5) in [0, 1).
         """
         cfg, m = self.cfg, self.m
         tx, ty = target
         # glances away from the road: a few ticks on a random spot of the upper screen
-        start = (self.glance_left == 0) & (uniforms[:, m] < cfg.glance_prob)
+        start = (self.glance_left == 0) & ~on_curve & (uniforms[:, m] < cfg.glance_prob)
         self.glance_left = np.where(start, 2 + (uniforms[:, m + 1] * 4).astype(np.int64),
                                     np.maximum(self.glance_left - 1, 0))
         self.glance_at = np.where(start[:, None],
@@ -154,7 +160,12 @@ class GazeBatch:
         thr = math.radians(self.cfg.intention_deg)
         cls = np.where(bearing > thr, LEFT, np.where(bearing < -thr, RIGHT, STRAIGHT))
         steady = has & (self.aoi[:, 2] <= self.cfg.intention_sd_max)
-        self.intent = np.where(steady, cls, self.intent)
+        # a new class must be seen in two fits running (0.2 s) before it replaces the old one,
+        # as a classifier over a history of AOIs would smooth a single odd fit away
+        cls = np.where(steady, cls, self.intent)
+        agree = cls == self.candidate
+        self.candidate = cls
+        self.intent = np.where(agree, cls, self.intent)
 
     def aoi_bearing(self) -> np.ndarray:
         """Bearing of the AOI centre (rad, left positive) in the delayed camera."""

@@ -7,11 +7,11 @@ seen speed:
 * PTGC (paper ref. [3]): the curvature of the operator's current steering command plus its
   recent trend (measured over ``trend_s``, extrapolated for ``trend_hold_s``). A turn appears in
   the path only once the operator steers.
-* ePTGC: the curvature implied by the gaze AOI and the classified intention, blended with the
-  commands' curvature (weight ``command_weight``): going straight, a pure-pursuit arc to the AOI
-  centre on the ground; turning, the arc concentric with the inner road edge implied by a
-  tangent-point bearing theta at distance D, ``kappa = sin(theta) / D`` (Land and Lee 1994), with
-  the sign of the classified turn. A misclassified intention bends the path the wrong way.
+* ePTGC: while the classified intention is "straight", the PTGC path; while it is "left" or
+  "right", a pure-pursuit arc to an aim point beside the AOI centre (read as the tangent point
+  of the inner edge), blended with the commands' curvature (weight ``command_weight``). The
+  turn starts when the gaze does, before the operator steers; a misclassified intention bends
+  the path the wrong way, or too early, or not at all.
 
 The road context then bounds the path to the drivable area: every point is moved along the road
 normal to at most ``width/2 - road_margin_m`` from the centreline. It never adds a turn the
@@ -35,9 +35,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from trialstats.route import Route
 from trialstats.sim.config import SimConfig
 from trialstats.sim.gaze import LEFT, RIGHT, screen_to_ground
+from trialstats.sim.road import RoadTable
 
 
 def steer_to_curvature(steer_deg: np.ndarray, cfg: SimConfig) -> np.ndarray:
@@ -61,32 +61,19 @@ def integrate_path(x0: np.ndarray, y0: np.ndarray, psi0: np.ndarray, v: np.ndarr
     return xs, ys
 
 
-def bound_to_road(route: Route, xs: np.ndarray, ys: np.ndarray, s_guess: np.ndarray,
+def bound_to_road(road: RoadTable, xs: np.ndarray, ys: np.ndarray, s_guess: np.ndarray,
                   margin: float) -> tuple[np.ndarray, np.ndarray]:
     """Move path points along the road normal into ``|e| <= width/2 - margin``.
 
-    ``s_guess`` (same shape) starts a few Newton steps of the projection onto the centreline;
-    the route is smooth at the scale of a step, so this is much cheaper than a windowed search.
+    ``s_guess`` (same shape) starts the projection onto the centreline (the arc length the
+    path has covered from a known point).
     """
-    s = s_guess.copy()
-    for _ in range(4):
-        c = route.point_at(s)
-        h = route.heading_at(s)
-        k = route.curvature_at(s)
-        dx, dy = xs - c[..., 0], ys - c[..., 1]
-        along = dx * np.cos(h) + dy * np.sin(h)
-        e = -dx * np.sin(h) + dy * np.cos(h)
-        s = s + np.clip(along / np.maximum(1.0 - k * e, 0.2), -20.0, 20.0)
-    c = route.point_at(s)
-    h = route.heading_at(s)
-    dx, dy = xs - c[..., 0], ys - c[..., 1]
-    e = -dx * np.sin(h) + dy * np.cos(h)
-    lim = 0.5 * route.width_m - margin
+    s, e = road.project(xs, ys, s_guess, iterations=4)
+    cx, cy, c, sn, _ = road.frame(s)
+    lim = 0.5 * road.width_m - margin
     out = np.abs(e) > lim
     e_cl = np.clip(e, -lim, lim)
-    bx = np.where(out, c[..., 0] - np.sin(h) * e_cl, xs)
-    by = np.where(out, c[..., 1] + np.cos(h) * e_cl, ys)
-    return bx, by
+    return np.where(out, cx - sn * e_cl, xs), np.where(out, cy + c * e_cl, ys)
 
 
 def ptgc_curvature(steer_hist: np.ndarray, cfg: SimConfig, taus: np.ndarray) -> np.ndarray:
@@ -94,27 +81,41 @@ def ptgc_curvature(steer_hist: np.ndarray, cfg: SimConfig, taus: np.ndarray) -> 
 
     ``steer_hist`` (n, k): the last k commands (deg), oldest first, one per 0.1 s tick.
     """
-    k_now = steer_to_curvature(steer_hist[:, -1], cfg)
-    k_then = steer_to_curvature(steer_hist[:, 0], cfg)
-    span = (steer_hist.shape[1] - 1) * cfg.tick_s
-    rate = (k_now - k_then) / span if span > 0 else np.zeros_like(k_now)
+    k_hist = steer_to_curvature(steer_hist, cfg)
+    k_now = k_hist[:, -1]
+    # least-squares slope over the window: a two-point difference would amplify motor noise
+    tt = (np.arange(k_hist.shape[1]) - 0.5 * (k_hist.shape[1] - 1)) * cfg.tick_s
+    rate = (k_hist * tt[None, :]).sum(axis=1) / max(float((tt * tt).sum()), 1e-9)
     k_max = steer_to_curvature(np.array(cfg.road_wheel_limit_deg * cfg.steering_ratio), cfg)
     kappa = k_now[:, None] + rate[:, None] * np.minimum(taus, cfg.trend_hold_s)[None, :]
     return np.clip(kappa, -k_max, k_max)
 
 
-def eptgc_curvature(aoi: np.ndarray, intent: np.ndarray, steer_now: np.ndarray,
-                    cfg: SimConfig, n_points: int) -> np.ndarray:
-    """ePTGC: curvature from the AOI (mean x, mean y, ...) and the intention, blended (n, M)."""
+def eptgc_curvature(aoi: np.ndarray, intent: np.ndarray, k_commands: np.ndarray,
+                    cfg: SimConfig) -> np.ndarray:
+    """ePTGC: the PTGC path while the intention is "straight", a gaze arc in turns (n, M).
+
+    In a turn the AOI centre is read as the tangent point of the inner edge; the aim point lies
+    ``tp_offset_m`` beside it across the line of sight, away from the inside of the turn (the
+    path a driver takes past a tangent point; Land and Lee 1994), and the path is the
+    pure-pursuit arc to it, blended with the commands' curvature (``command_weight``).
+    ``k_commands`` is the PTGC curvature profile (n, M).
+    """
     X, Y = screen_to_ground(aoi[:, 0], aoi[:, 1], cfg)
-    D2 = X * X + Y * Y
-    pursuit = 2.0 * Y / D2  # arc through the AOI centre
-    sin_theta = np.abs(Y) / np.sqrt(D2)
-    turn = sin_theta / np.sqrt(D2)  # concentric with the inner edge (tangent point)
-    k_gaze = np.where(intent == LEFT, turn, np.where(intent == RIGHT, -turn, pursuit))
+    D = np.sqrt(X * X + Y * Y)
+    side = np.where(intent == LEFT, -1.0, 1.0)
+    ax = np.maximum(X - side * cfg.tp_offset_m * Y / D, 1.0)  # left normal of the sight: (-Y, X)
+    ay = Y + side * cfg.tp_offset_m * X / D
+    k_beside = 2.0 * ay / (ax * ax + ay * ay)
+    # past the apex the aim point drifts off the centreline; the tangent-point relation of
+    # Land and Lee (1994), kappa = sin(theta) / D (the arc concentric with the inner edge),
+    # holds there: take the tighter of the two, in the classified direction
+    k_concentric = -side * np.abs(Y) / (D * D)
+    k_gaze = np.where(np.abs(k_concentric) > np.abs(k_beside), k_concentric, k_beside)
     w = cfg.command_weight
-    kappa = (1.0 - w) * k_gaze + w * steer_to_curvature(steer_now, cfg)
-    return np.repeat(kappa[:, None], n_points, axis=1)
+    turning = (intent == LEFT) | (intent == RIGHT)
+    blended = (1.0 - w) * k_gaze[:, None] + w * k_commands
+    return np.where(turning[:, None], blended, k_commands)
 
 
 def align_to_vehicle(traj: np.ndarray, first_kept: np.ndarray, x: np.ndarray, y: np.ndarray,
@@ -122,8 +123,9 @@ def align_to_vehicle(traj: np.ndarray, first_kept: np.ndarray, x: np.ndarray, y:
     """Drop each path's first ``first_kept`` points and move the rest onto the vehicle's pose.
 
     The kept part is rotated about its first point so its heading there becomes ``psi`` and
-    translated so that point becomes ``(x, y)``; the dropped tail of the array is filled by
-    continuing the last segment, so every row keeps ``M`` points.
+    translated so that point becomes ``(x, y)`` (the front axle, where Stanley measures); the
+    dropped tail of the array is filled by continuing the last segment, so every row keeps
+    ``M`` points.
     """
     n, m, _ = traj.shape
     j0 = np.clip(first_kept, 0, m - 2)
@@ -141,42 +143,56 @@ def align_to_vehicle(traj: np.ndarray, first_kept: np.ndarray, x: np.ndarray, y:
 
 
 class StanleyTracker:
-    """Tracks each trial's newest trajectory from its front axle (Hoffmann et al. 2007)."""
+    """Tracks each trial's newest trajectory from its front axle (Hoffmann et al. 2007).
+
+    The Stanley law on the current path segment, plus the path's curvature as a feed-forward
+    (the steady-state steer a kinematic bicycle needs on it)::
+
+        delta = atan(L * kappa) + (psi_path - psi) + atan(k * e / (k_soft + v))
+    """
 
     def __init__(self, cfg: SimConfig, n: int, m: int) -> None:
         self.cfg = cfg
-        self.path = np.zeros((n, m, 2))
-        self.path[:, :, 0] = np.arange(m)[None, :]  # a placeholder straight line along +x
+        self.m = m
+        shape = (n, m - 1)
+        # per segment: start point, unit direction, length, heading, curvature
+        self.ax, self.ay = np.zeros(shape), np.zeros(shape)
+        self.ux, self.uy = np.ones(shape), np.zeros(shape)
+        self.length = np.ones(shape)
+        self.heading = np.zeros(shape)
+        self.kappa = np.zeros(shape)
         self.j = np.zeros(n, dtype=np.int64)  # current segment
-        self._rows = np.arange(n)
+        self._base = np.arange(n) * (m - 1)
 
     def load(self, rows: np.ndarray, paths: np.ndarray) -> None:
         """New (aligned) trajectories for ``rows``; tracking restarts at their first segment."""
-        self.path[rows] = paths
+        d = np.diff(paths, axis=1)
+        seg = np.maximum(np.hypot(d[..., 0], d[..., 1]), 1e-6)
+        h = np.unwrap(np.arctan2(d[..., 1], d[..., 0]), axis=1)
+        k = np.zeros(h.shape)
+        k[:, 1:] = np.diff(h, axis=1) / (0.5 * (seg[:, 1:] + seg[:, :-1]))
+        k[:, 0] = k[:, 1]
+        self.ax[rows], self.ay[rows] = paths[:, :-1, 0], paths[:, :-1, 1]
+        self.ux[rows], self.uy[rows] = d[..., 0] / seg, d[..., 1] / seg
+        self.length[rows] = seg
+        self.heading[rows] = h
+        self.kappa[rows] = k
         self.j[rows] = 0
 
-    def steer(self, px: np.ndarray, py: np.ndarray, psi: np.ndarray, v: np.ndarray,
-              window: int = 4) -> np.ndarray:
+    def steer(self, px: np.ndarray, py: np.ndarray, psi: np.ndarray,
+              v: np.ndarray) -> np.ndarray:
         """Steering-wheel command (deg) towards the current paths for front axles (px, py)."""
-        cfg, traj = self.cfg, self.path
-        m = traj.shape[1]
-        idx = np.clip(self.j[:, None] + np.arange(window)[None, :], 0, m - 2)
-        r = self._rows[:, None]
-        a = traj[r, idx]
-        b = traj[r, idx + 1]
-        d = b - a
-        L2 = np.maximum((d ** 2).sum(axis=-1), 1e-9)
-        wx, wy = px[:, None] - a[..., 0], py[:, None] - a[..., 1]
-        u = np.clip((wx * d[..., 0] + wy * d[..., 1]) / L2, 0.0, 1.0)
-        ex, ey = wx - u * d[..., 0], wy - u * d[..., 1]
-        dist2 = ex * ex + ey * ey
-        best = np.argmin(dist2, axis=1)
-        self.j = idx[self._rows, best]
-        db = d[self._rows, best]
-        seg_heading = np.arctan2(db[:, 1], db[:, 0])
-        norm = np.sqrt(L2[self._rows, best])
+        cfg = self.cfg
+        flat = self._base + self.j
+        wx = px - self.ax.ravel()[flat]
+        wy = py - self.ay.ravel()[flat]
+        ux, uy = self.ux.ravel()[flat], self.uy.ravel()[flat]
+        along = wx * ux + wy * uy
         # signed distance to the segment's line: > 0 when the path lies to the vehicle's left
-        e = -(db[:, 0] * wy[self._rows, best] - db[:, 1] * wx[self._rows, best]) / norm
-        heading_err = (seg_heading - psi + np.pi) % (2.0 * np.pi) - np.pi
-        delta = heading_err + np.arctan2(cfg.stanley_k * e, cfg.stanley_soft + v)
+        e = wx * uy - wy * ux
+        heading_err = (self.heading.ravel()[flat] - psi + np.pi) % (2.0 * np.pi) - np.pi
+        delta = (np.arctan(cfg.wheelbase_m * self.kappa.ravel()[flat]) + heading_err
+                 + np.arctan2(cfg.stanley_k * e, cfg.stanley_soft + v))
+        # the front axle passed the segment's end: use the next one from the next step on
+        self.j = np.minimum(self.j + (along > self.length.ravel()[flat]), self.m - 2)
         return np.degrees(delta) * cfg.steering_ratio

@@ -42,6 +42,7 @@ class FifoLink:
         self.next = np.zeros(n, dtype=np.int64)  # index of the first packet not yet arrived
         self.good = np.full(n, -1, dtype=np.int64)  # newest arrived packet that was not lost
         self._rows = np.arange(n)
+        self._due = np.inf  # no packet can arrive before this time
 
     def send(self, t_send: float, delay: np.ndarray, jitter: np.ndarray, lost: np.ndarray,
              **values: np.ndarray) -> None:
@@ -52,6 +53,7 @@ class FifoLink:
             raise RuntimeError("FifoLink capacity exceeded: raise it (a bug, not a user error)")
         arrival = np.maximum(t_send + delay + np.abs(jitter), self.last_arrival)
         self.last_arrival = arrival
+        self._due = min(self._due, float(arrival.min()))
         self.arrival[:, slot] = arrival
         self.lost[:, slot] = lost
         for name, v in values.items():
@@ -60,6 +62,8 @@ class FifoLink:
 
     def receive(self, t: float) -> np.ndarray:
         """Take in every packet that has arrived by time ``t``; True where a new one came."""
+        if t + 1e-9 < self._due:  # fast path: nothing can have arrived yet
+            return np.zeros(self.n, dtype=bool)
         before = self.good.copy()
         while True:
             pending = self.next < self.sent
@@ -74,6 +78,10 @@ class FifoLink:
                     self.current[name][rows] = buf[rows, slot[ok]]
             self.good = np.where(ok, self.next, self.good)
             self.next = self.next + arrived
+        pending = self.next < self.sent
+        slot = self.next % self.capacity
+        self._due = float(self.arrival[self._rows, slot][pending].min()) if pending.any() \
+            else np.inf
         return self.good != before
 
     def latest(self, name: str) -> np.ndarray:

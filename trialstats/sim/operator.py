@@ -12,9 +12,9 @@ delay compensation), and
 
   with perceptual noise on the angles and motor noise on the wheel, gains softened as the
   perceived delay grows;
-* chooses a speed from the largest curvature within a few seconds ahead (a comfortable lateral
-  acceleration) and slows down as the perceived delay grows; throttle and brake follow the speed
-  error.
+* chooses a speed it can brake down from, comfortably, to every curve ahead (a comfortable
+  lateral acceleration in each), slower as the perceived delay grows and after the vehicle has
+  seemed hard to keep on the centreline; throttle and brake follow the speed error.
 
 >>> import numpy as np
 >>> p = draw_participant(np.random.default_rng(1), SimConfig())
@@ -26,8 +26,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from trialstats.route import Route
 from trialstats.sim.config import SimConfig
+from trialstats.sim.road import RoadTable
 
 
 def draw_participant(rng: np.random.Generator, cfg: SimConfig) -> dict[str, float]:
@@ -78,40 +78,37 @@ def to_vehicle_frame(px: np.ndarray, py: np.ndarray, x: np.ndarray, y: np.ndarra
 class OperatorBatch:
     """The operators of a batch of trials: their memory between 10 Hz ticks."""
 
-    def __init__(self, cfg: SimConfig, route: Route, params: dict[str, np.ndarray]) -> None:
-        self.cfg, self.route, self.p = cfg, route, params
+    def __init__(self, cfg: SimConfig, road: RoadTable, params: dict[str, np.ndarray]) -> None:
+        self.cfg, self.road, self.p = cfg, road, params
         n = len(params["gain"])
         self.steer = np.zeros(n)  # steering-wheel degrees
         self.theta_near = np.full(n, np.nan)
         self.theta_far = np.full(n, np.nan)
         self.s_seen = np.zeros(n)
         self.s_pred = np.zeros(n)
+        self.worry = np.zeros(n)  # leaky mean of the lateral error seen (m)
         self.sw_limit = cfg.road_wheel_limit_deg * cfg.steering_ratio
 
-    def locate(self, x: np.ndarray, y: np.ndarray, s_prev: np.ndarray,
-               back: float = 3.0, ahead: float = 8.0) -> np.ndarray:
-        s, _ = self.route.project_near(x, y, s_prev - back, s_prev + ahead)
-        return s
 
     def tick(self, seen: dict[str, np.ndarray], noise: np.ndarray) -> tuple[np.ndarray, ...]:
         """One 10 Hz decision from the delayed view ``seen`` (x, y, psi, v, yaw_rate).
 
         ``noise``: standard normals, columns 0-2 used here. Returns steer (deg), throttle, brake.
         """
-        cfg, p, route = self.cfg, self.p, self.route
+        cfg, p, road = self.cfg, self.p, self.road
         x, y, psi, v, yr = (seen[k] for k in ("x", "y", "psi", "v", "yaw_rate"))
-        self.s_seen = self.locate(x, y, self.s_seen)
+        self.s_seen, e_seen = road.project(x, y, self.s_seen + v * cfg.tick_s)
         # internal model: extrapolate the seen pose by part of the perceived delay
         tau = np.minimum(p["skill"] * p["perceived_delay"], cfg.prediction_cap_s)
         psi_p = psi + yr * tau
         xp = x + v * tau * np.cos(psi + 0.5 * yr * tau)
         yp = y + v * tau * np.sin(psi + 0.5 * yr * tau)
-        self.s_pred = self.locate(xp, yp, self.s_seen, back=1.0, ahead=8.0)
+        self.s_pred, _ = road.project(xp, yp, self.s_seen + v * tau)
         # two-point visual control (Salvucci and Gray 2004)
-        near = route.point_at(self.s_pred + cfg.near_dist_m)
-        far = route.point_at(self.s_pred + np.maximum(v * cfg.far_time_s, 10.0))
-        nx, ny = to_vehicle_frame(near[..., 0], near[..., 1], xp, yp, psi_p)
-        fx, fy = to_vehicle_frame(far[..., 0], far[..., 1], xp, yp, psi_p)
+        near = road.point(self.s_pred + cfg.near_dist_m)
+        far = road.point(self.s_pred + np.maximum(v * cfg.far_time_s, 10.0))
+        nx, ny = to_vehicle_frame(near[0], near[1], xp, yp, psi_p)
+        fx, fy = to_vehicle_frame(far[0], far[1], xp, yp, psi_p)
         perc = np.radians(cfg.perc_noise_deg) * p["noise"]
         th_near = np.arctan2(ny, nx) + perc * noise[:, 0]
         th_far = np.arctan2(fy, fx) + perc * noise[:, 1]
@@ -120,14 +117,20 @@ class OperatorBatch:
         d_far = np.where(first, 0.0, th_far - self.theta_far)
         self.theta_near, self.theta_far = th_near, th_far
         dt = cfg.tick_s
-        d_phi = p["gain"] * (cfg.k_far * d_far + cfg.k_near * d_near + cfg.k_int * th_near * dt)
+        # crossover model: operators keep the loop's crossover frequency, so gain ~ 1 / speed
+        gain = p["gain"] * cfg.gain_speed_ref / np.maximum(v, cfg.gain_speed_ref)
+        d_phi = gain * (cfg.k_far * d_far + cfg.k_near * d_near + cfg.k_int * th_near * dt)
         steer = self.steer + np.degrees(d_phi) + cfg.motor_noise_deg * p["noise"] * noise[:, 2]
         self.steer = np.clip(steer, -self.sw_limit, self.sw_limit)
-        # speed from the curvature ahead (comfortable lateral acceleration) and the delay
-        ahead = self.s_pred[:, None] + np.linspace(0.0, 1.0, 16)[None, :] * (
-            v * cfg.speed_preview_s + 10.0)[:, None]
-        kappa = np.abs(route.curvature_at(ahead)).max(axis=1)
-        v_des = np.minimum(p["v_pref"], np.sqrt(p["lat_acc"] / np.maximum(kappa, 1e-4)))
+        # speed: slow enough to brake comfortably to every curve ahead (v^2 = vc^2 + 2 a d),
+        # slower after the vehicle has seemed hard to keep on the centreline, and with delay
+        d = np.linspace(0.0, cfg.speed_preview_m, 21)
+        kappa = np.abs(road.curvature(self.s_pred[:, None] + d[None, :]))
+        v_curve2 = p["lat_acc"][:, None] / np.maximum(kappa, 1e-4)
+        v_allow = np.sqrt(v_curve2 + 2.0 * cfg.decel_comfort * d[None, :]).min(axis=1)
+        a = dt / cfg.caution_tau_s
+        self.worry = (1.0 - a) * self.worry + a * np.abs(e_seen)
+        v_des = np.minimum(p["v_pref"], v_allow) / (1.0 + cfg.caution * self.worry)
         v_now = v + 0.0  # speed is seen on the delayed speedometer
         u = cfg.speed_gain * (v_des - v_now)
         throttle = np.clip(u, 0.0, 1.0)

@@ -36,6 +36,7 @@ from trialstats.sim.guidance import (
 )
 from trialstats.sim.network import FifoLink
 from trialstats.sim.operator import OperatorBatch, draw_participant, trial_parameters
+from trialstats.sim.road import RoadTable
 from trialstats.sim.vehicle import VehicleBatch
 
 METHODS = ("DC", "PTGC", "ePTGC")
@@ -179,7 +180,8 @@ def simulate_batch(protocol: Protocol, trials: list[Trial], cfg: SimConfig | Non
     psi0 = float(route.heading_at(0.0))
     car = VehicleBatch(cfg, n, np.full(n, x0), np.full(n, y0), np.full(n, psi0),
                        np.full(n, cfg.start_speed))
-    op = OperatorBatch(cfg, route, p)
+    road = RoadTable(route)
+    op = OperatorBatch(cfg, road, p)
     eyes = GazeBatch(cfg, n, p["fix_noise"])
     tracker = StanleyTracker(cfg, n, n_pts)
     n_hist = max(2, round(cfg.trend_s / tick_s) + 1)
@@ -198,6 +200,7 @@ def simulate_batch(protocol: Protocol, trials: list[Trial], cfg: SimConfig | Non
 
     active = np.ones(n, dtype=bool)
     finished = np.zeros(n, dtype=bool)
+    rolled = np.zeros(n, dtype=bool)
     s_car = np.zeros(n)
     steer = np.zeros(n)
     throttle = np.zeros(n)
@@ -210,7 +213,7 @@ def simulate_batch(protocol: Protocol, trials: list[Trial], cfg: SimConfig | Non
         t = step * dt
         if step % cfg.log_every == 0:
             # progress along the loop, finish and rollover are decided at the 20 Hz log rate
-            s_car = np.where(active, op.locate(car.x, car.y, s_car, back=2.0, ahead=6.0), s_car)
+            s_car = road.project(car.x, car.y, s_car + car.v * cfg.log_every * dt)[0]
             j = n_log_i
             for c, val in (("t", t), ("x", car.x), ("y", car.y), ("steer", op.steer),
                            ("speed", car.v), ("throttle", throttle), ("brake", brake),
@@ -220,6 +223,7 @@ def simulate_batch(protocol: Protocol, trials: list[Trial], cfg: SimConfig | Non
             n_log_i = n_log_i + active
             done = active & (s_car >= route.length + cfg.overrun_m)
             finished |= done
+            rolled |= active & car.rolled
             active &= ~(done | car.rolled)
             if not active.any():
                 break
@@ -241,16 +245,17 @@ def simulate_batch(protocol: Protocol, trials: list[Trial], cfg: SimConfig | Non
             steer_hist = np.concatenate([steer_hist[:, 1:], steer[:, None]], axis=1)
             if k == 0:
                 steer_hist[:] = steer[:, None]
-            target = gaze_targets(route, seen["x"], seen["y"], seen["psi"], seen["v"],
+            target, on_curve = gaze_targets(road, seen["x"], seen["y"], seen["psi"], seen["v"],
                                   op.s_seen, p["look_ahead"], cfg)
-            gx, gy = eyes.tick(target, normals[:, 3:3 + 2 * cfg.gaze_per_tick], uniforms)
+            gx, gy = eyes.tick(target, on_curve, normals[:, 3:3 + 2 * cfg.gaze_per_tick],
+                               uniforms)
             gaze_x[rows[active], n_tick_i[active]] = gx[active]
             gaze_y[rows[active], n_tick_i[active]] = gy[active]
             n_tick_i = n_tick_i + active
             # the guided methods' predicted trajectory, from the seen pose
             v_pred = np.maximum(seen["v"], 2.0)
             k_pt = ptgc_curvature(steer_hist, cfg, taus)
-            k_ep = eptgc_curvature(eyes.aoi, eyes.intent, steer, cfg, n_pts)
+            k_ep = eptgc_curvature(eyes.aoi, eyes.intent, k_pt, cfg)
             kappa = np.where(eptgc[:, None], k_ep, k_pt)
             xs, ys = integrate_path(seen["x"], seen["y"], seen["psi"], v_pred, kappa,
                                     cfg.pred_dt_s)
@@ -263,10 +268,11 @@ def simulate_batch(protocol: Protocol, trials: list[Trial], cfg: SimConfig | Non
         if fresh.any():
             f = np.flatnonzero(fresh)
             kept = np.round((t - up.latest("t_seen")[f]) / cfg.pred_dt_s).astype(np.int64)
-            path = align_to_vehicle(up.latest("traj")[f], kept, car.x[f], car.y[f], car.psi[f])
+            fx, fy = car.front_axle()
+            path = align_to_vehicle(up.latest("traj")[f], kept, fx[f], fy[f], car.psi[f])
             along = np.concatenate([np.zeros((len(f), 1)), np.cumsum(np.hypot(
                 *np.moveaxis(np.diff(path, axis=1), -1, 0)), axis=1)], axis=1)
-            bx, by = bound_to_road(route, path[..., 0], path[..., 1],
+            bx, by = bound_to_road(road, path[..., 0], path[..., 1],
                                    s_car[f, None] + along, cfg.road_margin_m)
             tracker.load(f, np.stack([bx, by], axis=-1))
         fx, fy = car.front_axle()
@@ -282,7 +288,7 @@ def simulate_batch(protocol: Protocol, trials: list[Trial], cfg: SimConfig | Non
         tg = (np.arange(g) / (cfg.gaze_per_tick / tick_s))
         results.append(TrialResult(tr, trial_log, {"t": tg, "gaze_x": gaze_x[i].ravel()[:g],
                                                    "gaze_y": gaze_y[i].ravel()[:g]},
-                                   bool(finished[i]), bool(car.rolled[i])))
+                                   bool(finished[i]), bool(rolled[i])))
     return results
 
 

@@ -54,7 +54,7 @@ class VehicleBatch:
 
     def step(self, sw_cmd: np.ndarray, throttle: np.ndarray, brake: np.ndarray,
              active: np.ndarray) -> None:
-        """Advance active trials by one step; set ``rolled`` where the rollover threshold is hit."""
+        """Advance every trial by one step; set ``rolled`` where an active one rolls over."""
         cfg, dt = self.cfg, self.cfg.dt_s
         # actuator: first-order lag with a rate limit, then the road-wheel limit
         target = np.clip(sw_cmd, -self._sw_limit, self._sw_limit)
@@ -74,14 +74,8 @@ class VehicleBatch:
         x = self.x + v * np.cos(self.psi + beta) * dt
         y = self.y + v * np.sin(self.psi + beta) * dt
         psi = self.psi + yaw_rate * dt
-        ay_f = self.ay_f + (ay - self.ay_f) * self._roll_lag
-        a = active
-        self.sw = np.where(a, sw, self.sw)
-        self.v = np.where(a, v_new, self.v)
-        self.x = np.where(a, x, self.x)
-        self.y = np.where(a, y, self.y)
-        self.psi = np.where(a, psi, self.psi)
-        self.yaw_rate = np.where(a, yaw_rate, self.yaw_rate)
-        self.ay = np.where(a, ay, self.ay)
-        self.ay_f = np.where(a, ay_f, self.ay_f)
-        self.rolled |= a & (np.abs(self.ay_f) > cfg.rollover_lat_acc)
+        self.ay_f = self.ay_f + (ay - self.ay_f) * self._roll_lag
+        # trials that have ended keep moving (cheaper than masking); nobody logs them
+        self.sw, self.v, self.x, self.y, self.psi = sw, v_new, x, y, psi
+        self.yaw_rate, self.ay = yaw_rate, ay
+        self.rolled |= active & (np.abs(self.ay_f) > cfg.rollover_lat_acc)

@@ -2,7 +2,7 @@
 
 The format is the one ``trialstats metrics`` reads (docs/log-format.md). To keep a whole study
 small (the repository's ``sample_logs/``), values are rounded to a resolution far below what any
-metric can see (1 mm, 0.01 deg, 1e-4 screen units) and stored as float32 in Parquet with zstd.
+metric can see (1 cm, 0.1 deg, 0.001 of the screen) and stored as float32 in Parquet with zstd.
 Files are written without timestamps or pandas metadata, so the same seed gives the same bytes.
 """
 
@@ -19,18 +19,22 @@ import pyarrow.parquet as pq
 from trialstats._atomic import atomic_write_bytes, atomic_write_text
 from trialstats.protocol import Protocol
 
-#: column -> decimals kept in the log
-LOG_DECIMALS = {"x": 3, "y": 3, "steer": 2, "speed": 3, "throttle": 3, "brake": 3,
-                "steer_applied": 2, "roll": 2}
-GAZE_DECIMALS = 4
+#: column -> decimals kept in the log (1 cm, 0.1 deg, 1 cm/s, 1 % of pedal travel)
+LOG_DECIMALS = {"x": 2, "y": 2, "steer": 1, "speed": 2, "throttle": 2, "brake": 2,
+                "steer_applied": 1, "roll": 1}
+#: gaze decimals: 0.001 of the screen, about 0.12 deg of the 120-deg camera (trackers: ~0.5 deg)
+GAZE_DECIMALS = 3
+#: columns with few distinct values: dictionary encoding beats byte-stream-split there
+DICTIONARY = ("throttle", "brake", "roll", "gaze_x", "gaze_y")
 
 
 def _parquet_bytes(columns: dict[str, np.ndarray]) -> bytes:
     table = pa.table(columns)
     buf = io.BytesIO()
-    pq.write_table(table, buf, compression="zstd", compression_level=9,
-                   use_byte_stream_split=[k for k, v in columns.items()
-                                          if np.asarray(v).dtype.kind == "f"],
+    floats = [k for k, v in columns.items() if np.asarray(v).dtype.kind == "f"]
+    pq.write_table(table, buf, compression="zstd", compression_level=19,
+                   use_dictionary=[k for k in columns if k in DICTIONARY] or False,
+                   use_byte_stream_split=[k for k in floats if k not in DICTIONARY] or False,
                    write_statistics=False, store_schema=False)
     return buf.getvalue()
 
