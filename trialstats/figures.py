@@ -116,7 +116,7 @@ def comparison_figure(cells: pd.DataFrame, pairs: pd.DataFrame, *, method: str, 
     ``ci_low``, ``ci_high``. ``pairs``: the significant pairs to mark, columns ``at`` (delay
     level), ``a``, ``b`` (method levels) and ``p_adj``; a bracket with stars joins them.
     """
-    fig = _new_figure(3.0)
+    fig = _new_figure(2.75)
     with matplotlib.rc_context(STYLE):
         ax = fig.add_subplot()
         k = len(method_levels)
@@ -211,7 +211,7 @@ def interaction_figure(cells: pd.DataFrame, *, method: str, delay: str,
     The x axis is numeric when every delay level is a number (so 0 ms sits where it belongs),
     else categorical. ``cells`` has the columns of :func:`comparison_figure`.
     """
-    fig = _new_figure(2.9)
+    fig = _new_figure(2.55)
     numeric = all(isinstance(d, int | float) and not isinstance(d, bool) for d in delay_levels)
     if baseline is not None and not numeric:
         numeric = False

@@ -28,6 +28,7 @@ from trialstats.report.content import (
     protocol_section,
     scores_paragraph,
     signed_table,
+    simple_effects_table,
     table_iv,
     table_v,
 )
@@ -88,7 +89,6 @@ def build_report_data(protocol: Any, table: pd.DataFrame, analysis: Any,
         label = labels[metric]
         unit = f" ({UNITS[metric]})" if metric in UNITS else ""
         anova = analysis.anova[analysis.anova["metric"] == metric]
-        blocks.append({"kind": "pagebreak"})
         blocks.append(heading(f"{metric}" + (f", analyzed as {label}" if label != metric
                                               else "")))
         desc = analysis.descriptives
@@ -101,16 +101,21 @@ def build_report_data(protocol: Any, table: pd.DataFrame, analysis: Any,
         paragraph = apa_paragraph(anova, label, a.alpha)
         blocks.append(par(paragraph))
         results.append(paragraph)
+        blocks += _figure_blocks(figures, "comparison", metric)
+        blocks += _figure_blocks(figures, "interaction", metric)
         pw = analysis.pairwise[analysis.pairwise["metric"] == metric]
         if method is not None and delay is not None:
+            simple = simple_effects_table(
+                analysis.simple_effects[analysis.simple_effects["metric"] == metric],
+                method, delay, label)
+            if simple is not None:
+                blocks.append(simple)
             blocks.append(pairs_table(pw, method, delay, label, a.p_adjust))
             sentence = pairs_sentence(pw, method, delay,
                                       protocol.design.factor(method).reference)
             if sentence:
                 blocks.append(par(sentence))
                 results.append(sentence)
-        blocks += _figure_blocks(figures, "comparison", metric)
-        blocks += _figure_blocks(figures, "interaction", metric)
 
     blocks.append({"kind": "pagebreak"})
     blocks.append(heading("Summary across the metrics"))

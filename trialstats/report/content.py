@@ -376,3 +376,20 @@ def pairs_sentence(pw: pd.DataFrame, method: str, delay: str, reference: Any) ->
         parts.append(f"{level_text(other)} differed from {level_text(reference)} at {where}")
     return (f"Of the {len(sel)} pairwise comparisons of {method} at each {delay}, {n_sig} were "
             f"significant after adjustment; " + "; ".join(parts) + ".")
+
+
+def simple_effects_table(se: pd.DataFrame, method: str, delay: str,
+                         label: str) -> dict[str, Any] | None:
+    """The one-way RM-ANOVA of the method factor at each delay (GG corrected)."""
+    sel = se[(se["factor"] == method) & (se["fixed_factor"] == delay)]
+    if sel.empty:
+        return None
+    rows = []
+    for r in sel.astype(object).to_dict("records"):
+        eps = float(r["eps_gg"]) if np.isfinite(float(r["eps_gg"])) else 1.0
+        rows.append([level_text(r["fixed_level"]),
+                     f"{fmt_num(float(r['df1']) * eps, 2)}, {fmt_num(float(r['df2']) * eps, 2)}",
+                     fmt_num(r["F"], 2), fmt_p(r["p_gg"]), fmt_unit(r["eta2_p"], 3)])
+    return table(f"Simple effect of {method} at each {delay} for {label}: one-way RM-ANOVA, "
+                 "Greenhouse-Geisser corrected df and p.",
+                 [delay, "df (GG)", "F", "p GG", "partial η²"], rows)

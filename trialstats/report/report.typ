@@ -42,7 +42,13 @@
     table.header(..b.header.map(h => text(weight: "bold", h))),
     ..cells,
   )
-  figure(text(size: b.at("size", default: 8.5) * 1pt, body), caption: b.caption, kind: table)
+  let fig = figure(text(size: b.at("size", default: 8.5) * 1pt, body), caption: b.caption,
+    kind: table)
+  // long tables may run on to the next page (the header repeats); short ones stay whole
+  if b.rows.len() > 20 {
+    show figure: set block(breakable: true)
+    fig
+  } else { fig }
 }
 
 #align(center)[
