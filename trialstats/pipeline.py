@@ -593,7 +593,7 @@ def build_summary(source: Source, protocol: Protocol, table: pd.DataFrame, analy
         "generator": GENERATOR,
         "analysis_error": error,
         "software": software_versions(),
-        "input": {"kind": source.kind, "name": source.path.name},
+        "input": {"kind": source.kind, "name": source.path.resolve().name},
         "inputs": input_files(source),
         "protocol": protocol_summary(protocol, source),
         "counts": {k: v for k, v in counts.items() if k != "excluded_files"},
