@@ -37,8 +37,12 @@ from trialstats.protocol import bundled_protocol_path, load_protocol
 from trialstats.route import Route
 
 
-def generate(folder: Path, n: int, seed: int = 1) -> None:
-    """N laps of the study route at ~6.2 m/s with smooth random offsets and steering noise."""
+def generate(folder: Path, n: int, plain: bool = False, seed: int = 1) -> None:
+    """N laps of the study route at ~6.2 m/s with smooth random offsets and steering noise.
+
+    By default the files are written as the simulator writes ``sample_logs/`` (float32, zstd,
+    byte-stream split); ``plain`` writes float64 with pyarrow's defaults (snappy).
+    """
     proto = load_protocol(bundled_protocol_path())
     route = Route.from_protocol(proto)
     rng = np.random.default_rng(seed)
@@ -59,21 +63,38 @@ def generate(folder: Path, n: int, seed: int = 1) -> None:
         x = p[:, 0] - np.sin(h) * e
         y = p[:, 1] + np.cos(h) * e
         steer = 30.0 * np.sin(t / 3.0) + rng.normal(0.0, 2.0, len(t))
-        table = pa.table({"t": t, "x": x, "y": y, "steer": steer,
-                          "speed": np.full(len(t), v), "throttle": np.full(len(t), 0.3),
-                          "brake": np.zeros(len(t)), "steer_applied": steer,
-                          "roll": np.zeros(len(t)), "rollover": np.zeros(len(t), np.int8)})
+        cols = {"t": np.round(t, 3), "x": x, "y": y, "steer": steer,
+                "speed": np.full(len(t), v), "throttle": np.full(len(t), 0.3),
+                "brake": np.zeros(len(t)), "steer_applied": steer, "roll": np.zeros(len(t))}
         stem = f"p{i % 9 + 1:02d}_{i:05d}"
-        pq.write_table(table, folder / f"{stem}.parquet")
+        if plain:
+            table = pa.table({**cols, "rollover": np.zeros(len(t), np.int8)})
+            pq.write_table(table, folder / f"{stem}.parquet")
+        else:  # as the simulator writes them (trialstats/sim/writer.py)
+            table = pa.table({k: (v if k == "t" else v.astype(np.float32))
+                              for k, v in cols.items()} | {"rollover": np.zeros(len(t), np.int8)})
+            pq.write_table(table, folder / f"{stem}.parquet", compression="zstd",
+                           compression_level=9, use_byte_stream_split=list(cols),
+                           write_statistics=False, store_schema=False)
         meta = {"participant": f"P{i % 9 + 1:02d}", "method": methods[i % 3],
                 "delay_ms": delays[(i // 3) % 5], "repetition": i % 3 + 1}
         (folder / f"{stem}.json").write_text(json.dumps(meta))
 
 
 def bare_read(folder: Path) -> float:
+    """pyarrow.parquet.read_table of every trial file: the canonical way to read them."""
     start = time.perf_counter()
     for path in sorted(folder.glob("*.parquet")):
         pq.read_table(path)
+    return time.perf_counter() - start
+
+
+def bare_read_file(folder: Path) -> float:
+    """pyarrow.parquet.ParquetFile(path).read(): the fastest pyarrow read found, and the one
+    trialstats uses (it skips the dataset layer of read_table)."""
+    start = time.perf_counter()
+    for path in sorted(folder.glob("*.parquet")):
+        pq.ParquetFile(path).read(use_threads=False)
     return time.perf_counter() - start
 
 
@@ -112,6 +133,10 @@ def stages(folder: Path) -> dict[str, float]:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=2000, help="number of trial logs (default 2000)")
+    ap.add_argument("--plain", action="store_true",
+                    help="float64 snappy files instead of the simulator's float32 zstd")
+    ap.add_argument("--rounds", type=int, default=3,
+                    help="interleaved rounds of baseline and command; the minimum counts")
     ap.add_argument("--keep", type=Path, default=None,
                     help="generate into this folder and keep it (default: a temporary folder)")
     args = ap.parse_args()
@@ -120,30 +145,42 @@ def main() -> int:
     try:
         t = time.perf_counter()
         if not any(work.glob("*.parquet")):
-            generate(work, args.n)
+            generate(work, args.n, args.plain)
         n = len(list(work.glob("*.parquet")))
         samples = sum(pq.read_metadata(p).num_rows for p in work.glob("*.parquet"))
         print(f"{n} logs, {samples / n:.0f} samples each on average "
-              f"(generated in {time.perf_counter() - t:.1f} s); {os.cpu_count()} cores")
-        bare_read(work)  # warm the page cache
-        base = min(bare_read(work), bare_read(work))
+              f"(generated in {time.perf_counter() - t:.1f} s); {os.cpu_count()} cores; "
+              f"load average {os.getloadavg()[0]:.1f} at the start")
         out = work.parent / f"{work.name}_metrics.csv"
-        cmd = min(run_command(work, out, None), run_command(work, out, None))
-        cmd1 = run_command(work, out, 1)
+        bare_read(work)  # warm the page cache
+        # interleaved rounds, so a burst of load from elsewhere hits both sides alike
+        times: dict[str, list[float]] = {"read_table": [], "ParquetFile": [], "cmd": [],
+                                         "cmd1": []}
+        for _ in range(args.rounds):
+            times["read_table"].append(bare_read(work))
+            times["ParquetFile"].append(bare_read_file(work))
+            times["cmd"].append(run_command(work, out, None))
+        times["cmd1"].append(run_command(work, out, 1))
+        best = {k: min(v) for k, v in times.items()}
         table = pd.read_csv(out)
         assert len(table) == n and table["valid"].all(), "benchmark logs should all be valid"
         parts = stages(work)
+        base = best["read_table"]
         rows = [("pyarrow read_table, serial (baseline)", base),
-                ("trialstats metrics (default jobs)", cmd),
-                ("trialstats metrics --jobs 1", cmd1)]
-        print(f"\n{'what':<42}{'seconds':>10}{'ratio':>8}")
+                ("pyarrow ParquetFile.read, serial", best["ParquetFile"]),
+                ("trialstats metrics (default jobs)", best["cmd"]),
+                ("trialstats metrics --jobs 1", best["cmd1"])]
+        print(f"\n{'what (best of ' + str(args.rounds) + ' rounds)':<42}{'seconds':>10}"
+              f"{'ratio':>8}")
         for name, sec in rows:
             print(f"{name:<42}{sec:>10.2f}{sec / base:>8.2f}")
         print("\nserial work in this process, by stage:")
         for name, sec in parts.items():
             print(f"  {name:<40}{sec:>10.2f}{sec / base:>8.2f}")
-        print(f"\ngoal: command / baseline <= 1.5 -> {cmd / base:.2f} "
-              f"({'met' if cmd / base <= 1.5 else 'missed'})")
+        ratio = best["cmd"] / base
+        print(f"\ngoal: command / read_table <= 1.5 -> {ratio:.2f} "
+              f"({'met' if ratio <= 1.5 else 'missed'}); command / ParquetFile.read = "
+              f"{best['cmd'] / best['ParquetFile']:.2f}")
         out.unlink(missing_ok=True)
     finally:
         if args.keep is None:

@@ -95,6 +95,7 @@ def d2c(t: np.ndarray, s: np.ndarray, e: np.ndarray, length: float) -> float:
     if not np.isfinite(t_end):
         return float("nan")
     _, s_c, e_c = cut_at(t, t_end, s, e)
+    s_c = s_c.copy()  # cut_at may return the caller's array
     s_c[-1] = length  # exactly, not up to rounding of the interpolation
     return abs_trapezoid(e_c, s_c)
 
@@ -236,17 +237,26 @@ def metrics_from_projection(t: np.ndarray, x: np.ndarray, y: np.ndarray, s: np.n
                             rollover: np.ndarray | None = None,
                             roll: np.ndarray | None = None) -> dict[str, Any]:
     """:func:`trial_metrics` on arrays, with the projection ``(s, e)`` already computed."""
-    t_end = finish_time(t, s, route.length)
-    if np.isfinite(t_end):
+    length = route.length
+    t_end = finish_time(t, s, length)
+    finished = bool(np.isfinite(t_end))
+    # cut every series at the finish once (the pure functions above would each cut again)
+    if finished:
         n_in = int(np.searchsorted(t, t_end, side="right"))
         rollover = None if rollover is None else rollover[:n_in]
         roll = None if roll is None else roll[:n_in]
+        t, x, y, s, e, steer = cut_at(t, t_end, x, y, s, e, steer)
+        s = s.copy()  # cut_at may return the caller's array
+        s[-1] = length
+    duration = float(t[-1] - t[0])
+    nan = float("nan")
     result: dict[str, Any] = {
-        "D2C": d2c(t, s, e, route.length),
-        "TCT": float(t_end - t[0]),
-        "SE": steering_effort(t, steer, t_end),
-        "avg_speed_kmh": avg_speed_kmh(t, x, y, t_end),
-        "max_offroad_s": max_offroad_s(t, e, route.width_m, t_end),
+        "D2C": abs_trapezoid(e, s) if finished else nan,
+        "TCT": duration if finished else nan,
+        "SE": abs_trapezoid(steer, t) / duration if finished and duration > 0 else nan,
+        "avg_speed_kmh": (path_length(x, y) / duration * 3.6 if finished and duration > 0
+                          else nan),
+        "max_offroad_s": max_offroad_s(t, e, route.width_m),
         "rollover": rolled_over(rollover, roll, validity.rollover_roll_deg),
     }
     reasons = exclusion_reasons(result, validity)

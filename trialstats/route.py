@@ -283,27 +283,30 @@ class Route:
         if anchors[-1] != n - 1:
             anchors = np.append(anchors, n - 1)
         va = self._tree.query(pts[anchors])[1]
-        block = np.minimum(np.searchsorted(anchors, np.arange(n), side="right") - 1,
-                           len(anchors) - 2)
-        a, b = anchors[block], anchors[block + 1]
-        dv = va[block + 1] - va[block]
+        # per block of samples between two anchors: the change of vertex index, and whether
+        # it is more than the path driven between them could explain (a jump)
+        dv_block = np.diff(va)
         if self.closed:
-            dv = (dv + nv // 2) % nv - nv // 2
-        guess = va[block] + np.rint((np.arange(n) - a) / (b - a) * dv).astype(np.intp)
+            dv_block = (dv_block + nv // 2) % nv - nv // 2
+        path_len = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(x), np.diff(y)))])
+        jump_block = (np.abs(dv_block) * self._max_seglen
+                      > 2.0 * np.diff(path_len[anchors]) + 2.0)
+        i = np.arange(n)
+        block = np.minimum(i // ANCHOR_EVERY, len(anchors) - 2)
+        a = anchors[block]
+        frac = (i - a) / (anchors[block + 1] - a)
+        guess = va[block] + np.rint(frac * dv_block[block]).astype(np.intp)
         # candidates index the padded vertex arrays (no modulo or clipping per candidate)
         start = (guess % nv if self.closed else np.clip(guess, 0, nv - 1))
         cand = start[:, None] + np.arange(2 * LOCAL_HALF + 1)
         px, py, pidx = self._padded
         d2 = (px[cand] - x[:, None]) ** 2 + (py[cand] - y[:, None]) ** 2
         j = np.argmin(d2, axis=1)
-        v = pidx[cand[np.arange(n), j]]
+        v = pidx[cand[i, j]]
         at_edge = (j == 0) | (j == 2 * LOCAL_HALF)
         if not self.closed:  # the ends of an open route are real minima
             at_edge &= (v != 0) & (v != nv - 1)
-        # anchors further apart (in vertices) than the path between them could explain
-        step = np.hypot(np.diff(x), np.diff(y))
-        path_len = np.concatenate([[0.0], np.cumsum(step)])
-        jump = np.abs(dv) * self._max_seglen > 2.0 * (path_len[b] - path_len[a]) + 2.0
+        jump = jump_block[block]
         redo = np.flatnonzero(at_edge | jump)
         if redo.size:
             v[redo] = self._tree.query(pts[redo])[1]

@@ -22,13 +22,7 @@ import pandas as pd
 
 from trialstats._progress import progress
 from trialstats.errors import InputError
-from trialstats.logs import (
-    discover_trials,
-    read_log_arrays,
-    read_sidecar,
-    sidecar_path,
-    unmatched_files,
-)
+from trialstats.logs import read_log_arrays, read_sidecar, scan_folder, sidecar_path
 from trialstats.metrics import METRIC_COLUMNS, metrics_from_projection
 from trialstats.protocol import Protocol
 from trialstats.route import Route
@@ -103,7 +97,7 @@ def _rows(trials: list[Path], logs_dir: Path, protocol: Protocol, jobs: int | No
         return
     # several chunks per worker balance the load; map() keeps the input order, so the result
     # does not depend on the number of workers
-    size = max(1, math.ceil(len(trials) / (jobs * 8)))
+    size = max(1, math.ceil(len(trials) / (jobs * 32)))
     chunks = [trials[i:i + size] for i in range(0, len(trials), size)]
     import multiprocessing as mp
 
@@ -128,11 +122,11 @@ def metrics_table(logs_dir: str | Path, protocol: Protocol, jobs: int | None = N
     Index(['file', 'participant', 'method', 'delay_ms'], dtype='str')
     """
     logs_dir = Path(logs_dir)
-    trials = discover_trials(logs_dir)
+    trials, unmatched = scan_folder(logs_dir)
     rows: list[dict[str, Any]] = []
     for chunk in _rows(trials, logs_dir, protocol, jobs, show_progress):
         rows.extend(chunk)
-    for path, reason in unmatched_files(logs_dir):
+    for path, reason in unmatched:
         rel = path.relative_to(logs_dir).as_posix()
         rows.append({"file": rel, "valid": False, "exclusion": "error",
                      "message": f"{rel}: {reason}"})
