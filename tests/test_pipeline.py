@@ -336,3 +336,15 @@ def test_data_too_thin_for_statistics_still_gives_the_accounting(tmp_path) -> No
     assert summary["counts"]["by_reason"]["offroad"] == 2
     text = json.dumps(result.report_data)
     assert "No statistics" in text and "Data accounting" in text
+
+
+def test_metrics_csv_of_a_logs_run_gives_the_same_statistics(logs_run, tmp_path) -> None:
+    # the written metrics.csv (error rows without keys included) is a valid input itself
+    root, logs, _ = logs_run
+    again = analyze(root / "out" / "metrics.csv", protocol=logs / "protocol.toml",
+                    out=tmp_path / "from_csv")
+    assert again.error is None
+    for name in ("anova.csv", "pairwise.csv", "scores.csv", "descriptives.csv"):
+        assert (tmp_path / "from_csv" / name).read_bytes() == (root / "out" / name).read_bytes()
+    assert (tmp_path / "from_csv" / "metrics.csv").read_text() == \
+        (root / "out" / "metrics.csv").read_text()

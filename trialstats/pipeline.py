@@ -110,31 +110,39 @@ def read_metrics_csv(path: str | Path, protocol: Protocol) -> pd.DataFrame:
         out["file"] = raw["file"].astype("str")
     else:
         out["file"] = pd.Series([f"{path.name}:{_line(i)}" for i in range(n)], dtype="str")
+    # a row already marked invalid (e.g. an unreadable file, exclusion 'error') may lack keys
+    may_lack = (~_bool_column(raw["valid"], path, "valid").fillna(False).to_numpy(bool)
+                if "valid" in raw.columns else np.zeros(n, dtype=bool))
     for key in keys:
         col = raw[key].str.strip()
-        if (col == "").any():
-            i = int(np.flatnonzero((col == "").to_numpy())[0])
+        empty = (col == "").to_numpy()
+        if (empty & ~may_lack).any():
+            i = int(np.flatnonzero(empty & ~may_lack)[0])
             raise InputError(f"{path}: line {_line(i)}, column '{key}': empty value")
         if key in design.factor_names:
             allowed = design.allowed_levels(key)
-            values = []
+            values: list[Any] = []
             for i, v in enumerate(col):
+                if empty[i]:
+                    values.append(None)
+                    continue
                 level = match_level(v, allowed)
                 if level is None:
                     raise InputError(f"{path}: line {_line(i)}, column '{key}': '{v}' is not a "
                                      f"level (expected one of {', '.join(map(str, allowed))})")
                 values.append(level)
-            is_int = all(isinstance(v, int) for v in values)
-            out[key] = pd.Series(values, dtype="Int64" if is_int else
-                                 "Float64" if all(isinstance(v, float) for v in values) else "str")
+            present = [v for v in values if v is not None]
+            dtype = ("Int64" if all(isinstance(v, int) for v in present) else
+                     "Float64" if all(isinstance(v, int | float) for v in present) else "str")
+            out[key] = pd.Series(values, dtype=dtype)
         elif key == design.repetition:
-            nums = pd.to_numeric(col, errors="coerce")
-            if nums.notna().all() and (nums == nums.round()).all():
+            nums = pd.to_numeric(col.where(~empty, None), errors="coerce")
+            if (nums.notna() | empty).all() and (nums.dropna() == nums.dropna().round()).all():
                 out[key] = nums.astype("Int64")
             else:
-                out[key] = col.astype("str")
+                out[key] = col.where(~empty, None).astype("str")
         else:
-            out[key] = col.astype("str")
+            out[key] = col.where(~empty, None).astype("str")
     optional_numeric = ["avg_speed_kmh", "max_offroad_s"]
     for name in [*metrics, *[c for c in optional_numeric if c in raw.columns]]:
         text = raw[name].str.strip()
