@@ -162,3 +162,40 @@ def test_gzip_csv_and_parquet_give_the_same_metrics(tmp_path: Path) -> None:
     for col in ("D2C", "TCT", "SE", "avg_speed_kmh"):
         assert table[col].iloc[0] == pytest.approx(table[col].iloc[1], rel=1e-12)
         assert table[col].iloc[0] == pytest.approx(table[col].iloc[2], rel=1e-12)
+
+
+def test_files_sharing_a_sidecar_and_duplicate_trials(tmp_path: Path) -> None:
+    good = lap_log(ROUTE)
+    write_trial(tmp_path, "a", good, sidecar(), "parquet")
+    write_trial(tmp_path, "a", good, sidecar(), "csv")
+    write_trial(tmp_path, "b", good, sidecar("P02", "DC", 400, 2), "parquet")
+    write_trial(tmp_path, "b_copy", good, sidecar("P02", "DC", "400", 2), "parquet")
+    write_trial(tmp_path, "c", good, sidecar("P02", "DC", 400, 3), "parquet")
+    table = metrics_table(tmp_path, STUDY).set_index("file")
+    assert list(table["exclusion"]) == ["error", "error", "error", "error", ""]
+    assert "several trial logs share the sidecar a.json (a.csv, a.parquet)" in \
+        table.loc["a.csv", "message"]
+    assert "the same trial (participant=P02, method=DC, delay_ms=400, repetition=2) as " \
+        "b_copy.parquet" in table.loc["b.parquet", "message"]
+    assert table.loc["c.parquet", "valid"]
+
+
+def test_sidecar_keys_named_like_table_columns_are_kept(tmp_path: Path) -> None:
+    write_trial(tmp_path, "a", lap_log(ROUTE), sidecar(valid="yes", D2C=3))
+    table = metrics_table(tmp_path, STUDY)
+    assert table["sidecar_valid"].iloc[0] == "yes" and table["sidecar_D2C"].iloc[0] == 3
+    assert bool(table["valid"].iloc[0])
+
+
+def test_an_unforeseen_failure_is_an_error_row(tmp_path: Path, monkeypatch) -> None:
+    write_trial(tmp_path, "a", lap_log(ROUTE), sidecar())
+    write_trial(tmp_path, "b", lap_log(ROUTE), sidecar(repetition=2))
+
+    def boom(*args, **kwargs):
+        raise FloatingPointError("overflow in something")
+
+    monkeypatch.setattr(trialstats.table, "metrics_from_projection", boom)
+    table = metrics_table(tmp_path, STUDY)
+    assert list(table["exclusion"]) == ["error", "error"]
+    assert table["message"].iloc[0] == ("a.parquet: cannot analyze (FloatingPointError: "
+                                        "overflow in something)")

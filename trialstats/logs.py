@@ -207,6 +207,8 @@ def _read_columns(path: Path) -> RawColumns:
         raise InputError(f"{path}: not a valid gzip file ({_first_line(exc)})") from None
     except pd.errors.EmptyDataError:
         raise InputError(f"{path}: empty file (no header line)") from None
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read: {exc.strerror or _first_line(exc)}") from None
     except (pd.errors.ParserError, UnicodeDecodeError, ValueError) as exc:
         raise InputError(f"{path}: not a valid CSV file ({_first_line(exc)})") from None
     return {str(name): df[name] for name in df.columns}

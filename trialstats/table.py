@@ -22,12 +22,21 @@ import pandas as pd
 
 from trialstats._progress import progress
 from trialstats.errors import InputError
-from trialstats.logs import read_log_arrays, read_sidecar, scan_folder, sidecar_path
+from trialstats.logs import (
+    _first_line,
+    read_log_arrays,
+    read_sidecar,
+    scan_folder,
+    sidecar_path,
+    trial_stem,
+)
 from trialstats.metrics import METRIC_COLUMNS, metrics_from_projection
 from trialstats.protocol import Protocol
 from trialstats.route import Route
 
 TAIL_COLUMNS = (*METRIC_COLUMNS, "valid", "exclusion", "message")
+#: extra sidecar keys with these names are written as ``sidecar_<key>``
+RESERVED_COLUMNS = frozenset({"file", *TAIL_COLUMNS})
 #: below this many trial files the work is done in this process (a pool costs more than it saves)
 PARALLEL_MIN_FILES = 64
 
@@ -45,19 +54,22 @@ def analyze_file(path: Path, logs_dir: Path, protocol: Protocol, route: Route) -
     row: dict[str, Any] = {"file": rel}
     errors = []
     try:
-        row.update(read_sidecar(sidecar_path(path), protocol))
+        for key, value in read_sidecar(sidecar_path(path), protocol).items():
+            # an extra sidecar key named like a column of the table keeps its value
+            row[f"sidecar_{key}" if key in RESERVED_COLUMNS else key] = value
     except InputError as exc:
         errors.append(str(exc))
     try:
         log = read_log_arrays(path)  # numpy, not pandas: this runs for every trial
-    except InputError as exc:
-        errors.append(str(exc))
-    else:
         if not errors:
             s, e = route.project_path(log["x"], log["y"])
             row.update(metrics_from_projection(
                 log["t"], log["x"], log["y"], s, e, log["steer"], route, protocol.validity,
                 rollover=log.get("rollover"), roll=log.get("roll")))
+    except InputError as exc:
+        errors.append(str(exc))
+    except Exception as exc:  # a file no check foresaw must not stop a run of thousands
+        errors.append(f"{path}: cannot analyze ({type(exc).__name__}: {_first_line(exc)})")
     if errors:
         row.update({"valid": False, "exclusion": "error",
                     "message": _relative_message("; ".join(errors), path, rel)})
@@ -123,15 +135,54 @@ def metrics_table(logs_dir: str | Path, protocol: Protocol, jobs: int | None = N
     """
     logs_dir = Path(logs_dir)
     trials, unmatched = scan_folder(logs_dir)
+    trials, shared = _split_shared_stems(trials)
     rows: list[dict[str, Any]] = []
     for chunk in _rows(trials, logs_dir, protocol, jobs, show_progress):
         rows.extend(chunk)
-    for path, reason in unmatched:
+    for path, reason in [*unmatched, *shared]:
         rel = path.relative_to(logs_dir).as_posix()
         rows.append({"file": rel, "valid": False, "exclusion": "error",
                      "message": f"{rel}: {reason}"})
+    _mark_duplicate_trials(rows, protocol)
     rows.sort(key=lambda r: r["file"])
     return _to_frame(rows, protocol)
+
+
+def _split_shared_stems(trials: list[Path]) -> tuple[list[Path], list[tuple[Path, str]]]:
+    """Trials that share a stem (``a.csv`` and ``a.parquet``) share a sidecar: which one is the
+    trial cannot be told, so neither is analyzed."""
+    by_stem: dict[tuple[Path, str], list[Path]] = {}
+    for p in trials:
+        by_stem.setdefault((p.parent, trial_stem(p)), []).append(p)
+    keep, shared = [], []
+    for p in trials:
+        group = by_stem[(p.parent, trial_stem(p))]
+        if len(group) == 1:
+            keep.append(p)
+        else:
+            names = ", ".join(q.name for q in group)
+            shared.append((p, f"several trial logs share the sidecar {trial_stem(p)}.json "
+                              f"({names}); keep one"))
+    return keep, shared
+
+
+def _mark_duplicate_trials(rows: list[dict[str, Any]], protocol: Protocol) -> None:
+    """Two analyzed files claiming the same participant, condition and repetition would be
+    counted twice: both become errors naming the other."""
+    design = protocol.design
+    keys = [design.subject, *design.factor_names, design.repetition]
+    seen: dict[tuple[Any, ...], list[dict[str, Any]]] = {}
+    for row in rows:
+        if row.get("exclusion") != "error":
+            seen.setdefault(tuple(row[k] for k in keys), []).append(row)
+    for group in seen.values():
+        if len(group) < 2:
+            continue
+        for row in group:
+            others = ", ".join(r["file"] for r in group if r is not row)
+            what = ", ".join(f"{k}={row[k]}" for k in keys)
+            row.update({"valid": False, "exclusion": "error",
+                        "message": f"{row['file']}: the same trial ({what}) as {others}"})
 
 
 def _design_dtype(values: list[Any]) -> Any:
