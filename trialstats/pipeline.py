@@ -17,14 +17,11 @@ trialstats.errors.UsageError: ... no such protocol file (give one with --protoco
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
-import platform
 import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from importlib import metadata
 from pathlib import Path
 from typing import Any
 
@@ -37,7 +34,6 @@ from trialstats.protocol import Protocol, load_protocol
 
 #: what summary.json says made it; an existing --out folder is replaced only if it says so
 GENERATOR = "trialstats analyze"
-SOFTWARE = ("numpy", "pandas", "scipy", "statsmodels", "pingouin", "matplotlib", "typst")
 #: reasons a trial can be excluded for, in the order the accounting lists them
 #: (``missing``: a metrics CSV row without a value of some metric and without a ``valid`` column)
 EXCLUSION_REASONS = ("offroad", "rollover", "slow", "unfinished", "missing", "error")
@@ -263,6 +259,7 @@ def analyze(input_path: str | Path, protocol: str | Path | None = None,
     byte-identical outputs.
     """
     from trialstats.report import build_report_data, make_figures, render_pdf
+    from trialstats.report.outputs import build_summary, dumps, write_tables
 
     source = resolve_input(input_path, protocol)
     out = Path(out)
@@ -287,7 +284,7 @@ def analyze(input_path: str | Path, protocol: str | Path | None = None,
         figures = make_figures(analysis, proto, samples, work / "figures")
         outputs = write_tables(work, table, analysis)
         summary = build_summary(source, proto, table, analysis, counts, figures, error)
-        atomic_write_text(work / "summary.json", _dumps(summary))
+        atomic_write_text(work / "summary.json", dumps(summary))
         _say(show_progress, "report")
         data = build_report_data(proto, table, analysis, counts, figures, samples, summary,
                                  error=error)
@@ -471,91 +468,6 @@ def sample_trials(table: pd.DataFrame, protocol: Protocol, source: Source) -> Sa
     return None
 
 
-# -- writing ----------------------------------------------------------------------------------
-def _jsonable(value: Any) -> Any:
-    if isinstance(value, Mapping):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.generic):
-        value = value.item()
-    if value is pd.NA or value is None:
-        return None
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, Path):
-        return value.as_posix()
-    return value
-
-
-def _dumps(obj: Any) -> str:
-    return json.dumps(_jsonable(obj), indent=2, ensure_ascii=False, allow_nan=False) + "\n"
-
-
-def records(df: pd.DataFrame | None) -> list[dict[str, Any]]:
-    """A DataFrame as JSON-ready records (NaN -> null)."""
-    if df is None or len(df) == 0:
-        return []
-    return [_jsonable(r) for r in df.astype(object).to_dict("records")]
-
-
-def sha256_file(path: Path) -> str:
-    h = hashlib.sha256()
-    with path.open("rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
-def input_files(source: Source) -> list[dict[str, Any]]:
-    """Every input file with its size and SHA-256 (paths relative to the input folder)."""
-    if source.kind == "table":
-        return [{"file": source.path.name, "bytes": source.path.stat().st_size,
-                 "sha256": sha256_file(source.path)}]
-    out = []
-    for p in sorted(source.path.rglob("*"), key=lambda q: q.relative_to(source.path).as_posix()):
-        rel = p.relative_to(source.path)
-        if p.is_file() and not any(part.startswith(".") for part in rel.parts):
-            out.append({"file": rel.as_posix(), "bytes": p.stat().st_size,
-                        "sha256": sha256_file(p)})
-    return out
-
-
-def software_versions() -> dict[str, str]:
-    from trialstats import __version__
-
-    versions = {"trialstats": __version__, "python": platform.python_version()}
-    for name in SOFTWARE:
-        try:
-            versions[name] = metadata.version(name)
-        except metadata.PackageNotFoundError:  # pragma: no cover - all are dependencies
-            versions[name] = "not installed"
-    return versions
-
-
-def protocol_summary(protocol: Protocol, source: Source) -> dict[str, Any]:
-    path = source.protocol_path
-    try:
-        shown = path.resolve().relative_to(source.path.resolve()).as_posix() \
-            if source.kind == "logs" else path.name
-    except ValueError:
-        shown = path.name  # outside the input: the name only (no absolute paths in outputs)
-    d = protocol.design
-    return {
-        "file": shown,
-        "sha256": sha256_file(path),
-        "name": protocol.name,
-        "description": protocol.description,
-        "design": {"subject": d.subject, "repetition": d.repetition,
-                   "factors": [{"name": f.name, "levels": list(f.levels),
-                                "reference": f.reference} for f in d.factors],
-                   "baseline": d.baseline},
-        "validity": dict(protocol.validity.__dict__),
-        "metrics": {k: dict(v.__dict__) for k, v in protocol.metrics.items()},
-        "analysis": dict(protocol.analysis.__dict__),
-    }
-
-
 def _ordered(table: pd.DataFrame, protocol: Protocol) -> pd.DataFrame:
     """The factor columns as categoricals in the protocol's level order (the statistics keep
     a categorical's order), so tables and figures list levels as the protocol does."""
@@ -565,50 +477,3 @@ def _ordered(table: pd.DataFrame, protocol: Protocol) -> pd.DataFrame:
         present = [v for v in levels if (out[f.name] == v).any()]
         out[f.name] = pd.Categorical(out[f.name].astype(object), categories=present)
     return out
-
-
-#: the tables written as CSV, and the AnalysisResult field each comes from
-CSV_OUTPUTS = {"anova.csv": "anova", "pairwise.csv": "pairwise", "scores.csv": "scores",
-               "descriptives.csv": "descriptives", "assumptions.csv": "assumptions"}
-
-
-def frame_to_csv(df: pd.DataFrame) -> str:
-    """CSV text with ``\n`` line ends; floats in shortest round-trip form (as metrics.csv)."""
-    out = df.copy()
-    for col in out.columns:
-        if isinstance(out[col].dtype, pd.CategoricalDtype):
-            out[col] = out[col].astype(object)
-    return out.to_csv(index=False, lineterminator="\n")
-
-
-def write_tables(work: Path, table: pd.DataFrame, analysis: Any) -> list[str]:
-    """metrics.csv (as ``trialstats metrics`` writes it) and the analysis tables."""
-    from trialstats.table import table_to_csv
-
-    atomic_write_text(work / "metrics.csv", table_to_csv(table))
-    if analysis is None:
-        return ["metrics.csv"]
-    for name, attr in CSV_OUTPUTS.items():
-        atomic_write_text(work / name, frame_to_csv(getattr(analysis, attr)))
-    return ["metrics.csv", *CSV_OUTPUTS]
-
-
-def build_summary(source: Source, protocol: Protocol, table: pd.DataFrame, analysis: Any,
-                  counts: Mapping[str, Any], figures: Sequence[Mapping[str, Any]],
-                  error: str | None = None) -> dict[str, Any]:
-    """summary.json: inputs with SHA-256, protocol, software, decisions, removals, counts."""
-    return {
-        "generator": GENERATOR,
-        "analysis_error": error,
-        "software": software_versions(),
-        "input": {"kind": source.kind, "name": source.path.resolve().name},
-        "inputs": input_files(source),
-        "protocol": protocol_summary(protocol, source),
-        "counts": {k: v for k, v in counts.items() if k != "excluded_files"},
-        "excluded_files": counts["excluded_files"],
-        "transforms": records(analysis.transforms) if analysis is not None else [],
-        "removed": records(analysis.removed) if analysis is not None else [],
-        "figures": [{"stem": f["stem"], "files": [f"figures/{f['stem']}.pdf",
-                                                   f"figures/{f['stem']}.png"],
-                     "caption": f["caption"]} for f in figures],
-    }

@@ -1,0 +1,162 @@
+"""The machine-readable results of ``analyze``: the CSV tables and summary.json.
+
+``summary.json`` records what went in (every input file with its SHA-256, the protocol, the
+software versions) and what was decided (transforms, removed subjects, counts), so a report can
+be traced to its inputs. JSON and CSV are written with fixed formats (sorted records, no NaN,
+``\n`` line ends, shortest round-trip floats): same inputs, same bytes.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import platform
+from collections.abc import Mapping, Sequence
+from importlib import metadata
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import pandas as pd
+
+from trialstats._atomic import atomic_write_text
+
+if TYPE_CHECKING:
+    from trialstats.pipeline import Source
+    from trialstats.protocol import Protocol
+
+SOFTWARE = ("numpy", "pandas", "scipy", "statsmodels", "pingouin", "matplotlib", "typst")
+
+
+def jsonable(value: Any) -> Any:
+    if isinstance(value, Mapping):
+        return {str(k): jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [jsonable(v) for v in value]
+    if isinstance(value, np.generic):
+        value = value.item()
+    if value is pd.NA or value is None:
+        return None
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, Path):
+        return value.as_posix()
+    return value
+
+
+def dumps(obj: Any) -> str:
+    return json.dumps(jsonable(obj), indent=2, ensure_ascii=False, allow_nan=False) + "\n"
+
+
+def records(df: pd.DataFrame | None) -> list[dict[str, Any]]:
+    """A DataFrame as JSON-ready records (NaN -> null)."""
+    if df is None or len(df) == 0:
+        return []
+    return [jsonable(r) for r in df.astype(object).to_dict("records")]
+
+
+def sha256_file(path: Path) -> str:
+    h = hashlib.sha256()
+    with path.open("rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def input_files(source: Source) -> list[dict[str, Any]]:
+    """Every input file with its size and SHA-256 (paths relative to the input folder)."""
+    if source.kind == "table":
+        return [{"file": source.path.name, "bytes": source.path.stat().st_size,
+                 "sha256": sha256_file(source.path)}]
+    out = []
+    for p in sorted(source.path.rglob("*"), key=lambda q: q.relative_to(source.path).as_posix()):
+        rel = p.relative_to(source.path)
+        if p.is_file() and not any(part.startswith(".") for part in rel.parts):
+            out.append({"file": rel.as_posix(), "bytes": p.stat().st_size,
+                        "sha256": sha256_file(p)})
+    return out
+
+
+def software_versions() -> dict[str, str]:
+    from trialstats import __version__
+
+    versions = {"trialstats": __version__, "python": platform.python_version()}
+    for name in SOFTWARE:
+        try:
+            versions[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:  # pragma: no cover - all are dependencies
+            versions[name] = "not installed"
+    return versions
+
+
+def protocol_summary(protocol: Protocol, source: Source) -> dict[str, Any]:
+    path = source.protocol_path
+    try:
+        shown = path.resolve().relative_to(source.path.resolve()).as_posix() \
+            if source.kind == "logs" else path.name
+    except ValueError:
+        shown = path.name  # outside the input: the name only (no absolute paths in outputs)
+    d = protocol.design
+    return {
+        "file": shown,
+        "sha256": sha256_file(path),
+        "name": protocol.name,
+        "description": protocol.description,
+        "design": {"subject": d.subject, "repetition": d.repetition,
+                   "factors": [{"name": f.name, "levels": list(f.levels),
+                                "reference": f.reference} for f in d.factors],
+                   "baseline": d.baseline},
+        "validity": dict(protocol.validity.__dict__),
+        "metrics": {k: dict(v.__dict__) for k, v in protocol.metrics.items()},
+        "analysis": dict(protocol.analysis.__dict__),
+    }
+
+
+#: the tables written as CSV, and the AnalysisResult field each comes from
+CSV_OUTPUTS = {"anova.csv": "anova", "pairwise.csv": "pairwise", "scores.csv": "scores",
+               "descriptives.csv": "descriptives", "assumptions.csv": "assumptions"}
+
+
+def frame_to_csv(df: pd.DataFrame) -> str:
+    """CSV text with ``\n`` line ends; floats in shortest round-trip form (as metrics.csv)."""
+    out = df.copy()
+    for col in out.columns:
+        if isinstance(out[col].dtype, pd.CategoricalDtype):
+            out[col] = out[col].astype(object)
+    return out.to_csv(index=False, lineterminator="\n")
+
+
+def write_tables(work: Path, table: pd.DataFrame, analysis: Any) -> list[str]:
+    """metrics.csv (as ``trialstats metrics`` writes it) and the analysis tables."""
+    from trialstats.table import table_to_csv
+
+    atomic_write_text(work / "metrics.csv", table_to_csv(table))
+    if analysis is None:
+        return ["metrics.csv"]
+    for name, attr in CSV_OUTPUTS.items():
+        atomic_write_text(work / name, frame_to_csv(getattr(analysis, attr)))
+    return ["metrics.csv", *CSV_OUTPUTS]
+
+
+def build_summary(source: Source, protocol: Protocol, table: pd.DataFrame, analysis: Any,
+                  counts: Mapping[str, Any], figures: Sequence[Mapping[str, Any]],
+                  error: str | None = None) -> dict[str, Any]:
+    """summary.json: inputs with SHA-256, protocol, software, decisions, removals, counts."""
+    from trialstats.pipeline import GENERATOR
+
+    return {
+        "generator": GENERATOR,
+        "analysis_error": error,
+        "software": software_versions(),
+        "input": {"kind": source.kind, "name": source.path.resolve().name},
+        "inputs": input_files(source),
+        "protocol": protocol_summary(protocol, source),
+        "counts": {k: v for k, v in counts.items() if k != "excluded_files"},
+        "excluded_files": counts["excluded_files"],
+        "transforms": records(analysis.transforms) if analysis is not None else [],
+        "removed": records(analysis.removed) if analysis is not None else [],
+        "figures": [{"stem": f["stem"], "files": [f"figures/{f['stem']}.pdf",
+                                                   f"figures/{f['stem']}.png"],
+                     "caption": f["caption"]} for f in figures],
+    }
