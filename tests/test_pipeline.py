@@ -297,6 +297,8 @@ def test_out_folder_that_is_not_a_report_is_refused(tmp_path) -> None:
     assert (keep / "thesis.tex").read_text() == "do not delete"
     with pytest.raises(UsageError, match="would replace the input"):
         analyze(tmp_path / "p", out=tmp_path / "p")
+    with pytest.raises(UsageError, match="inside the logs folder"):
+        analyze(tmp_path / "p", out=tmp_path / "p" / "report")
 
 
 def test_failed_run_leaves_the_previous_report_untouched(tmp_path, monkeypatch) -> None:

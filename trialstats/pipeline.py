@@ -231,6 +231,9 @@ def check_out(out: Path, source: Source) -> None:
     inp = source.path.resolve()
     if out_abs == inp or out_abs in inp.parents:
         raise UsageError(f"--out {out}: the output folder would replace the input {source.path}")
+    if source.kind == "logs" and inp in out_abs.parents:
+        raise UsageError(f"--out {out}: inside the logs folder {source.path}, where its files "
+                         "would be taken for trial logs next time; choose a folder outside it")
     if out_abs == Path.cwd().resolve() or out_abs in Path.cwd().resolve().parents:
         raise UsageError(f"--out {out}: refusing to replace the current folder or a parent")
     if out.exists() and not out.is_dir():
