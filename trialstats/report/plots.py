@@ -78,8 +78,8 @@ def make_figures(analysis: Any, protocol: Any, samples: Any, folder: Path) -> li
              f"The route: road edges, dashed centreline, {curves} with their radii (as the "
              "study's Fig. 4; no trajectories because no logs were read).")
 
-    if analysis is None or method is None or delay is None:
-        return records
+    if analysis is None or method is None or delay is None or len(design.factors) != 2:
+        return records  # the per-metric figures are drawn for a method x delay design
     methods = list(design.factor(method).levels)
     delays = list(design.factor(delay).levels)
     desc = analysis.descriptives
