@@ -306,7 +306,9 @@ def test_failed_run_leaves_the_previous_report_untouched(tmp_path, monkeypatch) 
 
     make_metrics_csv(tmp_path / "m.csv", n_subjects=3)
     proto = write_protocol(tmp_path / "p")
-    analyze(tmp_path / "m.csv", protocol=proto, out=tmp_path / "out")
+    (tmp_path / "out" / "figures").mkdir(parents=True)  # a previous report
+    (tmp_path / "out" / "summary.json").write_text('{"generator": "trialstats analyze"}')
+    (tmp_path / "out" / "report.pdf").write_bytes(b"%PDF-1.7 the old report")
     before = {p: p.read_bytes() for p in (tmp_path / "out").rglob("*") if p.is_file()}
 
     def boom(*args, **kwargs):
