@@ -352,12 +352,16 @@ def signed_table(scores: pd.DataFrame, metrics: Sequence[str], method: str,
 def scores_paragraph(scores: pd.DataFrame, method: str, delay: str) -> str:
     parts = []
     for m in dict.fromkeys(scores[method]):
-        sub = scores[scores[method] == m]
+        sub = scores[(scores[method] == m) & scores["P_overall"].notna()]
+        if sub.empty:
+            continue
         best = sub.loc[sub["P_overall"].idxmax()]
         worst = sub.loc[sub["P_overall"].idxmin()]
         parts.append(f"{level_text(m)} scored between {fmt_pct(worst['P_overall'])}% (at "
                      f"{level_text(worst[delay])}) and {fmt_pct(best['P_overall'])}% (at "
                      f"{level_text(best[delay])})")
+    if not parts:
+        return "No overall score could be computed."
     return "Overall, " + "; ".join(parts) + f" across the {delay} levels."
 
 
