@@ -66,7 +66,9 @@ def generate(folder: Path, n: int, plain: bool = False, seed: int = 1) -> None:
         cols = {"t": np.round(t, 3), "x": x, "y": y, "steer": steer,
                 "speed": np.full(len(t), v), "throttle": np.full(len(t), 0.3),
                 "brake": np.zeros(len(t)), "steer_applied": steer, "roll": np.zeros(len(t))}
-        stem = f"p{i % 9 + 1:02d}_{i:05d}"
+        # 16 conditions (15 + the baseline) x 3 repetitions per participant, all different
+        participant, cond, rep = i // 48 + 1, (i % 48) // 3, i % 3 + 1
+        stem = f"p{participant:02d}_{i:05d}"
         if plain:
             table = pa.table({**cols, "rollover": np.zeros(len(t), np.int8)})
             pq.write_table(table, folder / f"{stem}.parquet")
@@ -76,8 +78,9 @@ def generate(folder: Path, n: int, plain: bool = False, seed: int = 1) -> None:
             pq.write_table(table, folder / f"{stem}.parquet", compression="zstd",
                            compression_level=9, use_byte_stream_split=list(cols),
                            write_statistics=False, store_schema=False)
-        meta = {"participant": f"P{i % 9 + 1:02d}", "method": methods[i % 3],
-                "delay_ms": delays[(i // 3) % 5], "repetition": i % 3 + 1}
+        method, delay = ("DC", 0) if cond == 15 else (methods[cond // 5], delays[cond % 5])
+        meta = {"participant": f"P{participant:02d}", "method": method, "delay_ms": delay,
+                "repetition": rep}
         (folder / f"{stem}.json").write_text(json.dumps(meta))
 
 

@@ -221,3 +221,20 @@ def test_open_route_extends_beyond_its_ends() -> None:
                                         np.array([end - 5]), np.array([end + 20]))
     assert s_near[0] == pytest.approx(s[-1], abs=1e-9)
     assert e_near[0] == pytest.approx(e[-1], abs=1e-9)
+
+
+@settings(max_examples=10, deadline=None)
+@given(st.lists(st.integers(0, 300), min_size=1, max_size=6), st.integers(0, 2**31))
+def test_project_paths_equals_project_path_one_by_one(study_route: Route, sizes, seed) -> None:
+    rng = np.random.default_rng(seed)
+    paths = []
+    for n in sizes:
+        s0 = rng.uniform(-5, study_route.length)
+        s = s0 + np.cumsum(rng.uniform(0.0, 1.5, n))
+        e = rng.normal(0, 2.0, n)
+        pts = exact_points(STUDY.route, np.mod(s, study_route.length), e)
+        paths.append((pts[:, 0], pts[:, 1]))
+    together = study_route.project_paths(paths)
+    for (x, y), (s, e) in zip(paths, together, strict=True):
+        s1, e1 = study_route.project_path(x, y)
+        assert np.array_equal(s, s1) and np.array_equal(e, e1)

@@ -13,6 +13,7 @@ line) and keeps growing past the length ``L`` on a second lap.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -262,26 +263,30 @@ class Route:
         last = len(self._seglen) - 1
         return np.where(seg == 0, -np.inf, 0.0), np.where(seg == last, np.inf, 1.0)
 
-    def _nearest_vertex(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """Index of the nearest centreline vertex of each point of a path (samples in order).
+    def _nearest_vertex(self, x: np.ndarray, y: np.ndarray,
+                        starts: np.ndarray | None = None) -> np.ndarray:
+        """Index of the nearest centreline vertex of each point of one or more paths.
 
-        A k-d tree query costs about 0.3 us a point, more than everything else a trial needs,
-        so the tree is asked only for every ``ANCHOR_EVERY``-th sample (the anchors). A sample
-        in between is searched among the vertices around an index interpolated between its
-        two anchors; the answer is kept only if it is a strict local minimum inside that window
-        and the two anchors are close along the route (the path did not jump). Along a
-        centreline the distance to a point has a single minimum near the foot of the
-        perpendicular, so such a local minimum is the nearest vertex of that stretch; every
-        other sample is asked of the tree.
+        ``x``, ``y`` hold the paths one after the other, path ``k`` beginning at ``starts[k]``
+        (default: a single path). A k-d tree query costs about 0.3 us a point, more than
+        everything else a trial needs, so the tree is asked only for every ``ANCHOR_EVERY``-th
+        sample of each path and its last one (the anchors). A sample in between is searched
+        among the vertices around an index interpolated between its two anchors; the answer is
+        kept only if it is a strict local minimum inside that window and the two anchors are
+        close along the route (the path did not jump). Along a centreline the distance to a
+        point has a single minimum near the foot of the perpendicular, so such a local minimum
+        is the nearest vertex of that stretch; every other sample is asked of the tree.
         """
         n = len(x)
         pts = np.column_stack([x, y])
         if n <= 2 * ANCHOR_EVERY:
             return self._tree.query(pts)[1]
+        starts = np.zeros(1, dtype=np.intp) if starts is None else np.asarray(starts, np.intp)
+        ends = np.append(starts[1:], n) - 1
+        # every path's first and last samples are anchors, so no block spans two paths
+        anchors = np.concatenate([np.append(np.arange(a, b, ANCHOR_EVERY), b)
+                                  for a, b in zip(starts, ends, strict=True)])
         nv = self._tree.n
-        anchors = np.arange(0, n, ANCHOR_EVERY)
-        if anchors[-1] != n - 1:
-            anchors = np.append(anchors, n - 1)
         va = self._tree.query(pts[anchors])[1]
         # per block of samples between two anchors: the change of vertex index, and whether
         # it is more than the path driven between them could explain (a jump)
@@ -292,7 +297,7 @@ class Route:
         jump_block = (np.abs(dv_block) * self._max_seglen
                       > 2.0 * np.diff(path_len[anchors]) + 2.0)
         i = np.arange(n)
-        block = np.minimum(i // ANCHOR_EVERY, len(anchors) - 2)
+        block = np.minimum(np.searchsorted(anchors, i, side="right") - 1, len(anchors) - 2)
         a = anchors[block]
         frac = (i - a) / (anchors[block + 1] - a)
         guess = va[block] + np.rint(frac * dv_block[block]).astype(np.intp)
@@ -312,7 +317,8 @@ class Route:
             v[redo] = self._tree.query(pts[redo])[1]
         return v
 
-    def _project_global(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _project_global(self, x: np.ndarray, y: np.ndarray,
+                        starts: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Nearest point of the whole centreline: nearest vertex by k-d tree, then the foot of
         the perpendicular on the two segments that meet at it.
 
@@ -320,7 +326,7 @@ class Route:
         of every trial and the general windowed search costs twice as much (see
         benchmarks/bench_metrics.py). Returns ``s`` in ``[0, L)`` on a closed loop.
         """
-        v = self._nearest_vertex(x, y)
+        v = self._nearest_vertex(x, y, starts)
         nseg = len(self._seglen)
         if self.closed:
             segs = (np.stack([v - 1, v]) % nseg)  # the vertex index v < nseg on a closed loop
@@ -355,12 +361,32 @@ class Route:
         (where they do, they are also the window's nearest point); only the stretches where they
         do not are searched sample by sample.
         """
-        x = np.asarray(x, dtype=float)
-        y = np.asarray(y, dtype=float)
+        return self.project_paths([(x, y)])[0]
+
+    def project_paths(self, paths: Sequence[tuple[np.ndarray, np.ndarray]]
+                      ) -> list[tuple[np.ndarray, np.ndarray]]:
+        """:meth:`project_path` of several paths, ``[(x, y), ...] -> [(s, e), ...]``.
+
+        The same answers, but the nearest-point pass runs once over all samples: numpy's cost
+        per call, not per sample, dominates a single trial of a few thousand samples.
+        """
+        xs = [np.asarray(x, dtype=float) for x, _ in paths]
+        ys = [np.asarray(y, dtype=float) for _, y in paths]
+        lens = np.array([len(x) for x in xs], dtype=np.intp)
+        offsets = np.concatenate([[0], np.cumsum(lens)]).astype(np.intp)
+        if offsets[-1] == 0:
+            return [(np.empty(0), np.empty(0)) for _ in paths]
+        sg, eg = self._project_global(np.concatenate(xs), np.concatenate(ys),
+                                      offsets[:-1][lens > 0])
+        return [self._track(xs[k], ys[k], sg[offsets[k]:offsets[k + 1]],
+                            eg[offsets[k]:offsets[k + 1]]) for k in range(len(paths))]
+
+    def _track(self, x: np.ndarray, y: np.ndarray, sg: np.ndarray,
+               eg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Follow ``s`` along one path, given its globally nearest points ``(sg, eg)``."""
         n = len(x)
         if n == 0:
             return np.empty(0), np.empty(0)
-        sg, eg = self._project_global(x, y)
         if self.closed:
             sg = np.where(sg >= self.length / 2, sg - self.length, sg)
             sg = np.concatenate([sg[:1], sg[0] + np.cumsum(_wrap_delta(np.diff(sg), self.length))])

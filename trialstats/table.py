@@ -50,30 +50,66 @@ def _relative_message(message: str, full: Path, rel: str) -> str:
 
 def analyze_file(path: Path, logs_dir: Path, protocol: Protocol, route: Route) -> dict[str, Any]:
     """One row of the table for the trial log ``path`` (never raises for a bad file)."""
-    rel = path.relative_to(logs_dir).as_posix()
-    row: dict[str, Any] = {"file": rel}
-    errors = []
+    return analyze_files([path], logs_dir, protocol, route)[0]
+
+
+def analyze_files(paths: Sequence[Path], logs_dir: Path, protocol: Protocol,
+                  route: Route) -> list[dict[str, Any]]:
+    """Rows of the table for the trial logs ``paths``, in order (never raises for a bad file).
+
+    The logs are read first and projected onto the route together
+    (:meth:`Route.project_paths`), then each gets its metrics.
+    """
+    rows: list[dict[str, Any]] = []
+    errors: list[list[str]] = []
+    logs: list[dict[str, np.ndarray] | None] = []
+    for path in paths:
+        row: dict[str, Any] = {"file": path.relative_to(logs_dir).as_posix()}
+        errs: list[str] = []
+        try:
+            for key, value in read_sidecar(sidecar_path(path), protocol).items():
+                # an extra sidecar key named like a column of the table keeps its value
+                row[f"sidecar_{key}" if key in RESERVED_COLUMNS else key] = value
+        except InputError as exc:
+            errs.append(str(exc))
+        log = None
+        try:
+            log = read_log_arrays(path)  # numpy, not pandas: this runs for every trial
+        except InputError as exc:
+            errs.append(str(exc))
+        except Exception as exc:  # a file no check foresaw must not stop a run of thousands
+            errs.append(_unforeseen(path, exc))
+        rows.append(row)
+        errors.append(errs)
+        logs.append(log if not errs else None)
+    todo = [k for k, log in enumerate(logs) if log is not None]
     try:
-        for key, value in read_sidecar(sidecar_path(path), protocol).items():
-            # an extra sidecar key named like a column of the table keeps its value
-            row[f"sidecar_{key}" if key in RESERVED_COLUMNS else key] = value
-    except InputError as exc:
-        errors.append(str(exc))
-    try:
-        log = read_log_arrays(path)  # numpy, not pandas: this runs for every trial
-        if not errors:
-            s, e = route.project_path(log["x"], log["y"])
-            row.update(metrics_from_projection(
+        projected = dict(zip(todo, route.project_paths([(logs[k]["x"], logs[k]["y"])
+                                                         for k in todo]), strict=True))
+    except Exception:  # find the file that fails by projecting them one at a time
+        projected = {}
+        for k in todo:
+            try:
+                projected[k] = route.project_path(logs[k]["x"], logs[k]["y"])
+            except Exception as exc:
+                errors[k].append(_unforeseen(paths[k], exc))
+    for k, (s, e) in projected.items():
+        log = logs[k]
+        try:
+            rows[k].update(metrics_from_projection(
                 log["t"], log["x"], log["y"], s, e, log["steer"], route, protocol.validity,
                 rollover=log.get("rollover"), roll=log.get("roll")))
-    except InputError as exc:
-        errors.append(str(exc))
-    except Exception as exc:  # a file no check foresaw must not stop a run of thousands
-        errors.append(f"{path}: cannot analyze ({type(exc).__name__}: {_first_line(exc)})")
-    if errors:
-        row.update({"valid": False, "exclusion": "error",
-                    "message": _relative_message("; ".join(errors), path, rel)})
-    return row
+        except Exception as exc:
+            errors[k].append(_unforeseen(paths[k], exc))
+    for path, row, errs in zip(paths, rows, errors, strict=True):
+        if errs:
+            row.update({"valid": False, "exclusion": "error",
+                        "message": _relative_message("; ".join(errs), path, row["file"])})
+    return rows
+
+
+def _unforeseen(path: Path, exc: Exception) -> str:
+    return f"{path}: cannot analyze ({type(exc).__name__}: {_first_line(exc)})"
 
 
 # -- parallel work: each worker builds the route once ------------------------------------------
@@ -88,7 +124,7 @@ def _init_worker(logs_dir: Path, protocol: Protocol) -> None:
 def _analyze_chunk(paths: Sequence[Path]) -> list[dict[str, Any]]:
     assert _WORKER is not None
     logs_dir, protocol, route = _WORKER
-    return [analyze_file(p, logs_dir, protocol, route) for p in paths]
+    return analyze_files(paths, logs_dir, protocol, route)
 
 
 def _default_jobs() -> int:
@@ -104,7 +140,7 @@ def _rows(trials: list[Path], logs_dir: Path, protocol: Protocol, jobs: int | No
     if jobs <= 1 or len(trials) < PARALLEL_MIN_FILES:
         route = Route.from_protocol(protocol)
         chunks = [trials[i:i + 16] for i in range(0, len(trials), 16)]
-        items: Any = ([analyze_file(p, logs_dir, protocol, route) for p in c] for c in chunks)
+        items: Any = (analyze_files(c, logs_dir, protocol, route) for c in chunks)
         yield from (progress(items, len(chunks), "metrics") if show_progress else items)
         return
     # several chunks per worker balance the load; map() keeps the input order, so the result
@@ -179,7 +215,9 @@ def _mark_duplicate_trials(rows: list[dict[str, Any]], protocol: Protocol) -> No
         if len(group) < 2:
             continue
         for row in group:
-            others = ", ".join(r["file"] for r in group if r is not row)
+            names = [r["file"] for r in group if r is not row]
+            others = ", ".join(names[:3]) + (f" and {len(names) - 3} more" if len(names) > 3
+                                             else "")
             what = ", ".join(f"{k}={row[k]}" for k in keys)
             row.update({"valid": False, "exclusion": "error",
                         "message": f"{row['file']}: the same trial ({what}) as {others}"})
