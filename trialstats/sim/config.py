@@ -52,7 +52,7 @@ class SimConfig:
     brake_max: float = 8.0  # full brake (m/s^2)
     drag_coeff: float = 4.0e-4  # aerodynamic drag per unit mass (1/m): a = -c v^2
     rolling_decel: float = 0.15  # rolling resistance (m/s^2)
-    rollover_lat_acc: float = 7.5  # lateral acceleration (m/s^2, roll-filtered) that rolls over
+    rollover_lat_acc: float = 8.5  # lateral acceleration (m/s^2, roll-filtered) that rolls over
     roll_gain_deg: float = 0.6  # quasi-static roll per m/s^2 of lateral acceleration
     roll_tau_s: float = 0.25  # roll response lag
 
@@ -64,26 +64,27 @@ class SimConfig:
     # -- operator: population means of the random effects ------------------------------------
     near_dist_m: float = 4.0  # near point (Salvucci & Gray 2004)
     far_time_s: float = 1.4  # far point as a time headway
+    preview_per_delay: float = 0.5  # far headway + c * perceived delay (near: + c/2 * delay)
     k_far: float = 5.0  # steering-wheel rad per rad of far-angle change
     k_near: float = 3.5  # steering-wheel rad per rad of near-angle change
     k_int: float = 2.0  # steering-wheel rad per rad*s of near angle
     gain_sd: float = 0.15  # log-sd of a participant's gain factor
     perc_noise_deg: float = 0.25  # perceptual noise on the near and far angles
     motor_noise_deg: float = 3.0  # per-tick steering noise (steering-wheel degrees)
-    delay_softening: float = 0.8  # gains x 1 / (1 + c * perceived delay in s)
+    delay_softening: float = 1.5  # gains x 1 / (1 + c * perceived delay in s)
     delay_perception_sd: float = 0.25  # log-sd of the perceived delay around the true one
-    prediction_skill: float = 0.35  # share of the delay a participant extrapolates internally
-    prediction_cap_s: float = 0.25  # ... at most this far ahead
+    prediction_skill: float = 0.5  # share of the delay a participant extrapolates internally
+    prediction_cap_s: float = 0.6  # ... at most this far ahead
     v_pref: float = 13.0  # preferred speed on straights (m/s)
     v_pref_sd: float = 0.08  # log-sd across participants
     lat_acc_comfort: float = 3.0  # lateral acceleration chosen in curves (m/s^2)
-    speed_delay_slowing: float = 0.45  # speed x 1 / (1 + c * perceived delay in s)
+    speed_delay_slowing: float = 0.25  # speed x 1 / (1 + c * perceived delay in s)
     speed_preview_m: float = 50.0  # curvature ahead considered for speed choice ...
     decel_comfort: float = 2.0  # ... reached by braking at most this hard (m/s^2)
-    caution: float = 0.5  # speed x 1 / (1 + c * recent mean |lateral error seen| in m)
+    caution: float = 0.45  # speed x 1 / (1 + c * recent mean |lateral error seen| in m)
     caution_tau_s: float = 3.0  # memory of that impression
     gain_speed_ref: float = 8.0  # above this speed the gains fall as 1/v (crossover model)
-    speed_gain: float = 0.5  # throttle per m/s of speed error
+    speed_gain: float = 0.3  # throttle per m/s of speed error
     learning: float = 0.25  # noise x (1 - learning * order) and skill x (1 + ...)
 
     # -- gaze --------------------------------------------------------------------------------
@@ -102,7 +103,7 @@ class SimConfig:
     horizon_s: float = 3.0  # prediction horizon; must exceed the largest delay
     pred_dt_s: float = 0.1  # spacing of the predicted trajectory's points
     trend_s: float = 0.5  # PTGC: commands' trend measured over this window ...
-    trend_hold_s: float = 0.5  # ... and extrapolated for this long
+    trend_hold_s: float = 1.0  # ... and extrapolated for this long
     road_margin_m: float = 1.0  # predicted path kept this far inside the road edges
     intention_deg: float = 12.0  # ePTGC: AOI bearing beyond which a turn is classified
     intention_sd_max: float = 0.06  # ... AOI sd x above which the last class is kept

@@ -19,10 +19,10 @@ commands or the intention did not ask for; it only keeps the path on the road (t
 drivable area of the paper).
 
 On the vehicle, each arriving trajectory loses its first ``t_d`` (the time since the pose it
-starts from), the rest is aligned to the vehicle's current pose (rotated and moved so it starts
-at the vehicle, along its heading), bounded again to the road the vehicle's own sensors see, and
-tracked with the Stanley lateral controller (Hoffmann et al. 2007) at 100 Hz; throttle and brake
-stay the operator's.
+starts from); the rest is aligned to the vehicle's pose (moved to start at its front axle,
+along its heading), bounded to the road the vehicle's own sensors see, and tracked with the
+Stanley lateral controller (Hoffmann et al. 2007) at 100 Hz. The predicted path is that of the
+front axle, where Stanley measures. Throttle and brake stay the operator's.
 
 >>> import numpy as np
 >>> kappa = np.zeros((1, 5)); xs, ys = integrate_path(np.zeros(1), np.zeros(1), np.zeros(1),
@@ -77,17 +77,24 @@ def bound_to_road(road: RoadTable, xs: np.ndarray, ys: np.ndarray, s_guess: np.n
 
 
 def ptgc_curvature(steer_hist: np.ndarray, cfg: SimConfig, taus: np.ndarray) -> np.ndarray:
-    """PTGC: the commands' curvature and its trend over the horizon (n, M).
+    """PTGC: the intended curvature read from the recent commands, over the horizon (n, M).
 
-    ``steer_hist`` (n, k): the last k commands (deg), oldest first, one per 0.1 s tick.
+    ``steer_hist`` (n, k): the last k commands (deg), oldest first, one per 0.1 s tick. The
+    intention is their least-squares line over the window, evaluated at its newest end and
+    extrapolated for ``trend_hold_s`` (0: the window's mean). Built from past commands, the
+    prediction lags the operator and smooths a fast oversteer (paper IV-D).
     """
     k_hist = steer_to_curvature(steer_hist, cfg)
-    k_now = k_hist[:, -1]
-    # least-squares slope over the window: a two-point difference would amplify motor noise
-    tt = (np.arange(k_hist.shape[1]) - 0.5 * (k_hist.shape[1] - 1)) * cfg.tick_s
-    rate = (k_hist * tt[None, :]).sum(axis=1) / max(float((tt * tt).sum()), 1e-9)
+    n = k_hist.shape[1]
+    tt = (np.arange(n) - 0.5 * (n - 1)) * cfg.tick_s
+    mean = k_hist.mean(axis=1)
+    if cfg.trend_hold_s > 0 and n > 1:
+        rate = (k_hist * tt[None, :]).sum(axis=1) / float((tt * tt).sum())
+        ahead = tt[-1] + np.minimum(taus, cfg.trend_hold_s)
+        kappa = mean[:, None] + rate[:, None] * ahead[None, :]
+    else:
+        kappa = np.repeat(mean[:, None], len(taus), axis=1)
     k_max = steer_to_curvature(np.array(cfg.road_wheel_limit_deg * cfg.steering_ratio), cfg)
-    kappa = k_now[:, None] + rate[:, None] * np.minimum(taus, cfg.trend_hold_s)[None, :]
     return np.clip(kappa, -k_max, k_max)
 
 
@@ -122,19 +129,22 @@ def align_to_vehicle(traj: np.ndarray, first_kept: np.ndarray, x: np.ndarray, y:
                      psi: np.ndarray) -> np.ndarray:
     """Drop each path's first ``first_kept`` points and move the rest onto the vehicle's pose.
 
-    The kept part is rotated about its first point so its heading there becomes ``psi`` and
-    translated so that point becomes ``(x, y)`` (the front axle, where Stanley measures); the
-    dropped tail of the array is filled by continuing the last segment, so every row keeps
-    ``M`` points.
+    The time alignment drops the ``t_d`` already past; the spatial alignment rotates the rest
+    about its first point so its heading there becomes ``psi`` and translates that point to
+    ``(x, y)`` (the front axle, where Stanley measures). The dropped points are replaced at the
+    end by continuing the last segment, so every row keeps ``M`` points.
+
+    Why rigid: a path left where it was predicted pulls the vehicle back onto a course
+    dead-reckoned from a pose ``t_d`` old, and one only translated makes the vehicle re-trace
+    the heading it had ``t_d`` ago; both turn the delay into a heading oscillation on the
+    vehicle (we tried). Aligned, the path carries the predicted *shape* of the motion from now.
     """
     n, m, _ = traj.shape
     j0 = np.clip(first_kept, 0, m - 2)
-    idx = np.minimum(j0[:, None] + np.arange(m)[None, :], m - 1)
-    rows = np.arange(n)[:, None]
-    kept = traj[rows, idx]
-    beyond = (j0[:, None] + np.arange(m)[None, :]) - (m - 1)
+    k = j0[:, None] + np.arange(m)[None, :]
+    kept = traj[np.arange(n)[:, None], np.minimum(k, m - 1)]
     last = traj[:, -1] - traj[:, -2]
-    kept = kept + np.maximum(beyond, 0)[..., None] * last[:, None, :]
+    kept = kept + np.maximum(k - (m - 1), 0)[..., None] * last[:, None, :]
     d0 = kept[:, 1] - kept[:, 0]
     rot = psi - np.arctan2(d0[:, 1], d0[:, 0])
     c, s_ = np.cos(rot)[:, None], np.sin(rot)[:, None]
@@ -164,6 +174,10 @@ class StanleyTracker:
         self.j = np.zeros(n, dtype=np.int64)  # current segment
         self._base = np.arange(n) * (m - 1)
 
+    def rebatch(self, n: int) -> None:
+        """After the batch was cut to ``n`` rows (see runner)."""
+        self._base = np.arange(n) * (self.m - 1)
+
     def load(self, rows: np.ndarray, paths: np.ndarray) -> None:
         """New (aligned) trajectories for ``rows``; tracking restarts at their first segment."""
         d = np.diff(paths, axis=1)
@@ -172,6 +186,11 @@ class StanleyTracker:
         k = np.zeros(h.shape)
         k[:, 1:] = np.diff(h, axis=1) / (0.5 * (seg[:, 1:] + seg[:, :-1]))
         k[:, 0] = k[:, 1]
+        # a 3-tap mean: where the road bound clips the path it has kinks, whose one-segment
+        # curvature would jerk the wheel; and no more than the road wheels can steer
+        k[:, 1:-1] = (k[:, :-2] + k[:, 1:-1] + k[:, 2:]) / 3.0
+        k_max = np.tan(np.radians(self.cfg.road_wheel_limit_deg)) / self.cfg.wheelbase_m
+        k = np.clip(k, -k_max, k_max)
         self.ax[rows], self.ay[rows] = paths[:, :-1, 0], paths[:, :-1, 1]
         self.ux[rows], self.uy[rows] = d[..., 0] / seg, d[..., 1] / seg
         self.length[rows] = seg

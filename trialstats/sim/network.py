@@ -44,6 +44,12 @@ class FifoLink:
         self._rows = np.arange(n)
         self._due = np.inf  # no packet can arrive before this time
 
+    def rebatch(self, n: int) -> None:
+        """After the batch was cut to ``n`` rows (see runner): row indices and the fast path."""
+        self.n = n
+        self._rows = np.arange(n)
+        self._due = -np.inf  # re-derived at the next receive
+
     def send(self, t_send: float, delay: np.ndarray, jitter: np.ndarray, lost: np.ndarray,
              **values: np.ndarray) -> None:
         """Enqueue one packet per queue; ``|jitter|`` (s) adds to ``delay``."""

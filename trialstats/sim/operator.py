@@ -105,8 +105,10 @@ class OperatorBatch:
         yp = y + v * tau * np.sin(psi + 0.5 * yr * tau)
         self.s_pred, _ = road.project(xp, yp, self.s_seen + v * tau)
         # two-point visual control (Salvucci and Gray 2004)
-        near = road.point(self.s_pred + cfg.near_dist_m)
-        far = road.point(self.s_pred + np.maximum(v * cfg.far_time_s, 10.0))
+        # with delay the operator looks further ahead (a longer preview offsets part of the lag)
+        lag = p["perceived_delay"] * cfg.preview_per_delay
+        near = road.point(self.s_pred + cfg.near_dist_m + 0.5 * v * lag)
+        far = road.point(self.s_pred + np.maximum(v * (cfg.far_time_s + lag), 10.0))
         nx, ny = to_vehicle_frame(near[0], near[1], xp, yp, psi_p)
         fx, fy = to_vehicle_frame(far[0], far[1], xp, yp, psi_p)
         perc = np.radians(cfg.perc_noise_deg) * p["noise"]

@@ -15,9 +15,11 @@ process). :func:`simulate_to_dir` writes a whole experiment.
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -139,8 +141,12 @@ class TrialResult:
 
 
 def simulate_batch(protocol: Protocol, trials: list[Trial], cfg: SimConfig | None = None,
-                   route: Route | None = None) -> list[TrialResult]:
-    """Simulate ``trials`` together; returns each trial's 20 Hz log and 90 Hz gaze."""
+                   route: Route | None = None,
+                   progress: Callable[[int], None] | None = None) -> list[TrialResult]:
+    """Simulate ``trials`` together; returns each trial's 20 Hz log and 90 Hz gaze.
+
+    ``progress`` is called with the number of trials that have just ended.
+    """
     cfg = cfg or SimConfig.from_protocol(protocol)
     route = route or Route.from_protocol(protocol)
     n = len(trials)
@@ -198,41 +204,62 @@ def simulate_batch(protocol: Protocol, trials: list[Trial], cfg: SimConfig | Non
     gaze_y = np.full((n, n_ticks, cfg.gaze_per_tick), np.nan, dtype=np.float32)
     n_tick_i = np.zeros(n, dtype=np.int64)
 
-    active = np.ones(n, dtype=bool)
     finished = np.zeros(n, dtype=bool)
     rolled = np.zeros(n, dtype=bool)
-    s_car = np.zeros(n)
-    steer = np.zeros(n)
-    throttle = np.zeros(n)
-    brake = np.zeros(n)
-    no_loss = np.zeros(n, dtype=bool)
-    zeros = np.zeros(n)
-    rows = np.arange(n)
+    # per-trial state of the running batch; "ids" maps its rows to the trials. When many
+    # trials have ended, the batch is compacted to the running ones (the loop's cost is per
+    # row, and the slowest trial of a batch takes twice as long as the typical one).
+    ids = np.arange(n)
+    st = {"active": np.ones(n, dtype=bool), "s_car": np.zeros(n), "steer": np.zeros(n),
+          "throttle": np.zeros(n), "brake": np.zeros(n), "steer_hist": steer_hist,
+          "d_up": d_up, "d_down": d_down, "guided": guided, "eptgc": eptgc,
+          "look_ahead": p["look_ahead"]}
+    lf = cfg.wheelbase_m - cfg.cg_to_rear_m
 
     for step in range(n_steps + 1):
         t = step * dt
+        m_rows = len(ids)
+        if step == n_steps and progress is not None:  # the time limit ends the rest
+            progress(int(st["active"].sum()))
+        active = st["active"]
         if step % cfg.log_every == 0:
             # progress along the loop, finish and rollover are decided at the 20 Hz log rate
-            s_car = road.project(car.x, car.y, s_car + car.v * cfg.log_every * dt)[0]
-            j = n_log_i
+            s_car = road.project(car.x, car.y, st["s_car"] + car.v * cfg.log_every * dt)[0]
+            st["s_car"] = s_car
+            rows, j = ids[active], n_log_i[ids[active]]
             for c, val in (("t", t), ("x", car.x), ("y", car.y), ("steer", op.steer),
-                           ("speed", car.v), ("throttle", throttle), ("brake", brake),
-                           ("steer_applied", car.sw), ("roll", car.roll_deg),
-                           ("rollover", car.rolled.astype(float))):
-                log[c][rows[active], j[active]] = np.broadcast_to(val, (n,))[active]
-            n_log_i = n_log_i + active
+                           ("speed", car.v), ("throttle", st["throttle"]),
+                           ("brake", st["brake"]), ("steer_applied", car.sw),
+                           ("roll", car.roll_deg), ("rollover", car.rolled.astype(float))):
+                log[c][rows, j] = np.broadcast_to(val, (m_rows,))[active]
+            n_log_i[rows] += 1
             done = active & (s_car >= route.length + cfg.overrun_m)
-            finished |= done
-            rolled |= active & car.rolled
-            active &= ~(done | car.rolled)
-            if not active.any():
+            finished[ids[done]] = True
+            rolled[ids[active & car.rolled]] = True
+            ended = active & (done | car.rolled)
+            active = active & ~ended
+            st["active"] = active
+            n_active = int(active.sum())
+            if progress is not None and ended.any():
+                progress(int(ended.sum()))
+            if n_active == 0:
                 break
+            if n_active <= 0.7 * m_rows and step % every == 0:
+                keep = np.flatnonzero(active)
+                ids = ids[keep]
+                for obj in (car, op, eyes, tracker, down, up, noise):
+                    _take(obj, keep, m_rows)
+                st = {k: v[keep] for k, v in st.items()}
+                m_rows = len(ids)
+                active = st["active"]
         normals, uniforms = noise.at(step // every)
         sub = step % every
-        down.send(t, d_down, jitter * normals[:, 22 + sub] if jitter else zeros,
+        zeros = np.zeros(m_rows)
+        no_loss = np.zeros(m_rows, dtype=bool)
+        down.send(t, st["d_down"], jitter * normals[:, 22 + sub] if jitter else zeros,
                   uniforms[:, 15 + sub] < cfg.loss if cfg.loss else no_loss,
                   x=car.x, y=car.y, psi=car.psi, v=car.v, yaw_rate=car.yaw_rate,
-                  t=np.full(n, t))
+                  t=np.full(m_rows, t))
         if step % every == 0:
             k = step // every
             down.receive(t)
@@ -242,29 +269,36 @@ def simulate_batch(protocol: Protocol, trials: list[Trial], cfg: SimConfig | Non
             steer = np.where(down.has_packet, steer, 0.0)
             throttle = np.where(down.has_packet, throttle, 0.0)
             op.steer = steer
-            steer_hist = np.concatenate([steer_hist[:, 1:], steer[:, None]], axis=1)
+            st["steer"], st["throttle"], st["brake"] = steer, throttle, brake
+            hist = np.concatenate([st["steer_hist"][:, 1:], steer[:, None]], axis=1)
             if k == 0:
-                steer_hist[:] = steer[:, None]
+                hist[:] = steer[:, None]
+            st["steer_hist"] = hist
             target, on_curve = gaze_targets(road, seen["x"], seen["y"], seen["psi"], seen["v"],
-                                  op.s_seen, p["look_ahead"], cfg)
+                                            op.s_seen, st["look_ahead"], cfg)
             gx, gy = eyes.tick(target, on_curve, normals[:, 3:3 + 2 * cfg.gaze_per_tick],
                                uniforms)
-            gaze_x[rows[active], n_tick_i[active]] = gx[active]
-            gaze_y[rows[active], n_tick_i[active]] = gy[active]
-            n_tick_i = n_tick_i + active
-            # the guided methods' predicted trajectory, from the seen pose
+            rows = ids[active]
+            gaze_x[rows, n_tick_i[rows]] = gx[active]
+            gaze_y[rows, n_tick_i[rows]] = gy[active]
+            n_tick_i[rows] += 1
+            # the guided methods' predicted trajectory, from the seen pose (of the front axle)
             v_pred = np.maximum(seen["v"], 2.0)
-            k_pt = ptgc_curvature(steer_hist, cfg, taus)
+            k_pt = ptgc_curvature(hist, cfg, taus)
             k_ep = eptgc_curvature(eyes.aoi, eyes.intent, k_pt, cfg)
-            kappa = np.where(eptgc[:, None], k_ep, k_pt)
-            xs, ys = integrate_path(seen["x"], seen["y"], seen["psi"], v_pred, kappa,
-                                    cfg.pred_dt_s)
+            kappa = np.where(st["eptgc"][:, None], k_ep, k_pt)
+            xs, ys = integrate_path(seen["x"] + lf * np.cos(seen["psi"]),
+                                    seen["y"] + lf * np.sin(seen["psi"]), seen["psi"], v_pred,
+                                    kappa, cfg.pred_dt_s)
+            # the context (the delayed LiDAR view): keep the predicted path on the road
+            xs, ys = bound_to_road(road, xs, ys, op.s_seen[:, None] + v_pred[:, None] * taus,
+                                   cfg.road_margin_m)
             up_lost = uniforms[:, 14] < cfg.loss if cfg.loss else no_loss
-            up.send(t, d_up, jitter * normals[:, 21] if jitter else zeros, up_lost,
+            up.send(t, st["d_up"], jitter * normals[:, 21] if jitter else zeros, up_lost,
                     steer=steer, throttle=throttle, brake=brake, t_seen=t_seen,
                     traj=np.stack([xs, ys], axis=-1))
-        fresh = up.receive(t) & guided
-        has_cmd = up.has_packet
+        guided_rows = st["guided"]
+        fresh = up.receive(t) & guided_rows
         if fresh.any():
             f = np.flatnonzero(fresh)
             kept = np.round((t - up.latest("t_seen")[f]) / cfg.pred_dt_s).astype(np.int64)
@@ -273,12 +307,12 @@ def simulate_batch(protocol: Protocol, trials: list[Trial], cfg: SimConfig | Non
             along = np.concatenate([np.zeros((len(f), 1)), np.cumsum(np.hypot(
                 *np.moveaxis(np.diff(path, axis=1), -1, 0)), axis=1)], axis=1)
             bx, by = bound_to_road(road, path[..., 0], path[..., 1],
-                                   s_car[f, None] + along, cfg.road_margin_m)
+                                   st["s_car"][f, None] + along, cfg.road_margin_m)
             tracker.load(f, np.stack([bx, by], axis=-1))
         fx, fy = car.front_axle()
         sw_guided = tracker.steer(fx, fy, car.psi, car.v)
-        sw_cmd = np.where(guided, sw_guided, up.latest("steer"))
-        sw_cmd = np.where(has_cmd, sw_cmd, 0.0)
+        sw_cmd = np.where(guided_rows, sw_guided, up.latest("steer"))
+        sw_cmd = np.where(up.has_packet, sw_cmd, 0.0)
         car.step(sw_cmd, up.latest("throttle"), up.latest("brake"), active)
     results = []
     for i, tr in enumerate(trials):
@@ -292,39 +326,120 @@ def simulate_batch(protocol: Protocol, trials: list[Trial], cfg: SimConfig | Non
     return results
 
 
+def _take(obj: object, keep: np.ndarray, n: int) -> None:
+    """Keep only the batch rows ``keep`` of every per-trial array held by ``obj``."""
+    for name, value in list(vars(obj).items()):
+        if isinstance(value, np.ndarray) and value.ndim and value.shape[0] == n:
+            setattr(obj, name, value[keep])
+        elif isinstance(value, dict):
+            setattr(obj, name, {k: v[keep] if isinstance(v, np.ndarray) and v.ndim
+                                and v.shape[0] == n else v for k, v in value.items()})
+        elif isinstance(value, tuple) and value and all(
+                isinstance(v, np.ndarray) and v.shape[:1] == (n,) for v in value):
+            setattr(obj, name, tuple(v[keep] for v in value))
+        elif isinstance(value, list) and len(value) == n:
+            setattr(obj, name, [value[int(i)] for i in keep])
+    if hasattr(obj, "rebatch"):
+        obj.rebatch(len(keep))
+
+
 def simulate_to_dir(protocol: Protocol, out: str | os.PathLike[str], participants: int = 9,
                     repetitions: int = 3, seed: int = 0, jobs: int | None = None) -> str:
     """Simulate the protocol's experiment into folder ``out`` (replaced atomically).
 
-    Returns a one-line summary. Work is split over ``jobs`` processes (default: up to 2).
+    Returns a one-line summary. The trials are split over ``jobs`` processes (default: up to
+    2), each simulating its share as one batch and writing its files; the files do not depend
+    on ``jobs``. A progress bar (trials simulated, then written) goes to stderr on a terminal.
     """
     from trialstats._atomic import atomic_dir
-    from trialstats.sim.writer import write_protocol, write_trial
+    from trialstats.sim.writer import write_protocol
 
     cfg = SimConfig.from_protocol(protocol)
     trials = schedule(protocol, participants, repetitions, seed)
-    jobs = jobs or min(2, os.cpu_count() or 1)
-    results = run_trials(protocol, trials, cfg, jobs)
+    jobs = max(1, min(jobs or min(2, os.cpu_count() or 1), len(trials)))
     with atomic_dir(out) as work:
         write_protocol(work, protocol)
-        from trialstats._progress import progress
-
-        for res in progress(results, total=len(results), description="writing logs"):
-            write_trial(Path(work), res)
-    n_fin = sum(r.finished for r in results)
-    n_roll = sum(r.rolled_over for r in results)
-    return (f"simulated {len(results)} trials ({n_fin} finished, {n_roll} rolled over) "
-            f"into {out}")
+        counts = _run_and_write(protocol, trials, cfg, Path(work), jobs)
+    n_fin, n_roll = (sum(c[i] for c in counts) for i in (0, 1))
+    return (f"simulated {len(trials)} trials ({n_fin} finished, {n_roll} rolled over, "
+            f"{len(trials) - n_fin - n_roll} unfinished) into {out}")
 
 
-def _batch_worker(args: tuple[Protocol, list[Trial], SimConfig]) -> list[TrialResult]:
-    protocol, trials, cfg = args
-    return simulate_batch(protocol, trials, cfg)
+_COUNTER: Any = None  # shared count of progress units, set in each worker
+
+
+def _init_worker(counter: Any) -> None:
+    global _COUNTER
+    _COUNTER = counter
+
+
+def _tick(k: int) -> None:
+    if _COUNTER is not None:
+        with _COUNTER.get_lock():
+            _COUNTER.value += k
+
+
+def _simulate_and_write(args: tuple[Protocol, list[Trial], SimConfig, Path]) -> tuple[int, int]:
+    from trialstats.sim.writer import write_trial
+
+    protocol, trials, cfg, folder = args
+    results = simulate_batch(protocol, trials, cfg, progress=_tick)
+    for res in results:
+        write_trial(folder, res)
+        _tick(1)
+    return sum(r.finished for r in results), sum(r.rolled_over for r in results)
+
+
+def _run_and_write(protocol: Protocol, trials: list[Trial], cfg: SimConfig, folder: Path,
+                   jobs: int) -> list[tuple[int, int]]:
+    import multiprocessing as mp
+    import sys
+    import time
+
+    counter = mp.get_context("fork").Value("l", 0)
+    parts = [(protocol, trials[i::jobs], cfg, folder) for i in range(jobs)]
+    total = 2 * len(trials)
+    bar = _Bar(total) if sys.stderr.isatty() else None
+    try:
+        if jobs == 1:
+            _init_worker(counter)
+            out = [_simulate_and_write(parts[0])]
+            _init_worker(None)
+            return out
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("fork"),
+                                 initializer=_init_worker, initargs=(counter,)) as pool:
+            futures = [pool.submit(_simulate_and_write, part) for part in parts]
+            while not all(f.done() for f in futures):
+                if bar is not None:
+                    bar.update(counter.value)
+                time.sleep(0.1)
+            return [f.result() for f in futures]
+    finally:
+        if bar is not None:
+            bar.close()
+
+
+class _Bar:
+    """A rich progress bar on stderr, advanced to absolute counts."""
+
+    def __init__(self, total: int) -> None:
+        from rich.console import Console
+        from rich.progress import Progress
+
+        self.progress = Progress(console=Console(stderr=True), transient=True)
+        self.progress.start()
+        self.task = self.progress.add_task("simulating, then writing trials", total=total)
+
+    def update(self, done: int) -> None:
+        self.progress.update(self.task, completed=done)
+
+    def close(self) -> None:
+        self.progress.stop()
 
 
 def run_trials(protocol: Protocol, trials: list[Trial], cfg: SimConfig,
                jobs: int = 1) -> list[TrialResult]:
-    """Simulate ``trials`` in ``jobs`` processes (interleaved halves); results in input order."""
+    """Simulate ``trials`` in ``jobs`` processes (interleaved shares); results in input order."""
     if jobs <= 1 or len(trials) < 2:
         return simulate_batch(protocol, trials, cfg)
     parts = [trials[i::jobs] for i in range(jobs)]
@@ -335,3 +450,8 @@ def run_trials(protocol: Protocol, trials: list[Trial], cfg: SimConfig,
         for j, res in enumerate(out):
             merged[i + j * jobs] = res
     return [r for r in merged if r is not None]
+
+
+def _batch_worker(args: tuple[Protocol, list[Trial], SimConfig]) -> list[TrialResult]:
+    protocol, trials, cfg = args
+    return simulate_batch(protocol, trials, cfg)
