@@ -18,13 +18,18 @@ import os
 import zlib
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pandas as pd
 
 from trialstats.errors import InputError
 from trialstats.protocol import Level, Protocol
+
+if TYPE_CHECKING:
+    import pandas as pd
+
+# pandas is imported where a DataFrame is made: the table's workers never need it, so the
+# command can import it while they run (benchmarks/bench_metrics.py)
 
 #: suffixes of trial logs, longest first so ``.csv.gz`` wins over ``.gz``
 TRIAL_SUFFIXES = (".csv.gz", ".parquet", ".csv")
@@ -192,6 +197,8 @@ def _read_columns(path: Path) -> RawColumns:
         except (pa.ArrowException, OSError) as exc:
             raise InputError(f"{path}: not a valid Parquet file ({_first_line(exc)})") from None
         return {str(name): table.column(i) for i, name in enumerate(table.column_names)}
+    import pandas as pd
+
     try:
         if suffix == ".csv.gz":
             with gzip.open(path, "rb") as fh:
@@ -214,6 +221,10 @@ def _read_columns(path: Path) -> RawColumns:
     return {str(name): df[name] for name in df.columns}
 
 
+def _is_arrow(values: Any) -> bool:
+    return type(values).__module__.startswith("pyarrow")
+
+
 def _first_line(exc: BaseException) -> str:
     text = str(exc).strip().splitlines()
     return text[0] if text else type(exc).__name__
@@ -228,7 +239,7 @@ def _row_name(path: Path, i: int) -> str:
 
 def _float_column(values: Any, col: str, path: Path, allow_missing: bool) -> np.ndarray:
     num = None
-    if not isinstance(values, pd.Series):  # an Arrow array
+    if _is_arrow(values):
         import pyarrow as pa
 
         t = values.type
@@ -241,6 +252,8 @@ def _float_column(values: Any, col: str, path: Path, allow_missing: bool) -> np.
         else:
             values = values.to_pandas()
     if num is None:
+        import pandas as pd
+
         if values.dtype == bool:
             values = values.astype(float)
         num = pd.to_numeric(values, errors="coerce").to_numpy(dtype=float, na_value=np.nan)
@@ -305,6 +318,8 @@ def read_log_arrays(path: str | Path, raw: RawColumns | None = None) -> dict[str
 def validate_log(df: pd.DataFrame, path: str | Path = "<log>") -> pd.DataFrame:
     """Check a trial log given as a DataFrame; return it with the known columns as float64
     (known columns first, other columns after, unchanged). Raises as :func:`read_log`."""
+    import pandas as pd
+
     raw = {str(c): df[c] for c in df.columns}
     out: dict[str, Any] = dict(read_log_arrays(path, raw))
     for col in raw:
@@ -332,13 +347,14 @@ def read_log(path: str | Path) -> pd.DataFrame:
     path = Path(path)
     if trial_suffix(path) is None:
         raise InputError(f"{path}: not a trial log (expected .csv, .csv.gz or .parquet)")
+    import pandas as pd
+
     raw = _read_columns(path)
     out: dict[str, Any] = dict(read_log_arrays(path, raw))
     for col, values in raw.items():
         if col not in out:
-            out[col] = values if isinstance(values, pd.Series) else values.to_pandas()
-    return pd.DataFrame({k: (v.to_numpy() if isinstance(v, pd.Series) else v)
-                         for k, v in out.items()})
+            out[col] = (values.to_pandas() if _is_arrow(values) else values).to_numpy()
+    return pd.DataFrame(out)
 
 
 # -- sidecars ----------------------------------------------------------------------------------
@@ -465,6 +481,8 @@ def read_gaze(path: str | Path) -> pd.DataFrame:
     if trial_suffix(path) is None:
         raise InputError(f"{path}: not a gaze file (expected .gaze.csv, .gaze.csv.gz or "
                          ".gaze.parquet)")
+    import pandas as pd
+
     raw = _read_columns(path)
     for col in GAZE_COLUMNS:
         if col not in raw:

@@ -12,14 +12,16 @@ speed are NaN.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pandas as pd
 
 from trialstats.protocol import Protocol, Validity
 from trialstats.route import Route
 from trialstats.validity import exclusion_message, exclusion_reasons
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 METRIC_COLUMNS = ("D2C", "TCT", "SE", "avg_speed_kmh", "max_offroad_s", "rollover")
 
@@ -207,6 +209,7 @@ def trial_metrics(log: pd.DataFrame, route: Route,
     ``valid``, ``exclusion`` (reasons joined by ``;``, empty if valid) and ``message``
     from the validity rules (the protocol's ``[validity]``; the defaults if None).
 
+    >>> import pandas as pd
     >>> from trialstats.protocol import load_protocol, bundled_protocol_path
     >>> proto = load_protocol(bundled_protocol_path())
     >>> route = Route.from_protocol(proto)

@@ -15,10 +15,9 @@ import os
 from collections.abc import Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pandas as pd
 
 from trialstats._progress import progress
 from trialstats.errors import InputError
@@ -33,6 +32,9 @@ from trialstats.logs import (
 from trialstats.metrics import METRIC_COLUMNS, metrics_from_projection
 from trialstats.protocol import Protocol
 from trialstats.route import Route
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 TAIL_COLUMNS = (*METRIC_COLUMNS, "valid", "exclusion", "message")
 #: extra sidecar keys with these names are written as ``sidecar_<key>``
@@ -154,6 +156,9 @@ def _rows(trials: list[Path], logs_dir: Path, protocol: Protocol, jobs: int | No
     with ProcessPoolExecutor(jobs, mp_context=ctx, initializer=_init_worker,
                              initargs=(logs_dir, protocol)) as pool:
         results = pool.map(_analyze_chunk, chunks)
+        # while the workers start, import what the table itself needs (they do not need it)
+        import pandas  # noqa: F401
+
         yield from (progress(results, len(chunks), "metrics") if show_progress else results)
 
 
@@ -233,6 +238,8 @@ def _design_dtype(values: list[Any]) -> Any:
 
 
 def _to_frame(rows: list[dict[str, Any]], protocol: Protocol) -> pd.DataFrame:
+    import pandas as pd
+
     design = protocol.design
     keys = [design.subject, *design.factor_names, design.repetition]
     extra = sorted({k for r in rows for k in r} - {"file", *keys, *TAIL_COLUMNS})

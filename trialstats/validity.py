@@ -10,11 +10,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from typing import Any
-
-import pandas as pd
+from typing import TYPE_CHECKING, Any
 
 from trialstats.protocol import Validity
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 #: every reason, in the order they are listed
 REASONS = ("offroad", "rollover", "slow", "unfinished", "error")
@@ -26,6 +27,13 @@ def _number(value: Any) -> float:
     except (TypeError, ValueError):
         return math.nan
     return v
+
+
+def _missing(value: Any) -> bool:
+    # None, NaN or pandas' NA, without importing pandas (the table's workers do not need it)
+    if value is None or type(value).__name__ == "NAType":
+        return True
+    return isinstance(value, float) and math.isnan(value)
 
 
 def exclusion_reasons(metrics: Mapping[str, Any], validity: Validity | None = None) -> list[str]:
@@ -46,7 +54,7 @@ def exclusion_reasons(metrics: Mapping[str, Any], validity: Validity | None = No
     if _number(metrics.get("max_offroad_s")) >= validity.max_offroad_s:
         reasons.append("offroad")
     rolled = metrics.get("rollover")
-    if validity.rollover and rolled is not None and not pd.isna(rolled) and bool(rolled):
+    if validity.rollover and not _missing(rolled) and bool(rolled):
         reasons.append("rollover")
     finished = math.isfinite(_number(metrics.get("TCT")))
     if finished and _number(metrics.get("avg_speed_kmh")) < validity.min_avg_speed_kmh:
@@ -85,6 +93,8 @@ def apply_validity(table: pd.DataFrame, validity: Validity | None = None) -> pd.
     Rows marked ``error`` stay as they are. Useful to try other thresholds on a table already
     written by ``trialstats metrics`` without reading the logs again.
     """
+    import pandas as pd
+
     out = table.copy()
     valid, exclusion, message = [], [], []
     for row in out.to_dict("records"):
