@@ -291,3 +291,14 @@ def test_worked_example_of_the_docs() -> None:
     assert m["avg_speed_kmh"] == pytest.approx(path / (3 + 5 / 7) * 3.6)
     assert m["max_offroad_s"] == pytest.approx(0.375)
     assert m["valid"] and m["rollover"] is False
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.lists(st.floats(-50, 50), min_size=2, max_size=12),
+       st.lists(st.floats(0.1, 3.0), min_size=11, max_size=11))
+def test_abs_trapezoid_matches_a_dense_integral(ys, dxs) -> None:
+    y = np.array(ys)
+    x = np.concatenate([[0.0], np.cumsum(dxs[:len(y) - 1])])
+    dense = np.linspace(x[0], x[-1], 200_001)
+    expected = np.trapezoid(np.abs(np.interp(dense, x, y)), dense)
+    assert abs_trapezoid(y, x) == pytest.approx(expected, rel=1e-6, abs=1e-6)

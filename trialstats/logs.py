@@ -425,17 +425,17 @@ def read_sidecar(path: str | Path, protocol: Protocol) -> dict[str, Any]:
     """
     path = Path(path)
     design = protocol.design
-    if not path.is_file():
+    try:
+        raw = json.loads(path.read_bytes().decode("utf-8"))
+    except FileNotFoundError:
         raise InputError(f"{path}: no sidecar (expected a JSON object with the keys "
                          f"{design.subject}, {', '.join(design.factor_names)}, "
-                         f"{design.repetition})")
-    try:
-        raw = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(f"{path}: cannot read sidecar: {_first_line(exc)}") from None
+                         f"{design.repetition})") from None
     except json.JSONDecodeError as exc:
         raise InputError(f"{path}: sidecar is not valid JSON (line {exc.lineno}: "
                          f"{exc.msg})") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(f"{path}: cannot read sidecar: {_first_line(exc)}") from None
     if not isinstance(raw, dict):
         raise InputError(f"{path}: sidecar must be a JSON object, got {type(raw).__name__}")
     return match_sidecar(raw, protocol, path)

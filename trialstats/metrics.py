@@ -73,12 +73,14 @@ def abs_trapezoid(y: np.ndarray, x: np.ndarray) -> float:
     """
     y = np.asarray(y, dtype=float)
     dx = np.diff(np.asarray(x, dtype=float))
-    a, b = np.abs(y[:-1]), np.abs(y[1:])
-    same = (y[:-1] * y[1:]) >= 0
-    total = a + b
-    with np.errstate(invalid="ignore", divide="ignore"):
-        crossing = np.where(total > 0, (a * a + b * b) / np.where(total > 0, total, 1.0), 0.0)
-    return float(np.sum(0.5 * dx * np.where(same, total, crossing)))
+    ay = np.abs(y)
+    total = float(np.dot(dx, ay[:-1] + ay[1:])) * 0.5
+    # correct the few intervals where y changes sign (cheaper than a split everywhere)
+    k = np.flatnonzero(y[:-1] * y[1:] < 0)
+    if k.size:
+        a, b = ay[k], ay[k + 1]
+        total -= float(np.sum(0.5 * dx[k] * ((a + b) - (a * a + b * b) / (a + b))))
+    return total
 
 
 def d2c(t: np.ndarray, s: np.ndarray, e: np.ndarray, length: float) -> float:
@@ -161,14 +163,17 @@ def max_offroad_s(t: np.ndarray, e: np.ndarray, width_m: float,
     2.0
     """
     t_c, e_c = cut_at(t, t_end, e)
-    # where e changes sign between two samples the path crosses the centreline (and the road):
-    # insert that crossing so |e| is linear between samples, as e is
-    flip = np.flatnonzero(e_c[:-1] * e_c[1:] < 0)
+    # where e changes sign between two samples and one of them is off the road, |e| is not
+    # linear between them (e is): insert the centreline crossing so the edge crossings are
+    # interpolated on e itself
+    half = width_m / 2.0
+    off = np.abs(e_c) > half
+    flip = np.flatnonzero((e_c[:-1] * e_c[1:] < 0) & (off[:-1] | off[1:]))
     if flip.size:
         t_zero = t_c[flip] + (t_c[flip + 1] - t_c[flip]) * e_c[flip] / (e_c[flip] - e_c[flip + 1])
         t_c = np.insert(t_c, flip + 1, t_zero)
         e_c = np.insert(e_c, flip + 1, 0.0)
-    g = np.abs(e_c) - width_m / 2.0  # > 0 off the road
+    g = np.abs(e_c) - half  # > 0 off the road
     on = g > 0
     if not on.any():
         return 0.0

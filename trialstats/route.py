@@ -32,7 +32,7 @@ WINDOW_AHEAD_M = 10.0
 #: the k-d tree is asked only for every ANCHOR_EVERY-th sample; samples in between are searched
 #: among the 2 * LOCAL_HALF + 1 vertices around a guess interpolated between their anchors
 ANCHOR_EVERY = 8
-LOCAL_HALF = 4
+LOCAL_HALF = 2
 
 
 @dataclass(frozen=True)
