@@ -352,3 +352,14 @@ def test_metrics_csv_of_a_logs_run_gives_the_same_statistics(logs_run, tmp_path)
         assert (tmp_path / "from_csv" / name).read_bytes() == (root / "out" / name).read_bytes()
     assert (tmp_path / "from_csv" / "metrics.csv").read_text() == \
         (root / "out" / "metrics.csv").read_text()
+
+
+def test_logs_input_gives_byte_identical_outputs(logs_run, tmp_path) -> None:
+    root, logs, _ = logs_run
+    analyze(logs, out=tmp_path / "again")
+    first = {p.relative_to(root / "out"): p.read_bytes()
+             for p in (root / "out").rglob("*") if p.is_file()}
+    second = {p.relative_to(tmp_path / "again"): p.read_bytes()
+              for p in (tmp_path / "again").rglob("*") if p.is_file()}
+    assert first.keys() == second.keys() and Path("figures/steering.pdf") in first
+    assert [k for k in first if first[k] != second[k]] == []
