@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import shutil
 import subprocess
 import sys
@@ -101,13 +102,24 @@ def bare_read_file(folder: Path) -> float:
     return time.perf_counter() - start
 
 
-def run_command(folder: Path, out: Path, jobs: int | None) -> float:
+def run_command(folder: Path, out: Path, jobs: int | None) -> tuple[float, float]:
+    """Wall and CPU seconds (user + system, all processes) of the command."""
     cmd = [sys.executable, "-m", "trialstats.cli", "metrics", str(folder), "-o", str(out)]
     if jobs is not None:
         cmd += ["--jobs", str(jobs)]
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     start = time.perf_counter()
     subprocess.run(cmd, check=True, stderr=subprocess.DEVNULL)
-    return time.perf_counter() - start
+    wall = time.perf_counter() - start
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+
+
+def timed(read) -> tuple[float, float]:
+    """Wall and CPU seconds of a baseline read in this process."""
+    cpu = time.process_time()
+    wall = read()
+    return wall, time.process_time() - cpu
 
 
 def stages(folder: Path) -> dict[str, float]:
@@ -138,7 +150,7 @@ def main() -> int:
     ap.add_argument("--n", type=int, default=2000, help="number of trial logs (default 2000)")
     ap.add_argument("--plain", action="store_true",
                     help="float64 snappy files instead of the simulator's float32 zstd")
-    ap.add_argument("--rounds", type=int, default=3,
+    ap.add_argument("--rounds", type=int, default=5,
                     help="interleaved rounds of baseline and command; the minimum counts")
     ap.add_argument("--keep", type=Path, default=None,
                     help="generate into this folder and keep it (default: a temporary folder)")
@@ -157,33 +169,37 @@ def main() -> int:
         out = work.parent / f"{work.name}_metrics.csv"
         bare_read(work)  # warm the page cache
         # interleaved rounds, so a burst of load from elsewhere hits both sides alike
-        times: dict[str, list[float]] = {"read_table": [], "ParquetFile": [], "cmd": [],
-                                         "cmd1": []}
+        times: dict[str, list[tuple[float, float]]] = {"read_table": [], "ParquetFile": [],
+                                                       "cmd": [], "cmd1": []}
         for _ in range(args.rounds):
-            times["read_table"].append(bare_read(work))
-            times["ParquetFile"].append(bare_read_file(work))
+            times["read_table"].append(timed(lambda: bare_read(work)))
+            times["ParquetFile"].append(timed(lambda: bare_read_file(work)))
             times["cmd"].append(run_command(work, out, None))
         times["cmd1"].append(run_command(work, out, 1))
-        best = {k: min(v) for k, v in times.items()}
+        best = {k: min(v) for k, v in times.items()}  # the round with the least wall time
         table = pd.read_csv(out)
         assert len(table) == n and table["valid"].all(), "benchmark logs should all be valid"
         parts = stages(work)
-        base = best["read_table"]
-        rows = [("pyarrow read_table, serial (baseline)", base),
+        base, base_cpu = best["read_table"]
+        rows = [("pyarrow read_table, serial (baseline)", best["read_table"]),
                 ("pyarrow ParquetFile.read, serial", best["ParquetFile"]),
                 ("trialstats metrics (default jobs)", best["cmd"]),
                 ("trialstats metrics --jobs 1", best["cmd1"])]
-        print(f"\n{'what (best of ' + str(args.rounds) + ' rounds)':<42}{'seconds':>10}"
-              f"{'ratio':>8}")
-        for name, sec in rows:
-            print(f"{name:<42}{sec:>10.2f}{sec / base:>8.2f}")
-        print("\nserial work in this process, by stage:")
+        print(f"\n{'what (best of ' + str(args.rounds) + ' rounds)':<42}{'wall s':>8}"
+              f"{'ratio':>7}{'cpu s':>8}{'ratio':>7}")
+        for name, (sec, cpu) in rows:
+            print(f"{name:<42}{sec:>8.2f}{sec / base:>7.2f}{cpu:>8.2f}{cpu / base_cpu:>7.2f}")
+        print("\nserial work in this process, by stage (wall):")
         for name, sec in parts.items():
-            print(f"  {name:<40}{sec:>10.2f}{sec / base:>8.2f}")
-        ratio = best["cmd"] / base
-        print(f"\ngoal: command / read_table <= 1.5 -> {ratio:.2f} "
+            print(f"  {name:<40}{sec:>8.2f}{sec / base:>7.2f}")
+        ratio = best["cmd"][0] / base
+        print("\nall wall ratios of the command, round by round: "
+              + ", ".join(f"{c[0] / r[0]:.2f}" for c, r in zip(times["cmd"],
+                                                                  times["read_table"],
+                                                                  strict=True)))
+        print(f"goal: command / read_table <= 1.5 -> {ratio:.2f} "
               f"({'met' if ratio <= 1.5 else 'missed'}); command / ParquetFile.read = "
-              f"{best['cmd'] / best['ParquetFile']:.2f}")
+              f"{best['cmd'][0] / best['ParquetFile'][0]:.2f}")
         out.unlink(missing_ok=True)
     finally:
         if args.keep is None:

@@ -7,7 +7,9 @@ Projection follows the trial: each sample is searched only in a window of the ce
 the previous sample's ``s`` (see :meth:`Route.project_path`), so on a closed loop the start/finish
 and parts of the route that pass close to each other never capture the projection. On a closed
 loop ``s`` is *unwrapped*: it starts near 0 (slightly negative if the trial starts behind the start
-line) and keeps growing past the length ``L`` on a second lap.
+line) and keeps growing past the length ``L`` on a second lap. On an open route the first and
+last segments extend as straight lines, so ``s < 0`` before the start and ``s > L`` past the end
+(a finish between two samples is then interpolated, not clamped at ``L``).
 """
 
 from __future__ import annotations
