@@ -225,3 +225,10 @@ def test_bad_gaze(tmp_path: Path) -> None:
     pd.DataFrame({"t": [0.0, 0.01], "gaze_x": [0.1, 0.2], "gaze_y": [0.3, 0.4]}).to_parquet(
         tmp_path / "c.gaze.parquet")
     assert len(read_gaze(tmp_path / "c.gaze.parquet")) == 2
+
+
+def test_byte_order_marks_and_windows_line_ends(tmp_path: Path) -> None:
+    (tmp_path / "a.csv").write_bytes(b"\xef\xbb\xbft,x,y,steer\r\n0,0,0,0\r\n1,1,0,0\r\n")
+    assert list(read_log(tmp_path / "a.csv").columns) == ["t", "x", "y", "steer"]
+    (tmp_path / "a.json").write_bytes(b"\xef\xbb\xbf" + json.dumps(sidecar()).encode())
+    assert read_sidecar(tmp_path / "a.json", STUDY)["participant"] == "P01"

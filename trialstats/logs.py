@@ -426,7 +426,7 @@ def read_sidecar(path: str | Path, protocol: Protocol) -> dict[str, Any]:
     path = Path(path)
     design = protocol.design
     try:
-        raw = json.loads(path.read_bytes().decode("utf-8"))
+        raw = json.loads(path.read_bytes().decode("utf-8-sig"))  # a BOM from Notepad is fine
     except FileNotFoundError:
         raise InputError(f"{path}: no sidecar (expected a JSON object with the keys "
                          f"{design.subject}, {', '.join(design.factor_names)}, "
