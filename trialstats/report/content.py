@@ -246,7 +246,7 @@ def assumptions_blocks(checks: pd.DataFrame, transform: Mapping[str, Any] | None
                     widths=["auto", "auto", "auto", "auto", "1fr"])]
     if transform is not None:
         blocks.append(par(f"Transform: requested '{transform.get('requested')}', used "
-                          f"'{transform.get('chosen')}' ({transform.get('reason')})."))
+                          f"'{transform.get('chosen')}': {transform.get('reason')}."))
     return blocks
 
 
