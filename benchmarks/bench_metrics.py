@@ -125,23 +125,28 @@ def timed(read) -> tuple[float, float]:
 def stages(folder: Path) -> dict[str, float]:
     proto = load_protocol(folder / "protocol.toml")
     route = Route.from_protocol(proto)
-    totals = dict.fromkeys(("read_log_arrays", "read_sidecar", "project_path", "metrics"), 0.0)
+    totals = dict.fromkeys(("read_log_arrays", "read_sidecar", "project_path", "metrics",
+                            "(k-d tree query of every sample)"), 0.0)
     for path in discover_trials(folder):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         log = read_log_arrays(path)
-        t1 = time.perf_counter()
+        t1 = time.process_time()
         read_sidecar(sidecar_path(path), proto)
-        t2 = time.perf_counter()
+        t2 = time.process_time()
         x, y = log["x"], log["y"]
         s, e = route.project_path(x, y)
-        t3 = time.perf_counter()
+        t3 = time.process_time()
         metrics_from_projection(log["t"], x, y, s, e, log["steer"], route, proto.validity,
                                 log["rollover"], log["roll"])
-        t4 = time.perf_counter()
+        t4 = time.process_time()
         totals["read_log_arrays"] += t1 - t0
         totals["read_sidecar"] += t2 - t1
         totals["project_path"] += t3 - t2
         totals["metrics"] += t4 - t3
+        # for comparison: a k-d tree query of every sample, what the anchors replace
+        t5 = time.process_time()
+        route._tree.query(np.column_stack([x, y]))
+        totals["(k-d tree query of every sample)"] += time.process_time() - t5
     return totals
 
 
@@ -189,9 +194,9 @@ def main() -> int:
               f"{'ratio':>7}{'cpu s':>8}{'ratio':>7}")
         for name, (sec, cpu) in rows:
             print(f"{name:<42}{sec:>8.2f}{sec / base:>7.2f}{cpu:>8.2f}{cpu / base_cpu:>7.2f}")
-        print("\nserial work in this process, by stage (wall):")
+        print("\nserial work in this process, by stage (CPU s; ratio to the baseline's CPU):")
         for name, sec in parts.items():
-            print(f"  {name:<40}{sec:>8.2f}{sec / base:>7.2f}")
+            print(f"  {name:<40}{'':>8}{'':>7}{sec:>8.2f}{sec / base_cpu:>7.2f}")
         ratio = best["cmd"][0] / base
         print("\nall wall ratios of the command, round by round: "
               + ", ".join(f"{c[0] / r[0]:.2f}" for c, r in zip(times["cmd"],
