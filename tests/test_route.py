@@ -238,3 +238,17 @@ def test_project_paths_equals_project_path_one_by_one(study_route: Route, sizes,
     for (x, y), (s, e) in zip(paths, together, strict=True):
         s1, e1 = study_route.project_path(x, y)
         assert np.array_equal(s, s1) and np.array_equal(e, e1)
+
+
+def test_a_closed_route_that_does_not_close_is_refused(tmp_path) -> None:
+    (tmp_path / "p.toml").write_text(
+        'name = "gap"\n[design]\nsubject = "p"\nrepetition = "r"\n'
+        'factors = [{ name = "m", levels = ["a", "b"] }]\n'
+        '[route]\nwidth_m = 3.0\nclosed = true\nsegments = [{ straight = 50.0 }, '
+        '{ arc_radius = 10.0, angle_deg = 180.0 }, { straight = 40.0 }, '
+        '{ arc_radius = 10.0, angle_deg = 180.0 }]\n')
+    with pytest.raises(UsageError) as exc:
+        Route.from_protocol(load_protocol(tmp_path / "p.toml"))
+    msg = str(exc.value)
+    assert msg.startswith(str(tmp_path / "p.toml")) and "end 10 m from the start" in msg
+    assert "\n" not in msg

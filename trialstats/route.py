@@ -26,6 +26,8 @@ from trialstats.protocol import Protocol, RouteSpec
 
 #: largest spacing of the dense polyline (m); the issue asks for at most 0.25 m on arcs
 MAX_STEP_M = 0.25
+#: a route given by segments is a closed loop when it ends this close to its start (m)
+CLOSE_TOL_M = 0.01
 #: the tracking window: a sample may lie at most this far behind the previous sample's s ...
 WINDOW_BACK_M = 10.0
 #: ... or this far plus twice the distance travelled since it ahead (s runs faster than the
@@ -142,9 +144,16 @@ class Route:
                 x, y = float(px[-1]), float(py[-1])
             s0 += length
         xy = np.vstack(pts)
+        gap = float(np.hypot(*(xy[-1] - xy[0])))
         closed = spec.closed
         if closed is None:
-            closed = bool(np.hypot(*(xy[-1] - xy[0])) < 0.01)
+            closed = gap < CLOSE_TOL_M
+        elif closed and gap >= CLOSE_TOL_M:
+            # closing the gap silently would add a straight the user never wrote
+            raise UsageError(f"route: closed = true, but the segments end {gap:.3g} m from the "
+                             f"start (at ({xy[-1, 0]:.3f}, {xy[-1, 1]:.3f}), start "
+                             f"({xy[0, 0]:.3f}, {xy[0, 1]:.3f})); adjust the straights so the "
+                             "loop closes")
         return cls(xy, spec.width_m, closed, tuple(curves), np.concatenate(kappa))
 
     @classmethod
@@ -178,7 +187,13 @@ class Route:
 
     @classmethod
     def from_protocol(cls, protocol: Protocol) -> Route:
-        return cls.from_spec(protocol.route)
+        """The route of a protocol's ``[route]`` table; errors name the protocol file."""
+        try:
+            return cls.from_spec(protocol.route)
+        except UsageError as exc:
+            if protocol.path is None or str(exc).startswith(str(protocol.route.centerline_csv)):
+                raise
+            raise UsageError(f"{protocol.path}: {exc}") from None
 
     # -- queries along s --------------------------------------------------------------------
     def _wrap(self, s: np.ndarray) -> np.ndarray:

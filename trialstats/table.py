@@ -118,9 +118,9 @@ def _unforeseen(path: Path, exc: Exception) -> str:
 _WORKER: tuple[Path, Protocol, Route] | None = None
 
 
-def _init_worker(logs_dir: Path, protocol: Protocol) -> None:
+def _init_worker(logs_dir: Path, protocol: Protocol, route: Route) -> None:
     global _WORKER
-    _WORKER = (logs_dir, protocol, Route.from_protocol(protocol))
+    _WORKER = (logs_dir, protocol, route)
 
 
 def _analyze_chunk(paths: Sequence[Path]) -> list[dict[str, Any]]:
@@ -139,8 +139,9 @@ def _default_jobs() -> int:
 def _rows(trials: list[Path], logs_dir: Path, protocol: Protocol, jobs: int | None,
           show_progress: bool) -> Iterator[list[dict[str, Any]]]:
     jobs = _default_jobs() if jobs is None else jobs
+    # built here, so a bad route is a usage error before any worker starts
+    route = Route.from_protocol(protocol)
     if jobs <= 1 or len(trials) < PARALLEL_MIN_FILES:
-        route = Route.from_protocol(protocol)
         chunks = [trials[i:i + 16] for i in range(0, len(trials), 16)]
         items: Any = (analyze_files(c, logs_dir, protocol, route) for c in chunks)
         yield from (progress(items, len(chunks), "metrics") if show_progress else items)
@@ -154,7 +155,7 @@ def _rows(trials: list[Path], logs_dir: Path, protocol: Protocol, jobs: int | No
     # fork (where there is one) starts workers without importing everything again
     ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else None
     with ProcessPoolExecutor(jobs, mp_context=ctx, initializer=_init_worker,
-                             initargs=(logs_dir, protocol)) as pool:
+                             initargs=(logs_dir, protocol, route)) as pool:
         results = pool.map(_analyze_chunk, chunks)
         # while the workers start, import what the table itself needs (they do not need it)
         import pandas  # noqa: F401
