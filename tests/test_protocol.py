@@ -86,6 +86,8 @@ def test_rollover_roll_threshold() -> None:
     (MINIMAL.replace('run"', 'run"\nbaseline = { colour = "A" }'), r"'design.baseline'"),
     (MINIMAL + "[route.extra]\n", r"unknown key 'route.extra'"),
     ("[design\n", r"not valid TOML"),
+    (MINIMAL.replace('["A", "B"]', '["A", nan]'), r"a finite number"),
+    (MINIMAL.replace('["A", "B"]', '["A", " "]'), r"a non-empty string"),
 ])
 def test_errors_name_file_and_key(text: str, expected: str) -> None:
     with pytest.raises(UsageError, match=expected) as exc:

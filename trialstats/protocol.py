@@ -148,6 +148,10 @@ def _string(value: Any, where: str, key: str) -> str:
 def _level(value: Any, where: str, key: str) -> Level:
     if isinstance(value, bool) or not isinstance(value, str | int | float):
         raise _err(where, key, "a string or a number")
+    if isinstance(value, float) and not math.isfinite(value):
+        raise _err(where, key, "a finite number (not nan or inf)")
+    if isinstance(value, str) and not value.strip():
+        raise _err(where, key, "a non-empty string")
     return value
 
 
