@@ -195,7 +195,7 @@ def _read_columns(path: Path) -> RawColumns:
             # and the table's process pool keeps every core busy (benchmarks/bench_metrics.py)
             table = pq.ParquetFile(path).read(use_threads=False)
         except (pa.ArrowException, OSError) as exc:
-            raise InputError(f"{path}: not a valid Parquet file ({_first_line(exc)})") from None
+            raise InputError(f"{path}: not a valid Parquet file ({first_line(exc)})") from None
         return {str(name): table.column(i) for i, name in enumerate(table.column_names)}
     import pandas as pd
 
@@ -211,13 +211,13 @@ def _read_columns(path: Path) -> RawColumns:
         else:
             df = pd.read_csv(path, engine="c")
     except (gzip.BadGzipFile, EOFError, zlib.error) as exc:
-        raise InputError(f"{path}: not a valid gzip file ({_first_line(exc)})") from None
+        raise InputError(f"{path}: not a valid gzip file ({first_line(exc)})") from None
     except pd.errors.EmptyDataError:
         raise InputError(f"{path}: empty file (no header line)") from None
     except OSError as exc:
-        raise InputError(f"{path}: cannot read: {exc.strerror or _first_line(exc)}") from None
+        raise InputError(f"{path}: cannot read: {exc.strerror or first_line(exc)}") from None
     except (pd.errors.ParserError, UnicodeDecodeError, ValueError) as exc:
-        raise InputError(f"{path}: not a valid CSV file ({_first_line(exc)})") from None
+        raise InputError(f"{path}: not a valid CSV file ({first_line(exc)})") from None
     return {str(name): df[name] for name in df.columns}
 
 
@@ -225,7 +225,8 @@ def _is_arrow(values: Any) -> bool:
     return type(values).__module__.startswith("pyarrow")
 
 
-def _first_line(exc: BaseException) -> str:
+def first_line(exc: BaseException) -> str:
+    """The first line of an exception's message (messages in the table are one line)."""
     text = str(exc).strip().splitlines()
     return text[0] if text else type(exc).__name__
 
@@ -435,7 +436,7 @@ def read_sidecar(path: str | Path, protocol: Protocol) -> dict[str, Any]:
         raise InputError(f"{path}: sidecar is not valid JSON (line {exc.lineno}: "
                          f"{exc.msg})") from None
     except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(f"{path}: cannot read sidecar: {_first_line(exc)}") from None
+        raise InputError(f"{path}: cannot read sidecar: {first_line(exc)}") from None
     if not isinstance(raw, dict):
         raise InputError(f"{path}: sidecar must be a JSON object, got {type(raw).__name__}")
     return match_sidecar(raw, protocol, path)

@@ -22,7 +22,7 @@ import numpy as np
 from trialstats._progress import progress
 from trialstats.errors import InputError
 from trialstats.logs import (
-    _first_line,
+    first_line,
     read_log_arrays,
     read_sidecar,
     scan_folder,
@@ -111,7 +111,7 @@ def analyze_files(paths: Sequence[Path], logs_dir: Path, protocol: Protocol,
 
 
 def _unforeseen(path: Path, exc: Exception) -> str:
-    return f"{path}: cannot analyze ({type(exc).__name__}: {_first_line(exc)})"
+    return f"{path}: cannot analyze ({type(exc).__name__}: {first_line(exc)})"
 
 
 # -- parallel work: each worker builds the route once ------------------------------------------
