@@ -302,3 +302,19 @@ def test_abs_trapezoid_matches_a_dense_integral(ys, dxs) -> None:
     dense = np.linspace(x[0], x[-1], 200_001)
     expected = np.trapezoid(np.abs(np.interp(dense, x, y)), dense)
     assert abs_trapezoid(y, x) == pytest.approx(expected, rel=1e-6, abs=1e-6)
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.lists(st.floats(-8.0, 8.0), min_size=2, max_size=15),
+       st.lists(st.floats(0.05, 2.0), min_size=14, max_size=14))
+def test_max_offroad_matches_a_dense_resampling(es, dts) -> None:
+    e = np.array(es)
+    t = np.concatenate([[0.0], np.cumsum(dts[:len(e) - 1])])
+    step = 1e-4
+    dense_t = np.arange(t[0], t[-1] + step / 2, step)
+    off = np.abs(np.interp(dense_t, t, e)) > 3.5
+    # the longest run of off-road dense samples, as a duration
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], off.astype(np.int8), [0]])))
+    runs = edges[1::2] - edges[::2]
+    expected = (runs.max() - 1) * step if runs.size else 0.0
+    assert max_offroad_s(t, e, 7.0) == pytest.approx(expected, abs=3 * step)
