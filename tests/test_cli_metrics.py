@@ -109,6 +109,14 @@ def test_strict_and_usage_errors(tmp_path: Path, capsys) -> None:
     with pytest.raises(SystemExit) as exc:
         main(["metrics", str(logs)])
     assert exc.value.code == 2
+    capsys.readouterr()
+    assert main(["metrics", str(logs), "-o", str(tmp_path)]) == 2
+    assert "is a folder" in capsys.readouterr().err
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    assert main(["metrics", str(logs), "-o", str(blocker / "m.csv")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "cannot write" in err
 
 
 def test_output_is_reproducible_and_independent_of_workers(tmp_path: Path, monkeypatch) -> None:
