@@ -4,7 +4,7 @@ Every parameter is a plain number with a default here; ``docs/simulator.md`` giv
 rationale. A protocol may override any of them::
 
     [simulator]
-    rollover_lat_acc = 7.0
+    rollover_roll_deg = 5.0
     jitter_ms = 20.0
 
 Unknown keys and values of the wrong type are one-line :class:`~trialstats.errors.UsageError`
@@ -52,9 +52,11 @@ class SimConfig:
     brake_max: float = 8.0  # full brake (m/s^2)
     drag_coeff: float = 4.0e-4  # aerodynamic drag per unit mass (1/m): a = -c v^2
     rolling_decel: float = 0.15  # rolling resistance (m/s^2)
-    rollover_lat_acc: float = 8.5  # lateral acceleration (m/s^2, roll-filtered) that rolls over
-    roll_gain_deg: float = 0.6  # quasi-static roll per m/s^2 of lateral acceleration
-    roll_tau_s: float = 0.25  # roll response lag
+    friction_acc: float = 8.5  # the tyres' limit of lateral acceleration (m/s^2, mu = 0.87)
+    roll_gain_deg: float = 0.6  # steady body roll per m/s^2 of lateral acceleration
+    roll_freq_hz: float = 1.0  # natural frequency of the body roll
+    roll_damping: float = 0.3  # damping ratio of the body roll
+    rollover_roll_deg: float = 7.0  # roll beyond which the vehicle rolls over
 
     # -- network -----------------------------------------------------------------------------
     uplink_share: float = 0.5  # share of the round-trip delay on the uplink
@@ -67,7 +69,7 @@ class SimConfig:
     preview_per_delay: float = 0.5  # far headway + c * perceived delay (near: + c/2 * delay)
     k_far: float = 5.0  # steering-wheel rad per rad of far-angle change
     k_near: float = 3.5  # steering-wheel rad per rad of near-angle change
-    k_int: float = 2.0  # steering-wheel rad per rad*s of near angle
+    k_int: float = 1.0  # steering-wheel rad per rad*s of near angle
     gain_sd: float = 0.15  # log-sd of a participant's gain factor
     perc_noise_deg: float = 0.25  # perceptual noise on the near and far angles
     motor_noise_deg: float = 3.0  # per-tick steering noise (steering-wheel degrees)
@@ -103,7 +105,8 @@ class SimConfig:
     horizon_s: float = 3.0  # prediction horizon; must exceed the largest delay
     pred_dt_s: float = 0.1  # spacing of the predicted trajectory's points
     trend_s: float = 0.5  # PTGC: commands' trend measured over this window ...
-    trend_hold_s: float = 1.0  # ... and extrapolated for this long
+    trend_hold_s: float = 0.5  # ... and extrapolated for this long
+    bound_at_operator: int = 1  # 1: also bound the path in the delayed view (0: vehicle only)
     road_margin_m: float = 1.0  # predicted path kept this far inside the road edges
     intention_deg: float = 12.0  # ePTGC: AOI bearing beyond which a turn is classified
     intention_sd_max: float = 0.06  # ... AOI sd x above which the last class is kept
@@ -142,7 +145,8 @@ class SimConfig:
     def _check(self, where: str) -> None:
         positive = ("time_limit_s", "wheelbase_m", "steering_ratio", "road_wheel_limit_deg",
                     "actuator_tau_s",
-                    "horizon_s", "pred_dt_s", "rollover_lat_acc", "camera_height_m")
+                    "horizon_s", "pred_dt_s", "friction_acc", "rollover_roll_deg",
+                    "roll_freq_hz", "camera_height_m")
         for key in positive:
             if getattr(self, key) <= 0:
                 raise UsageError(f"{where}: key 'simulator.{key}': expected a number > 0")

@@ -41,10 +41,15 @@ from trialstats.sim.road import RoadTable
 
 
 def steer_to_curvature(steer_deg: np.ndarray, cfg: SimConfig) -> np.ndarray:
-    """Path curvature (1/m) the kinematic bicycle drives with a steering-wheel angle (deg)."""
+    """Curvature (1/m) of the front axle's path with a steering-wheel angle (deg): sin(d) / L.
+
+    (The front axle moves along its wheels, on a circle of radius L / sin(delta) about the
+    instantaneous centre; the predicted paths are front-axle paths, tracked where Stanley
+    measures.)
+    """
     limit = cfg.road_wheel_limit_deg
     delta = np.radians(np.clip(steer_deg / cfg.steering_ratio, -limit, limit))
-    return np.tan(delta) / cfg.wheelbase_m
+    return np.sin(delta) / cfg.wheelbase_m
 
 
 def integrate_path(x0: np.ndarray, y0: np.ndarray, psi0: np.ndarray, v: np.ndarray,
@@ -131,7 +136,8 @@ def align_to_vehicle(traj: np.ndarray, first_kept: np.ndarray, x: np.ndarray, y:
 
     The time alignment drops the ``t_d`` already past; the spatial alignment rotates the rest
     about its first point so its heading there becomes ``psi`` and translates that point to
-    ``(x, y)`` (the front axle, where Stanley measures). The dropped points are replaced at the
+    ``(x, y)``: the front axle and the direction it moves in (heading plus road-wheel angle),
+    where Stanley measures. The dropped points are replaced at the
     end by continuing the last segment, so every row keeps ``M`` points.
 
     Why rigid: a path left where it was predicted pulls the vehicle back onto a course
@@ -155,10 +161,13 @@ def align_to_vehicle(traj: np.ndarray, first_kept: np.ndarray, x: np.ndarray, y:
 class StanleyTracker:
     """Tracks each trial's newest trajectory from its front axle (Hoffmann et al. 2007).
 
-    The Stanley law on the current path segment, plus the path's curvature as a feed-forward
-    (the steady-state steer a kinematic bicycle needs on it)::
+    The Stanley law on the current path segment, with the path's curvature as a feed-forward
+    and the heading error taken against the direction the front axle moves in (heading plus
+    road-wheel angle ``delta_now``), so that the two do not count the same turn twice::
 
-        delta = atan(L * kappa) + (psi_path - psi) + atan(k * e / (k_soft + v))
+        delta = asin(L * kappa) + (psi_path - psi - delta_now) + atan(k * e / (k_soft + v))
+
+    On a circle with the front axle on the path, the last two terms vanish.
     """
 
     def __init__(self, cfg: SimConfig, n: int, m: int) -> None:
@@ -189,7 +198,7 @@ class StanleyTracker:
         # a 3-tap mean: where the road bound clips the path it has kinks, whose one-segment
         # curvature would jerk the wheel; and no more than the road wheels can steer
         k[:, 1:-1] = (k[:, :-2] + k[:, 1:-1] + k[:, 2:]) / 3.0
-        k_max = np.tan(np.radians(self.cfg.road_wheel_limit_deg)) / self.cfg.wheelbase_m
+        k_max = np.sin(np.radians(self.cfg.road_wheel_limit_deg)) / self.cfg.wheelbase_m
         k = np.clip(k, -k_max, k_max)
         self.ax[rows], self.ay[rows] = paths[:, :-1, 0], paths[:, :-1, 1]
         self.ux[rows], self.uy[rows] = d[..., 0] / seg, d[..., 1] / seg
@@ -198,9 +207,12 @@ class StanleyTracker:
         self.kappa[rows] = k
         self.j[rows] = 0
 
-    def steer(self, px: np.ndarray, py: np.ndarray, psi: np.ndarray,
+    def steer(self, px: np.ndarray, py: np.ndarray, wheels: np.ndarray,
               v: np.ndarray) -> np.ndarray:
-        """Steering-wheel command (deg) towards the current paths for front axles (px, py)."""
+        """Steering-wheel command (deg) towards the current paths for front axles (px, py).
+
+        ``wheels``: the direction the front axle moves in (heading plus road-wheel angle).
+        """
         cfg = self.cfg
         flat = self._base + self.j
         wx = px - self.ax.ravel()[flat]
@@ -209,9 +221,9 @@ class StanleyTracker:
         along = wx * ux + wy * uy
         # signed distance to the segment's line: > 0 when the path lies to the vehicle's left
         e = wx * uy - wy * ux
-        heading_err = (self.heading.ravel()[flat] - psi + np.pi) % (2.0 * np.pi) - np.pi
-        delta = (np.arctan(cfg.wheelbase_m * self.kappa.ravel()[flat]) + heading_err
-                 + np.arctan2(cfg.stanley_k * e, cfg.stanley_soft + v))
+        heading_err = (self.heading.ravel()[flat] - wheels + np.pi) % (2.0 * np.pi) - np.pi
+        ff = np.arcsin(np.clip(cfg.wheelbase_m * self.kappa.ravel()[flat], -1.0, 1.0))
+        delta = ff + heading_err + np.arctan2(cfg.stanley_k * e, cfg.stanley_soft + v)
         # the front axle passed the segment's end: use the next one from the next step on
         self.j = np.minimum(self.j + (along > self.length.ravel()[flat]), self.m - 2)
         return np.degrees(delta) * cfg.steering_ratio

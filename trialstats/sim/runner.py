@@ -290,9 +290,11 @@ def simulate_batch(protocol: Protocol, trials: list[Trial], cfg: SimConfig | Non
             xs, ys = integrate_path(seen["x"] + lf * np.cos(seen["psi"]),
                                     seen["y"] + lf * np.sin(seen["psi"]), seen["psi"], v_pred,
                                     kappa, cfg.pred_dt_s)
-            # the context (the delayed LiDAR view): keep the predicted path on the road
-            xs, ys = bound_to_road(road, xs, ys, op.s_seen[:, None] + v_pred[:, None] * taus,
-                                   cfg.road_margin_m)
+            if cfg.bound_at_operator:
+                # the context (the delayed LiDAR view): keep the predicted path on the road
+                xs, ys = bound_to_road(road, xs, ys,
+                                       op.s_seen[:, None] + v_pred[:, None] * taus,
+                                       cfg.road_margin_m)
             up_lost = uniforms[:, 14] < cfg.loss if cfg.loss else no_loss
             up.send(t, st["d_up"], jitter * normals[:, 21] if jitter else zeros, up_lost,
                     steer=steer, throttle=throttle, brake=brake, t_seen=t_seen,
@@ -303,14 +305,16 @@ def simulate_batch(protocol: Protocol, trials: list[Trial], cfg: SimConfig | Non
             f = np.flatnonzero(fresh)
             kept = np.round((t - up.latest("t_seen")[f]) / cfg.pred_dt_s).astype(np.int64)
             fx, fy = car.front_axle()
-            path = align_to_vehicle(up.latest("traj")[f], kept, fx[f], fy[f], car.psi[f])
+            wheels = car.psi[f] + np.radians(car.sw[f] / cfg.steering_ratio)
+            path = align_to_vehicle(up.latest("traj")[f], kept, fx[f], fy[f], wheels)
             along = np.concatenate([np.zeros((len(f), 1)), np.cumsum(np.hypot(
                 *np.moveaxis(np.diff(path, axis=1), -1, 0)), axis=1)], axis=1)
             bx, by = bound_to_road(road, path[..., 0], path[..., 1],
                                    st["s_car"][f, None] + along, cfg.road_margin_m)
             tracker.load(f, np.stack([bx, by], axis=-1))
         fx, fy = car.front_axle()
-        sw_guided = tracker.steer(fx, fy, car.psi, car.v)
+        sw_guided = tracker.steer(fx, fy, car.psi + np.radians(car.sw / cfg.steering_ratio),
+                                  car.v)
         sw_cmd = np.where(guided_rows, sw_guided, up.latest("steer"))
         sw_cmd = np.where(up.has_packet, sw_cmd, 0.0)
         car.step(sw_cmd, up.latest("throttle"), up.latest("brake"), active)

@@ -1,9 +1,12 @@
 """The vehicle: a kinematic bicycle with a lagged steering actuator, vectorized over trials.
 
 State per trial: position of the centre of gravity ``x, y`` (m), heading ``psi`` (rad), speed
-``v`` (m/s), the steering-wheel angle that reached the actuator ``sw`` (deg) and the roll-filtered
-lateral acceleration ``ay_f`` (m/s^2). One call of :meth:`VehicleBatch.step` advances every trial
-by ``dt``; finished trials are frozen by the ``active`` mask.
+``v`` (m/s), the steering-wheel angle that reached the actuator ``sw`` (deg) and the body roll
+(deg). The tyres limit the lateral acceleration to ``friction_acc`` (beyond it the vehicle slides
+wide of the kinematic path); the body rolls as a damped second-order system driven by the lateral
+acceleration, so a quick steering reversal near the roll resonance overshoots (the fishhook
+manoeuvre of rollover tests), and a roll beyond ``rollover_roll_deg`` is a rollover. One call
+of :meth:`VehicleBatch.step` advances every trial by ``dt``.
 
 >>> import numpy as np
 >>> from trialstats.sim.config import SimConfig
@@ -34,19 +37,20 @@ class VehicleBatch:
         self.x, self.y, self.psi, self.v = (np.array(a, dtype=float) for a in (x, y, psi, v))
         self.sw = np.zeros(n)  # steering-wheel degrees at the actuator (steer_applied)
         self.ay = np.zeros(n)
-        self.ay_f = np.zeros(n)
+        self.roll = np.zeros(n)  # deg, > 0 to the right (outward in a left turn)
+        self.roll_rate = np.zeros(n)
         self.yaw_rate = np.zeros(n)
         self.rolled = np.zeros(n, dtype=bool)
         self._lr_over_l = cfg.cg_to_rear_m / cfg.wheelbase_m
         self._sw_limit = cfg.road_wheel_limit_deg * cfg.steering_ratio
         self._rate = cfg.actuator_rate_deg_s * cfg.dt_s
         self._lag = 1.0 - math.exp(-cfg.dt_s / cfg.actuator_tau_s)
-        self._roll_lag = 1.0 - math.exp(-cfg.dt_s / cfg.roll_tau_s)
+        self._w = 2.0 * math.pi * cfg.roll_freq_hz
 
     @property
     def roll_deg(self) -> np.ndarray:
-        """Quasi-static body roll from the filtered lateral acceleration (deg, left positive)."""
-        return -self.cfg.roll_gain_deg * self.ay_f
+        """Body roll (deg), positive towards the right."""
+        return self.roll
 
     def front_axle(self) -> tuple[np.ndarray, np.ndarray]:
         lf = self.cfg.wheelbase_m - self.cfg.cg_to_rear_m
@@ -70,12 +74,19 @@ class VehicleBatch:
         tan_d = np.tan(delta)
         beta = np.arctan(self._lr_over_l * tan_d)
         yaw_rate = v * np.cos(beta) * tan_d / cfg.wheelbase_m
+        # the tyres' limit: no more lateral acceleration than friction gives (the car slides)
+        cap = cfg.friction_acc / np.maximum(v, 0.1)
+        yaw_rate = np.clip(yaw_rate, -cap, cap)
         ay = v * yaw_rate
         x = self.x + v * np.cos(self.psi + beta) * dt
         y = self.y + v * np.sin(self.psi + beta) * dt
         psi = self.psi + yaw_rate * dt
-        self.ay_f = self.ay_f + (ay - self.ay_f) * self._roll_lag
+        # roll: a damped oscillator driven by the lateral acceleration (semi-implicit Euler)
+        w, z = self._w, cfg.roll_damping
+        acc_roll = w * w * (cfg.roll_gain_deg * ay - self.roll) - 2.0 * z * w * self.roll_rate
+        self.roll_rate = self.roll_rate + acc_roll * dt
+        self.roll = self.roll + self.roll_rate * dt
         # trials that have ended keep moving (cheaper than masking); nobody logs them
         self.sw, self.v, self.x, self.y, self.psi = sw, v_new, x, y, psi
         self.yaw_rate, self.ay = yaw_rate, ay
-        self.rolled |= active & (np.abs(self.ay_f) > cfg.rollover_lat_acc)
+        self.rolled |= active & (np.abs(self.roll) > cfg.rollover_roll_deg)
