@@ -1,0 +1,208 @@
+"""Unit tests of the simulator's mechanisms, each against a closed form or an independent oracle."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from trialstats.errors import UsageError
+from trialstats.protocol import bundled_protocol_path, load_protocol
+from trialstats.route import Route
+from trialstats.sim.config import SimConfig
+from trialstats.sim.gaze import GazeBatch, gaze_targets, project_to_screen, screen_to_ground
+from trialstats.sim.guidance import integrate_path, steer_to_curvature
+from trialstats.sim.network import FifoLink
+from trialstats.sim.road import RoadTable
+from trialstats.sim.vehicle import VehicleBatch
+
+
+@pytest.fixture(scope="module")
+def route() -> Route:
+    return Route.from_protocol(load_protocol(bundled_protocol_path()))
+
+
+def _drive(cfg: SimConfig, sw: float, v: float, steps: int) -> tuple[VehicleBatch, np.ndarray]:
+    car = VehicleBatch(cfg, 1, np.zeros(1), np.zeros(1), np.zeros(1), np.full(1, v))
+    xy = []
+    for _ in range(steps):
+        car.step(np.full(1, sw), np.zeros(1), np.zeros(1), np.ones(1, bool))
+        xy.append((car.x[0], car.y[0]))
+    return car, np.array(xy)
+
+
+def test_kinematic_bicycle_drives_the_closed_form_circle() -> None:
+    # no drag, no rolling resistance: constant speed; the CG circles with R = l_r / sin(beta)
+    cfg = SimConfig.from_mapping({"drag_coeff": 0.0, "rolling_decel": 0.0,
+                                  "actuator_rate_deg_s": 1e6})
+    sw = 90.0
+    _, xy = _drive(cfg, sw, v=5.0, steps=3000)
+    delta = math.radians(sw / cfg.steering_ratio)
+    beta = math.atan(cfg.cg_to_rear_m / cfg.wheelbase_m * math.tan(delta))
+    radius = cfg.cg_to_rear_m / math.sin(beta)
+    pts = xy[1000:]  # the actuator has settled
+    # algebraic circle fit: x^2 + y^2 = 2 a x + 2 b y + c
+    A = np.column_stack([2 * pts[:, 0], 2 * pts[:, 1], np.ones(len(pts))])
+    a, b, c = np.linalg.lstsq(A, (pts ** 2).sum(axis=1), rcond=None)[0]
+    fitted = math.sqrt(c + a * a + b * b)
+    assert fitted == pytest.approx(radius, rel=2e-3)
+
+
+def test_actuator_is_a_first_order_lag() -> None:
+    cfg = SimConfig.from_mapping({"actuator_rate_deg_s": 1e6})
+    car = VehicleBatch(cfg, 1, np.zeros(1), np.zeros(1), np.zeros(1), np.zeros(1))
+    steps = round(cfg.actuator_tau_s / cfg.dt_s)
+    for _ in range(steps):
+        car.step(np.full(1, 100.0), np.zeros(1), np.zeros(1), np.ones(1, bool))
+    assert car.sw[0] == pytest.approx(100.0 * (1 - math.exp(-1)), rel=1e-9)
+
+
+def test_tyres_limit_lateral_acceleration_and_roll_follows_it() -> None:
+    cfg = SimConfig.from_mapping({"drag_coeff": 0.0, "rolling_decel": 0.0,
+                                  "rollover_roll_deg": 50.0})
+    car, _ = _drive(cfg, 400.0, v=15.0, steps=1500)
+    assert abs(car.ay[0]) == pytest.approx(cfg.friction_acc, rel=1e-9)
+    # steady state of the damped roll oscillator: gain x lateral acceleration
+    assert car.roll_deg[0] == pytest.approx(cfg.roll_gain_deg * car.ay[0], rel=1e-3)
+
+
+def test_rollover_when_roll_exceeds_threshold() -> None:
+    cfg = SimConfig.from_mapping({"rollover_roll_deg": 2.0})
+    car, _ = _drive(cfg, 200.0, v=10.0, steps=300)
+    assert car.rolled[0]
+
+
+def test_fifo_constant_delay_delivers_each_packet_after_the_delay() -> None:
+    link = FifoLink(n=2, capacity=16, fields={"k": ()})
+    delay = np.array([0.3, 0.5])
+    got = {0: [], 1: []}
+    for step in range(60):
+        t = step * 0.01
+        if step % 10 == 0:
+            link.send(t, delay, np.zeros(2), np.zeros(2, bool), k=np.full(2, step // 10))
+        if link.receive(t).any():
+            for i in (0, 1):
+                got[i].append((round(t, 2), int(link.latest("k")[i])))
+    # packet k (sent at 0.1 k) is the newest at 0.1 k + delay
+    assert (0.3, 0) in got[0] and (0.4, 1) in got[0] and (0.5, 2) in got[0]
+    assert (0.5, 0) in got[1] and all(k <= 0 for t, k in got[1] if t < 0.6)
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.lists(st.floats(0.0, 0.3), min_size=5, max_size=30),
+       st.lists(st.booleans(), min_size=30, max_size=30))
+def test_fifo_with_jitter_and_loss_keeps_order(jitters: list[float], lost: list[bool]) -> None:
+    link = FifoLink(n=1, capacity=64, fields={"k": ()})
+    received = []
+    for k, jit in enumerate(jitters):
+        link.send(0.1 * k, np.array([0.2]), np.array([jit]), np.array([lost[k]]),
+                  k=np.array([float(k)]))
+        for sub in range(10):
+            if link.receive(0.1 * k + 0.01 * sub).any():
+                received.append(int(link.latest("k")[0]))
+    link.receive(1e9)
+    if link.has_packet[0]:
+        received.append(int(link.latest("k")[0]))
+    assert received == sorted(received)  # a late packet never overtakes
+    assert not any(lost[k] for k in received)  # lost packets never arrive
+
+
+def test_road_table_projection_matches_the_analysis_route(route: Route) -> None:
+    road = RoadTable(route)
+    rng = np.random.default_rng(3)
+    s_true = rng.uniform(0, route.length, 400)
+    xy = route.point_at(s_true)
+    h = route.heading_at(s_true)
+    e_true = rng.uniform(-3.0, 3.0, 400)
+    x = xy[:, 0] - np.sin(h) * e_true
+    y = xy[:, 1] + np.cos(h) * e_true
+    s_ref, e_ref = route.project_near(x, y, s_true - 5.0, s_true + 5.0)
+    s, e = road.project(x, y, s_true + rng.uniform(-1.0, 1.0, 400), iterations=4)
+    # away from the corners of the inside of curves, the nearest point is unique
+    ok = np.abs(s_ref - s_true) < 1.0
+    assert ok.mean() > 0.9
+    np.testing.assert_allclose(s[ok], s_ref[ok], atol=0.02)
+    np.testing.assert_allclose(e[ok], e_ref[ok], atol=0.01)
+
+
+def test_screen_projection_round_trip() -> None:
+    cfg = SimConfig()
+    X = np.array([5.0, 12.0, 30.0])
+    Y = np.array([-2.0, 0.5, 3.0])
+    gx, gy = project_to_screen(X, Y, cfg)
+    X2, Y2 = screen_to_ground(gx, gy, cfg)
+    np.testing.assert_allclose(X2, X, rtol=1e-9)
+    np.testing.assert_allclose(Y2, Y, rtol=1e-9)
+
+
+def test_tangent_point_bearing_on_a_circular_curve(route: Route) -> None:
+    # in the 45 m curve, on the centreline: the tangent point of the inner edge lies at
+    # cos(theta) = r_inner / r (Land and Lee 1994)
+    cfg = SimConfig()
+    road = RoadTable(route)
+    curve = route.curves[1]
+    s = np.array([0.5 * (curve.start_s + curve.end_s)])
+    xy = route.point_at(s)
+    psi = np.array([float(route.heading_at(s)[0])])
+    (gx, _), on_tp = gaze_targets(road, xy[:, 0], xy[:, 1], psi, np.array([8.0]), s,
+                                  np.array([1.5]), cfg)
+    assert on_tp[0]
+    bearing = math.degrees(math.atan((0.5 - gx[0]) * 2 * math.tan(math.radians(60.0))))
+    expected = math.degrees(math.acos((curve.radius - route.width_m / 2) / curve.radius))
+    assert bearing == pytest.approx(expected, abs=1.0)
+
+
+def test_aoi_is_the_mean_and_sd_of_the_valid_samples() -> None:
+    cfg = SimConfig.from_mapping({"glance_prob": 0.0, "blink_prob": 0.0, "dropout_prob": 0.0})
+    eyes = GazeBatch(cfg, 1, np.array([0.01]))
+    rng = np.random.default_rng(0)
+    samples_x = []
+    for _ in range(3):  # 27 samples = the 0.3 s AOI window
+        normals = rng.standard_normal((1, 32))
+        gx, _ = eyes.tick((np.array([0.4]), np.array([0.6])), np.array([True]), normals[:, 3:21],
+                          np.full((1, 25), 0.5))
+        samples_x.append(gx[0])
+    allx = np.concatenate(samples_x)
+    assert eyes.aoi[0, 0] == pytest.approx(allx.mean())
+    assert eyes.aoi[0, 2] == pytest.approx(allx.std())
+
+
+def test_path_integration_follows_the_circle() -> None:
+    # on a circle of radius R the chord after arc length s is 2 R sin(s / 2R)
+    kappa = np.full((1, 500), 0.1)
+    xs, ys = integrate_path(np.zeros(1), np.zeros(1), np.zeros(1), np.full(1, 10.0), kappa,
+                            0.01)
+    s = np.arange(500) * 0.1
+    np.testing.assert_allclose(np.hypot(xs[0], ys[0]), 20.0 * np.sin(s / 20.0), atol=1e-4)
+
+
+def test_front_axle_curvature_matches_the_simulated_vehicle() -> None:
+    # the predictors' curvature of a steering angle is the one the front axle really drives
+    cfg = SimConfig.from_mapping({"drag_coeff": 0.0, "rolling_decel": 0.0,
+                                  "actuator_rate_deg_s": 1e6})
+    car = VehicleBatch(cfg, 1, np.zeros(1), np.zeros(1), np.zeros(1), np.full(1, 5.0))
+    pts = []
+    for i in range(3000):
+        car.step(np.full(1, 150.0), np.zeros(1), np.zeros(1), np.ones(1, bool))
+        if i >= 1000:
+            pts.append(car.front_axle())
+    pts = np.array(pts)[:, :, 0]
+    A = np.column_stack([2 * pts[:, 0], 2 * pts[:, 1], np.ones(len(pts))])
+    a, b, c = np.linalg.lstsq(A, (pts ** 2).sum(axis=1), rcond=None)[0]
+    radius = math.sqrt(c + a * a + b * b)
+    assert steer_to_curvature(np.array([150.0]), cfg)[0] == pytest.approx(1 / radius, rel=2e-3)
+
+
+def test_simulator_table_keys_are_validated(tmp_path) -> None:
+    path = tmp_path / "p.toml"
+    path.write_text(bundled_protocol_path().read_text() + "\n[simulator]\nno_such_key = 1.0\n")
+    proto = load_protocol(path)
+    with pytest.raises(UsageError, match=r"p\.toml: unknown key 'simulator\.no_such_key'"):
+        SimConfig.from_protocol(proto)
+    with pytest.raises(UsageError, match=r"'simulator\.k_far': expected a number"):
+        SimConfig.from_mapping({"k_far": "high"}, "x.toml")
+    with pytest.raises(UsageError, match=r"'simulator\.loss'"):
+        SimConfig.from_mapping({"loss": 0.95}, "x.toml")
