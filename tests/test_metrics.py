@@ -97,6 +97,7 @@ def test_finish_time_and_tct_on_arrays() -> None:
     assert finish_time(t, s, 100.0) == pytest.approx(7.25)
     assert tct(t, s, 100.0) == pytest.approx(2.25)
     assert math.isnan(tct(t, s, 200.0))
+    assert math.isnan(tct(t, s + 100.0, 100.0))  # starts past the finish: nothing driven
 
 
 def test_se_under_irregular_sampling() -> None:

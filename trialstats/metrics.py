@@ -7,7 +7,7 @@ sampling rate beyond that interpolation, and irregular sampling does not bias it
 
 The *finish* is the moment ``s`` first reaches the route length ``L``, interpolated between the
 two samples around it. A trial that never gets there is unfinished: its D2C, TCT, SE and average
-speed are NaN.
+speed are NaN (so is a trial whose first sample is already past the finish).
 """
 
 from __future__ import annotations
@@ -29,6 +29,8 @@ METRIC_COLUMNS = ("D2C", "TCT", "SE", "avg_speed_kmh", "max_offroad_s", "rollove
 def finish_time(t: np.ndarray, s: np.ndarray, length: float) -> float:
     """Time at which ``s`` first reaches ``length`` (linear between samples), or NaN.
 
+    NaN too when the first sample is already at or past ``length``: nothing was driven.
+
     >>> finish_time(np.array([0.0, 1.0, 2.0]), np.array([0.0, 4.0, 12.0]), 8.0)
     1.5
     """
@@ -39,7 +41,7 @@ def finish_time(t: np.ndarray, s: np.ndarray, length: float) -> float:
         return float("nan")
     k = int(reached[0])
     if k == 0:
-        return float(t[0])
+        return float("nan")
     frac = (length - s[k - 1]) / (s[k] - s[k - 1])
     return float(t[k - 1] + frac * (t[k] - t[k - 1]))
 
