@@ -232,3 +232,12 @@ def test_byte_order_marks_and_windows_line_ends(tmp_path: Path) -> None:
     assert list(read_log(tmp_path / "a.csv").columns) == ["t", "x", "y", "steer"]
     (tmp_path / "a.json").write_bytes(b"\xef\xbb\xbf" + json.dumps(sidecar()).encode())
     assert read_sidecar(tmp_path / "a.json", STUDY)["participant"] == "P01"
+
+
+def test_docstring_examples_of_logs() -> None:
+    import doctest
+
+    import trialstats.logs
+
+    result = doctest.testmod(trialstats.logs, optionflags=doctest.NORMALIZE_WHITESPACE)
+    assert result.attempted > 0 and result.failed == 0

@@ -110,3 +110,12 @@ def test_segments_and_csv_are_exclusive(tmp_path: Path) -> None:
 def test_missing_protocol_file(tmp_path: Path) -> None:
     with pytest.raises(UsageError, match="no such protocol file"):
         load_protocol(tmp_path / "none.toml")
+
+
+def test_docstring_examples_of_protocol() -> None:
+    import doctest
+
+    import trialstats.protocol
+
+    result = doctest.testmod(trialstats.protocol, optionflags=doctest.NORMALIZE_WHITESPACE)
+    assert result.attempted > 0 and result.failed == 0

@@ -68,3 +68,12 @@ def test_apply_validity_recomputes_and_keeps_errors() -> None:
     back = apply_validity(out)  # the defaults again
     assert list(back["valid"]) == [True, True, False]
     assert list(table["exclusion"]) == ["", "", "error"]  # input untouched
+
+
+def test_docstring_examples_of_validity() -> None:
+    import doctest
+
+    import trialstats.validity
+
+    result = doctest.testmod(trialstats.validity, optionflags=doctest.NORMALIZE_WHITESPACE)
+    assert result.attempted > 0 and result.failed == 0

@@ -280,6 +280,12 @@ def read_log_arrays(path: str | Path, raw: RawColumns | None = None) -> dict[str
     Required ``t``, ``x``, ``y``, ``steer``: finite numbers, ``t`` strictly increasing, at
     least two rows. Optional ``speed``, ``throttle``, ``brake``, ``steer_applied``, ``roll``,
     ``rollover`` (0 or 1) may have missing values (NaN). Other columns are not returned.
+
+    >>> import tempfile, pathlib
+    >>> p = pathlib.Path(tempfile.mkdtemp()) / "trial.csv"
+    >>> _ = p.write_text("t,x,y,steer,note\\n0,0,0,1.5,a\\n0.05,0.4,0,2,b\\n")
+    >>> sorted(read_log_arrays(p))
+    ['steer', 't', 'x', 'y']
     """
     path = Path(path)
     if raw is None:
@@ -477,6 +483,14 @@ def read_gaze(path: str | Path) -> pd.DataFrame:
 
     ``t`` must be finite and strictly increasing; gaze coordinates may be missing (a blink or a
     lost track). Raises :class:`~trialstats.errors.InputError` naming the file and the problem.
+
+    >>> import tempfile, pathlib
+    >>> p = pathlib.Path(tempfile.mkdtemp()) / "trial.gaze.csv"
+    >>> _ = p.write_text("t,gaze_x,gaze_y\\n0.0,0.51,0.48\\n0.011,,\\n")
+    >>> read_gaze(p)
+           t  gaze_x  gaze_y
+    0  0.000    0.51    0.48
+    1  0.011     NaN     NaN
     """
     path = Path(path)
     if trial_suffix(path) is None:

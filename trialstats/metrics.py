@@ -134,7 +134,11 @@ def steering_effort(t: np.ndarray, steer: np.ndarray, t_end: float) -> float:
 
 
 def path_length(x: np.ndarray, y: np.ndarray) -> float:
-    """Length of the polyline through the samples (m)."""
+    """Length of the polyline through the samples (m).
+
+    >>> path_length(np.array([0.0, 3.0, 3.0]), np.array([0.0, 0.0, 4.0]))
+    7.0
+    """
     return float(np.sum(np.hypot(np.diff(x), np.diff(y))))
 
 

@@ -384,8 +384,14 @@ class Route:
                       ) -> list[tuple[np.ndarray, np.ndarray]]:
         """:meth:`project_path` of several paths, ``[(x, y), ...] -> [(s, e), ...]``.
 
-        The same answers, but the nearest-point pass runs once over all samples: numpy's cost
-        per call, not per sample, dominates a single trial of a few thousand samples.
+        The same answers, but the nearest-point pass runs once over all samples (about 15%
+        less time for a chunk of 30 trials than one by one, bench_metrics.py).
+
+        >>> from trialstats.protocol import load_protocol, bundled_protocol_path
+        >>> route = Route.from_protocol(load_protocol(bundled_protocol_path()))
+        >>> [(float(s[-1]), float(e[-1])) for s, e in route.project_paths(
+        ...     [([10.0, 20.0], [1.0, 1.0]), ([30.0, 40.0], [0.0, -2.0])])]
+        [(20.0, 1.0), (40.0, -2.0)]
         """
         xs = [np.asarray(x, dtype=float) for x, _ in paths]
         ys = [np.asarray(y, dtype=float) for _, y in paths]

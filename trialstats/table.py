@@ -268,5 +268,10 @@ def _to_frame(rows: list[dict[str, Any]], protocol: Protocol) -> pd.DataFrame:
 
 
 def table_to_csv(table: pd.DataFrame) -> str:
-    """The table as CSV text (``\\n`` line ends, floats in shortest round-trip form)."""
+    """The table as CSV text (``\\n`` line ends, floats in shortest round-trip form).
+
+    >>> import pandas as pd
+    >>> table_to_csv(pd.DataFrame({"file": ["a.csv"], "D2C": [1 / 3], "valid": [True]}))
+    'file,D2C,valid\\na.csv,0.3333333333333333,True\\n'
+    """
     return table.to_csv(index=False, lineterminator="\n")

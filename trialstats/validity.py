@@ -92,6 +92,12 @@ def apply_validity(table: pd.DataFrame, validity: Validity | None = None) -> pd.
 
     Rows marked ``error`` stay as they are. Useful to try other thresholds on a table already
     written by ``trialstats metrics`` without reading the logs again.
+
+    >>> import pandas as pd
+    >>> t = pd.DataFrame({"TCT": [60.0, 70.0], "avg_speed_kmh": [37.0, 19.0],
+    ...                   "max_offroad_s": [0.0, 0.0], "rollover": [False, False]})
+    >>> apply_validity(t, Validity(min_avg_speed_kmh=20.0))["exclusion"].tolist()
+    ['', 'slow']
     """
     import pandas as pd
 
