@@ -211,3 +211,14 @@ def test_render_is_deterministic_and_prints_markup_literally(tmp_path) -> None:
 def test_report_data_is_json(run) -> None:
     _, result = run
     assert json.loads(json.dumps(result.report_data, allow_nan=False)) == result.report_data
+
+
+@pytest.mark.parametrize("module", ["trialstats.pipeline", "trialstats.figures",
+                                    "trialstats.report.format"])
+def test_docstring_examples(module: str) -> None:
+    import doctest
+    import importlib
+
+    result = doctest.testmod(importlib.import_module(module),
+                             optionflags=doctest.NORMALIZE_WHITESPACE)
+    assert result.attempted > 0 and result.failed == 0

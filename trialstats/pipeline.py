@@ -9,7 +9,7 @@ built beside its destination and moved into place only when everything succeeded
 >>> import tempfile, pathlib
 >>> from trialstats.pipeline import resolve_input
 >>> d = pathlib.Path(tempfile.mkdtemp())
->>> resolve_input(d, None)
+>>> resolve_input(d, None)  # doctest: +ELLIPSIS
 Traceback (most recent call last):
 ...
 trialstats.errors.UsageError: ... no such protocol file (give one with --protocol FILE)
