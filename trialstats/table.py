@@ -152,8 +152,11 @@ def _rows(trials: list[Path], logs_dir: Path, protocol: Protocol, jobs: int | No
     chunks = [trials[i:i + size] for i in range(0, len(trials), size)]
     import multiprocessing as mp
 
-    # fork (where there is one) starts workers without importing everything again
+    # fork (where there is one) starts workers without importing everything again; what they
+    # all need is imported once here rather than in each of them
     ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else None
+    if ctx is not None:
+        import pyarrow.parquet  # noqa: F401
     with ProcessPoolExecutor(jobs, mp_context=ctx, initializer=_init_worker,
                              initargs=(logs_dir, protocol, route)) as pool:
         results = pool.map(_analyze_chunk, chunks)
