@@ -77,8 +77,12 @@ class Route:
         seglen = np.hypot(seg[:, 0], seg[:, 1])
         keep = np.concatenate([[True], seglen > 1e-9])
         xy = xy[keep]
+        if curvature is not None:  # stays aligned with the vertices kept
+            curvature = np.asarray(curvature, dtype=float)[keep]
         if closed and np.hypot(*(xy[-1] - xy[0])) > 1e-6:
             xy = np.vstack([xy, xy[:1]])
+            if curvature is not None:
+                curvature = np.append(curvature, curvature[0])
         self.xy = xy
         self.width_m = float(width_m)
         self.closed = bool(closed)
