@@ -69,14 +69,14 @@ class SimConfig:
     preview_per_delay: float = 0.5  # far headway + c * perceived delay (near: + c/2 * delay)
     k_far: float = 5.0  # steering-wheel rad per rad of far-angle change
     k_near: float = 3.5  # steering-wheel rad per rad of near-angle change
-    k_int: float = 1.0  # steering-wheel rad per rad*s of near angle
+    k_int: float = 0.3  # steering-wheel rad per rad*s of near angle
     gain_sd: float = 0.15  # log-sd of a participant's gain factor
     perc_noise_deg: float = 0.25  # perceptual noise on the near and far angles
     motor_noise_deg: float = 3.0  # per-tick steering noise (steering-wheel degrees)
-    delay_softening: float = 1.5  # gains x 1 / (1 + c * perceived delay in s)
+    delay_softening: float = 0.5  # gains x 1 / (1 + c * perceived delay in s)
     delay_perception_sd: float = 0.25  # log-sd of the perceived delay around the true one
     prediction_skill: float = 0.5  # share of the delay a participant extrapolates internally
-    prediction_cap_s: float = 0.6  # ... at most this far ahead
+    prediction_cap_s: float = 0.8  # ... at most this far ahead
     v_pref: float = 13.0  # preferred speed on straights (m/s)
     v_pref_sd: float = 0.08  # log-sd across participants
     lat_acc_comfort: float = 3.0  # lateral acceleration chosen in curves (m/s^2)
@@ -105,7 +105,7 @@ class SimConfig:
     horizon_s: float = 3.0  # prediction horizon; must exceed the largest delay
     pred_dt_s: float = 0.1  # spacing of the predicted trajectory's points
     trend_s: float = 0.5  # PTGC: commands' trend measured over this window ...
-    trend_hold_s: float = 0.5  # ... and extrapolated for this long
+    trend_hold_s: float = 0.25  # ... and extrapolated for this long
     bound_at_operator: int = 1  # 1: also bound the path in the delayed view (0: vehicle only)
     road_margin_m: float = 1.0  # predicted path kept this far inside the road edges
     intention_deg: float = 12.0  # ePTGC: AOI bearing beyond which a turn is classified

@@ -34,6 +34,7 @@ from trialstats.sim.road import RoadTable
 
 STRAIGHT, LEFT, RIGHT = 0, 1, -1
 CURVE_KAPPA = 1.0 / 150.0  # curvature above which the road counts as a curve (1/m)
+HORIZON_MARGIN = 0.01  # AOI centres less than this below the horizon are not on the road
 
 
 def project_to_screen(X: np.ndarray, Y: np.ndarray, cfg: SimConfig) -> tuple[np.ndarray, ...]:
@@ -102,6 +103,7 @@ class GazeBatch:
         self.fix_noise = fix_noise
         self.intent = np.zeros(n, dtype=np.int64)
         self.candidate = np.zeros(n, dtype=np.int64)
+        self.on_road = np.ones(n, dtype=bool)
         self.aoi = np.tile([0.5, 0.56, 0.0, 0.0], (n, 1))  # mean x, mean y, sd x, sd y
         ramp = np.minimum(1.0, (np.arange(self.m) + 1.0) / 3.0)  # saccade lands in ~30 ms
         self.ramp = ramp[None, :]
@@ -159,7 +161,9 @@ class GazeBatch:
         bearing = self.aoi_bearing()
         thr = math.radians(self.cfg.intention_deg)
         cls = np.where(bearing > thr, LEFT, np.where(bearing < -thr, RIGHT, STRAIGHT))
-        steady = has & (self.aoi[:, 2] <= self.cfg.intention_sd_max)
+        # a fit above the horizon is no road fixation (a glance at the scenery): keep the class
+        self.on_road = self.aoi[:, 1] > 0.5 + HORIZON_MARGIN
+        steady = has & self.on_road & (self.aoi[:, 2] <= self.cfg.intention_sd_max)
         # a new class must be seen in two fits running (0.2 s) before it replaces the old one,
         # as a classifier over a history of AOIs would smooth a single odd fit away
         cls = np.where(steady, cls, self.intent)

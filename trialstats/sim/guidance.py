@@ -104,14 +104,15 @@ def ptgc_curvature(steer_hist: np.ndarray, cfg: SimConfig, taus: np.ndarray) -> 
 
 
 def eptgc_curvature(aoi: np.ndarray, intent: np.ndarray, k_commands: np.ndarray,
-                    cfg: SimConfig) -> np.ndarray:
+                    cfg: SimConfig, on_road: np.ndarray | None = None) -> np.ndarray:
     """ePTGC: the PTGC path while the intention is "straight", a gaze arc in turns (n, M).
 
     In a turn the AOI centre is read as the tangent point of the inner edge; the aim point lies
     ``tp_offset_m`` beside it across the line of sight, away from the inside of the turn (the
     path a driver takes past a tangent point; Land and Lee 1994), and the path is the
     pure-pursuit arc to it, blended with the commands' curvature (``command_weight``).
-    ``k_commands`` is the PTGC curvature profile (n, M).
+    ``k_commands`` is the PTGC curvature profile (n, M); where the AOI is not on the road
+    (``on_road`` False: a glance above the horizon) the path is the PTGC one.
     """
     X, Y = screen_to_ground(aoi[:, 0], aoi[:, 1], cfg)
     D = np.sqrt(X * X + Y * Y)
@@ -126,6 +127,8 @@ def eptgc_curvature(aoi: np.ndarray, intent: np.ndarray, k_commands: np.ndarray,
     k_gaze = np.where(np.abs(k_concentric) > np.abs(k_beside), k_concentric, k_beside)
     w = cfg.command_weight
     turning = (intent == LEFT) | (intent == RIGHT)
+    if on_road is not None:
+        turning &= on_road
     blended = (1.0 - w) * k_gaze[:, None] + w * k_commands
     return np.where(turning[:, None], blended, k_commands)
 

@@ -285,7 +285,7 @@ def simulate_batch(protocol: Protocol, trials: list[Trial], cfg: SimConfig | Non
             # the guided methods' predicted trajectory, from the seen pose (of the front axle)
             v_pred = np.maximum(seen["v"], 2.0)
             k_pt = ptgc_curvature(hist, cfg, taus)
-            k_ep = eptgc_curvature(eyes.aoi, eyes.intent, k_pt, cfg)
+            k_ep = eptgc_curvature(eyes.aoi, eyes.intent, k_pt, cfg, eyes.on_road)
             kappa = np.where(st["eptgc"][:, None], k_ep, k_pt)
             xs, ys = integrate_path(seen["x"] + lf * np.cos(seen["psi"]),
                                     seen["y"] + lf * np.sin(seen["psi"]), seen["psi"], v_pred,

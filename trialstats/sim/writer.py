@@ -32,7 +32,7 @@ def _parquet_bytes(columns: dict[str, np.ndarray]) -> bytes:
     table = pa.table(columns)
     buf = io.BytesIO()
     floats = [k for k, v in columns.items() if np.asarray(v).dtype.kind == "f"]
-    pq.write_table(table, buf, compression="zstd", compression_level=19,
+    pq.write_table(table, buf, compression="zstd", compression_level=12,
                    use_dictionary=[k for k in columns if k in DICTIONARY] or False,
                    use_byte_stream_split=[k for k in floats if k not in DICTIONARY] or False,
                    write_statistics=False, store_schema=False)

@@ -1,0 +1,102 @@
+"""Fidelity: simulate the study's whole design and analyze it with the real pipeline.
+
+The simulator talks to the toolkit only through its files: ``simulate_to_dir`` writes the 432
+trials, ``trialstats.table.metrics_table`` reads them back and ``trialstats.stats.run_analysis``
+runs the study's analysis. Each test is one claim of issue 4 about what the study found (paper
+Section IV, STUDY.md); the simulator's effects must come from its mechanisms, so a claim it does
+not reproduce fails here rather than being tuned in.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from trialstats.protocol import bundled_protocol_path, load_protocol
+from trialstats.sim.runner import simulate_to_dir
+from trialstats.stats import run_analysis
+from trialstats.table import metrics_table
+
+pytestmark = pytest.mark.slow
+BIG = (600, 800, 1000)
+
+
+@pytest.fixture(scope="module")
+def study(tmp_path_factory):
+    proto = load_protocol(bundled_protocol_path())
+    out = tmp_path_factory.mktemp("fidelity") / "logs"
+    simulate_to_dir(proto, out, participants=9, repetitions=3, seed=0)
+    table = metrics_table(out, proto)
+    return proto, table
+
+
+@pytest.fixture(scope="module")
+def analysis(study):
+    proto, table = study
+    d = proto.design
+    return run_analysis(table[table["valid"]], subject=d.subject, within=d.factor_names,
+                        metrics=proto.metrics, baseline=d.baseline,
+                        method=d.factor(proto.analysis.method_factor),
+                        delay=d.factor(proto.analysis.delay_factor),
+                        alpha=proto.analysis.alpha, p_adjust=proto.analysis.p_adjust,
+                        aggregate=proto.analysis.aggregate)
+
+
+def _means(table: pd.DataFrame) -> pd.DataFrame:
+    return table[table["valid"]].groupby(["method", "delay_ms"])[["D2C", "TCT", "SE"]].mean()
+
+
+def test_every_file_is_accounted_for(study) -> None:
+    _, table = study
+    assert len(table) == 432
+
+
+def test_all_zero_delay_trials_valid(study) -> None:
+    _, table = study
+    base = table[table["delay_ms"] == 0]
+    assert len(base) == 27 and base["valid"].all()
+
+
+def test_share_of_valid_trials_like_the_study(study) -> None:
+    _, table = study
+    assert 0.85 <= table["valid"].mean() <= 0.98  # the study: 395 of 432
+
+
+@pytest.mark.parametrize("metric", ["D2C", "TCT", "SE"])
+def test_direct_control_degrades_with_delay(study, metric) -> None:
+    _, table = study
+    dc = _means(table).loc["DC", metric]
+    values = [dc.loc[d] for d in (0, 200, 400, 600, 800, 1000)]
+    assert np.all(np.diff(values) > 0), values
+
+
+@pytest.mark.parametrize("metric", ["TCT", "SE"])
+@pytest.mark.parametrize("method", ["PTGC", "ePTGC"])
+def test_guided_methods_beat_direct_control_at_large_delays(study, method, metric) -> None:
+    _, table = study
+    m = _means(table)[metric]
+    for d in BIG:
+        assert m.loc[(method, d)] < m.loc[("DC", d)], (d, m.loc[(method, d)], m.loc[("DC", d)])
+
+
+@pytest.mark.parametrize("metric", ["TCT", "SE"])
+def test_eptgc_beats_ptgc_at_large_delays(study, metric) -> None:
+    _, table = study
+    m = _means(table)[metric]
+    for d in BIG:
+        assert m.loc[("ePTGC", d)] < m.loc[("PTGC", d)], (d, m.loc[("ePTGC", d)])
+
+
+def test_eptgc_overall_score_above_ptgc_at_most_delays(analysis) -> None:
+    s = analysis.scores.set_index(["method", "delay_ms"])["P_overall"]
+    delays = sorted({d for _, d in s.index})
+    better = sum(s.loc[("ePTGC", d)] > s.loc[("PTGC", d)] for d in delays)
+    assert better > len(delays) / 2, s.to_dict()
+
+
+@pytest.mark.parametrize("metric", ["D2C", "TCT", "SE"])
+@pytest.mark.parametrize("source", ["method", "delay_ms", "method:delay_ms"])
+def test_anova_effects_significant(analysis, metric, source) -> None:
+    aov = analysis.anova.set_index(["metric", "source"])
+    assert aov.loc[(metric, source), "p"] < 0.05, aov.loc[(metric, source)].to_dict()
