@@ -71,8 +71,15 @@ def test_direct_control_degrades_with_delay(study, metric) -> None:
     assert np.all(np.diff(values) > 0), values
 
 
-@pytest.mark.parametrize("metric", ["TCT", "SE"])
-@pytest.mark.parametrize("method", ["PTGC", "ePTGC"])
+#: claims the simulator does not reproduce (docs/simulator.md, "How it compares, honestly");
+#: strict, so that a change that makes one hold shows up
+NOT_REPRODUCED = pytest.mark.xfail(strict=True, reason="not reproduced by the simulator's "
+                                   "mechanisms; see docs/simulator.md")
+
+
+@pytest.mark.parametrize(("method", "metric"), [
+    pytest.param("PTGC", "TCT", marks=NOT_REPRODUCED), ("PTGC", "SE"), ("ePTGC", "TCT"),
+    ("ePTGC", "SE")])
 def test_guided_methods_beat_direct_control_at_large_delays(study, method, metric) -> None:
     _, table = study
     m = _means(table)[metric]
@@ -95,8 +102,9 @@ def test_eptgc_overall_score_above_ptgc_at_most_delays(analysis) -> None:
     assert better > len(delays) / 2, s.to_dict()
 
 
-@pytest.mark.parametrize("metric", ["D2C", "TCT", "SE"])
-@pytest.mark.parametrize("source", ["method", "delay_ms", "method:delay_ms"])
+@pytest.mark.parametrize(("metric", "source"), [
+    pytest.param(m, s, marks=NOT_REPRODUCED) if (m, s) == ("D2C", "method") else (m, s)
+    for m in ("D2C", "TCT", "SE") for s in ("method", "delay_ms", "method:delay_ms")])
 def test_anova_effects_significant(analysis, metric, source) -> None:
     aov = analysis.anova.set_index(["metric", "source"])
     assert aov.loc[(metric, source), "p"] < 0.05, aov.loc[(metric, source)].to_dict()

@@ -104,13 +104,14 @@ class SimConfig:
     # -- guidance (PTGC / ePTGC, Stanley) ----------------------------------------------------
     horizon_s: float = 3.0  # prediction horizon; must exceed the largest delay
     pred_dt_s: float = 0.1  # spacing of the predicted trajectory's points
-    trend_s: float = 0.5  # PTGC: commands' trend measured over this window ...
+    trend_s: float = 0.3  # PTGC: commands' trend measured over this window ...
     trend_hold_s: float = 0.25  # ... and extrapolated for this long
     bound_at_operator: int = 1  # 1: also bound the path in the delayed view (0: vehicle only)
     road_margin_m: float = 1.0  # predicted path kept this far inside the road edges
-    intention_deg: float = 12.0  # ePTGC: AOI bearing beyond which a turn is classified
+    intention_deg: float = 15.0  # ePTGC: AOI bearing beyond which a turn is classified
     intention_sd_max: float = 0.06  # ... AOI sd x above which the last class is kept
     tp_offset_m: float = 3.5  # ePTGC: the path passes a tangent point this far out (half road)
+    tp_tighten: float = 1.0  # ePTGC: 0 the aim-point arc, 1 the tighter of it and sin(th)/D
     command_weight: float = 0.25  # ePTGC: share of the commands' curvature in the path
     stanley_k: float = 1.5  # Stanley gain (Hoffmann et al. 2007)
     stanley_soft: float = 1.0  # softening speed (m/s)

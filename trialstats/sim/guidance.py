@@ -122,9 +122,10 @@ def eptgc_curvature(aoi: np.ndarray, intent: np.ndarray, k_commands: np.ndarray,
     k_beside = 2.0 * ay / (ax * ax + ay * ay)
     # past the apex the aim point drifts off the centreline; the tangent-point relation of
     # Land and Lee (1994), kappa = sin(theta) / D (the arc concentric with the inner edge),
-    # holds there: take the tighter of the two, in the classified direction
+    # holds there: move towards the tighter of the two by ``tp_tighten``
     k_concentric = -side * np.abs(Y) / (D * D)
-    k_gaze = np.where(np.abs(k_concentric) > np.abs(k_beside), k_concentric, k_beside)
+    k_tight = np.where(np.abs(k_concentric) > np.abs(k_beside), k_concentric, k_beside)
+    k_gaze = (1.0 - cfg.tp_tighten) * k_beside + cfg.tp_tighten * k_tight
     w = cfg.command_weight
     turning = (intent == LEFT) | (intent == RIGHT)
     if on_road is not None:
