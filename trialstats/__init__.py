@@ -25,6 +25,8 @@ _EXPORTS = {
     "UsageError": "trialstats.errors",
     "InputError": "trialstats.errors",
     "TrialstatsError": "trialstats.errors",
+    "simulate_to_dir": "trialstats.sim",
+    "SimConfig": "trialstats.sim",
     "discover_trials": "trialstats.logs",
     "read_log": "trialstats.logs",
     "read_sidecar": "trialstats.logs",

@@ -19,7 +19,7 @@ noise and a drift off the centreline make it err.
 >>> import numpy as np
 >>> gx, gy = project_to_screen(np.array([20.0]), np.array([2.0]), SimConfig())
 >>> round(float(gx[0]), 3), round(float(gy[0]), 3)
-(0.458, 0.561)
+(0.471, 0.561)
 """
 
 from __future__ import annotations

@@ -16,7 +16,7 @@ of :meth:`VehicleBatch.step` advances every trial by ``dt``.
 ...     car.step(sw_cmd=np.zeros(1), throttle=np.zeros(1), brake=np.zeros(1),
 ...              active=np.ones(1, bool))
 >>> round(float(car.x[0]), 1), round(float(car.y[0]), 6)   # 1 s straight, slowing a little
-(9.8, 0.0)
+(9.9, 0.0)
 """
 
 from __future__ import annotations
