@@ -1,0 +1,178 @@
+"""The simulator's files: format, completeness, reproducibility, and the CLI's errors."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from trialstats.cli import main
+from trialstats.logs import discover_trials, gaze_path, read_gaze, read_log, read_sidecar
+from trialstats.protocol import bundled_protocol_path, load_protocol
+from trialstats.sim.gaze import LEFT, RIGHT, STRAIGHT
+from trialstats.sim.runner import schedule, simulate_batch
+
+#: a short time limit keeps these tests fast; the files are complete all the same
+QUICK = "\n[simulator]\ntime_limit_s = 12.0\n"
+
+
+@pytest.fixture(scope="module")
+def quick_protocol(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("proto") / "quick.toml"
+    path.write_text(bundled_protocol_path().read_text() + QUICK)
+    return path
+
+
+@pytest.fixture(scope="module")
+def logs(tmp_path_factory, quick_protocol) -> Path:
+    out = tmp_path_factory.mktemp("sim") / "logs"
+    assert main(["simulate", "--protocol", str(quick_protocol), "--out", str(out),
+                 "--participants", "2", "--repetitions", "1", "--seed", "7"]) == 0
+    return out
+
+
+def _files(folder: Path) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in sorted(folder.iterdir())}
+
+
+def test_one_log_sidecar_and_gaze_per_trial_and_the_protocol(logs, quick_protocol) -> None:
+    trials = discover_trials(logs)
+    assert len(trials) == 2 * 16
+    assert (logs / "protocol.toml").read_text() == quick_protocol.read_text()
+    proto = load_protocol(logs / "protocol.toml")
+    cells = set()
+    for trial in trials:
+        log = read_log(trial)
+        assert {"t", "x", "y", "steer", "speed", "throttle", "brake", "steer_applied", "roll",
+                "rollover"} <= set(log.columns)
+        np.testing.assert_allclose(np.diff(log["t"]), 0.05, atol=1e-9)  # 20 Hz
+        side = read_sidecar(trial.with_name(trial.name.replace(".parquet", ".json")), proto)
+        cells.add((side["participant"], side["method"], side["delay_ms"], side["repetition"]))
+        assert side["trial_order"] in range(1, 17)
+        gaze = read_gaze(gaze_path(trial))
+        assert np.median(np.diff(gaze["t"])) == pytest.approx(1 / 90, abs=1e-5)
+        inside = gaze[["gaze_x", "gaze_y"]].dropna()
+        assert ((inside >= 0) & (inside <= 1)).all().all()
+        assert gaze["t"].iloc[-1] == pytest.approx(log["t"].iloc[-1], abs=0.15)
+    expected = {(p, m, d, 1) for p in ("P01", "P02")
+                for m, d in [(m, d) for m in ("DC", "PTGC", "ePTGC")
+                             for d in (200, 400, 600, 800, 1000)] + [("DC", 0)]}
+    assert cells == expected
+
+
+def test_same_seed_same_bytes_whatever_the_jobs(tmp_path, logs, quick_protocol) -> None:
+    again = tmp_path / "again"
+    assert main(["simulate", "--protocol", str(quick_protocol), "--out", str(again),
+                 "--participants", "2", "--repetitions", "1", "--seed", "7", "--jobs",
+                 "1"]) == 0
+    assert _files(again) == _files(logs)
+    other = tmp_path / "other"
+    assert main(["simulate", "--protocol", str(quick_protocol), "--out", str(other),
+                 "--participants", "2", "--repetitions", "1", "--seed", "8"]) == 0
+    assert _files(other) != _files(logs)
+
+
+def test_each_participant_gets_every_condition_in_a_random_order() -> None:
+    proto = load_protocol(bundled_protocol_path())
+    trials = schedule(proto, participants=3, repetitions=2, seed=1)
+    orders = {}
+    for p in ("P01", "P02", "P03"):
+        mine = [t for t in trials if t.participant == p]
+        assert len(mine) == 32 and sorted(t.order for t in mine) == list(range(1, 33))
+        orders[p] = [(t.method, t.delay_ms, t.repetition) for t in mine]
+    assert len({tuple(o) for o in orders.values()}) == 3
+
+
+def test_a_trial_does_not_depend_on_its_batch(quick_protocol) -> None:
+    proto = load_protocol(quick_protocol)
+    trials = schedule(proto, 1, 1, seed=3)
+    together = simulate_batch(proto, trials)
+    alone = simulate_batch(proto, [trials[5]])[0]
+    for key in together[5].log:
+        np.testing.assert_array_equal(together[5].log[key], alone.log[key])
+    np.testing.assert_array_equal(together[5].gaze["gaze_x"], alone.gaze["gaze_x"])
+
+
+def test_intention_classifier_errs_but_informs() -> None:
+    # ePTGC's classifier reads the gaze, not the route: against the truth (the heading change
+    # over the next 2 s of the *delayed* view it looks at) it must be right mostly, not always
+    from trialstats.route import Route
+    from trialstats.sim import runner
+
+    proto = load_protocol(bundled_protocol_path())
+    route = Route.from_protocol(proto)
+    trials = [t for t in schedule(proto, 2, 1, seed=0) if t.method == "ePTGC"][:3]
+    original = runner.GazeBatch._fit_aoi
+    correct = total = 0
+    for trial in trials:  # one at a time: the spy needs a batch of one row
+        captured: list[int] = []
+
+        def spy(self, captured=captured):
+            original(self)
+            captured.append(int(self.intent[0]))
+
+        runner.GazeBatch._fit_aoi = spy
+        try:
+            res = simulate_batch(proto, [trial])[0]
+        finally:
+            runner.GazeBatch._fit_aoi = original
+        t, x, y = res.log["t"], res.log["x"], res.log["y"]
+        s, _ = route.project_path(x, y)
+        heading = np.unwrap(route.heading_at(s))
+        delay = trial.delay_ms / 1000 / 2  # the gaze looks at the downlink's video
+        for k in range(20, len(captured)):
+            j = np.searchsorted(t, k * 0.1 - delay)
+            j2 = np.searchsorted(t, k * 0.1 - delay + 2.0)
+            if j2 >= len(t):
+                break
+            turn = np.degrees(heading[j2] - heading[j])
+            truth = LEFT if turn > 20 else RIGHT if turn < -20 else STRAIGHT
+            correct += int(captured[k] == truth)
+            total += 1
+    accuracy = correct / total
+    assert total > 500
+    assert 0.6 < accuracy < 0.99
+
+
+def test_cli_usage_errors_are_one_line_exit_2(tmp_path, capsys) -> None:
+    assert main(["simulate", "--out", str(tmp_path / "x"), "--participants", "0"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--participants" in err
+    bad = tmp_path / "bad.toml"
+    bad.write_text(bundled_protocol_path().read_text() + "\n[simulator]\nk_far = true\n")
+    assert main(["simulate", "--protocol", str(bad), "--out", str(tmp_path / "y")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "bad.toml" in err and "simulator.k_far" in err
+    assert not (tmp_path / "y").exists()
+    assert main(["simulate", "--protocol", str(tmp_path / "none.toml"), "--out",
+                 str(tmp_path / "z")]) == 2
+    assert "none.toml" in capsys.readouterr().err
+
+
+def test_sidecar_is_plain_json(logs) -> None:
+    side = json.loads(next(logs.glob("*.json")).read_text())
+    assert set(side) == {"participant", "method", "delay_ms", "repetition", "trial_order",
+                         "sim_seed"}
+
+
+def test_jitter_and_loss_run_and_delay_the_commands(tmp_path) -> None:
+    # with jitter and loss the commands reach the actuator later on average, never earlier
+    text = bundled_protocol_path().read_text() + "\n[simulator]\ntime_limit_s = 8.0\n"
+    plain = tmp_path / "plain.toml"
+    plain.write_text(text)
+    noisy = tmp_path / "noisy.toml"
+    noisy.write_text(text + "jitter_ms = 40.0\nloss = 0.1\n")
+    lags = {}
+    for path in (plain, noisy):
+        proto = load_protocol(path)
+        trial = next(t for t in schedule(proto, 1, 1, seed=2)
+                     if t.method == "DC" and t.delay_ms == 400)
+        log = simulate_batch(proto, [trial])[0].log
+        steer, applied = log["steer"], log["steer_applied"]
+        # the lag (in 20 Hz samples) that best aligns the actuator with the operator
+        errs = [np.abs(applied[k:] - steer[: len(steer) - k]).mean() for k in range(1, 20)]
+        lags[path.stem] = 1 + int(np.argmin(errs))
+    assert lags["plain"] * 0.05 == pytest.approx(0.2 + 0.1, abs=0.06)  # uplink + actuator
+    assert lags["noisy"] >= lags["plain"]
