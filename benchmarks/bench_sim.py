@@ -28,7 +28,8 @@ from pathlib import Path
 
 from trialstats.protocol import bundled_protocol_path, load_protocol
 from trialstats.sim.config import SimConfig
-from trialstats.sim.runner import schedule, simulate_batch
+from trialstats.sim.design import schedule
+from trialstats.sim.runner import simulate_batch
 from trialstats.sim.writer import write_trial
 
 

@@ -14,7 +14,7 @@ import pandas as pd
 import pytest
 
 from trialstats.protocol import bundled_protocol_path, load_protocol
-from trialstats.sim.runner import simulate_to_dir
+from trialstats.sim.parallel import simulate_to_dir
 from trialstats.stats import run_analysis
 from trialstats.table import metrics_table
 

@@ -11,8 +11,9 @@ import pytest
 from trialstats.cli import main
 from trialstats.logs import discover_trials, gaze_path, read_gaze, read_log, read_sidecar
 from trialstats.protocol import bundled_protocol_path, load_protocol
+from trialstats.sim.design import schedule
 from trialstats.sim.gaze import LEFT, RIGHT, STRAIGHT
-from trialstats.sim.runner import schedule, simulate_batch
+from trialstats.sim.runner import simulate_batch
 
 #: a short time limit keeps these tests fast; the files are complete all the same
 QUICK = "\n[simulator]\ntime_limit_s = 12.0\n"

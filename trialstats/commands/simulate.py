@@ -37,7 +37,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 
 def run(args: argparse.Namespace) -> int:
     from trialstats.protocol import bundled_protocol_path, load_protocol
-    from trialstats.sim.runner import simulate_to_dir
+    from trialstats.sim.parallel import simulate_to_dir
 
     if args.participants < 1:
         raise UsageError(f"--participants: expected an integer >= 1, got {args.participants}")

@@ -1,25 +1,23 @@
-"""The experiment: the schedule of trials and the batch simulation loop.
+"""The batch simulation loop: many trials at once, vectorized over the batch.
 
-:func:`schedule` lays out the protocol's design (every factorial condition plus the baseline,
-times the repetitions, in a random order per participant). :func:`simulate_batch` runs any list
-of trials together, vectorized over the batch; each trial draws its noise from its own seeded
-generator, so a trial's result does not depend on which other trials share its batch (or worker
-process). :func:`simulate_to_dir` writes a whole experiment.
+:func:`simulate_batch` runs any list of trials (see :func:`trialstats.sim.design.schedule`)
+together: numpy arrays over the trials, the vehicle at 100 Hz, operators, predictors and gaze at
+10 Hz. Each trial draws its noise from its own seeded generator, so a trial's result does not
+depend on which other trials share its batch (or worker process); trials that have ended are
+dropped from the batch as it goes.
 
 >>> from trialstats.protocol import load_protocol, bundled_protocol_path
->>> trials = schedule(load_protocol(bundled_protocol_path()), participants=9, repetitions=3)
->>> len(trials), trials[0].participant, sorted({t.method for t in trials})
-(432, 'P01', ['DC', 'PTGC', 'ePTGC'])
+>>> from trialstats.sim.design import schedule
+>>> proto = load_protocol(bundled_protocol_path())
+>>> res = simulate_batch(proto, schedule(proto, 1, 1)[:2])  # doctest: +SKIP
+>>> sorted(res[0].log)[:3]  # doctest: +SKIP
+['brake', 'rollover', 'roll']
 """
 
 from __future__ import annotations
 
-import os
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
-from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -27,6 +25,7 @@ from trialstats.errors import UsageError
 from trialstats.protocol import Protocol
 from trialstats.route import Route
 from trialstats.sim.config import SimConfig
+from trialstats.sim.design import METHODS, Trial, schedule
 from trialstats.sim.gaze import GazeBatch, gaze_targets
 from trialstats.sim.guidance import (
     StanleyTracker,
@@ -41,78 +40,13 @@ from trialstats.sim.operator import OperatorBatch, draw_participant, trial_param
 from trialstats.sim.road import RoadTable
 from trialstats.sim.vehicle import VehicleBatch
 
-METHODS = ("DC", "PTGC", "ePTGC")
+__all__ = ["METHODS", "Trial", "TrialResult", "schedule", "simulate_batch"]
+
 #: standard normals and uniforms each trial draws per operator tick
 #: normals: 0-2 operator, 3-20 gaze, 21 uplink jitter, 22-31 downlink jitter (one per step)
 #: uniforms: 0-8 sample dropout, 9-12 glances, 13 blink, 14 uplink loss, 15-24 downlink loss
 N_NORMAL, N_UNIFORM = 32, 25
 NOISE_BLOCK = 200  # ticks of noise drawn at a time
-
-
-@dataclass(frozen=True)
-class Trial:
-    """One simulated trial: who, what condition, which repetition, when, which seed."""
-
-    participant: str
-    method: str
-    delay_ms: float
-    repetition: int
-    order: int  # 1-based position in the participant's session
-    n_trials: int  # trials in the participant's session
-    seed: int
-    person_seed: int
-
-    @property
-    def stem(self) -> str:
-        delay = int(self.delay_ms) if float(self.delay_ms).is_integer() else self.delay_ms
-        return f"{self.participant}_t{self.order:02d}_{self.method}_{delay}ms_r{self.repetition}"
-
-
-def _design_keys(protocol: Protocol) -> tuple[str, str]:
-    """The protocol's method and delay factors (by the analysis settings, else by name)."""
-    design = protocol.design
-    method = protocol.analysis.method_factor
-    delay = protocol.analysis.delay_factor
-    if method is None or delay is None or len(design.factors) != 2:
-        raise UsageError(f"{protocol.path or '<protocol>'}: key 'design.factors': the simulator "
-                         "needs exactly two factors, a method (levels among DC, PTGC, ePTGC, "
-                         "with a reference) and a delay in ms")
-    bad = [lv for lv in design.allowed_levels(method) if lv not in METHODS]
-    if bad:
-        raise UsageError(f"{protocol.path or '<protocol>'}: key 'design.factors' ({method}): "
-                         f"the simulator knows the methods {list(METHODS)}, not {bad}")
-    for lv in design.allowed_levels(delay):
-        if isinstance(lv, str) or lv < 0:
-            raise UsageError(f"{protocol.path or '<protocol>'}: key 'design.factors' ({delay}):"
-                             f" expected delays in ms >= 0, got {lv!r}")
-    return method, delay
-
-
-def schedule(protocol: Protocol, participants: int = 9, repetitions: int = 3,
-             seed: int = 0) -> list[Trial]:
-    """Every participant's trials in a random order (seeded), participants in turn."""
-    method_f, delay_f = _design_keys(protocol)
-    design = protocol.design
-    conditions = [(m, d) for m in design.factor(method_f).levels
-                  for d in design.factor(delay_f).levels]
-    if design.baseline is not None:
-        conditions.append((design.baseline[method_f], design.baseline[delay_f]))
-    root = np.random.SeedSequence(seed)
-    people = root.spawn(participants)
-    trials: list[Trial] = []
-    for i, person in enumerate(people):
-        order_seq, person_seq, *trial_seqs = person.spawn(2 + len(conditions) * repetitions)
-        rng = np.random.default_rng(order_seq)
-        cells = [(m, d, r) for r in range(1, repetitions + 1) for m, d in conditions]
-        order = rng.permutation(len(cells))
-        for pos, c in enumerate(order):
-            m, d, r = cells[int(c)]
-            trials.append(Trial(
-                participant=f"P{i + 1:02d}", method=str(m), delay_ms=float(d), repetition=r,
-                order=pos + 1, n_trials=len(cells),
-                seed=int(trial_seqs[pos].generate_state(1)[0]),
-                person_seed=int(person_seq.generate_state(1)[0])))
-    return trials
 
 
 class _Noise:
@@ -345,117 +279,3 @@ def _take(obj: object, keep: np.ndarray, n: int) -> None:
             setattr(obj, name, [value[int(i)] for i in keep])
     if hasattr(obj, "rebatch"):
         obj.rebatch(len(keep))
-
-
-def simulate_to_dir(protocol: Protocol, out: str | os.PathLike[str], participants: int = 9,
-                    repetitions: int = 3, seed: int = 0, jobs: int | None = None) -> str:
-    """Simulate the protocol's experiment into folder ``out`` (replaced atomically).
-
-    Returns a one-line summary. The trials are split over ``jobs`` processes (default: up to
-    2), each simulating its share as one batch and writing its files; the files do not depend
-    on ``jobs``. A progress bar (trials simulated, then written) goes to stderr on a terminal.
-    """
-    from trialstats._atomic import atomic_dir
-    from trialstats.sim.writer import write_protocol
-
-    cfg = SimConfig.from_protocol(protocol)
-    trials = schedule(protocol, participants, repetitions, seed)
-    jobs = max(1, min(jobs or min(2, os.cpu_count() or 1), len(trials)))
-    with atomic_dir(out) as work:
-        write_protocol(work, protocol)
-        counts = _run_and_write(protocol, trials, cfg, Path(work), jobs)
-    n_fin, n_roll = (sum(c[i] for c in counts) for i in (0, 1))
-    return (f"simulated {len(trials)} trials ({n_fin} finished, {n_roll} rolled over, "
-            f"{len(trials) - n_fin - n_roll} unfinished) into {out}")
-
-
-_COUNTER: Any = None  # shared count of progress units, set in each worker
-
-
-def _init_worker(counter: Any) -> None:
-    global _COUNTER
-    _COUNTER = counter
-
-
-def _tick(k: int) -> None:
-    if _COUNTER is not None:
-        with _COUNTER.get_lock():
-            _COUNTER.value += k
-
-
-def _simulate_and_write(args: tuple[Protocol, list[Trial], SimConfig, Path]) -> tuple[int, int]:
-    from trialstats.sim.writer import write_trial
-
-    protocol, trials, cfg, folder = args
-    results = simulate_batch(protocol, trials, cfg, progress=_tick)
-    for res in results:
-        write_trial(folder, res)
-        _tick(1)
-    return sum(r.finished for r in results), sum(r.rolled_over for r in results)
-
-
-def _run_and_write(protocol: Protocol, trials: list[Trial], cfg: SimConfig, folder: Path,
-                   jobs: int) -> list[tuple[int, int]]:
-    import multiprocessing as mp
-    import sys
-    import time
-
-    counter = mp.get_context("fork").Value("l", 0)
-    parts = [(protocol, trials[i::jobs], cfg, folder) for i in range(jobs)]
-    total = 2 * len(trials)
-    bar = _Bar(total) if sys.stderr.isatty() else None
-    try:
-        if jobs == 1:
-            _init_worker(counter)
-            out = [_simulate_and_write(parts[0])]
-            _init_worker(None)
-            return out
-        with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("fork"),
-                                 initializer=_init_worker, initargs=(counter,)) as pool:
-            futures = [pool.submit(_simulate_and_write, part) for part in parts]
-            while not all(f.done() for f in futures):
-                if bar is not None:
-                    bar.update(counter.value)
-                time.sleep(0.1)
-            return [f.result() for f in futures]
-    finally:
-        if bar is not None:
-            bar.close()
-
-
-class _Bar:
-    """A rich progress bar on stderr, advanced to absolute counts."""
-
-    def __init__(self, total: int) -> None:
-        from rich.console import Console
-        from rich.progress import Progress
-
-        self.progress = Progress(console=Console(stderr=True), transient=True)
-        self.progress.start()
-        self.task = self.progress.add_task("simulating, then writing trials", total=total)
-
-    def update(self, done: int) -> None:
-        self.progress.update(self.task, completed=done)
-
-    def close(self) -> None:
-        self.progress.stop()
-
-
-def run_trials(protocol: Protocol, trials: list[Trial], cfg: SimConfig,
-               jobs: int = 1) -> list[TrialResult]:
-    """Simulate ``trials`` in ``jobs`` processes (interleaved shares); results in input order."""
-    if jobs <= 1 or len(trials) < 2:
-        return simulate_batch(protocol, trials, cfg)
-    parts = [trials[i::jobs] for i in range(jobs)]
-    with ProcessPoolExecutor(max_workers=jobs) as pool:
-        outs = list(pool.map(_batch_worker, [(protocol, part, cfg) for part in parts]))
-    merged: list[TrialResult | None] = [None] * len(trials)
-    for i, out in enumerate(outs):
-        for j, res in enumerate(out):
-            merged[i + j * jobs] = res
-    return [r for r in merged if r is not None]
-
-
-def _batch_worker(args: tuple[Protocol, list[Trial], SimConfig]) -> list[TrialResult]:
-    protocol, trials, cfg = args
-    return simulate_batch(protocol, trials, cfg)

@@ -1,0 +1,137 @@
+"""A whole experiment into a folder: worker processes, their files, the progress bar.
+
+:func:`simulate_to_dir` schedules the protocol's design, splits the trials over up to two
+processes (each one vectorized batch that writes its own files) and replaces the output folder
+atomically; :func:`run_trials` does the same in memory. The files do not depend on the number
+of processes.
+
+>>> from trialstats.protocol import load_protocol, bundled_protocol_path
+>>> simulate_to_dir(load_protocol(bundled_protocol_path()), "logs")  # doctest: +SKIP
+'simulated 432 trials (423 finished, 9 rolled over, 0 unfinished) into logs'
+"""
+
+from __future__ import annotations
+
+import os
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+from trialstats.protocol import Protocol
+from trialstats.sim.config import SimConfig
+from trialstats.sim.design import Trial, schedule
+from trialstats.sim.runner import TrialResult, simulate_batch
+
+
+def simulate_to_dir(protocol: Protocol, out: str | os.PathLike[str], participants: int = 9,
+                    repetitions: int = 3, seed: int = 0, jobs: int | None = None) -> str:
+    """Simulate the protocol's experiment into folder ``out`` (replaced atomically).
+
+    Returns a one-line summary. The trials are split over ``jobs`` processes (default: up to
+    2), each simulating its share as one batch and writing its files; the files do not depend
+    on ``jobs``. A progress bar (trials simulated, then written) goes to stderr on a terminal.
+    """
+    from trialstats._atomic import atomic_dir
+    from trialstats.sim.writer import write_protocol
+
+    cfg = SimConfig.from_protocol(protocol)
+    trials = schedule(protocol, participants, repetitions, seed)
+    jobs = max(1, min(jobs or min(2, os.cpu_count() or 1), len(trials)))
+    with atomic_dir(out) as work:
+        write_protocol(work, protocol)
+        counts = _run_and_write(protocol, trials, cfg, Path(work), jobs)
+    n_fin, n_roll = (sum(c[i] for c in counts) for i in (0, 1))
+    return (f"simulated {len(trials)} trials ({n_fin} finished, {n_roll} rolled over, "
+            f"{len(trials) - n_fin - n_roll} unfinished) into {out}")
+
+
+_COUNTER: Any = None  # shared count of progress units, set in each worker
+
+
+def _init_worker(counter: Any) -> None:
+    global _COUNTER
+    _COUNTER = counter
+
+
+def _tick(k: int) -> None:
+    if _COUNTER is not None:
+        with _COUNTER.get_lock():
+            _COUNTER.value += k
+
+
+def _simulate_and_write(args: tuple[Protocol, list[Trial], SimConfig, Path]) -> tuple[int, int]:
+    from trialstats.sim.writer import write_trial
+
+    protocol, trials, cfg, folder = args
+    results = simulate_batch(protocol, trials, cfg, progress=_tick)
+    for res in results:
+        write_trial(folder, res)
+        _tick(1)
+    return sum(r.finished for r in results), sum(r.rolled_over for r in results)
+
+
+def _run_and_write(protocol: Protocol, trials: list[Trial], cfg: SimConfig, folder: Path,
+                   jobs: int) -> list[tuple[int, int]]:
+    import multiprocessing as mp
+    import sys
+    import time
+
+    counter = mp.get_context("fork").Value("l", 0)
+    parts = [(protocol, trials[i::jobs], cfg, folder) for i in range(jobs)]
+    total = 2 * len(trials)
+    bar = _Bar(total) if sys.stderr.isatty() else None
+    try:
+        if jobs == 1:
+            _init_worker(counter)
+            out = [_simulate_and_write(parts[0])]
+            _init_worker(None)
+            return out
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("fork"),
+                                 initializer=_init_worker, initargs=(counter,)) as pool:
+            futures = [pool.submit(_simulate_and_write, part) for part in parts]
+            while not all(f.done() for f in futures):
+                if bar is not None:
+                    bar.update(counter.value)
+                time.sleep(0.1)
+            return [f.result() for f in futures]
+    finally:
+        if bar is not None:
+            bar.close()
+
+
+class _Bar:
+    """A rich progress bar on stderr, advanced to absolute counts."""
+
+    def __init__(self, total: int) -> None:
+        from rich.console import Console
+        from rich.progress import Progress
+
+        self.progress = Progress(console=Console(stderr=True), transient=True)
+        self.progress.start()
+        self.task = self.progress.add_task("simulating, then writing trials", total=total)
+
+    def update(self, done: int) -> None:
+        self.progress.update(self.task, completed=done)
+
+    def close(self) -> None:
+        self.progress.stop()
+
+
+def run_trials(protocol: Protocol, trials: list[Trial], cfg: SimConfig,
+               jobs: int = 1) -> list[TrialResult]:
+    """Simulate ``trials`` in ``jobs`` processes (interleaved shares); results in input order."""
+    if jobs <= 1 or len(trials) < 2:
+        return simulate_batch(protocol, trials, cfg)
+    parts = [trials[i::jobs] for i in range(jobs)]
+    with ProcessPoolExecutor(max_workers=jobs) as pool:
+        outs = list(pool.map(_batch_worker, [(protocol, part, cfg) for part in parts]))
+    merged: list[TrialResult | None] = [None] * len(trials)
+    for i, out in enumerate(outs):
+        for j, res in enumerate(out):
+            merged[i + j * jobs] = res
+    return [r for r in merged if r is not None]
+
+
+def _batch_worker(args: tuple[Protocol, list[Trial], SimConfig]) -> list[TrialResult]:
+    protocol, trials, cfg = args
+    return simulate_batch(protocol, trials, cfg)
