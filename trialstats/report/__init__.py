@@ -21,6 +21,7 @@ from trialstats.report.content import (
     descriptives_table,
     figure,
     heading,
+    large_scores_note,
     note,
     pairs_sentence,
     pairs_table,
@@ -124,6 +125,9 @@ def build_report_data(protocol: Any, table: pd.DataFrame, analysis: Any,
     if scores is not None and len(scores) and method is not None and delay is not None:
         metrics = list(protocol.metrics)
         blocks.append(table_v(scores, metrics, method, delay))
+        warning = large_scores_note(scores, metrics, method, delay)
+        if warning:
+            blocks.append(note(warning))
         blocks.append(signed_table(scores, metrics, method, delay))
         blocks += _figure_blocks(figures, "overall")
         sentence = scores_paragraph(scores, method, delay)

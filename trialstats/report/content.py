@@ -397,3 +397,22 @@ def simple_effects_table(se: pd.DataFrame, method: str, delay: str,
     return table(f"Simple effect of {method} at each {delay} for {label}: one-way RM-ANOVA, "
                  "Greenhouse-Geisser corrected df and p.",
                  [delay, "df (GG)", "F", "p GG", "partial η²"], rows)
+
+
+def large_scores_note(scores: pd.DataFrame, metrics: Sequence[str], method: str,
+                      delay: str) -> str:
+    """A warning where a score exceeds 100 %: Eq. 9 divides by |r_d - r_0|, so where the
+    reference at that delay is barely worse than the baseline, small differences blow up."""
+    cases = []
+    for r in scores.astype(object).to_dict("records"):
+        for m in metrics:
+            P = float(r[f"P_{m}"])
+            if np.isfinite(P) and P > 1.0:
+                cases.append(f"{m} of {level_text(r[method])} at {level_text(r[delay])} "
+                             f"({fmt_pct(P)}%)")
+    if not cases:
+        return ""
+    return ("Scores above 100%: " + ", ".join(cases) + ". Eq. 9 divides by |r_d - r_0|; "
+            "where the reference method at that delay is barely worse than the baseline, that "
+            "denominator is small and the score magnifies small differences. Read such values "
+            "with the signed scores and the pairwise comparisons.")
