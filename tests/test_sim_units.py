@@ -206,3 +206,14 @@ def test_simulator_table_keys_are_validated(tmp_path) -> None:
         SimConfig.from_mapping({"k_far": "high"}, "x.toml")
     with pytest.raises(UsageError, match=r"'simulator\.loss'"):
         SimConfig.from_mapping({"loss": 0.95}, "x.toml")
+
+
+@pytest.mark.parametrize("name", ["config", "design", "gaze", "guidance", "network", "operator",
+                                  "parallel", "road", "runner", "vehicle", "writer"])
+def test_docstring_examples(name: str) -> None:
+    import doctest
+    import importlib
+
+    module = importlib.import_module(f"trialstats.sim.{name}")
+    result = doctest.testmod(module, optionflags=doctest.ELLIPSIS)
+    assert result.failed == 0
