@@ -159,6 +159,12 @@ def test_csv_input_writes_every_output(csv_run) -> None:
         assert (out / "figures" / f"{stem}.pdf").is_file()
         assert (out / "figures" / f"{stem}.png").is_file()
     assert not list(root.glob(".out.*")), "no build folder left behind"
+    import os
+
+    mask = os.umask(0)
+    os.umask(mask)
+    assert (out / "report.pdf").stat().st_mode & 0o777 == 0o666 & ~mask  # not private
+    assert out.stat().st_mode & 0o777 == 0o777 & ~mask
     anova = pd.read_csv(out / "anova.csv")
     assert list(anova.columns[:3]) == ["metric", "transform", "source"]
     assert anova.loc[anova.metric == "D2C", "transform"].unique().tolist() == ["log"]
