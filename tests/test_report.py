@@ -222,3 +222,25 @@ def test_docstring_examples(module: str) -> None:
     result = doctest.testmod(importlib.import_module(module),
                              optionflags=doctest.NORMALIZE_WHITESPACE)
     assert result.attempted > 0 and result.failed == 0
+
+
+def test_pairs_sentence_gives_the_direction_of_each_difference(run) -> None:
+    out, result = run
+    pw = pd.read_csv(out / "pairwise.csv")
+    sel = pw[(pw.metric == "TCT") & (pw.factor == "method") & (pw.A == "DC") & pw.significant]
+    assert len(sel) > 0
+    sentence = _after_table(result.report_data,
+                            "Pairwise comparisons of method at each delay_ms for TCT")["text"]
+    assert sentence.startswith("Of the 9 pairwise comparisons")
+    for other, grp in sel.groupby("B"):
+        part = sentence.split(f"{other} differed from DC at ")[1].split(";")[0]
+        for r in grp.itertuples():
+            word = "lower" if r.mean_diff > 0 else "higher"  # mean_diff = DC - other
+            assert f"{r.fixed_level} ({word})" in part
+
+
+def _after_table(data: dict, caption_start: str) -> dict:
+    blocks = data["blocks"]
+    i = next(i for i, b in enumerate(blocks)
+             if b["kind"] == "table" and b["caption"].startswith(caption_start))
+    return blocks[i + 1]

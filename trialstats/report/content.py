@@ -357,6 +357,9 @@ def scores_paragraph(scores: pd.DataFrame, method: str, delay: str) -> str:
             continue
         best = sub.loc[sub["P_overall"].idxmax()]
         worst = sub.loc[sub["P_overall"].idxmin()]
+        if fmt_pct(best["P_overall"]) == fmt_pct(worst["P_overall"]):
+            parts.append(f"{level_text(m)} scored {fmt_pct(best['P_overall'])}% at every level")
+            continue
         parts.append(f"{level_text(m)} scored between {fmt_pct(worst['P_overall'])}% (at "
                      f"{level_text(worst[delay])}) and {fmt_pct(best['P_overall'])}% (at "
                      f"{level_text(best[delay])})")
@@ -374,8 +377,12 @@ def pairs_sentence(pw: pd.DataFrame, method: str, delay: str, reference: Any) ->
     parts = []
     for (a, b), grp in ref.groupby(["A", "B"], sort=False):
         other = b if a == reference else a
-        levels = [level_text(v) for v in grp.loc[grp["significant"].astype(bool),
-                                                   "fixed_level"]]
+        levels = []
+        for r in grp[grp["significant"].astype(bool)].itertuples(index=False):
+            # mean_diff is A - B: the sign says whether the other method was higher or lower
+            other_minus_ref = -r.mean_diff if a == reference else r.mean_diff
+            levels.append(f"{level_text(r.fixed_level)} "
+                          f"({'higher' if other_minus_ref > 0 else 'lower'})")
         where = ", ".join(levels) if levels else "no level"
         parts.append(f"{level_text(other)} differed from {level_text(reference)} at {where}")
     return (f"Of the {len(sel)} pairwise comparisons of {method} at each {delay}, {n_sig} were "
@@ -407,7 +414,7 @@ def large_scores_note(scores: pd.DataFrame, metrics: Sequence[str], method: str,
     for r in scores.astype(object).to_dict("records"):
         for m in metrics:
             P = float(r[f"P_{m}"])
-            if np.isfinite(P) and P > 1.0:
+            if np.isfinite(P) and P > 1.0 and float(r[f"gate_{m}"]) > 0:  # shown in Table V
                 cases.append(f"{m} of {level_text(r[method])} at {level_text(r[delay])} "
                              f"({fmt_pct(P)}%)")
     if not cases:
