@@ -119,3 +119,15 @@ def test_empty_file_is_an_input_error(tmp_path: Path, capsys) -> None:
     code, err = _run(capsys, "anova", str(table), "--dv", "rt", "--subject", "id", "--within",
                      "angle", "-o", str(tmp_path / "a.csv"))
     assert code == 1 and f"{table}: cannot read as CSV" in err and err.count("\n") == 1
+
+
+@pytest.mark.parametrize("option", ["-o", "--pairwise"])
+def test_an_output_that_is_a_folder_is_a_usage_error(tmp_path: Path, capsys, option) -> None:
+    folder = tmp_path / "out.csv"
+    folder.mkdir()
+    other = ["--pairwise", str(tmp_path / "p.csv")] if option == "-o" else [
+        "-o", str(tmp_path / "a.csv")]
+    code, err = _run(capsys, "anova", str(DATA / "md_12_1.csv"), "--dv", "rt", "--subject",
+                     "id", "--within", "angle", option, str(folder), *other)
+    assert code == 2 and f"{folder}: is a folder" in err and err.count("\n") == 1
+    assert not (tmp_path / "a.csv").exists() and not (tmp_path / "p.csv").exists()

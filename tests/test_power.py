@@ -215,6 +215,15 @@ def test_power_usage_errors_exit_2_with_one_line(tmp_path, capsys, args, message
     assert message in err and err.count("\n") == 1
 
 
+@pytest.mark.parametrize("taken", ["power.csv", "power.png"])
+def test_power_output_that_is_a_folder_is_a_usage_error(tmp_path, capsys, taken):
+    (tmp_path / taken).mkdir()
+    code = main(["power", "--protocol", str(bundled_protocol_path()), "--effects", str(EFFECTS),
+                 "--participants", "6", "--sims", "10", "-o", str(tmp_path / "power.csv")])
+    err = capsys.readouterr().err
+    assert code == 2 and f"{tmp_path / taken}: is a folder" in err and err.count("\n") == 1
+
+
 def test_power_needs_exactly_one_source(capsys):
     with pytest.raises(SystemExit) as exc:
         main(["power", "--protocol", str(bundled_protocol_path())])

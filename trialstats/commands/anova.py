@@ -32,8 +32,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     p.add_argument("--within", nargs="+", required=True, metavar="COL",
                    help="within-subject factor column(s), one to three")
     p.add_argument("--transform", choices=TRANSFORMS, default="none",
-                   help="none, log (all values > 0) or auto (log when Levene rejects "
-                   "homogeneity at --alpha) (default: none)")
+                   help="none, log (all values > 0) or auto (log when Brown-Forsythe "
+                   "rejects homogeneity at --alpha) (default: none)")
     p.add_argument("--aggregate", choices=("mean", "median"), default="mean",
                    help="how repetitions per subject x cell are combined (default: mean)")
     p.add_argument("--alpha", type=float, default=0.05,
@@ -66,7 +66,7 @@ def _read_table(path: str) -> pd.DataFrame:
 def run(args: argparse.Namespace) -> int:
     import sys
 
-    from trialstats._atomic import atomic_write_text
+    from trialstats.cli import check_output, write_output
     from trialstats.errors import InputError, UsageError
     from trialstats.protocol import MetricSpec
     from trialstats.stats.analysis import run_analysis
@@ -86,6 +86,8 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"{args.table}: the output would overwrite the input table")
     if len(set(outputs)) < len(outputs):
         raise UsageError("-o and --pairwise name the same file")
+    for path in outputs:
+        check_output(path)
     table = _read_table(args.table)
     metrics = {dv: MetricSpec(dv, transform=args.transform) for dv in args.dv}
     try:
@@ -103,10 +105,9 @@ def run(args: argparse.Namespace) -> int:
         if row.requested == "auto":
             sys.stderr.write(f"trialstats anova: {row.metric}: transform {row.chosen}: "
                              f"{row.reason}\n")
-    atomic_write_text(args.output, result.anova.to_csv(index=False, lineterminator="\n"))
+    write_output(args.output, result.anova.to_csv(index=False, lineterminator="\n"))
     if args.pairwise is not None:
-        atomic_write_text(args.pairwise,
-                          result.pairwise.to_csv(index=False, lineterminator="\n"))
+        write_output(args.pairwise, result.pairwise.to_csv(index=False, lineterminator="\n"))
     return 0
 
 

@@ -39,7 +39,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 def run(args: argparse.Namespace) -> int:
     import sys
 
-    from trialstats._atomic import atomic_write_text
+    from trialstats.cli import check_output, write_output
     from trialstats.protocol import load_protocol
     from trialstats.table import metrics_table, table_to_csv
 
@@ -48,17 +48,13 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"{logs_dir}: no such folder")
     if args.jobs is not None and args.jobs < 1:
         raise UsageError(f"--jobs: expected a number >= 1, got {args.jobs}")
-    if args.output.is_dir():
-        raise UsageError(f"{args.output}: is a folder, expected the path of a CSV file")
+    check_output(args.output)
     proto_path = args.protocol if args.protocol is not None else logs_dir / "protocol.toml"
     if args.protocol is None and not proto_path.is_file():
         raise UsageError(f"{proto_path}: no such protocol file (give one with --protocol FILE)")
     protocol = load_protocol(proto_path)
     table = metrics_table(logs_dir, protocol, jobs=args.jobs, show_progress=True)
-    try:
-        atomic_write_text(args.output, table_to_csv(table))
-    except OSError as exc:
-        raise UsageError(f"{args.output}: cannot write: {exc.strerror or exc}") from None
+    write_output(args.output, table_to_csv(table))
     n_err = int((table["exclusion"] == "error").sum()) if len(table) else 0
     n_valid = int(table["valid"].sum()) if len(table) else 0
     sys.stderr.write(f"{len(table)} files: {n_valid} valid, {len(table) - n_valid} excluded "

@@ -82,7 +82,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     import pandas as pd
 
-    from trialstats._atomic import atomic_write_text
+    from trialstats.cli import check_output, write_output
     from trialstats.figures import save_figure
     from trialstats.power import power_curve, power_figure, smallest_n
     from trialstats.protocol import load_protocol
@@ -96,6 +96,8 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--target {args.target}: expected a power between 0 and 1")
     if args.output.suffix.lower() != ".csv":
         raise UsageError(f"-o {args.output}: expected a .csv file name")
+    for path in (args.output, *(args.output.with_suffix(x) for x in (".pdf", ".png"))):
+        check_output(path)
     protocol = load_protocol(args.protocol)
     design = WithinDesign.from_protocol(protocol)
     if args.effects is not None:
@@ -121,7 +123,7 @@ def run(args: argparse.Namespace) -> int:
     curve = power_curve(design, truths, participants, sims=args.sims, seed=args.seed,
                         alpha=analysis.alpha, method=method, reference=reference, other=other,
                         p_adjust=analysis.p_adjust)
-    atomic_write_text(args.output, curve.to_csv(index=False, lineterminator="\n"))
+    write_output(args.output, curve.to_csv(index=False, lineterminator="\n"))
     fig = power_figure(curve, args.target)
     figures = save_figure(fig, args.output.parent, args.output.stem)
     print_table(curve, source, args.sims)
