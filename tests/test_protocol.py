@@ -84,6 +84,9 @@ def test_rollover_roll_threshold() -> None:
     (MINIMAL.replace('levels = ["A", "B"] }', 'levels = ["A", "B"], reference = "C" }'),
      r"'design.factors\[0\].reference'"),
     (MINIMAL.replace('run"', 'run"\nbaseline = { colour = "A" }'), r"'design.baseline'"),
+    (MINIMAL.replace('run"', 'run"\nbaseline = { method = "B" }'),
+     r"'design.baseline': expected a condition outside the factorial .* \{method = 'B'\} is a "
+     r"cell"),
     (MINIMAL + "[route.extra]\n", r"unknown key 'route.extra'"),
     ("[design\n", r"not valid TOML"),
     (MINIMAL.replace('["A", "B"]', '["A", nan]'), r"a finite number"),

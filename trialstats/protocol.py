@@ -195,6 +195,13 @@ def _parse_design(raw: Any, where: str) -> Design:
         if not isinstance(baseline, dict) or set(baseline) != set(names):
             raise _err(where, "design.baseline", f"a table with exactly the keys {names}")
         baseline = {k: _level(v, where, f"design.baseline.{k}") for k, v in baseline.items()}
+        # a baseline that is a cell of the factorial would take that cell's trials out of the
+        # ANOVA (the statistics separate baseline rows by this table) and empty the cell
+        if all(baseline[f.name] in f.levels for f in factors):
+            cell = ", ".join(f"{f.name} = {baseline[f.name]!r}" for f in factors)
+            raise _err(where, "design.baseline", f"a condition outside the factorial (at least "
+                       f"one level that is not among the factor's levels); {{{cell}}} is a "
+                       f"cell of the design")
     return Design(subject, repetition, tuple(factors), baseline)
 
 
