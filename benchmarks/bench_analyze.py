@@ -2,7 +2,7 @@
 
 Times, as a user would see them (a fresh ``python -m trialstats.cli`` process each, imports
 included): ``trialstats metrics LOGS -o metrics.csv`` (the bare metrics step, the baseline) and
-``trialstats analyze LOGS --out DIR`` (metrics, statistics, every CSV, summary.json, 16 figures
+``trialstats analyze LOGS --out DIR`` (metrics, statistics, every CSV, summary.json, 9 figures
 as PDF + PNG, report.pdf). Also, in-process: reading every trial file with ``read_log`` (the
 floor any analysis pays). The logs are ``sample_logs/`` when it holds a protocol, else a study
 simulated once into ``benchmarks/_work/logs`` (9 participants x 16 conditions x 3 repetitions).
