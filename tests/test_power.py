@@ -249,3 +249,14 @@ def test_one_factor_design_has_anova_power_only_and_matches_analytic_power():
     expected = analytic_power(d, mu, cov, 10, "delay_ms")
     lo, hi = stats.binom.interval(0.99, 4000, expected)
     assert lo / 4000 <= curve["power_uncorrected"].iloc[0] <= hi / 4000
+
+
+@pytest.mark.parametrize("module", ["trialstats.power", "trialstats.commands.power",
+                                    "trialstats.cli"])
+def test_docstring_examples_of_power_and_cli(module):
+    import doctest
+    import importlib
+
+    result = doctest.testmod(importlib.import_module(module),
+                             optionflags=doctest.NORMALIZE_WHITESPACE)
+    assert result.attempted > 0 and result.failed == 0

@@ -122,3 +122,16 @@ def test_docstring_examples_of_protocol() -> None:
 
     result = doctest.testmod(trialstats.protocol, optionflags=doctest.NORMALIZE_WHITESPACE)
     assert result.attempted > 0 and result.failed == 0
+
+
+def test_every_public_name_resolves_and_the_subpackages_are_exported() -> None:
+    import trialstats
+    import trialstats.stats
+    import trialstats.synth
+
+    for name in trialstats.__all__:
+        assert getattr(trialstats, name) is not None
+    missing = [n for n in (*trialstats.stats.__all__, *trialstats.synth.__all__)
+               if n != "STATISTICS" and n not in trialstats.__all__]
+    assert missing == []
+    assert trialstats.MetricSpec is trialstats.protocol.MetricSpec  # run_analysis needs it
