@@ -260,3 +260,30 @@ def test_docstring_examples_of_power_and_cli(module):
     result = doctest.testmod(importlib.import_module(module),
                              optionflags=doctest.NORMALIZE_WHITESPACE)
     assert result.attempted > 0 and result.failed == 0
+
+
+def test_fit_pilot_matches_float_levels_read_back_from_csv(tmp_path):
+    # levels such as 0.5 and 1.0 come back from a CSV as floats; 1.0 must still be the level
+    # 1.0 (the pilot reader once turned the text "1.0" into "1" and lost every such row)
+    from trialstats.protocol import parse_protocol
+
+    proto = parse_protocol("""
+[design]
+subject = "driver"
+repetition = "run"
+factors = [{ name = "gain", levels = [0.5, 1.0] }]
+[route]
+width_m = 4.0
+segments = [{ straight = 100.0 }]
+""", "gain.toml")
+    rng = np.random.default_rng(4)
+    rows = [{"driver": f"S{s}", "gain": g, "run": r, "TCT": 50 + s + 3 * g + rng.normal(),
+             "valid": True} for s in range(5) for g in (0.5, 1.0) for r in (1, 2)]
+    path = tmp_path / "pilot.csv"
+    pd.DataFrame(rows).to_csv(path, index=False)
+    table = pd.read_csv(path)
+    truths, info = fit_pilot(table, proto, metrics=["TCT"])
+    assert info["TCT"]["participants"] == 5
+    expected = table.groupby(["driver", "gain"])["TCT"].mean().unstack("gain")[[0.5, 1.0]]
+    np.testing.assert_allclose(truths["TCT"].means, expected.mean().to_numpy())
+    np.testing.assert_allclose(truths["TCT"].cov, np.cov(expected.to_numpy(), rowvar=False))

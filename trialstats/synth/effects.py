@@ -172,12 +172,17 @@ def load_effects(path: str | Path, protocol: Protocol) -> dict[str, MetricTruth]
 
 
 def _match_levels(values: pd.Series, levels: tuple) -> pd.Series:
-    """Map a column read from CSV onto the protocol's levels (CSV gives text or numbers)."""
-    by_text = {str(lv): lv for lv in levels}
-    text = values.astype(str).str.strip()
-    # "200.0" and "200" name the same numeric level
-    text = text.where(~text.str.fullmatch(r"-?\d+\.0"), text.str[:-2])
-    return text.map(by_text)
+    """Map a column read from CSV onto the protocol's levels (NaN where none matches).
+
+    The sidecar reader's :func:`trialstats.logs.match_level` decides, so a pilot table matches
+    levels exactly as ``trialstats metrics`` did (``"200"``, ``200`` and ``200.0`` are the level
+    ``200``; ``1.0`` is the level ``1.0``).
+    """
+    from trialstats.logs import match_level
+
+    lookup = {v: match_level(v.item() if isinstance(v, np.generic) else v, levels)
+              for v in pd.unique(values.dropna())}
+    return values.map(lookup)
 
 
 def subject_cell_means(table: pd.DataFrame, protocol: Protocol, metric: str,
@@ -185,10 +190,15 @@ def subject_cell_means(table: pd.DataFrame, protocol: Protocol, metric: str,
     """Valid factorial trials of ``metric`` averaged per subject x cell (protocol aggregate),
     complete subjects only, transformed as the protocol says: (subjects x cells frame, transform).
 
-    The transform is decided by ``trialstats.stats.assumptions.choose_transform`` as in the
-    analysis (``auto``: log when Brown-Forsythe rejects equal variances across cells at the
-    protocol's alpha, as the study did for D2C).
+    Aggregation and listwise deletion are those of the analysis
+    (:func:`trialstats.stats.aggregate_cells`), and so is the transform decision
+    (:func:`trialstats.stats.choose_transform`; ``auto``: log when Brown-Forsythe rejects
+    equal variances across cells at the protocol's alpha, as the study did for D2C), so power
+    is planned on the scale the study will be analysed on.
     """
+    from trialstats.stats.aggregate import aggregate_cells
+    from trialstats.stats.assumptions import apply_transform, choose_transform
+
     design = protocol.design
     wd = WithinDesign.from_protocol(protocol)
     need = [design.subject, *wd.names, metric, "valid"]
@@ -201,29 +211,19 @@ def subject_cell_means(table: pd.DataFrame, protocol: Protocol, metric: str,
     df = df[valid]
     for name, levels in zip(wd.names, wd.levels, strict=True):
         df[name] = _match_levels(df[name], levels)
-    df = df.dropna(subset=list(wd.names))  # the baseline and other non-factorial trials
+    df = df.dropna(subset=[design.subject, *wd.names])  # the baseline, non-factorial trials
     df[metric] = pd.to_numeric(df[metric], errors="coerce")
-    df = df.dropna(subset=[metric])
-    agg = protocol.analysis.aggregate
-    cells = df.groupby([design.subject, *wd.names], sort=False)[metric].agg(agg)
-    wide = cells.unstack(list(wd.names))
-    wide = wide.reindex(columns=pd.MultiIndex.from_tuples(wd.cells()) if len(wd.names) > 1
-                        else [c[0] for c in wd.cells()])
-    n_all = wide.shape[0]
-    wide = wide.dropna(axis=0, how="any").sort_index()
-    if len(wide) < 2:
-        raise InputError(f"{where}: {metric}: {len(wide)} of {n_all} participants have a valid "
-                         f"trial in every one of the {wd.n_cells} cells; need at least 2")
-    # the analysis' own transform decision (trialstats.stats), so power is planned on the
-    # scale the study will be analysed on
-    from trialstats.stats.assumptions import choose_transform
-
-    y_raw = wide.to_numpy(dtype=float).reshape(len(wide), *wd.shape)
-    decision = choose_transform(y_raw, protocol.metric(metric).transform,
+    agg = aggregate_cells(df, metric, design.subject, wd.names,
+                          aggregate=protocol.analysis.aggregate,
+                          levels=dict(zip(wd.names, map(list, wd.levels), strict=True)),
+                          what=where)
+    decision = choose_transform(agg.Y, protocol.metric(metric).transform,
                                 protocol.analysis.alpha, metric, df[metric].to_numpy(), where)
     transform = decision["chosen"]
-    if transform == "log":
-        wide = np.log(wide)
+    columns = (pd.MultiIndex.from_tuples(agg.cells) if len(wd.names) > 1
+               else [c[0] for c in agg.cells])
+    wide = pd.DataFrame(apply_transform(agg.Y, transform).reshape(len(agg.subjects), -1),
+                        index=agg.subjects, columns=columns)
     return wide, transform
 
 
