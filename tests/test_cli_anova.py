@@ -94,7 +94,13 @@ def test_bad_values_exit_1_naming_file_and_row(tmp_path: Path, capsys) -> None:
     code, err = _run(capsys, "anova", str(table), "--dv", "rt", "--subject", "id", "--within",
                      "angle", "noise", "-o", str(tmp_path / "a.csv"))
     assert code == 1 and err.count("\n") == 1
-    assert f"{table}: column 'rt', data row 3: expected a number, got 'fast'" in err
+    assert f"{table}: column 'rt', data row 3: expected a finite number, got 'fast'" in err
+    text[3] = text[3].rsplit(",", 1)[0] + ",inf"  # pandas reads inf as a number
+    table.write_text("\n".join(text) + "\n")
+    code, err = _run(capsys, "anova", str(table), "--dv", "rt", "--subject", "id", "--within",
+                     "angle", "noise", "-o", str(tmp_path / "a.csv"))
+    assert code == 1 and err.count("\n") == 1
+    assert f"{table}: column 'rt', data row 3: expected a finite number, got inf" in err
     src = pd.read_csv(DATA / "md_12_1.csv")
     src.loc[0, "rt"] = 0
     src.to_csv(table, index=False)

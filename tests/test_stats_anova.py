@@ -302,7 +302,11 @@ def test_bad_inputs_name_the_column_and_row() -> None:
     with pytest.raises(UsageError, match="no column 'z'"):
         rm_anova(df, dv="z", subject="subject", within="A")
     df.loc[5, "y"] = "n/a"
-    with pytest.raises(InputError, match=r"column 'y', data row 6: expected a number"):
+    with pytest.raises(InputError, match=r"column 'y', data row 6: expected a finite number"):
+        rm_anova(df, dv="y", subject="subject", within="A")
+    df.loc[5, "y"] = -np.inf  # was a ValueError from the ANOVA core, not a message
+    with pytest.raises(InputError, match=r"column 'y', data row 6: expected a finite number, "
+                                         r"got -inf"):
         rm_anova(df, dv="y", subject="subject", within="A")
 
 

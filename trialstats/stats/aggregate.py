@@ -83,14 +83,22 @@ def describe_cell(within: Sequence[str], cell: Sequence[Any]) -> str:
 
 
 def numeric_column(data: pd.DataFrame, col: str, what: str = "table") -> pd.Series:
-    """The column as float; a value that is present but not a number is an InputError."""
+    """The column as float; a value that is present but not a finite number is an InputError.
+
+    >>> numeric_column(pd.DataFrame({"y": [1.0, float("inf")]}), "y")
+    Traceback (most recent call last):
+    trialstats.errors.InputError: table: column 'y', data row 2: expected a finite number, got inf
+    """
     raw = data[col]
     values = pd.to_numeric(raw, errors="coerce").astype(float)
-    bad = values.isna() & raw.notna()
+    # an empty cell is a missing value; text, inf and -inf are not values one can average
+    bad = (values.isna() & raw.notna()) | np.isinf(values)
     if bad.any():
         pos = int(np.flatnonzero(bad.to_numpy())[0])
-        raise InputError(f"{what}: column '{col}', data row {pos + 1}: expected a number, "
-                         f"got {raw.iloc[pos]!r}")
+        got = raw.iloc[pos]
+        got = _plain(got) if isinstance(got, np.generic) else got
+        raise InputError(f"{what}: column '{col}', data row {pos + 1}: expected a finite "
+                         f"number, got {got!r}")
     return values
 
 
