@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import math
 
 import pandas as pd
@@ -68,6 +69,15 @@ def test_apply_validity_recomputes_and_keeps_errors() -> None:
     back = apply_validity(out)  # the defaults again
     assert list(back["valid"]) == [True, True, False]
     assert list(table["exclusion"]) == ["", "", "error"]  # input untouched
+
+
+def test_apply_validity_reads_flags_of_a_table_read_as_text() -> None:
+    # a metrics CSV read with dtype=str holds "False": not a rollover (bool("False") is True)
+    text = ("file,TCT,avg_speed_kmh,max_offroad_s,rollover,valid,exclusion,message\n"
+            "a.csv,60,30,0,False,True,,\nb.csv,60,30,0,True,False,rollover,x\n"
+            "c.csv,60,30,0,,True,,\n")
+    table = pd.read_csv(io.StringIO(text), dtype=str, keep_default_na=False)
+    assert apply_validity(table)["exclusion"].tolist() == ["", "rollover", ""]
 
 
 def test_docstring_examples_of_validity() -> None:

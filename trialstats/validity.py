@@ -36,6 +36,15 @@ def _missing(value: Any) -> bool:
     return isinstance(value, float) and math.isnan(value)
 
 
+def _flag(value: Any) -> bool:
+    """A rollover flag as a bool; text from a CSV read as strings means what it says."""
+    if _missing(value):
+        return False
+    if isinstance(value, str):  # bool("False") would be True
+        return value.strip().lower() in ("true", "1", "1.0", "yes")
+    return bool(value)
+
+
 def exclusion_reasons(metrics: Mapping[str, Any], validity: Validity | None = None) -> list[str]:
     """The reasons to exclude a trial, from its metrics (keys as in :func:`trial_metrics`).
 
@@ -53,8 +62,7 @@ def exclusion_reasons(metrics: Mapping[str, Any], validity: Validity | None = No
     reasons = []
     if _number(metrics.get("max_offroad_s")) >= validity.max_offroad_s:
         reasons.append("offroad")
-    rolled = metrics.get("rollover")
-    if validity.rollover and not _missing(rolled) and bool(rolled):
+    if validity.rollover and _flag(metrics.get("rollover")):
         reasons.append("rollover")
     finished = math.isfinite(_number(metrics.get("TCT")))
     if finished and _number(metrics.get("avg_speed_kmh")) < validity.min_avg_speed_kmh:
