@@ -125,7 +125,11 @@ def run(args: argparse.Namespace) -> int:
                         p_adjust=analysis.p_adjust)
     write_output(args.output, curve.to_csv(index=False, lineterminator="\n"))
     fig = power_figure(curve, args.target)
-    figures = save_figure(fig, args.output.parent, args.output.stem)
+    try:
+        figures = save_figure(fig, args.output.parent, args.output.stem)
+    except OSError as exc:  # e.g. a read-only folder: one line, as for the CSV
+        raise UsageError(f"{args.output.with_suffix('.pdf')}: cannot write: "
+                         f"{exc.strerror or exc}") from None
     print_table(curve, source, args.sims)
     for row in smallest_n(curve, args.target).itertuples():
         if pd.isna(row.n_needed):
