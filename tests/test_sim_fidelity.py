@@ -103,8 +103,7 @@ def test_eptgc_overall_score_above_ptgc_at_most_delays(analysis) -> None:
 
 
 @pytest.mark.parametrize(("metric", "source"), [
-    pytest.param(m, s, marks=NOT_REPRODUCED) if (m, s) == ("D2C", "method") else (m, s)
-    for m in ("D2C", "TCT", "SE") for s in ("method", "delay_ms", "method:delay_ms")])
+    (m, s) for m in ("D2C", "TCT", "SE") for s in ("method", "delay_ms", "method:delay_ms")])
 def test_anova_effects_significant(analysis, metric, source) -> None:
     aov = analysis.anova.set_index(["metric", "source"])
     assert aov.loc[(metric, source), "p"] < 0.05, aov.loc[(metric, source)].to_dict()

@@ -14,7 +14,12 @@ from trialstats.protocol import bundled_protocol_path, load_protocol
 from trialstats.route import Route
 from trialstats.sim.config import SimConfig
 from trialstats.sim.gaze import GazeBatch, gaze_targets, project_to_screen, screen_to_ground
-from trialstats.sim.guidance import integrate_path, steer_to_curvature
+from trialstats.sim.guidance import (
+    StanleyTracker,
+    align_to_vehicle,
+    integrate_path,
+    steer_to_curvature,
+)
 from trialstats.sim.network import FifoLink
 from trialstats.sim.road import RoadTable
 from trialstats.sim.vehicle import VehicleBatch
@@ -194,6 +199,40 @@ def test_front_axle_curvature_matches_the_simulated_vehicle() -> None:
     a, b, c = np.linalg.lstsq(A, (pts ** 2).sum(axis=1), rcond=None)[0]
     radius = math.sqrt(c + a * a + b * b)
     assert steer_to_curvature(np.array([150.0]), cfg)[0] == pytest.approx(1 / radius, rel=2e-3)
+
+
+def _circle_path(radius: float, ds: float, m: int, phase: float = 0.0) -> np.ndarray:
+    """Points every ``ds`` along a left circle of ``radius`` about (0, radius), from angle 0."""
+    a = phase + np.arange(m) * ds / radius
+    return np.stack([radius * np.sin(a), radius * (1.0 - np.cos(a))], axis=-1)[None]
+
+
+@pytest.mark.parametrize("along", [0.05, 0.5, 0.95])
+def test_stanley_on_a_circle_steers_the_circle_anywhere_along_a_segment(along: float) -> None:
+    # a front axle on the circle, moving along its tangent: Stanley's heading and distance
+    # terms vanish and the command is the circle's road-wheel angle asin(L / R), whichever
+    # part of a 1.3-m chord the axle is on (the chord's own heading is off by half its turn)
+    cfg = SimConfig()
+    radius, ds = 20.0, 1.3
+    tracker = StanleyTracker(cfg, 1, 30)
+    tracker.load(np.arange(1), _circle_path(radius, ds, 30))
+    a = 5 * ds / radius + along * ds / radius  # on segment 5 (arc and chord nearly coincide)
+    tracker.j[:] = 5
+    px, py = radius * np.sin(a), radius * (1.0 - np.cos(a))
+    sw = tracker.steer(np.array([px]), np.array([py]), np.array([a]), np.array([10.0]))
+    expected = math.degrees(math.asin(cfg.wheelbase_m / radius)) * cfg.steering_ratio
+    assert sw[0] == pytest.approx(expected, rel=0.02)
+
+
+def test_aligned_path_starts_along_the_wheels() -> None:
+    # the aligned path's tangent at its first point is the direction given (not its chord)
+    radius, ds, psi = 15.0, 1.5, 0.7
+    path = align_to_vehicle(_circle_path(radius, ds, 12), np.array([0]), np.array([3.0]),
+                            np.array([-2.0]), np.array([psi]))[0]
+    np.testing.assert_allclose(path[0], [3.0, -2.0])
+    chord = math.atan2(path[1, 1] - path[0, 1], path[1, 0] - path[0, 0])
+    # on a circle the first chord points half its turn (ds / 2R) beyond the tangent
+    assert chord == pytest.approx(psi + ds / (2 * radius), abs=1e-9)
 
 
 def test_simulator_table_keys_are_validated(tmp_path) -> None:

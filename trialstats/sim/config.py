@@ -111,8 +111,8 @@ class SimConfig:
     intention_deg: float = 15.0  # ePTGC: AOI bearing beyond which a turn is classified
     intention_sd_max: float = 0.06  # ... AOI sd x above which the last class is kept
     tp_offset_m: float = 3.5  # ePTGC: the path passes a tangent point this far out (half road)
-    tp_tighten: float = 1.0  # ePTGC: 0 the aim-point arc, 1 the tighter of it and sin(th)/D
-    command_weight: float = 0.25  # ePTGC: share of the commands' curvature in the path
+    tp_tighten: float = 0.5  # ePTGC: 0 the aim-point arc, 1 the tighter of it and sin(th)/D
+    command_weight: float = 0.5  # ePTGC: share of the commands' curvature in the path
     stanley_k: float = 1.5  # Stanley gain (Hoffmann et al. 2007)
     stanley_soft: float = 1.0  # softening speed (m/s)
 

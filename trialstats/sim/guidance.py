@@ -155,8 +155,13 @@ def align_to_vehicle(traj: np.ndarray, first_kept: np.ndarray, x: np.ndarray, y:
     kept = traj[np.arange(n)[:, None], np.minimum(k, m - 1)]
     last = traj[:, -1] - traj[:, -2]
     kept = kept + np.maximum(k - (m - 1), 0)[..., None] * last[:, None, :]
-    d0 = kept[:, 1] - kept[:, 0]
-    rot = psi - np.arctan2(d0[:, 1], d0[:, 0])
+    # the path's tangent at its first point (not its first chord, which already points half
+    # the first segment's turn further): a chord aligned with the wheels would turn the whole
+    # path by that half-turn and the vehicle would steer too little (12 % at 10 m/s)
+    d0, d1 = kept[:, 1] - kept[:, 0], kept[:, 2] - kept[:, 1]
+    h0 = np.arctan2(d0[:, 1], d0[:, 0])
+    turn = (np.arctan2(d1[:, 1], d1[:, 0]) - h0 + np.pi) % (2.0 * np.pi) - np.pi
+    rot = psi - (h0 - 0.5 * turn)
     c, s_ = np.cos(rot)[:, None], np.sin(rot)[:, None]
     rx, ry = kept[..., 0] - kept[:, :1, 0], kept[..., 1] - kept[:, :1, 1]
     return np.stack([x[:, None] + c * rx - s_ * ry, y[:, None] + s_ * rx + c * ry], axis=-1)
@@ -225,8 +230,15 @@ class StanleyTracker:
         along = wx * ux + wy * uy
         # signed distance to the segment's line: > 0 when the path lies to the vehicle's left
         e = wx * uy - wy * ux
-        heading_err = (self.heading.ravel()[flat] - wheels + np.pi) % (2.0 * np.pi) - np.pi
-        ff = np.arcsin(np.clip(cfg.wheelbase_m * self.kappa.ravel()[flat], -1.0, 1.0))
+        # Stanley's heading error is against the path's tangent at the nearest point; on a
+        # polyline of a curved path that is the chord's heading turned by the curvature times
+        # the distance from the segment's middle (the chord's heading alone is off by up to
+        # half the segment's turn; with paths re-aligned every 0.1 s, the vehicle then steered
+        # about 12 % too little and the operator made up for it)
+        kappa, seg = self.kappa.ravel()[flat], self.length.ravel()[flat]
+        tangent = self.heading.ravel()[flat] + kappa * (np.clip(along, 0.0, seg) - 0.5 * seg)
+        heading_err = (tangent - wheels + np.pi) % (2.0 * np.pi) - np.pi
+        ff = np.arcsin(np.clip(cfg.wheelbase_m * kappa, -1.0, 1.0))
         delta = ff + heading_err + np.arctan2(cfg.stanley_k * e, cfg.stanley_soft + v)
         # the front axle passed the segment's end: use the next one from the next step on
         self.j = np.minimum(self.j + (along > self.length.ravel()[flat]), self.m - 2)
