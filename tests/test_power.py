@@ -45,14 +45,6 @@ def test_paired_t_matches_scipy(a, b):
         assert ours[i] == pytest.approx(ref, rel=1e-9, abs=1e-12)
 
 
-@given(arrays(float, (4, 6), elements=st.floats(0, 1)))
-@settings(max_examples=40, deadline=None)
-def test_holm_matches_statsmodels(p):
-    ours = holm_adjust(p)
-    for i in range(len(p)):
-        np.testing.assert_allclose(ours[i], multipletests(p[i], method="holm")[1], atol=1e-12)
-
-
 @pytest.mark.filterwarnings("ignore:divide by zero:RuntimeWarning")  # statsmodels' sidak, p=1
 @pytest.mark.parametrize("method", ["holm", "bonferroni", "sidak", "fdr_bh"])
 @given(p=arrays(float, (3, 5), elements=st.floats(0, 1)))
@@ -61,6 +53,8 @@ def test_every_adjustment_matches_statsmodels(method, p):
     ours = adjust_batch(p, method)
     for i in range(len(p)):
         np.testing.assert_allclose(ours[i], multipletests(p[i], method=method)[1], atol=1e-10)
+    if method == "holm":  # the name the Monte Carlo tests use
+        np.testing.assert_array_equal(holm_adjust(p), ours)
 
 
 def test_noncentrality_is_the_textbook_formula():
