@@ -200,6 +200,7 @@ def test_power_command_writes_csv_and_figures_deterministically(tmp_path, capsys
     (["--participants", "2:5"], "at least 3 participants"),
     (["--sims", "0"], "--sims 0"),
     (["-o", "power.txt"], "expected a .csv"),
+    (["--seed", "-1"], "--seed -1: expected an integer >= 0"),
 ])
 def test_power_usage_errors_exit_2_with_one_line(tmp_path, capsys, args, message):
     code = main(["power", "--protocol", str(bundled_protocol_path()), "--effects", str(EFFECTS),

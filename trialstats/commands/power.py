@@ -70,7 +70,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--sims", type=int, default=2000, metavar="N",
                    help="simulated studies per participant count (default 2000)")
     p.add_argument("--seed", type=int, default=0, metavar="S",
-                   help="seed of the random generator (default 0)")
+                   help="seed of the random generator, an integer >= 0 (default 0)")
     p.add_argument("--target", type=float, default=0.8, metavar="P",
                    help="the power to reach in the one-line answers (default 0.8)")
     p.add_argument("-o", "--output", type=Path, default=Path("power.csv"), metavar="power.csv",
@@ -92,6 +92,8 @@ def run(args: argparse.Namespace) -> int:
     participants = parse_participants(args.participants)
     if args.sims < 1:
         raise UsageError(f"--sims {args.sims}: expected a positive number of simulations")
+    if args.seed < 0:  # numpy's seed sequence takes non-negative integers only
+        raise UsageError(f"--seed {args.seed}: expected an integer >= 0")
     if not 0 < args.target < 1:
         raise UsageError(f"--target {args.target}: expected a power between 0 and 1")
     if args.output.suffix.lower() != ".csv":
