@@ -219,6 +219,15 @@ def test_power_output_that_is_a_folder_is_a_usage_error(tmp_path, capsys, taken)
     assert code == 2 and f"{tmp_path / taken}: is a folder" in err and err.count("\n") == 1
 
 
+def test_unreadable_pilot_is_a_one_line_input_error_as_in_anova(tmp_path, capsys):
+    pilot = tmp_path / "pilot.csv"
+    pilot.write_text("")
+    code = main(["power", "--protocol", str(bundled_protocol_path()), "--pilot", str(pilot),
+                 "-o", str(tmp_path / "p.csv")])
+    err = capsys.readouterr().err
+    assert code == 1 and f"{pilot}: cannot read as CSV" in err and err.count("\n") == 1
+
+
 def test_power_needs_exactly_one_source(capsys):
     with pytest.raises(SystemExit) as exc:
         main(["power", "--protocol", str(bundled_protocol_path())])

@@ -8,6 +8,7 @@ effects (see ``docs/statistics.md``).
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 from trialstats.protocol import P_ADJUST, TRANSFORMS
@@ -49,7 +50,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     return p
 
 
-def _read_table(path: str) -> pd.DataFrame:
+def read_csv_table(path: str | Path) -> pd.DataFrame:
+    """A CSV input table: no such file is a usage error (exit 2), an unreadable one an
+    InputError (exit 1), each one line naming the file."""
     import pandas as pd
 
     from trialstats.errors import InputError, UsageError
@@ -77,8 +80,6 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--within: expected one to three factors, got {len(args.within)}")
     if len(set(args.dv)) != len(args.dv):
         raise UsageError(f"--dv: a column is named twice in {args.dv}")
-    from pathlib import Path
-
     outputs = [Path(args.output).resolve()]
     if args.pairwise is not None:
         outputs.append(Path(args.pairwise).resolve())
@@ -88,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("-o and --pairwise name the same file")
     for path in outputs:
         check_output(path)
-    table = _read_table(args.table)
+    table = read_csv_table(args.table)
     metrics = {dv: MetricSpec(dv, transform=args.transform) for dv in args.dv}
     try:
         result = run_analysis(table, subject=args.subject, within=args.within, metrics=metrics,

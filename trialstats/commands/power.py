@@ -106,12 +106,11 @@ def run(args: argparse.Namespace) -> int:
         truths = load_effects(args.effects, protocol)
         source = f"effects file {args.effects}"
     else:
+        from trialstats.commands.anova import read_csv_table
+
         if not args.pilot.is_file():
             raise UsageError(f"{args.pilot}: no such pilot metrics table")
-        try:
-            table = pd.read_csv(args.pilot)
-        except (OSError, ValueError, UnicodeDecodeError) as exc:
-            raise UsageError(f"{args.pilot}: cannot read as CSV: {exc}") from None
+        table = read_csv_table(args.pilot)  # unreadable: exit 1, as for 'trialstats anova'
         truths, info = fit_pilot(table, protocol, where=str(args.pilot))
         source = f"pilot {args.pilot} (" + ", ".join(
             f"{m}: {v['participants']} participants"
