@@ -6,7 +6,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from trialstats.errors import UsageError
+from trialstats.errors import InputError, UsageError
 from trialstats.protocol import Factor, MetricSpec
 from trialstats.stats import normalized_scores, overall, run_analysis, score
 
@@ -181,3 +181,26 @@ def test_run_analysis_without_baseline_has_no_scores_and_checks_arguments() -> N
     with pytest.raises(UsageError, match="p_adjust"):
         run_analysis(table, subject="subject", within=["method", "delay_ms"],
                      metrics={"TCT": METRICS["TCT"]}, p_adjust="tukey")
+
+
+def test_protocol_factors_fix_the_levels_so_a_level_without_rows_is_not_dropped() -> None:
+    rng = np.random.default_rng(0)
+    rows = [{"subject": s, "method": m, "delay": d, "TCT": 60 + d / 100 + rng.normal()}
+            for s in range(6) for m in ("DC", "E") for d in (200, 400, 600)]
+    table = pd.DataFrame(rows)
+    table = table[table["delay"] != 600]  # e.g. every 600 ms trial excluded
+    metrics = {"TCT": MetricSpec("TCT")}
+    # by name: the levels present, a 2 x 2 design (df1 of delay = 1)
+    res = run_analysis(table, subject="subject", within=["method", "delay"], metrics=metrics)
+    assert res.anova.set_index("source").loc["delay", "df1"] == 1.0
+    # by protocol factor: the design's 2 x 3 cells, and nobody has the 600 ms ones
+    within = [Factor("method", ("DC", "E")), Factor("delay", (200, 400, 600))]
+    with pytest.raises(InputError, match=r"0 subject\(s\) have a value in every one of the 6 "
+                       r"cells .* no subject has a value in method=DC, delay=600; method=E, "
+                       r"delay=600"):
+        run_analysis(table, subject="subject", within=within, metrics=metrics)
+    # and with every level present, factors and names give the same analysis
+    full = pd.DataFrame(rows)
+    by_name = run_analysis(full, subject="subject", within=["method", "delay"], metrics=metrics)
+    by_factor = run_analysis(full, subject="subject", within=within, metrics=metrics)
+    pd.testing.assert_frame_equal(by_name.anova, by_factor.anova)

@@ -174,9 +174,15 @@ def aggregate_cells(
     removed_df = pd.DataFrame(removed, columns=["subject", "reason"])
     kept = [s for s, ok in zip(all_subjects, complete, strict=True) if ok]
     if len(kept) < 2:
+        # name the cells nobody has (e.g. a design level without any valid trial)
+        empty = [describe_cell(within, cells[j]) for j in np.flatnonzero((counts == 0).all(0))]
+        nobody = (f"; no subject has a value in {'; '.join(empty[:3])}"
+                  + (f"; and {len(empty) - 3} more cells" if len(empty) > 3 else "")
+                  if empty else "")
         raise InputError(
             f"{what}: {dv}: {len(kept)} subject(s) have a value in every one of the {K} cells "
-            f"of {' x '.join(within)} ({len(all_subjects)} subjects seen); need at least 2")
+            f"of {' x '.join(within)} ({len(all_subjects)} subjects seen); need at least 2"
+            f"{nobody}")
 
     cell_counts = stats[["n_trials"]].reset_index()
     cell_counts["complete"] = np.repeat(complete, K)

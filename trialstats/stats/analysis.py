@@ -148,7 +148,7 @@ def run_analysis(
     table: pd.DataFrame,
     *,
     subject: str,
-    within: Sequence[str],
+    within: Sequence[str | Factor],
     metrics: Mapping[str, MetricSpec],
     baseline: Mapping[str, Any] | None = None,
     method: str | Factor | None = None,
@@ -160,10 +160,12 @@ def run_analysis(
 ) -> AnalysisResult:
     """Analyze a tidy metrics table (valid trials only, baseline rows included).
 
-    ``baseline`` ({factor: level}) identifies the rows outside the factorial; ``method`` is the
-    factor with a reference level (a name with ``reference=``, or a protocol ``Factor``) and
-    ``delay`` the other factor of the normalized scores; without method, delay and baseline
-    there are no scores.
+    ``within`` are factor names (levels: those present in the table) or protocol ``Factor``
+    objects (levels: the factor's, so a level without rows is reported as missing cells, not
+    dropped). ``baseline`` ({factor: level}) identifies the rows outside the factorial;
+    ``method`` is the factor with a reference level (a name with ``reference=``, or a protocol
+    ``Factor``) and ``delay`` the other factor of the normalized scores; without method, delay
+    and baseline there are no scores.
 
     >>> rng = np.random.default_rng(1)
     >>> rows = [{"subject": s, "method": m, "delay": d, "TCT": 60 + 5 * d + rng.normal()}
@@ -176,6 +178,9 @@ def run_analysis(
     >>> res.anova["source"].tolist(), res.scores.shape
     (['method', 'delay', 'method:delay'], (3, 6))
     """
+    # protocol Factors fix the design's levels: a level without any row then shows up as
+    # missing cells (subjects removed, or an error) instead of silently leaving the design
+    design_levels = {f.name: list(f.levels) for f in within if isinstance(f, Factor)}
     within = [_factor_name(f) for f in within]
     if isinstance(method, Factor) and reference is None:
         reference = method.reference
@@ -199,7 +204,8 @@ def run_analysis(
         "cell_counts", "removed")}
     cell_means, baseline_means = [], {}
     for m, spec in metrics.items():
-        agg = aggregate_cells(factorial, m, subject, within, aggregate=aggregate)
+        agg = aggregate_cells(factorial, m, subject, within, aggregate=aggregate,
+                              levels=design_levels)
         raw_rows = pd.to_numeric(table[m], errors="coerce").to_numpy(dtype=float)
         decision = choose_transform(agg.Y, spec.transform, alpha, m, raw_rows)
         tr = decision["chosen"]
