@@ -325,7 +325,9 @@ def _statistics(table: pd.DataFrame, protocol: Protocol,
     reference = design.factor(an.method_factor).reference if an.method_factor else None
     try:
         analysis = run_analysis(
-            _ordered(valid, protocol), subject=design.subject, within=design.factor_names,
+            # the protocol's Factors: its levels, so a level without valid trials shows up
+            # as missing cells instead of silently leaving the design
+            _ordered(valid, protocol), subject=design.subject, within=list(design.factors),
             metrics=dict(protocol.metrics), baseline=design.baseline, method=an.method_factor,
             delay=an.delay_factor, alpha=an.alpha, p_adjust=an.p_adjust,
             aggregate=an.aggregate, reference=reference,

@@ -137,7 +137,8 @@ def accounting_section(protocol: Any, counts: Mapping[str, Any], removed: pd.Dat
     for factor, levels in counts.get("missing_levels", {}).items():
         blocks.append(note(f"No valid trial at {factor} = "
                            + ", ".join(level_text(v) for v in levels)
-                           + ": this level drops out of the analysis."))
+                           + ": no subject has a value in these cells, so the ANOVA over "
+                           "the protocol's full design cannot run."))
     subjects = counts["subjects"]
     if removed is None:
         pass  # no statistics ran: nobody was removed from them
