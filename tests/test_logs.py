@@ -241,3 +241,16 @@ def test_docstring_examples_of_logs() -> None:
 
     result = doctest.testmod(trialstats.logs, optionflags=doctest.NORMALIZE_WHITESPACE)
     assert result.attempted > 0 and result.failed == 0
+
+
+def test_validate_log_checks_a_frame_and_names_its_row() -> None:
+    from trialstats.logs import validate_log
+
+    df = pd.DataFrame({"t": [0.0, 0.1, 0.2], "x": [0.0, 1.0, 2.0], "y": 0, "steer": 1.5,
+                       "note": ["a", "b", "c"]})
+    out = validate_log(df, "frame")
+    assert list(out.columns[:4]) == ["t", "x", "y", "steer"] and out["y"].dtype == np.float64
+    assert out["note"].tolist() == ["a", "b", "c"]
+    df.loc[1, "t"] = 0.0  # index 1 repeats the time of index 0
+    with pytest.raises(InputError, match=r"^frame: row 1: t repeats"):
+        validate_log(df, "frame")

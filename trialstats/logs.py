@@ -232,10 +232,11 @@ def first_line(exc: BaseException) -> str:
 
 
 def _row_name(path: Path, i: int) -> str:
-    # CSV rows are named by their line in the file (the header is line 1); Parquet by index
-    if path.name.endswith(".parquet"):
-        return f"row {i}"
-    return f"line {i + 2}"
+    # CSV rows are named by their line in the file (the header is line 1); Parquet files and
+    # in-memory frames (validate_log) by their 0-based index, as pandas shows them
+    if path.name.endswith((".csv", ".csv.gz")):
+        return f"line {i + 2}"
+    return f"row {i}"
 
 
 def _float_column(values: Any, col: str, path: Path, allow_missing: bool) -> np.ndarray:
@@ -324,7 +325,15 @@ def read_log_arrays(path: str | Path, raw: RawColumns | None = None) -> dict[str
 
 def validate_log(df: pd.DataFrame, path: str | Path = "<log>") -> pd.DataFrame:
     """Check a trial log given as a DataFrame; return it with the known columns as float64
-    (known columns first, other columns after, unchanged). Raises as :func:`read_log`."""
+    (known columns first, other columns after, unchanged). Raises as :func:`read_log`; a bad
+    row is named by its 0-based index.
+
+    >>> import pandas as pd
+    >>> df = pd.DataFrame({"t": [0.0, 0.1, 0.2], "x": [0.0, 1.0, None], "y": 0.0, "steer": 1.0})
+    >>> validate_log(df, "mine")
+    Traceback (most recent call last):
+    trialstats.errors.InputError: mine: row 2: column 'x': value missing, expected a finite number
+    """
     import pandas as pd
 
     raw = {str(c): df[c] for c in df.columns}
