@@ -50,11 +50,6 @@ def _relative_message(message: str, full: Path, rel: str) -> str:
     return message.replace(str(full), rel).replace(str(sidecar), sidecar_path(rel).as_posix())
 
 
-def analyze_file(path: Path, logs_dir: Path, protocol: Protocol, route: Route) -> dict[str, Any]:
-    """One row of the table for the trial log ``path`` (never raises for a bad file)."""
-    return analyze_files([path], logs_dir, protocol, route)[0]
-
-
 def analyze_files(paths: Sequence[Path], logs_dir: Path, protocol: Protocol,
                   route: Route) -> list[dict[str, Any]]:
     """Rows of the table for the trial logs ``paths``, in order (never raises for a bad file).
