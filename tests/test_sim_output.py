@@ -152,6 +152,20 @@ def test_cli_usage_errors_are_one_line_exit_2(tmp_path, capsys) -> None:
     assert "none.toml" in capsys.readouterr().err
 
 
+def test_cli_never_replaces_a_file_or_a_foreign_folder(tmp_path, capsys) -> None:
+    a_file = tmp_path / "notes.txt"
+    a_file.write_text("keep me")
+    assert main(["simulate", "--out", str(a_file), "--participants", "1"]) == 2
+    assert "is a file" in capsys.readouterr().err
+    assert a_file.read_text() == "keep me"
+    foreign = tmp_path / "thesis"
+    foreign.mkdir()
+    (foreign / "chapter1.tex").write_text("keep me too")
+    assert main(["simulate", "--out", str(foreign), "--participants", "1"]) == 2
+    assert "refusing to replace" in capsys.readouterr().err
+    assert (foreign / "chapter1.tex").read_text() == "keep me too"
+
+
 def test_sidecar_is_plain_json(logs) -> None:
     side = json.loads(next(logs.glob("*.json")).read_text())
     assert set(side) == {"participant", "method", "delay_ms", "repetition", "trial_order",

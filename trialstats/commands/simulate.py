@@ -50,6 +50,13 @@ def run(args: argparse.Namespace) -> int:
     path = args.protocol if args.protocol is not None else bundled_protocol_path()
     if not Path(path).is_file():
         raise UsageError(f"--protocol: no such file {path}")
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out: {out} is a file; expected a folder to write the logs into")
+    # the folder is replaced as a whole: never throw away a folder of something else
+    if out.is_dir() and any(out.iterdir()) and not (out / "protocol.toml").is_file():
+        raise UsageError(f"--out: {out} is a non-empty folder without protocol.toml (not "
+                         "simulated logs); refusing to replace it, choose a new folder")
     protocol = load_protocol(path)
     summary = simulate_to_dir(protocol, args.out, participants=args.participants,
                               repetitions=args.repetitions, seed=args.seed, jobs=args.jobs)
