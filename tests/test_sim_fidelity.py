@@ -107,3 +107,17 @@ def test_eptgc_overall_score_above_ptgc_at_most_delays(analysis) -> None:
 def test_anova_effects_significant(analysis, metric, source) -> None:
     aov = analysis.anova.set_index(["metric", "source"])
     assert aov.loc[(metric, source), "p"] < 0.05, aov.loc[(metric, source)].to_dict()
+
+
+_GG_SHORT = {("SE", "method:delay_ms"): "SE's Control x Delay is significant only uncorrected "
+             "(p < .05); Greenhouse-Geisser corrected p is about .12 on seed 0 (docs/simulator.md)"}
+
+
+@pytest.mark.parametrize(("metric", "source"), [
+    pytest.param(m, s, marks=pytest.mark.xfail(reason=_GG_SHORT[(m, s)], strict=True))
+    if (m, s) in _GG_SHORT else (m, s)
+    for m in ("D2C", "TCT", "SE") for s in ("method", "delay_ms", "method:delay_ms")])
+def test_anova_effects_significant_greenhouse_geisser(analysis, metric, source) -> None:
+    # the report tells readers to read the GG-corrected p, so the claim is checked there too
+    aov = analysis.anova.set_index(["metric", "source"])
+    assert aov.loc[(metric, source), "p_gg"] < 0.05, aov.loc[(metric, source)].to_dict()
