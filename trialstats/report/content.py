@@ -92,9 +92,9 @@ def protocol_section(protocol: Any, summary: Mapping[str, Any]) -> list[dict[str
                         rows, align=["l", "l", "l"]))
     base = ", ".join(f"{k} = {level_text(v)}" for k, v in (d.baseline or {}).items())
     v = protocol.validity
-    rules = [f"off the road (|lateral offset| > half the road width) for {v.max_offroad_s:g} s "
-             "or longer", f"average speed below {v.min_avg_speed_kmh:g} km/h",
-             "did not reach the finish"]
+    rules = [f"was off the road (|lateral offset| > half the road width) for "
+             f"{v.max_offroad_s:g} s or longer",
+             f"averaged less than {v.min_avg_speed_kmh:g} km/h", "did not reach the finish"]
     if v.rollover:
         rules.insert(1, "rolled over")
     a = protocol.analysis
