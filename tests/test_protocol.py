@@ -56,6 +56,15 @@ def test_defaults_of_a_minimal_protocol() -> None:
     assert p.route.start == (0.0, 0.0) and p.route.heading_deg == 0.0
 
 
+def test_a_metrics_table_selects_the_metrics_and_shares_the_weight() -> None:
+    assert list(parse_protocol(MINIMAL, "m.toml").metrics) == ["D2C", "TCT", "SE"]
+    p = parse_protocol(MINIMAL + "[metrics]\nSE = {}\nTCT = { transform = 'log' }\n", "m.toml")
+    assert list(p.metrics) == ["TCT", "SE"]  # in the canonical order, not the file's
+    assert p.metrics["TCT"].transform == "log" and p.metrics["SE"].weight == 0.5
+    with pytest.raises(UsageError, match=r"m.toml: key 'metrics': expected at least one"):
+        parse_protocol(MINIMAL + "[metrics]\n", "m.toml")
+
+
 def test_rollover_roll_threshold() -> None:
     p = parse_protocol(MINIMAL + "[validity]\nrollover_roll_deg = 60.0\n", "x.toml")
     assert p.validity.rollover_roll_deg == 60.0

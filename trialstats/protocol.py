@@ -274,6 +274,10 @@ def _parse_metrics(raw: Any, where: str) -> dict[str, MetricSpec]:
     if not isinstance(raw, dict):
         raise _err(where, "metrics", "a table")
     _check_keys(raw, set(METRIC_NAMES), where, "metrics.")
+    if not raw:
+        raise _err(where, "metrics", f"at least one of {list(METRIC_NAMES)}")
+    # a [metrics] table selects the metrics to analyze; the default weights share 1 among them
+    default_weight = 1.0 / len(raw)
     for name, spec in raw.items():
         key = f"metrics.{name}"
         if not isinstance(spec, dict):
@@ -285,11 +289,11 @@ def _parse_metrics(raw: Any, where: str) -> dict[str, MetricSpec]:
         direction = spec.get("direction", "lower")
         if direction not in ("lower", "higher"):
             raise _err(where, f"{key}.direction", "'lower' or 'higher' (which way is better)")
-        weight = _number(spec.get("weight", 1.0 / 3.0), where, f"{key}.weight")
+        weight = _number(spec.get("weight", default_weight), where, f"{key}.weight")
         if weight < 0:
             raise _err(where, f"{key}.weight", "a number >= 0")
         specs[name] = MetricSpec(name, transform, direction, weight)
-    return specs
+    return {name: specs[name] for name in METRIC_NAMES if name in raw}
 
 
 def _parse_analysis(raw: Any, where: str, design: Design) -> Analysis:
