@@ -294,20 +294,8 @@ def analyze(input_path: str | Path, protocol: str | Path | None = None,
         (work / "report.pdf").write_bytes(render_pdf(data, work))
         outputs = sorted([*outputs, "summary.json", "report.pdf",
                           *[f"figures/{p.name}" for p in sorted((work / "figures").iterdir())]])
-        _usual_permissions(work)
     return AnalyzeResult(out, table, analysis, summary, data, outputs,
                          f"{source.path}: {error}" if error else None)
-
-
-def _usual_permissions(folder: Path) -> None:
-    """Modes as a plain ``mkdir`` and ``open`` would give under the user's umask: the temporary
-    files and folder of the atomic writes are private (0600 / 0700), a report is not."""
-    import os
-
-    mask = os.umask(0)
-    os.umask(mask)
-    for path in [folder, *folder.rglob("*")]:
-        path.chmod((0o777 if path.is_dir() else 0o666) & ~mask)
 
 
 def _statistics(table: pd.DataFrame, protocol: Protocol,
