@@ -235,20 +235,19 @@ def simulate_batch(protocol: Protocol, trials: list[Trial], cfg: SimConfig | Non
                     traj=np.stack([xs, ys], axis=-1))
         guided_rows = st["guided"]
         fresh = up.receive(t) & guided_rows
+        # the front axle and the direction it moves in: where the paths are aligned and tracked
+        fx, fy = car.front_axle()
+        wheels = car.psi + np.radians(car.sw / cfg.steering_ratio)
         if fresh.any():
             f = np.flatnonzero(fresh)
             kept = np.round((t - up.latest("t_seen")[f]) / cfg.pred_dt_s).astype(np.int64)
-            fx, fy = car.front_axle()
-            wheels = car.psi[f] + np.radians(car.sw[f] / cfg.steering_ratio)
-            path = align_to_vehicle(up.latest("traj")[f], kept, fx[f], fy[f], wheels)
+            path = align_to_vehicle(up.latest("traj")[f], kept, fx[f], fy[f], wheels[f])
             along = np.concatenate([np.zeros((len(f), 1)), np.cumsum(np.hypot(
                 *np.moveaxis(np.diff(path, axis=1), -1, 0)), axis=1)], axis=1)
             bx, by = bound_to_road(road, path[..., 0], path[..., 1],
                                    st["s_car"][f, None] + along, cfg.road_margin_m)
             tracker.load(f, np.stack([bx, by], axis=-1))
-        fx, fy = car.front_axle()
-        sw_guided = tracker.steer(fx, fy, car.psi + np.radians(car.sw / cfg.steering_ratio),
-                                  car.v)
+        sw_guided = tracker.steer(fx, fy, wheels, car.v)
         sw_cmd = np.where(guided_rows, sw_guided, up.latest("steer"))
         sw_cmd = np.where(up.has_packet, sw_cmd, 0.0)
         car.step(sw_cmd, up.latest("throttle"), up.latest("brake"), active)
