@@ -14,8 +14,7 @@ files. Mechanisms and parameters: ``docs/simulator.md``. Modules: ``design`` (th
 
 from trialstats.sim.config import SimConfig
 from trialstats.sim.design import Trial, schedule
-from trialstats.sim.parallel import run_trials, simulate_to_dir
+from trialstats.sim.parallel import simulate_to_dir
 from trialstats.sim.runner import TrialResult, simulate_batch
 
-__all__ = ["SimConfig", "Trial", "TrialResult", "run_trials", "schedule", "simulate_batch",
-           "simulate_to_dir"]
+__all__ = ["SimConfig", "Trial", "TrialResult", "schedule", "simulate_batch", "simulate_to_dir"]

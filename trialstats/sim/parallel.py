@@ -2,8 +2,7 @@
 
 :func:`simulate_to_dir` schedules the protocol's design, splits the trials over up to two
 processes (each one vectorized batch that writes its own files) and replaces the output folder
-atomically; :func:`run_trials` does the same in memory. The files do not depend on the number
-of processes.
+atomically. The files do not depend on the number of processes.
 
 >>> from trialstats.protocol import load_protocol, bundled_protocol_path
 >>> simulate_to_dir(load_protocol(bundled_protocol_path()), "logs")  # doctest: +SKIP
@@ -20,7 +19,7 @@ from typing import Any
 from trialstats.protocol import Protocol
 from trialstats.sim.config import SimConfig
 from trialstats.sim.design import Trial, schedule
-from trialstats.sim.runner import TrialResult, simulate_batch
+from trialstats.sim.runner import simulate_batch
 
 
 def simulate_to_dir(protocol: Protocol, out: str | os.PathLike[str], participants: int = 9,
@@ -116,22 +115,3 @@ class _Bar:
     def close(self) -> None:
         self.progress.stop()
 
-
-def run_trials(protocol: Protocol, trials: list[Trial], cfg: SimConfig,
-               jobs: int = 1) -> list[TrialResult]:
-    """Simulate ``trials`` in ``jobs`` processes (interleaved shares); results in input order."""
-    if jobs <= 1 or len(trials) < 2:
-        return simulate_batch(protocol, trials, cfg)
-    parts = [trials[i::jobs] for i in range(jobs)]
-    with ProcessPoolExecutor(max_workers=jobs) as pool:
-        outs = list(pool.map(_batch_worker, [(protocol, part, cfg) for part in parts]))
-    merged: list[TrialResult | None] = [None] * len(trials)
-    for i, out in enumerate(outs):
-        for j, res in enumerate(out):
-            merged[i + j * jobs] = res
-    return [r for r in merged if r is not None]
-
-
-def _batch_worker(args: tuple[Protocol, list[Trial], SimConfig]) -> list[TrialResult]:
-    protocol, trials, cfg = args
-    return simulate_batch(protocol, trials, cfg)

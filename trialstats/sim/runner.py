@@ -25,7 +25,7 @@ from trialstats.errors import UsageError
 from trialstats.protocol import Protocol
 from trialstats.route import Route
 from trialstats.sim.config import SimConfig
-from trialstats.sim.design import METHODS, Trial, schedule
+from trialstats.sim.design import METHODS, Trial
 from trialstats.sim.gaze import GazeBatch, gaze_targets
 from trialstats.sim.guidance import (
     StanleyTracker,
@@ -40,7 +40,7 @@ from trialstats.sim.operator import OperatorBatch, draw_participant, trial_param
 from trialstats.sim.road import RoadTable
 from trialstats.sim.vehicle import VehicleBatch
 
-__all__ = ["METHODS", "Trial", "TrialResult", "schedule", "simulate_batch"]
+__all__ = ["TrialResult", "simulate_batch"]
 
 #: standard normals and uniforms each trial draws per operator tick
 #: normals: 0-2 operator, 3-20 gaze, 21 uplink jitter, 22-31 downlink jitter (one per step)
