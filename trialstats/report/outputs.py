@@ -57,11 +57,8 @@ def records(df: pd.DataFrame | None) -> list[dict[str, Any]]:
 
 
 def sha256_file(path: Path) -> str:
-    h = hashlib.sha256()
-    with path.open("rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
+    with path.open("rb") as fh:  # hashlib reads it in blocks: big logs never sit in memory
+        return hashlib.file_digest(fh, "sha256").hexdigest()
 
 
 def input_files(source: Source) -> list[dict[str, Any]]:
@@ -119,12 +116,15 @@ CSV_OUTPUTS = {"anova.csv": "anova", "pairwise.csv": "pairwise", "scores.csv": "
 
 
 def frame_to_csv(df: pd.DataFrame) -> str:
-    """CSV text with ``\n`` line ends; floats in shortest round-trip form (as metrics.csv)."""
+    """CSV text in metrics.csv's format (:func:`trialstats.table.table_to_csv`), categorical
+    factor columns written as their levels."""
+    from trialstats.table import table_to_csv
+
     out = df.copy()
     for col in out.columns:
         if isinstance(out[col].dtype, pd.CategoricalDtype):
             out[col] = out[col].astype(object)
-    return out.to_csv(index=False, lineterminator="\n")
+    return table_to_csv(out)
 
 
 def write_tables(work: Path, table: pd.DataFrame, analysis: Any) -> list[str]:
