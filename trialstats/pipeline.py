@@ -106,9 +106,10 @@ def read_metrics_csv(path: str | Path, protocol: Protocol) -> pd.DataFrame:
         out["file"] = raw["file"].astype("str")
     else:
         out["file"] = pd.Series([f"{path.name}:{_line(i)}" for i in range(n)], dtype="str")
+    given_valid = _bool_column(raw["valid"], path, "valid") if "valid" in raw.columns else None
     # a row already marked invalid (e.g. an unreadable file, exclusion 'error') may lack keys
-    may_lack = (~_bool_column(raw["valid"], path, "valid").fillna(False).to_numpy(bool)
-                if "valid" in raw.columns else np.zeros(n, dtype=bool))
+    may_lack = (~given_valid.fillna(False).to_numpy(bool) if given_valid is not None
+                else np.zeros(n, dtype=bool))
     for key in keys:
         col = raw[key].str.strip()
         empty = (col == "").to_numpy()
@@ -152,8 +153,8 @@ def read_metrics_csv(path: str | Path, protocol: Protocol) -> pd.DataFrame:
     if "rollover" in raw.columns:
         out["rollover"] = _bool_column(raw["rollover"], path, "rollover", allow_empty=True)
     table = pd.DataFrame(out)
-    if "valid" in raw.columns:
-        table["valid"] = _bool_column(raw["valid"], path, "valid").astype(bool)
+    if given_valid is not None:
+        table["valid"] = given_valid.astype(bool)
         excl = raw["exclusion"] if "exclusion" in raw.columns else pd.Series([""] * n)
         table["exclusion"] = excl.astype("str").to_numpy()
         msg = raw["message"] if "message" in raw.columns else pd.Series([""] * n)
@@ -234,7 +235,8 @@ def check_out(out: Path, source: Source) -> None:
     if source.kind == "logs" and inp in out_abs.parents:
         raise UsageError(f"--out {out}: inside the logs folder {source.path}, where its files "
                          "would be taken for trial logs next time; choose a folder outside it")
-    if out_abs == Path.cwd().resolve() or out_abs in Path.cwd().resolve().parents:
+    cwd = Path.cwd().resolve()
+    if out_abs == cwd or out_abs in cwd.parents:
         raise UsageError(f"--out {out}: refusing to replace the current folder or a parent")
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out}: exists and is not a folder")
@@ -418,11 +420,18 @@ class Samples:
     route: Any
 
 
+def _by_size(levels: Sequence[Any], reverse: bool = False) -> list[Any]:
+    """Numeric levels sorted (largest first with ``reverse``); others in the protocol's order
+    (reversed with ``reverse``)."""
+    if all(isinstance(v, int | float) and not isinstance(v, bool) for v in levels):
+        return sorted(levels, reverse=reverse)
+    return list(reversed(levels)) if reverse else list(levels)
+
+
 def large_delay(levels: Sequence[Any]) -> Any:
     """The "large delay" of Fig. 8: the level three quarters of the way up the sorted levels
     (800 ms of 200-1000 ms, the study's case)."""
-    numeric = all(isinstance(v, int | float) and not isinstance(v, bool) for v in levels)
-    ordered = sorted(levels) if numeric else list(levels)  # else the protocol's order
+    ordered = _by_size(levels)
     return ordered[round(0.75 * (len(ordered) - 1))]
 
 
@@ -444,9 +453,7 @@ def sample_trials(table: pd.DataFrame, protocol: Protocol, source: Source) -> Sa
     methods = list(design.factor(method).levels)
     levels = list(design.factor(delay).levels)
     first = large_delay(levels)
-    rest = [lv for lv in levels if lv != first]
-    numeric = all(isinstance(v, int | float) and not isinstance(v, bool) for v in rest)
-    order = [first, *(sorted(rest, reverse=True) if numeric else reversed(rest))]
+    order = [first, *_by_size([lv for lv in levels if lv != first], reverse=True)]
     ok = table[table["valid"].astype(bool)]
     for d in order:
         at = ok[ok[delay] == d]
