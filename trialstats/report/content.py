@@ -69,10 +69,6 @@ def figure(path: str, caption: str, width: str = "100%") -> dict[str, Any]:
     return {"kind": "figure", "path": path, "caption": caption, "width": width}
 
 
-def _metric_label(metric: str, transform: str) -> str:
-    return f"log({metric})" if transform == "log" else metric
-
-
 def _sel(df: pd.DataFrame, **eq: Any) -> pd.DataFrame:
     mask = np.ones(len(df), dtype=bool)
     for col, value in eq.items():
@@ -186,12 +182,6 @@ def cells_table(protocol: Any, counts: Mapping[str, Any], method: str | None,
             for c in cells]
     return table("Valid trials and trials found per cell.", [*names, "valid", "found"], rows,
                  align=[*["l"] * len(names), "r", "r"])
-
-
-def _by_metric(df: pd.DataFrame | None, metric: str) -> pd.DataFrame:
-    if df is None or len(df) == 0 or "metric" not in df.columns:
-        return pd.DataFrame(columns=[] if df is None else df.columns)
-    return df[df["metric"] == metric]
 
 
 def descriptives_table(desc: pd.DataFrame, metric: str, names: Sequence[str],
