@@ -71,7 +71,7 @@ def test_tyres_limit_lateral_acceleration_and_roll_follows_it() -> None:
     car, _ = _drive(cfg, 400.0, v=15.0, steps=1500)
     assert abs(car.ay[0]) == pytest.approx(cfg.friction_acc, rel=1e-9)
     # steady state of the damped roll oscillator: gain x lateral acceleration
-    assert car.roll_deg[0] == pytest.approx(cfg.roll_gain_deg * car.ay[0], rel=1e-3)
+    assert car.roll[0] == pytest.approx(cfg.roll_gain_deg * car.ay[0], rel=1e-3)
 
 
 def test_rollover_when_roll_exceeds_threshold() -> None:

@@ -37,9 +37,14 @@ class Trial:
     person_seed: int
 
     @property
+    def delay_label(self) -> int | float:
+        """The delay in ms as file names and sidecars write it: 400, not 400.0."""
+        return int(self.delay_ms) if float(self.delay_ms).is_integer() else self.delay_ms
+
+    @property
     def stem(self) -> str:
-        delay = int(self.delay_ms) if float(self.delay_ms).is_integer() else self.delay_ms
-        return f"{self.participant}_t{self.order:02d}_{self.method}_{delay}ms_r{self.repetition}"
+        return (f"{self.participant}_t{self.order:02d}_{self.method}_{self.delay_label}ms"
+                f"_r{self.repetition}")
 
 
 def _design_keys(protocol: Protocol) -> tuple[str, str]:

@@ -133,8 +133,7 @@ class OperatorBatch:
         a = dt / cfg.caution_tau_s
         self.worry = (1.0 - a) * self.worry + a * np.abs(e_seen)
         v_des = np.minimum(p["v_pref"], v_allow) / (1.0 + cfg.caution * self.worry)
-        v_now = v + 0.0  # speed is seen on the delayed speedometer
-        u = cfg.speed_gain * (v_des - v_now)
+        u = cfg.speed_gain * (v_des - v)  # v: the delayed speedometer's speed
         throttle = np.clip(u, 0.0, 1.0)
         brake = np.clip(-0.6 * u, 0.0, 1.0)
         return self.steer.copy(), throttle, brake

@@ -27,7 +27,6 @@ class RoadTable:
     """The route's centreline, heading and curvature on a uniform arc-length grid."""
 
     def __init__(self, route: Route, step: float = GRID_M) -> None:
-        self.route = route
         self.length = route.length
         self.width_m = route.width_m
         self.closed = route.closed

@@ -164,7 +164,7 @@ def simulate_batch(protocol: Protocol, trials: list[Trial], cfg: SimConfig | Non
             for c, val in (("t", t), ("x", car.x), ("y", car.y), ("steer", op.steer),
                            ("speed", car.v), ("throttle", st["throttle"]),
                            ("brake", st["brake"]), ("steer_applied", car.sw),
-                           ("roll", car.roll_deg), ("rollover", car.rolled.astype(float))):
+                           ("roll", car.roll), ("rollover", car.rolled.astype(float))):
                 log[c][rows, j] = np.broadcast_to(val, (m_rows,))[active]
             n_log_i[rows] += 1
             done = active & (s_car >= route.length + cfg.overrun_m)

@@ -47,11 +47,6 @@ class VehicleBatch:
         self._lag = 1.0 - math.exp(-cfg.dt_s / cfg.actuator_tau_s)
         self._w = 2.0 * math.pi * cfg.roll_freq_hz
 
-    @property
-    def roll_deg(self) -> np.ndarray:
-        """Body roll (deg), positive towards the right."""
-        return self.roll
-
     def front_axle(self) -> tuple[np.ndarray, np.ndarray]:
         lf = self.cfg.wheelbase_m - self.cfg.cg_to_rear_m
         return self.x + lf * np.cos(self.psi), self.y + lf * np.sin(self.psi)

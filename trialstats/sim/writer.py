@@ -11,6 +11,7 @@ from __future__ import annotations
 import io
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pyarrow as pa
@@ -18,6 +19,9 @@ import pyarrow.parquet as pq
 
 from trialstats._atomic import atomic_write_bytes, atomic_write_text
 from trialstats.protocol import Protocol
+
+if TYPE_CHECKING:
+    from trialstats.sim.runner import TrialResult
 
 #: column -> decimals kept in the log (1 cm, 0.1 deg, 1 cm/s, 1 % of pedal travel)
 LOG_DECIMALS = {"x": 2, "y": 2, "steer": 1, "speed": 2, "throttle": 2, "brake": 2,
@@ -55,15 +59,14 @@ def gaze_columns(gaze: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
             "gaze_y": np.round(gaze["gaze_y"].astype(float), GAZE_DECIMALS).astype(np.float32)}
 
 
-def sidecar(result) -> dict:
+def sidecar(result: TrialResult) -> dict[str, object]:
     """The trial's sidecar: design keys, then the simulator's extra keys."""
     tr = result.trial
-    delay = int(tr.delay_ms) if float(tr.delay_ms).is_integer() else tr.delay_ms
-    return {"participant": tr.participant, "method": tr.method, "delay_ms": delay,
+    return {"participant": tr.participant, "method": tr.method, "delay_ms": tr.delay_label,
             "repetition": tr.repetition, "trial_order": tr.order, "sim_seed": tr.seed}
 
 
-def write_trial(folder: Path, result) -> None:
+def write_trial(folder: Path, result: TrialResult) -> None:
     """Write one trial's three files into ``folder`` (each atomically)."""
     stem = result.trial.stem
     atomic_write_bytes(folder / f"{stem}.parquet", _parquet_bytes(log_columns(result.log)))
