@@ -213,8 +213,6 @@ def interaction_figure(cells: pd.DataFrame, *, method: str, delay: str,
     """
     fig = _new_figure(2.55)
     numeric = all(isinstance(d, int | float) and not isinstance(d, bool) for d in delay_levels)
-    if baseline is not None and not numeric:
-        numeric = False
     pos = ({d: float(d) for d in delay_levels} if numeric
            else {d: float(i) for i, d in enumerate(delay_levels)})
     spacing = (np.diff(sorted(pos.values())).min() if len(pos) > 1 else 1.0)
@@ -223,10 +221,9 @@ def interaction_figure(cells: pd.DataFrame, *, method: str, delay: str,
         ax = fig.add_subplot()
         k = len(method_levels)
         for i, m in enumerate(method_levels):
-            sub = cells[cells[method] == m]
             xs, ys, lo, hi = [], [], [], []
             for d in delay_levels:
-                c = _cell(sub, method, delay, m, d)
+                c = _cell(cells, method, delay, m, d)
                 if c is None or not np.isfinite(c["mean"]):
                     continue
                 xs.append(pos[d] + (i - (k - 1) / 2) * jitter)
@@ -254,9 +251,8 @@ def interaction_figure(cells: pd.DataFrame, *, method: str, delay: str,
         if numeric:
             ticks = sorted({*pos.values(), *([baseline.delay] if baseline else [])})
             ax.set_xticks(ticks, [_level_label(t) for t in ticks])
-        else:
-            if baseline is None:
-                ax.set_xticks(list(pos.values()), [_level_label(d) for d in delay_levels])
+        elif baseline is None:
+            ax.set_xticks(list(pos.values()), [_level_label(d) for d in delay_levels])
         if log_y:
             ax.set_yscale("log")
         ax.set_xlabel(delay)
