@@ -8,7 +8,7 @@ Times, in the same run on this machine:
 * in this process: one batch of all 432 trials (simulation only, no files);
 * baseline: the same trials one at a time (the loop a non-vectorized simulator runs), timed on
   a sample of 12 trials and scaled to 432;
-* the cost of writing the files alone.
+* the cost of writing the files alone, and the size of the files written.
 
 The figure is trial-steps per second: 100 Hz vehicle steps summed over the trials, as simulated
 (each trial runs until it ends). Goal (issue 4): the design in at most 10 s. Usage::
@@ -35,6 +35,13 @@ from trialstats.sim.writer import write_trial
 
 def _steps(results) -> int:
     return sum(round(r.log["t"][-1] / SimConfig.dt_s) for r in results)
+
+
+def _sizes(folder: Path) -> tuple[int, int]:
+    """Bytes of all files in ``folder`` and of the gaze files among them."""
+    files = [p for p in folder.iterdir() if p.is_file()]
+    return (sum(p.stat().st_size for p in files),
+            sum(p.stat().st_size for p in files if p.name.endswith(".gaze.parquet")))
 
 
 def main() -> None:
@@ -68,6 +75,7 @@ def main() -> None:
         for res in results:
             write_trial(out, res)
         rows.append(("writing the 1296 files only", time.perf_counter() - t0))
+        sizes = _sizes(out)
         sample = trials[:: max(1, len(trials) // args.sample)][: args.sample]
         t0 = time.perf_counter()
         alone = [simulate_batch(proto, [t], cfg)[0] for t in sample]
@@ -82,6 +90,9 @@ def main() -> None:
     for name, sec in rows:
         rate = steps / sec if "writing" not in name else float("nan")
         print(f"{name:58s} {sec:8.2f} {rate:14,.0f} {base / sec:10.1f}")
+    total, gaze = sizes
+    print(f"files: {total / 1e6:.1f} MB ({total / len(trials) / 1e3:.0f} KB per trial, "
+          f"{gaze / total:.0%} of it gaze)")
 
 
 if __name__ == "__main__":
