@@ -191,3 +191,36 @@ def test_jitter_and_loss_run_and_delay_the_commands(tmp_path) -> None:
         lags[path.stem] = 1 + int(np.argmin(errs))
     assert lags["plain"] * 0.05 == pytest.approx(0.2 + 0.1, abs=0.06)  # uplink + actuator
     assert lags["noisy"] >= lags["plain"]
+
+
+def test_a_trial_does_not_depend_on_its_batch_when_the_batch_is_compacted(tmp_path) -> None:
+    # early rollovers end some trials, so the runner cuts the batch down to the running rows
+    # (runner._take); the survivors must still match their runs alone, row for row
+    from trialstats.sim import runner
+
+    path = tmp_path / "rolly.toml"
+    path.write_text(bundled_protocol_path().read_text()
+                    + "\n[simulator]\ntime_limit_s = 15.0\nrollover_roll_deg = 2.5\n")
+    proto = load_protocol(path)
+    trials = schedule(proto, 1, 1, seed=3)
+    cuts: list[int] = []
+    original = runner._take
+
+    def spy(obj, keep, n):
+        cuts.append(n)
+        original(obj, keep, n)
+
+    runner._take = spy
+    try:
+        together = simulate_batch(proto, trials)
+    finally:
+        runner._take = original
+    assert cuts, "no compaction happened: the test no longer checks it"
+    rolled = [r.rolled_over for r in together]
+    assert 0 < sum(rolled) < len(trials)
+    for i in [rolled.index(True), *[j for j, r in enumerate(rolled) if not r][:3]]:
+        alone = simulate_batch(proto, [trials[i]])[0]
+        assert alone.rolled_over == together[i].rolled_over
+        for key in alone.log:
+            np.testing.assert_array_equal(together[i].log[key], alone.log[key], err_msg=key)
+        np.testing.assert_array_equal(together[i].gaze["gaze_y"], alone.gaze["gaze_y"])
