@@ -237,6 +237,12 @@ def test_logs_input_accounts_for_every_file(logs_run) -> None:
     assert listed["orphan.json"]["exclusion"] == "error"
     names = {e["file"] for e in result.summary["inputs"]}
     assert "protocol.toml" in names and "orphan.json" in names and "P01_DC_0.json" in names
+    for entry in result.summary["inputs"]:  # every file's size and hash, as hashlib sees them
+        data = (logs / entry["file"]).read_bytes()
+        assert entry["bytes"] == len(data)
+        assert entry["sha256"] == hashlib.sha256(data).hexdigest(), entry["file"]
+    assert result.summary["protocol"]["sha256"] == \
+        hashlib.sha256((logs / "protocol.toml").read_bytes()).hexdigest()
     assert (root / "out" / "report.pdf").is_file()
 
 
@@ -278,6 +284,13 @@ def test_csv_levels_and_values_are_checked(tmp_path) -> None:
     odd.to_csv(tmp_path / "odd.csv", index=False)
     with pytest.raises(InputError, match=r"line 2, column 'TCT': 'fast' is not a number"):
         read_metrics_csv(tmp_path / "odd.csv", proto)
+    unsure = table.astype({"valid": object})
+    unsure.loc[1, "valid"] = "maybe"
+    unsure.to_csv(tmp_path / "unsure.csv", index=False)
+    with pytest.raises(InputError, match=r"unsure.csv: line 3, column 'valid': 'maybe' is not "
+                       r"true/false"):
+        read_metrics_csv(tmp_path / "unsure.csv", proto)
+    assert good["valid"].tolist() == table["valid"].tolist()  # as written: True/False per row
 
 
 def test_csv_without_valid_column_excludes_rows_lacking_a_metric(tmp_path) -> None:
