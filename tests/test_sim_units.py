@@ -255,4 +255,4 @@ def test_docstring_examples(name: str) -> None:
 
     module = importlib.import_module(f"trialstats.sim.{name}")
     result = doctest.testmod(module, optionflags=doctest.ELLIPSIS)
-    assert result.failed == 0
+    assert result.attempted > 0 and result.failed == 0  # an example ran, and none failed

@@ -53,7 +53,13 @@ def log_columns(log: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
 
 
 def gaze_columns(gaze: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """The 90 Hz gaze as stored: t (s, float64), gaze_x and gaze_y (float32, NaN when lost)."""
+    """The 90 Hz gaze as stored: t (s, float64), gaze_x and gaze_y (float32, NaN when lost).
+
+    >>> g = gaze_columns({"t": np.array([0.0, 1 / 90]), "gaze_x": np.array([0.40049, np.nan]),
+    ...                   "gaze_y": np.array([0.5, 0.6])})
+    >>> g["t"].tolist(), str(g["gaze_x"].dtype), round(float(g["gaze_x"][0]), 6)
+    ([0.0, 0.011111], 'float32', 0.4)
+    """
     return {"t": np.round(gaze["t"], 6),
             "gaze_x": np.round(gaze["gaze_x"].astype(float), GAZE_DECIMALS).astype(np.float32),
             "gaze_y": np.round(gaze["gaze_y"].astype(float), GAZE_DECIMALS).astype(np.float32)}
