@@ -47,9 +47,9 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--jobs: expected an integer >= 1, got {args.jobs}")
     if args.seed < 0:
         raise UsageError(f"--seed: expected an integer >= 0, got {args.seed}")
-    path = args.protocol if args.protocol is not None else bundled_protocol_path()
-    if not Path(path).is_file():
-        raise UsageError(f"--protocol: no such file {path}")
+    # load_protocol names a missing or bad protocol file in a one-line usage error
+    protocol = load_protocol(args.protocol if args.protocol is not None
+                             else bundled_protocol_path())
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out: {out} is a file; expected a folder to write the logs into")
@@ -57,7 +57,6 @@ def run(args: argparse.Namespace) -> int:
     if out.is_dir() and any(out.iterdir()) and not (out / "protocol.toml").is_file():
         raise UsageError(f"--out: {out} is a non-empty folder without protocol.toml (not "
                          "simulated logs); refusing to replace it, choose a new folder")
-    protocol = load_protocol(path)
     summary = simulate_to_dir(protocol, args.out, participants=args.participants,
                               repetitions=args.repetitions, seed=args.seed, jobs=args.jobs)
     print(summary)
