@@ -37,11 +37,16 @@ CURVE_KAPPA = 1.0 / 150.0  # curvature above which the road counts as a curve (1
 HORIZON_MARGIN = 0.01  # AOI centres less than this below the horizon are not on the road
 
 
+def _screen_span(cfg: SimConfig) -> tuple[float, float]:
+    """Width and height of the screen at unit distance from the pinhole (2 tan(fov / 2))."""
+    return (2.0 * math.tan(math.radians(cfg.camera_hfov_deg) / 2.0),
+            2.0 * math.tan(math.radians(cfg.camera_vfov_deg) / 2.0))
+
+
 def project_to_screen(X: np.ndarray, Y: np.ndarray, cfg: SimConfig) -> tuple[np.ndarray, ...]:
     """Ground point (forward X, left Y, m) -> normalized screen coordinates (x right, y down)."""
     X = np.maximum(X, 1.0)
-    tx = 2.0 * math.tan(math.radians(cfg.camera_hfov_deg) / 2.0)
-    ty = 2.0 * math.tan(math.radians(cfg.camera_vfov_deg) / 2.0)
+    tx, ty = _screen_span(cfg)
     gx = 0.5 - (Y / X) / tx
     gy = 0.5 + (cfg.camera_height_m / X) / ty
     return np.clip(gx, 0.0, 1.0), np.clip(gy, 0.0, 1.0)
@@ -49,8 +54,7 @@ def project_to_screen(X: np.ndarray, Y: np.ndarray, cfg: SimConfig) -> tuple[np.
 
 def screen_to_ground(gx: np.ndarray, gy: np.ndarray, cfg: SimConfig) -> tuple[np.ndarray, ...]:
     """Inverse of :func:`project_to_screen` on the ground plane (distance capped at 60 m)."""
-    tx = 2.0 * math.tan(math.radians(cfg.camera_hfov_deg) / 2.0)
-    ty = 2.0 * math.tan(math.radians(cfg.camera_vfov_deg) / 2.0)
+    tx, ty = _screen_span(cfg)
     below = np.maximum((gy - 0.5) * ty, cfg.camera_height_m / 60.0)
     X = cfg.camera_height_m / below
     return X, X * (0.5 - gx) * tx
@@ -60,9 +64,10 @@ def gaze_targets(road: RoadTable, x: np.ndarray, y: np.ndarray, psi: np.ndarray,
                  s: np.ndarray, look_ahead: np.ndarray, cfg: SimConfig) -> tuple[np.ndarray, ...]:
     """Where each operator looks in the delayed image: ((gx, gy), looking at a tangent point)."""
     preview = np.maximum(v * look_ahead, 6.0)
+    reach = preview * 1.3 + 5.0
     # a curve within the preview (or the one being driven): look at its tangent point
     u = np.linspace(0.0, 1.0, 12)[None, :]
-    k_ahead = road.curvature(s[:, None] + u * (preview * 1.3 + 5.0)[:, None])
+    k_ahead = road.curvature(s[:, None] + u * reach[:, None])
     in_curve = np.abs(k_ahead) > CURVE_KAPPA
     has_curve = in_curve.any(axis=1)
     first = np.argmax(in_curve, axis=1)
@@ -70,7 +75,6 @@ def gaze_targets(road: RoadTable, x: np.ndarray, y: np.ndarray, psi: np.ndarray,
     # the tangent point: the inner-edge point whose bearing is the least towards the inside
     # (nearer edge points lie further inside, those beyond it are hidden behind it)
     # (looked for within the preview, where the operator's attention is)
-    reach = preview * 1.3 + 5.0
     s_edge = s[:, None] + np.linspace(0.05, 1.0, 40)[None, :] * reach[:, None]
     cx, cy, ch, sh, _ = road.frame(s_edge)
     half = 0.5 * road.width_m
@@ -173,5 +177,4 @@ class GazeBatch:
 
     def aoi_bearing(self) -> np.ndarray:
         """Bearing of the AOI centre (rad, left positive) in the delayed camera."""
-        tx = 2.0 * math.tan(math.radians(self.cfg.camera_hfov_deg) / 2.0)
-        return np.arctan((0.5 - self.aoi[:, 0]) * tx)
+        return np.arctan((0.5 - self.aoi[:, 0]) * _screen_span(self.cfg)[0])
