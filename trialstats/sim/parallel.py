@@ -45,17 +45,20 @@ def simulate_to_dir(protocol: Protocol, out: str | os.PathLike[str], participant
 
 
 _COUNTER: Any = None  # shared count of progress units, set in each worker
+_BAR: _Bar | None = None  # the bar to advance directly, when the work runs in this process
 
 
-def _init_worker(counter: Any) -> None:
-    global _COUNTER
-    _COUNTER = counter
+def _init_worker(counter: Any, bar: _Bar | None = None) -> None:
+    global _COUNTER, _BAR
+    _COUNTER, _BAR = counter, bar
 
 
 def _tick(k: int) -> None:
     if _COUNTER is not None:
         with _COUNTER.get_lock():
             _COUNTER.value += k
+        if _BAR is not None:
+            _BAR.update(_COUNTER.value)
 
 
 def _simulate_and_write(args: tuple[Protocol, list[Trial], SimConfig, Path]) -> tuple[int, int]:
@@ -75,17 +78,16 @@ def _run_and_write(protocol: Protocol, trials: list[Trial], cfg: SimConfig, fold
     import sys
     import time
 
-    counter = mp.get_context("fork").Value("l", 0)
+    fork = mp.get_context("fork")
+    counter = fork.Value("l", 0)
     parts = [(protocol, trials[i::jobs], cfg, folder) for i in range(jobs)]
     total = 2 * len(trials)
     bar = _Bar(total) if sys.stderr.isatty() else None
     try:
-        if jobs == 1:
-            _init_worker(counter)
-            out = [_simulate_and_write(parts[0])]
-            _init_worker(None)
-            return out
-        with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("fork"),
+        if jobs == 1:  # no process polls the counter here: the ticks advance the bar
+            _init_worker(counter, bar)
+            return [_simulate_and_write(parts[0])]
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=fork,
                                  initializer=_init_worker, initargs=(counter,)) as pool:
             futures = [pool.submit(_simulate_and_write, part) for part in parts]
             while not all(f.done() for f in futures):
@@ -94,6 +96,7 @@ def _run_and_write(protocol: Protocol, trials: list[Trial], cfg: SimConfig, fold
                 time.sleep(0.1)
             return [f.result() for f in futures]
     finally:
+        _init_worker(None)
         if bar is not None:
             bar.close()
 
