@@ -145,16 +145,15 @@ class SimConfig:
 
     def _check(self, where: str) -> None:
         positive = ("time_limit_s", "wheelbase_m", "steering_ratio", "road_wheel_limit_deg",
-                    "actuator_tau_s",
-                    "horizon_s", "pred_dt_s", "friction_acc", "rollover_roll_deg",
-                    "roll_freq_hz", "camera_height_m")
+                    "actuator_tau_s", "horizon_s", "pred_dt_s", "friction_acc",
+                    "rollover_roll_deg", "roll_freq_hz", "camera_height_m")
         for key in positive:
             if getattr(self, key) <= 0:
                 raise UsageError(f"{where}: key 'simulator.{key}': expected a number > 0")
-        for key in ("uplink_share", "loss"):
-            if not 0 <= getattr(self, key) <= (1 if key == "uplink_share" else 0.9):
+        for key, upper in (("uplink_share", 1.0), ("loss", 0.9)):
+            if not 0 <= getattr(self, key) <= upper:
                 raise UsageError(f"{where}: key 'simulator.{key}': expected a number in "
-                                 f"[0, {1 if key == 'uplink_share' else 0.9}]")
+                                 f"[0, {upper:g}]")
         if not 0 < self.cg_to_rear_m < self.wheelbase_m:
             raise UsageError(f"{where}: key 'simulator.cg_to_rear_m': expected a number "
                              "between 0 and the wheelbase")
