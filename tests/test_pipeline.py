@@ -16,7 +16,7 @@ import pingouin as pg
 import pytest
 
 from trialstats.errors import InputError, UsageError
-from trialstats.pipeline import analyze, large_delay, read_metrics_csv
+from trialstats.pipeline import accounting, analyze, large_delay, read_metrics_csv
 from trialstats.protocol import load_protocol
 from trialstats.route import Route
 
@@ -303,6 +303,11 @@ def test_csv_without_valid_column_excludes_rows_lacking_a_metric(tmp_path) -> No
     assert got["valid"].tolist() == [i != 2 for i in range(len(plain))]
     assert got.loc[2, "exclusion"] == "missing" and "SE" in got.loc[2, "message"]
     assert got.loc[0, "file"] == "plain.csv:2"
+    # 'missing' is listed in its place among the reasons, before 'error'
+    counts = accounting(got, proto)
+    assert list(counts["by_reason"]) == ["offroad", "rollover", "slow", "unfinished", "missing",
+                                         "error"]
+    assert counts["by_reason"]["missing"] == 1 and counts["excluded"] == 1
 
 
 def test_out_folder_that_is_not_a_report_is_refused(tmp_path) -> None:

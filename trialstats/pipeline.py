@@ -365,12 +365,12 @@ def accounting(table: pd.DataFrame, protocol: Protocol) -> dict[str, Any]:
     """
     design = protocol.design
     valid = table["valid"].astype(bool).to_numpy()
-    by_reason = {r: 0 for r in EXCLUSION_REASONS if r != "missing"}
+    found: dict[str, int] = {}
     excluded_files = []
     for row, ok in zip(table.itertuples(index=False), valid, strict=True):
         reasons = _reasons(getattr(row, "exclusion", ""))
         for r in reasons:
-            by_reason[r] = by_reason.get(r, 0) + 1
+            found[r] = found.get(r, 0) + 1
         if not ok:
             excluded_files.append({"file": str(row.file), "exclusion": ";".join(reasons),
                                    "message": str(getattr(row, "message", "") or "")})
@@ -387,6 +387,10 @@ def accounting(table: pd.DataFrame, protocol: Protocol) -> dict[str, Any]:
                                if not ((table[f.name] == lv).fillna(False).to_numpy(bool)
                                        & valid).any()]
                       for f in design.factors}
+    # every reason in the documented order ('missing', only a metrics CSV's, when it occurs),
+    # then any reason the list does not know
+    by_reason = {r: found.get(r, 0) for r in EXCLUSION_REASONS if r != "missing" or r in found}
+    by_reason.update({r: n for r, n in found.items() if r not in by_reason})
     return {
         "missing_levels": {k: v for k, v in missing_levels.items() if v},
         "files": len(table),
