@@ -224,3 +224,16 @@ def test_a_trial_does_not_depend_on_its_batch_when_the_batch_is_compacted(tmp_pa
         for key in alone.log:
             np.testing.assert_array_equal(together[i].log[key], alone.log[key], err_msg=key)
         np.testing.assert_array_equal(together[i].gaze["gaze_y"], alone.gaze["gaze_y"])
+
+
+def test_progress_counts_every_trial_once(tmp_path) -> None:
+    # some trials roll over early, the rest run into the time limit: each is reported once
+    path = tmp_path / "rolly.toml"
+    path.write_text(bundled_protocol_path().read_text()
+                    + "\n[simulator]\ntime_limit_s = 15.0\nrollover_roll_deg = 2.5\n")
+    proto = load_protocol(path)
+    trials = schedule(proto, 1, 1, seed=3)
+    ended: list[int] = []
+    results = simulate_batch(proto, trials, progress=ended.append)
+    assert 0 < sum(r.rolled_over for r in results) < len(trials)
+    assert sum(ended) == len(trials)

@@ -153,8 +153,6 @@ def simulate_batch(protocol: Protocol, trials: list[Trial], cfg: SimConfig | Non
     for step in range(n_steps + 1):
         t = step * dt
         m_rows = len(ids)
-        if step == n_steps and progress is not None:  # the time limit ends the rest
-            progress(int(st["active"].sum()))
         active = st["active"]
         if step % cfg.log_every == 0:
             # progress along the loop, finish and rollover are decided at the 20 Hz log rate
@@ -251,6 +249,9 @@ def simulate_batch(protocol: Protocol, trials: list[Trial], cfg: SimConfig | Non
         sw_cmd = np.where(guided_rows, sw_guided, up.latest("steer"))
         sw_cmd = np.where(up.has_packet, sw_cmd, 0.0)
         car.step(sw_cmd, up.latest("throttle"), up.latest("brake"), active)
+    else:  # no break: the time limit ends the trials still running (each counted once)
+        if progress is not None:
+            progress(int(st["active"].sum()))
     results = []
     for i, tr in enumerate(trials):
         m = int(n_log_i[i])
