@@ -52,6 +52,11 @@ def steer_to_curvature(steer_deg: np.ndarray, cfg: SimConfig) -> np.ndarray:
     return np.sin(delta) / cfg.wheelbase_m
 
 
+def max_curvature(cfg: SimConfig) -> float:
+    """The tightest front-axle curvature the road wheels can steer (1/m): sin(limit) / L."""
+    return float(np.sin(np.radians(cfg.road_wheel_limit_deg)) / cfg.wheelbase_m)
+
+
 def integrate_path(x0: np.ndarray, y0: np.ndarray, psi0: np.ndarray, v: np.ndarray,
                    kappa: np.ndarray, dtau: float) -> tuple[np.ndarray, np.ndarray]:
     """Points of a path from poses (n,) with curvature (n, M) at speed v: (n, M) x and y."""
@@ -99,8 +104,7 @@ def ptgc_curvature(steer_hist: np.ndarray, cfg: SimConfig, taus: np.ndarray) -> 
         kappa = mean[:, None] + rate[:, None] * ahead[None, :]
     else:
         kappa = np.repeat(mean[:, None], len(taus), axis=1)
-    k_max = steer_to_curvature(np.array(cfg.road_wheel_limit_deg * cfg.steering_ratio), cfg)
-    return np.clip(kappa, -k_max, k_max)
+    return np.clip(kappa, -max_curvature(cfg), max_curvature(cfg))
 
 
 def eptgc_curvature(aoi: np.ndarray, intent: np.ndarray, k_commands: np.ndarray,
@@ -207,8 +211,7 @@ class StanleyTracker:
         # a 3-tap mean: where the road bound clips the path it has kinks, whose one-segment
         # curvature would jerk the wheel; and no more than the road wheels can steer
         k[:, 1:-1] = (k[:, :-2] + k[:, 1:-1] + k[:, 2:]) / 3.0
-        k_max = np.sin(np.radians(self.cfg.road_wheel_limit_deg)) / self.cfg.wheelbase_m
-        k = np.clip(k, -k_max, k_max)
+        k = np.clip(k, -max_curvature(self.cfg), max_curvature(self.cfg))
         self.ax[rows], self.ay[rows] = paths[:, :-1, 0], paths[:, :-1, 1]
         self.ux[rows], self.uy[rows] = d[..., 0] / seg, d[..., 1] / seg
         self.length[rows] = seg
