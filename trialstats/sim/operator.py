@@ -89,7 +89,6 @@ class OperatorBatch:
         self.worry = np.zeros(n)  # leaky mean of the lateral error seen (m)
         self.sw_limit = cfg.road_wheel_limit_deg * cfg.steering_ratio
 
-
     def tick(self, seen: dict[str, np.ndarray], noise: np.ndarray) -> tuple[np.ndarray, ...]:
         """One 10 Hz decision from the delayed view ``seen`` (x, y, psi, v, yaw_rate).
 
