@@ -54,7 +54,11 @@ def run(args: argparse.Namespace) -> int:
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out: {out} is a file; expected a folder to write the logs into")
     # the folder is replaced as a whole: never throw away a folder of something else
-    if out.is_dir() and any(out.iterdir()) and not (out / "protocol.toml").is_file():
+    try:
+        foreign = out.is_dir() and any(out.iterdir()) and not (out / "protocol.toml").is_file()
+    except OSError as exc:
+        raise UsageError(f"--out: {out}: cannot read the folder: {exc.strerror}") from None
+    if foreign:
         raise UsageError(f"--out: {out} is a non-empty folder without protocol.toml (not "
                          "simulated logs); refusing to replace it, choose a new folder")
     summary = simulate_to_dir(protocol, args.out, participants=args.participants,
