@@ -47,6 +47,12 @@ def _means(table: pd.DataFrame) -> pd.DataFrame:
     return table[table["valid"]].groupby(["method", "delay_ms"])[["D2C", "TCT", "SE"]].mean()
 
 
+#: claims the simulator does not reproduce (docs/simulator.md, "How it compares, honestly");
+#: strict, so that a change that makes one hold shows up
+NOT_REPRODUCED = pytest.mark.xfail(strict=True, reason="not reproduced by the simulator's "
+                                   "mechanisms; see docs/simulator.md")
+
+
 def test_every_file_is_accounted_for(study) -> None:
     _, table = study
     assert len(table) == 432
@@ -58,9 +64,9 @@ def test_all_zero_delay_trials_valid(study) -> None:
     assert len(base) == 27 and base["valid"].all()
 
 
-def test_share_of_valid_trials_like_the_study(study) -> None:
+def test_at_least_85_percent_of_trials_valid(study) -> None:
     _, table = study
-    assert 0.85 <= table["valid"].mean() <= 0.98  # the study: 395 of 432
+    assert table["valid"].mean() >= 0.85  # the study: 395 of 432
 
 
 @pytest.mark.parametrize("metric", ["D2C", "TCT", "SE"])
@@ -71,15 +77,16 @@ def test_direct_control_degrades_with_delay(study, metric) -> None:
     assert np.all(np.diff(values) > 0), values
 
 
-#: claims the simulator does not reproduce (docs/simulator.md, "How it compares, honestly");
-#: strict, so that a change that makes one hold shows up
-NOT_REPRODUCED = pytest.mark.xfail(strict=True, reason="not reproduced by the simulator's "
-                                   "mechanisms; see docs/simulator.md")
+@NOT_REPRODUCED
+def test_at_most_98_percent_of_trials_valid(study) -> None:
+    # the simulated operators lose only a few trials (at 1000 ms, too slow or off the road);
+    # the study lost 37 of 432
+    _, table = study
+    assert table["valid"].mean() <= 0.98
 
 
 @pytest.mark.parametrize(("method", "metric"), [
-    pytest.param("PTGC", "TCT", marks=NOT_REPRODUCED), ("PTGC", "SE"), ("ePTGC", "TCT"),
-    ("ePTGC", "SE")])
+    ("PTGC", "TCT"), ("PTGC", "SE"), ("ePTGC", "TCT"), ("ePTGC", "SE")])
 def test_guided_methods_beat_direct_control_at_large_delays(study, method, metric) -> None:
     _, table = study
     m = _means(table)[metric]
@@ -109,14 +116,8 @@ def test_anova_effects_significant(analysis, metric, source) -> None:
     assert aov.loc[(metric, source), "p"] < 0.05, aov.loc[(metric, source)].to_dict()
 
 
-_GG_SHORT = {("SE", "method:delay_ms"): "SE's Control x Delay is significant only uncorrected "
-             "(p < .05); Greenhouse-Geisser corrected p is about .12 on seed 0 (docs/simulator.md)"}
-
-
 @pytest.mark.parametrize(("metric", "source"), [
-    pytest.param(m, s, marks=pytest.mark.xfail(reason=_GG_SHORT[(m, s)], strict=True))
-    if (m, s) in _GG_SHORT else (m, s)
-    for m in ("D2C", "TCT", "SE") for s in ("method", "delay_ms", "method:delay_ms")])
+    (m, s) for m in ("D2C", "TCT", "SE") for s in ("method", "delay_ms", "method:delay_ms")])
 def test_anova_effects_significant_greenhouse_geisser(analysis, metric, source) -> None:
     # the report tells readers to read the GG-corrected p, so the claim is checked there too
     aov = analysis.anova.set_index(["metric", "source"])

@@ -200,7 +200,7 @@ def test_a_trial_does_not_depend_on_its_batch_when_the_batch_is_compacted(tmp_pa
 
     path = tmp_path / "rolly.toml"
     path.write_text(bundled_protocol_path().read_text()
-                    + "\n[simulator]\ntime_limit_s = 15.0\nrollover_roll_deg = 2.5\n")
+                    + "\n[simulator]\ntime_limit_s = 15.0\nrollover_roll_deg = 1.6\n")
     proto = load_protocol(path)
     trials = schedule(proto, 1, 1, seed=3)
     cuts: list[int] = []
@@ -230,7 +230,7 @@ def test_progress_counts_every_trial_once(tmp_path) -> None:
     # some trials roll over early, the rest run into the time limit: each is reported once
     path = tmp_path / "rolly.toml"
     path.write_text(bundled_protocol_path().read_text()
-                    + "\n[simulator]\ntime_limit_s = 15.0\nrollover_roll_deg = 2.5\n")
+                    + "\n[simulator]\ntime_limit_s = 15.0\nrollover_roll_deg = 1.6\n")
     proto = load_protocol(path)
     trials = schedule(proto, 1, 1, seed=3)
     ended: list[int] = []

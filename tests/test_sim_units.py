@@ -18,9 +18,11 @@ from trialstats.sim.guidance import (
     StanleyTracker,
     align_to_vehicle,
     integrate_path,
+    shape_by_context,
     steer_to_curvature,
 )
 from trialstats.sim.network import FifoLink
+from trialstats.sim.operator import OperatorBatch, draw_participant, trial_parameters
 from trialstats.sim.road import RoadTable
 from trialstats.sim.vehicle import VehicleBatch
 
@@ -233,6 +235,49 @@ def test_aligned_path_starts_along_the_wheels() -> None:
     chord = math.atan2(path[1, 1] - path[0, 1], path[1, 0] - path[0, 0])
     # on a circle the first chord points half its turn (ds / 2R) beyond the tangent
     assert chord == pytest.approx(psi + ds / (2 * radius), abs=1e-9)
+
+
+def test_context_shapes_a_turn_the_commands_began_and_never_starts_one() -> None:
+    cfg = SimConfig(context_weight=0.5, context_commit=3.0, context_straight=0.6)
+    k_road = np.array([[0.1, 0.1, 0.1, 0.0, np.nan]])  # a left curve, then straight, then unseen
+    # commands a sixth of the way into the turn: agreement 3 * 1/6 = 0.5, pulled by 0.25
+    shaped = shape_by_context(np.full((1, 5), 0.1 / 6), k_road, cfg)
+    np.testing.assert_allclose(shaped[0, :3], 0.1 / 6 + 0.25 * (0.1 - 0.1 / 6))
+    # on the straight: pulled towards 0 by weight x context_straight; beyond the LiDAR: as sent
+    np.testing.assert_allclose(shaped[0, 3:], [0.1 / 6 * (1 - 0.3), 0.1 / 6])
+    # past a third of the turn the pull is the full weight: an oversteer is halved towards it
+    np.testing.assert_allclose(shape_by_context(np.full((1, 5), 0.3), k_road, cfg)[0, :3], 0.2)
+    # straight commands before the curve, or commands against it: the context adds nothing
+    assert np.all(shape_by_context(np.zeros((1, 5)), k_road, cfg)[0, :3] == 0.0)
+    np.testing.assert_allclose(shape_by_context(np.full((1, 5), -0.05), k_road, cfg)[0, :3],
+                               -0.05)
+    # context_weight 0: the commands' path unchanged
+    k = np.full((1, 5), 0.07)
+    assert shape_by_context(k, k_road, SimConfig(context_weight=0.0)) is k
+
+
+def _operator_throttle_brake(cfg: SimConfig, route: Route, effort: float) -> tuple[float, float]:
+    """One operator tick at 10 m/s on the first straight, after a spell of ``effort`` deg/s."""
+    person = draw_participant(np.random.default_rng(3), cfg)
+    q = trial_parameters(np.random.default_rng(4), cfg, person, 0.0, 0.0)
+    op = OperatorBatch(cfg, RoadTable(route), {k: np.array([v]) for k, v in q.items()})
+    op.effort[:] = effort
+    x0, y0 = route.point_at(10.0)
+    seen = {"x": np.array([x0]), "y": np.array([y0]), "psi": np.array([route.heading_at(10.0)]),
+            "v": np.array([10.0]), "yaw_rate": np.zeros(1)}
+    _, throttle, brake = op.tick(seen, np.zeros((1, 3)))
+    return float(throttle[0]), float(brake[0])
+
+
+def test_operator_slows_down_when_steering_is_harder_than_usual(route: Route) -> None:
+    cfg = SimConfig(effort_caution=0.01, effort_ref_deg_s=45.0)
+    calm = _operator_throttle_brake(cfg, route, 0.0)
+    strained = _operator_throttle_brake(cfg, route, 300.0)
+    assert calm[0] > 0.5 and calm[1] == 0.0  # below the preferred speed: accelerates
+    assert strained[0] == 0.0 and strained[1] > 0.0  # the strain lowers the speed chosen: brakes
+    # without the homeostasis term the spell of hard steering changes nothing
+    off = SimConfig(effort_caution=0.0)
+    assert _operator_throttle_brake(off, route, 0.0) == _operator_throttle_brake(off, route, 300.0)
 
 
 def test_simulator_table_keys_are_validated(tmp_path) -> None:

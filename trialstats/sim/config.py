@@ -84,7 +84,9 @@ class SimConfig:
     speed_preview_m: float = 50.0  # curvature ahead considered for speed choice ...
     decel_comfort: float = 2.0  # ... reached by braking at most this hard (m/s^2)
     caution: float = 0.45  # speed x 1 / (1 + c * recent mean |lateral error seen| in m)
-    caution_tau_s: float = 3.0  # memory of that impression
+    effort_caution: float = 0.008  # speed x 1 / (1 + c * steering rate beyond the usual, deg/s)
+    effort_ref_deg_s: float = 45.0  # the usual steering rate (undelayed driving)
+    caution_tau_s: float = 3.0  # memory of those impressions
     gain_speed_ref: float = 8.0  # above this speed the gains fall as 1/v (crossover model)
     speed_gain: float = 0.3  # throttle per m/s of speed error
     learning: float = 0.25  # noise x (1 - learning * order) and skill x (1 + ...)
@@ -105,7 +107,11 @@ class SimConfig:
     horizon_s: float = 3.0  # prediction horizon; must exceed the largest delay
     pred_dt_s: float = 0.1  # spacing of the predicted trajectory's points
     trend_s: float = 0.3  # PTGC: commands' trend measured over this window ...
-    trend_hold_s: float = 0.25  # ... and extrapolated for this long
+    trend_hold_s: float = 0.1  # ... and extrapolated for this long
+    context_weight: float = 0.6  # PTGC: pull of the road's curvature on the commands' ...
+    context_commit: float = 3.0  # ... in full once the commands ask 1/c of the road's curve
+    context_straight: float = 0.6  # ... and its agreement on straights
+    lidar_range_m: float = 30.0  # ... within the LiDAR's view ahead of the seen pose
     bound_at_operator: int = 1  # 1: also bound the path in the delayed view (0: vehicle only)
     road_margin_m: float = 1.0  # predicted path kept this far inside the road edges
     intention_deg: float = 15.0  # ePTGC: AOI bearing beyond which a turn is classified

@@ -5,8 +5,10 @@ produce a path over ``horizon_s`` (longer than the delay) as a curvature profile
 seen speed:
 
 * PTGC (paper ref. [3]): the curvature of the operator's current steering command plus its
-  recent trend (measured over ``trend_s``, extrapolated for ``trend_hold_s``). A turn appears in
-  the path only once the operator steers.
+  recent trend (measured over ``trend_s``, extrapolated for ``trend_hold_s``), shaped by the
+  road context (:func:`shape_by_context`: pulled towards the road's curvature where the
+  commands agree with the road ahead). A turn appears in the path only once the operator
+  steers.
 * ePTGC: while the classified intention is "straight", the PTGC path; while it is "left" or
   "right", a pure-pursuit arc to an aim point beside the AOI centre (read as the tangent point
   of the inner edge), blended with the commands' curvature (weight ``command_weight``). The
@@ -14,9 +16,9 @@ seen speed:
   the path the wrong way, or too early, or not at all.
 
 The road context then bounds the path to the drivable area: every point is moved along the road
-normal to at most ``width/2 - road_margin_m`` from the centreline. It never adds a turn the
-commands or the intention did not ask for; it only keeps the path on the road (the LiDAR
-drivable area of the paper).
+normal to at most ``width/2 - road_margin_m`` from the centreline (the LiDAR drivable area of
+the paper). Neither use of the context adds a turn the commands or the intention did not ask
+for.
 
 On the vehicle, each arriving trajectory loses its first ``t_d`` (the time since the pose it
 starts from); the rest is aligned to the vehicle's pose (moved to start at its front axle,
@@ -105,6 +107,31 @@ def ptgc_curvature(steer_hist: np.ndarray, cfg: SimConfig, taus: np.ndarray) -> 
     else:
         kappa = np.repeat(mean[:, None], len(taus), axis=1)
     return np.clip(kappa, -max_curvature(cfg), max_curvature(cfg))
+
+
+def shape_by_context(k_commands: np.ndarray, k_road: np.ndarray, cfg: SimConfig) -> np.ndarray:
+    """PTGC's context: the commands' curvature pulled towards the road's where they agree (n, M).
+
+    ``k_road`` is the centreline's curvature where each predicted point will be (the LiDAR
+    view, within ``lidar_range_m``; NaN beyond it). The predictor, like one trained on drives
+    that stay on the road, expects the path to follow the road the commands head into: at
+    each point the commands' curvature moves towards the road's by ``context_weight`` times
+    their agreement, ``clip(context_commit * k_commands / k_road, 0, 1)``. So the context
+    shapes a turn the commands have begun (its start, its exit, its radius) but never starts
+    one: with straight commands before a curve, or commands turning against it, the path is
+    the commands'. Where the road is straight (|k_road| below 1/500 m) the context agrees with
+    any command and pulls the path towards straight.
+    """
+    w = cfg.context_weight
+    if w == 0:
+        return k_commands
+    straight = np.abs(k_road) < 2e-3
+    with np.errstate(divide="ignore", invalid="ignore"):
+        agree = np.clip(cfg.context_commit * k_commands / k_road, 0.0, 1.0)
+    agree = np.where(straight, cfg.context_straight, agree)
+    agree = np.where(np.isnan(k_road), 0.0, agree)
+    k_target = np.where(straight, 0.0, np.nan_to_num(k_road))
+    return k_commands + w * agree * (k_target - k_commands)
 
 
 def eptgc_curvature(aoi: np.ndarray, intent: np.ndarray, k_commands: np.ndarray,

@@ -13,8 +13,9 @@ delay compensation), and
   with perceptual noise on the angles and motor noise on the wheel, gains softened as the
   perceived delay grows;
 * chooses a speed it can brake down from, comfortably, to every curve ahead (a comfortable
-  lateral acceleration in each), slower as the perceived delay grows and after the vehicle has
-  seemed hard to keep on the centreline; throttle and brake follow the speed error.
+  lateral acceleration in each), slower as the perceived delay grows, after the vehicle has
+  seemed hard to keep on the centreline, and while the operator has had to steer harder than
+  usual (task-difficulty homeostasis); throttle and brake follow the speed error.
 
 >>> import numpy as np
 >>> p = draw_participant(np.random.default_rng(1), SimConfig())
@@ -87,6 +88,7 @@ class OperatorBatch:
         self.s_seen = np.zeros(n)
         self.s_pred = np.zeros(n)
         self.worry = np.zeros(n)  # leaky mean of the lateral error seen (m)
+        self.effort = np.zeros(n)  # leaky mean of the operator's steering rate (deg/s)
         self.sw_limit = cfg.road_wheel_limit_deg * cfg.steering_ratio
 
     def tick(self, seen: dict[str, np.ndarray], noise: np.ndarray) -> tuple[np.ndarray, ...]:
@@ -122,16 +124,24 @@ class OperatorBatch:
         gain = p["gain"] * cfg.gain_speed_ref / np.maximum(v, cfg.gain_speed_ref)
         d_phi = gain * (cfg.k_far * d_far + cfg.k_near * d_near + cfg.k_int * th_near * dt)
         steer = self.steer + np.degrees(d_phi) + cfg.motor_noise_deg * p["noise"] * noise[:, 2]
-        self.steer = np.clip(steer, -self.sw_limit, self.sw_limit)
+        steer = np.clip(steer, -self.sw_limit, self.sw_limit)
+        rate = np.abs(steer - self.steer) / dt
+        self.steer = steer
         # speed: slow enough to brake comfortably to every curve ahead (v^2 = vc^2 + 2 a d),
-        # slower after the vehicle has seemed hard to keep on the centreline, and with delay
+        # slower after the vehicle has seemed hard to keep on the centreline or to steer, and
+        # with delay
         d = np.linspace(0.0, cfg.speed_preview_m, 21)
         kappa = np.abs(road.curvature(self.s_pred[:, None] + d[None, :]))
         v_curve2 = p["lat_acc"][:, None] / np.maximum(kappa, 1e-4)
         v_allow = np.sqrt(v_curve2 + 2.0 * cfg.decel_comfort * d[None, :]).min(axis=1)
         a = dt / cfg.caution_tau_s
         self.worry = (1.0 - a) * self.worry + a * np.abs(e_seen)
-        v_des = np.minimum(p["v_pref"], v_allow) / (1.0 + cfg.caution * self.worry)
+        self.effort = (1.0 - a) * self.effort + a * rate
+        # task-difficulty homeostasis (Fuller 2005): steering harder than usual to keep the
+        # vehicle on the road reads as a task too hard for the speed
+        strain = np.maximum(self.effort - cfg.effort_ref_deg_s, 0.0)
+        v_des = np.minimum(p["v_pref"], v_allow) / (1.0 + cfg.caution * self.worry
+                                                    + cfg.effort_caution * strain)
         u = cfg.speed_gain * (v_des - v)  # v: the delayed speedometer's speed
         throttle = np.clip(u, 0.0, 1.0)
         brake = np.clip(-0.6 * u, 0.0, 1.0)

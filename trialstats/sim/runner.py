@@ -34,6 +34,7 @@ from trialstats.sim.guidance import (
     eptgc_curvature,
     integrate_path,
     ptgc_curvature,
+    shape_by_context,
 )
 from trialstats.sim.network import FifoLink
 from trialstats.sim.operator import OperatorBatch, draw_participant, trial_parameters
@@ -217,6 +218,11 @@ def simulate_batch(protocol: Protocol, trials: list[Trial], cfg: SimConfig | Non
             # the guided methods' predicted trajectory, from the seen pose (of the front axle)
             v_pred = np.maximum(seen["v"], 2.0)
             k_pt = ptgc_curvature(hist, cfg, taus)
+            if cfg.context_weight:
+                ahead = v_pred[:, None] * taus[None, :]
+                k_road = road.curvature(op.s_seen[:, None] + lf + ahead)
+                k_road = np.where(ahead <= cfg.lidar_range_m, k_road, np.nan)
+                k_pt = shape_by_context(k_pt, k_road, cfg)
             k_ep = eptgc_curvature(eyes.aoi, eyes.intent, k_pt, cfg, eyes.on_road)
             kappa = np.where(st["eptgc"][:, None], k_ep, k_pt)
             xs, ys = integrate_path(seen["x"] + lf * np.cos(seen["psi"]),
