@@ -254,19 +254,50 @@ def test_context_shapes_a_turn_the_commands_began_and_never_starts_one() -> None
     # context_weight 0: the commands' path unchanged
     k = np.full((1, 5), 0.07)
     assert shape_by_context(k, k_road, SimConfig(context_weight=0.0)) is k
+    # mirrored (a right curve): the same, with the signs turned
+    np.testing.assert_allclose(shape_by_context(np.full((1, 5), -0.1 / 6), -k_road, cfg),
+                               -shaped)
+    np.testing.assert_allclose(shape_by_context(np.full((1, 5), 0.05), -k_road, cfg)[0, :3], 0.05)
+    # a gentle curve (1/400 m) is a curve, not a straight: straight commands stay straight
+    assert np.all(shape_by_context(np.zeros((1, 3)), np.full((1, 3), 1 / 400), cfg) == 0.0)
 
 
-def _operator_throttle_brake(cfg: SimConfig, route: Route, effort: float) -> tuple[float, float]:
-    """One operator tick at 10 m/s on the first straight, after a spell of ``effort`` deg/s."""
+def test_context_weights_above_one_are_refused() -> None:
+    with pytest.raises(UsageError, match=r"'simulator\.context_weight': expected a number in"):
+        SimConfig.from_mapping({"context_weight": 1.5}, "x.toml")
+
+
+def _operator(cfg: SimConfig, route: Route) -> tuple[OperatorBatch, dict[str, np.ndarray]]:
+    """One operator, and a view of the vehicle at 10 m/s on the first straight."""
     person = draw_participant(np.random.default_rng(3), cfg)
     q = trial_parameters(np.random.default_rng(4), cfg, person, 0.0, 0.0)
     op = OperatorBatch(cfg, RoadTable(route), {k: np.array([v]) for k, v in q.items()})
-    op.effort[:] = effort
     x0, y0 = route.point_at(10.0)
     seen = {"x": np.array([x0]), "y": np.array([y0]), "psi": np.array([route.heading_at(10.0)]),
             "v": np.array([10.0]), "yaw_rate": np.zeros(1)}
+    return op, seen
+
+
+def _operator_throttle_brake(cfg: SimConfig, route: Route, effort: float) -> tuple[float, float]:
+    """One operator tick after a spell of ``effort`` deg/s of steering."""
+    op, seen = _operator(cfg, route)
+    op.effort[:] = effort
     _, throttle, brake = op.tick(seen, np.zeros((1, 3)))
     return float(throttle[0]), float(brake[0])
+
+
+def test_effort_is_the_leaky_mean_of_the_wheel_rate(route: Route) -> None:
+    cfg = SimConfig()
+    op, seen = _operator(cfg, route)
+    op.effort[:] = 30.0
+    noise = np.zeros((1, 3))
+    noise[0, 2] = 2.0  # a motor-noise jolt: the wheel moves by 2 x motor noise x the person's
+    before = op.steer.copy()
+    op.tick(seen, noise)
+    rate = abs(op.steer[0] - before[0]) / cfg.tick_s
+    assert rate > 20.0  # the jolt counts: what the hands do
+    a = cfg.tick_s / cfg.caution_tau_s
+    assert op.effort[0] == pytest.approx((1 - a) * 30.0 + a * rate)
 
 
 def test_operator_slows_down_when_steering_is_harder_than_usual(route: Route) -> None:
@@ -275,7 +306,8 @@ def test_operator_slows_down_when_steering_is_harder_than_usual(route: Route) ->
     strained = _operator_throttle_brake(cfg, route, 300.0)
     assert calm[0] > 0.5 and calm[1] == 0.0  # below the preferred speed: accelerates
     assert strained[0] == 0.0 and strained[1] > 0.0  # the strain lowers the speed chosen: brakes
-    # without the homeostasis term the spell of hard steering changes nothing
+    # below the usual rate nothing slows; without the homeostasis term nothing does either
+    assert _operator_throttle_brake(cfg, route, 40.0) == calm
     off = SimConfig(effort_caution=0.0)
     assert _operator_throttle_brake(off, route, 0.0) == _operator_throttle_brake(off, route, 300.0)
 

@@ -85,7 +85,7 @@ class SimConfig:
     decel_comfort: float = 2.0  # ... reached by braking at most this hard (m/s^2)
     caution: float = 0.45  # speed x 1 / (1 + c * recent mean |lateral error seen| in m)
     effort_caution: float = 0.008  # speed x 1 / (1 + c * steering rate beyond the usual, deg/s)
-    effort_ref_deg_s: float = 45.0  # the usual steering rate (undelayed driving)
+    effort_ref_deg_s: float = 45.0  # the usual steering rate (DC at 0 ms: about 41 deg/s)
     caution_tau_s: float = 3.0  # memory of those impressions
     gain_speed_ref: float = 8.0  # above this speed the gains fall as 1/v (crossover model)
     speed_gain: float = 0.3  # throttle per m/s of speed error
@@ -111,7 +111,7 @@ class SimConfig:
     context_weight: float = 0.6  # PTGC: pull of the road's curvature on the commands' ...
     context_commit: float = 3.0  # ... in full once the commands ask 1/c of the road's curve
     context_straight: float = 0.6  # ... and its agreement on straights
-    lidar_range_m: float = 30.0  # ... within the LiDAR's view ahead of the seen pose
+    lidar_range_m: float = 30.0  # ... within this far along the path (the LiDAR's range)
     bound_at_operator: int = 1  # 1: also bound the path in the delayed view (0: vehicle only)
     road_margin_m: float = 1.0  # predicted path kept this far inside the road edges
     intention_deg: float = 15.0  # ePTGC: AOI bearing beyond which a turn is classified
@@ -156,7 +156,9 @@ class SimConfig:
         for key in positive:
             if getattr(self, key) <= 0:
                 raise UsageError(f"{where}: key 'simulator.{key}': expected a number > 0")
-        for key, upper in (("uplink_share", 1.0), ("loss", 0.9)):
+        # context weights above 1 would turn the path past the road's curvature
+        for key, upper in (("uplink_share", 1.0), ("loss", 0.9), ("context_weight", 1.0),
+                           ("context_straight", 1.0)):
             if not 0 <= getattr(self, key) <= upper:
                 raise UsageError(f"{where}: key 'simulator.{key}': expected a number in "
                                  f"[0, {upper:g}]")
