@@ -34,6 +34,7 @@ import pandas as pd
 from trialstats.protocol import Protocol, bundled_protocol_path, load_protocol
 from trialstats.sim.parallel import simulate_to_dir
 from trialstats.stats import run_analysis
+from trialstats.stats.analysis import AnalysisResult
 from trialstats.table import metrics_table
 
 BIG = (600, 800, 1000)
@@ -41,7 +42,7 @@ METRICS = ("D2C", "TCT", "SE")
 SOURCES = ("method", "delay_ms", "method:delay_ms")
 
 
-def study(proto: Protocol, seed: int, folder: Path) -> tuple[pd.DataFrame, object]:
+def study(proto: Protocol, seed: int, folder: Path) -> tuple[pd.DataFrame, AnalysisResult]:
     """Simulate one study into ``folder`` and analyze it: (metrics table, AnalysisResult)."""
     simulate_to_dir(proto, folder, participants=9, repetitions=3, seed=seed)
     table = metrics_table(folder, proto)
@@ -55,7 +56,7 @@ def study(proto: Protocol, seed: int, folder: Path) -> tuple[pd.DataFrame, objec
     return table, res
 
 
-def checks(table: pd.DataFrame, res) -> list[tuple[str, bool, bool]]:
+def checks(table: pd.DataFrame, res: AnalysisResult) -> list[tuple[str, bool, bool]]:
     """(check, holds, counted) for one study; 33 counted checks."""
     out: list[tuple[str, bool, bool]] = []
     base = table[table["delay_ms"] == 0]
@@ -107,7 +108,10 @@ def main() -> None:
     sim = dict(proto.simulator)
     for item in args.overrides:
         key, _, value = item.partition("=")
-        sim[key] = float(value)
+        try:
+            sim[key] = float(value)
+        except ValueError:
+            parser.error(f"--set {item}: expected KEY=NUMBER")
     proto = dataclasses.replace(proto, simulator=sim)
     results: dict[int, list[tuple[str, bool, bool]]] = {}
     means: dict[int, dict[str, float]] = {}
@@ -120,7 +124,7 @@ def main() -> None:
     names = [c[0] for c in results[args.seeds[0]]]
     counted = {c[0]: c[2] for c in results[args.seeds[0]]}
     width = max(len(n) for n in names)
-    print(f"simulator overrides: {sim or 'none'}; seeds {args.seeds}; "
+    print(f"[simulator] table: {sim or 'the defaults'}; seeds {args.seeds}; "
           f"{time.perf_counter() - t0:.0f} s")
     print(f"{'check':<{width}}  " + " ".join(f"s{s:<3}" for s in args.seeds) + "  holds")
     for i, name in enumerate(names):

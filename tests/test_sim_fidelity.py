@@ -3,8 +3,11 @@
 The simulator talks to the toolkit only through its files: ``simulate_to_dir`` writes the 432
 trials, ``trialstats.table.metrics_table`` reads them back and ``trialstats.stats.run_analysis``
 runs the study's analysis. Each test is one claim of issue 4 about what the study found (paper
-Section IV, STUDY.md); the simulator's effects must come from its mechanisms, so a claim it does
-not reproduce fails here rather than being tuned in.
+Section IV, STUDY.md); the simulator's effects must come from its mechanisms (no parameter is
+per method or per delay), so a claim they do not produce is marked here as an expected failure
+rather than written in. Seed 0 is one of the seeds the third calibration pass chose its
+parameters on (docs/simulator.md), so passing here is in-sample;
+``tests/test_sim_fidelity_seeds.py`` checks seeds the calibration never saw.
 """
 
 from __future__ import annotations
