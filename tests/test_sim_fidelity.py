@@ -17,33 +17,28 @@ import pandas as pd
 import pytest
 
 from trialstats.protocol import bundled_protocol_path, load_protocol
-from trialstats.sim.parallel import simulate_to_dir
-from trialstats.stats import run_analysis
-from trialstats.table import metrics_table
 
 pytestmark = pytest.mark.slow
 BIG = (600, 800, 1000)
 
 
 @pytest.fixture(scope="module")
-def study(tmp_path_factory):
+def simulated(tmp_path_factory, fidelity):
+    # benchmarks/sim_fidelity.py's study(): simulate_to_dir, metrics_table, run_analysis
     proto = load_protocol(bundled_protocol_path())
-    out = tmp_path_factory.mktemp("fidelity") / "logs"
-    simulate_to_dir(proto, out, participants=9, repetitions=3, seed=0)
-    table = metrics_table(out, proto)
+    table, res = fidelity.study(proto, 0, tmp_path_factory.mktemp("fidelity") / "logs")
+    return proto, table, res
+
+
+@pytest.fixture(scope="module")
+def study(simulated):
+    proto, table, _ = simulated
     return proto, table
 
 
 @pytest.fixture(scope="module")
-def analysis(study):
-    proto, table = study
-    d = proto.design
-    return run_analysis(table[table["valid"]], subject=d.subject, within=d.factor_names,
-                        metrics=proto.metrics, baseline=d.baseline,
-                        method=d.factor(proto.analysis.method_factor),
-                        delay=d.factor(proto.analysis.delay_factor),
-                        alpha=proto.analysis.alpha, p_adjust=proto.analysis.p_adjust,
-                        aggregate=proto.analysis.aggregate)
+def analysis(simulated):
+    return simulated[2]
 
 
 def _means(table: pd.DataFrame) -> pd.DataFrame:

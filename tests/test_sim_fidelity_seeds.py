@@ -11,20 +11,11 @@ than 3 of the 33 checks. Each seed is a whole study simulated and analyzed by th
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import pytest
 
 from trialstats.protocol import bundled_protocol_path, load_protocol
 
 pytestmark = pytest.mark.slow
-
-_SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "sim_fidelity.py"
-_spec = importlib.util.spec_from_file_location("sim_fidelity", _SCRIPT)
-assert _spec is not None and _spec.loader is not None
-fidelity = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(fidelity)
 
 #: checks that did not hold on every one of seeds 0-9 (docs/simulator.md, "Seeds"): the share
 #: of valid trials (on none), the interactions, Control for D2C (8 of 10) and ePTGC below PTGC
@@ -33,7 +24,7 @@ NOT_EVERY_SEED = ("85-98 % valid", "method:delay_ms", "D2C method p", "ePTGC < P
 
 
 @pytest.fixture(scope="module", params=[5, 6, 7, 8])
-def seed_checks(request, tmp_path_factory) -> tuple[int, list[tuple[str, bool, bool]]]:
+def seed_checks(request, tmp_path_factory, fidelity) -> tuple[int, list[tuple[str, bool, bool]]]:
     proto = load_protocol(bundled_protocol_path())
     folder = tmp_path_factory.mktemp(f"seed{request.param}") / "logs"
     table, res = fidelity.study(proto, request.param, folder)
