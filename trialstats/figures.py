@@ -29,6 +29,7 @@ import pandas as pd
 from matplotlib.figure import Figure
 
 from trialstats._atomic import atomic_write_bytes
+from trialstats.protocol import level_text
 
 matplotlib.use("Agg")  # never a window; safe in worker processes and on servers
 
@@ -94,12 +95,6 @@ def save_figure(fig: Figure, folder: str | Path, stem: str) -> list[Path]:
     return paths
 
 
-def _level_label(value: object) -> str:
-    if isinstance(value, float) and value.is_integer():
-        return str(int(value))
-    return str(value)
-
-
 def _cell(cells: pd.DataFrame, method: str, delay: str, m: object, d: object) -> pd.Series | None:
     hit = cells[(cells[method] == m) & (cells[delay] == d)]
     return None if hit.empty else hit.iloc[0]
@@ -141,7 +136,7 @@ def comparison_figure(cells: pd.DataFrame, pairs: pd.DataFrame, *, method: str, 
             lo_all, hi_all = min(lo_all, lo_a.min()), max(hi_all, hi_a.max())
             ax.errorbar(xs, ys_a, yerr=[ys_a - lo_a, hi_a - ys_a], fmt=MARKERS[i % len(MARKERS)],
                         color=color_of(i), capsize=3, markersize=5, linewidth=1.2,
-                        label=_level_label(m))
+                        label=level_text(m))
         if not np.isfinite(lo_all):
             lo_all, hi_all = 0.0, 1.0
         if log_y:
@@ -178,7 +173,7 @@ def comparison_figure(cells: pd.DataFrame, pairs: pd.DataFrame, *, method: str, 
                 top = max(top, up(y, 0.7))
         ax.set_ylim(top=up(top, 0.3))
         ax.set_xticks(range(len(delay_levels)),
-                      [f"{_level_label(d)}{delay_unit}" for d in delay_levels])
+                      [f"{level_text(d)}{delay_unit}" for d in delay_levels])
         ax.set_xlim(-0.6, len(delay_levels) - 0.4)
         ax.set_xlabel(delay)
         ax.set_ylabel(ylabel)
@@ -235,7 +230,7 @@ def interaction_figure(cells: pd.DataFrame, *, method: str, delay: str,
             y = np.array(ys)
             ax.errorbar(xs, y, yerr=[y - np.array(lo), np.array(hi) - y], color=color_of(i),
                         marker=MARKERS[i % len(MARKERS)], markersize=4.5, capsize=2.5,
-                        linewidth=1.3, label=_level_label(m))
+                        linewidth=1.3, label=level_text(m))
         if baseline is not None and np.isfinite(baseline.mean):
             bx = baseline.delay if numeric else -1.0
             ax.errorbar([bx], [baseline.mean],
@@ -246,13 +241,13 @@ def interaction_figure(cells: pd.DataFrame, *, method: str, delay: str,
             ax.axhline(baseline.mean, color="black", linewidth=0.8, linestyle=":")
             if not numeric:
                 ticks = [-1.0, *pos.values()]
-                labels = [_level_label(baseline.delay), *map(_level_label, delay_levels)]
+                labels = [level_text(baseline.delay), *map(level_text, delay_levels)]
                 ax.set_xticks(ticks, labels)
         if numeric:
             ticks = sorted({*pos.values(), *([baseline.delay] if baseline else [])})
-            ax.set_xticks(ticks, [_level_label(t) for t in ticks])
+            ax.set_xticks(ticks, [level_text(t) for t in ticks])
         elif baseline is None:
-            ax.set_xticks(list(pos.values()), [_level_label(d) for d in delay_levels])
+            ax.set_xticks(list(pos.values()), [level_text(d) for d in delay_levels])
         if log_y:
             ax.set_yscale("log")
         ax.set_xlabel(delay)
@@ -290,9 +285,9 @@ def overall_score_figure(scores: pd.DataFrame, *, method: str, delay: str,
                 xs.append(j + (i - (k - 1) / 2) * width)
                 ys.append(100.0 * float(hit[column].iloc[0]))
             bars = ax.bar(xs, ys, width=width * 0.92, color=color_of(i + first_color),
-                          label=_level_label(m))
+                          label=level_text(m))
             ax.bar_label(bars, labels=[f"{v:.0f}" for v in ys], padding=1.5, fontsize=8)
-        ax.set_xticks(range(len(delay_levels)), [_level_label(d) for d in delay_levels])
+        ax.set_xticks(range(len(delay_levels)), [level_text(d) for d in delay_levels])
         ax.set_xlabel(delay)
         ax.set_ylabel("overall score P (%)")
         ax.axhline(0, color="black", linewidth=0.6)

@@ -24,6 +24,19 @@ TRANSFORMS = ("none", "log", "auto")
 P_ADJUST = ("holm", "bonferroni", "sidak", "fdr_bh", "none")
 
 
+def level_text(value: object) -> str:
+    """A factor level as written in the protocol: ``200`` rather than ``200.0``.
+
+    (Levels read back from a table are often floats; the report and the figures label them.)
+
+    >>> level_text(200.0), level_text(0.5), level_text("DC")
+    ('200', '0.5', 'DC')
+    """
+    if isinstance(value, float) and value.is_integer():
+        return str(int(value))
+    return str(value)
+
+
 @dataclass(frozen=True)
 class Factor:
     """A within-subject factor: its name, levels in display order and optional reference level."""

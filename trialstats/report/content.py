@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from trialstats.protocol import level_text
 from trialstats.report.format import (
     DASH,
     apa_f,
@@ -22,7 +23,6 @@ from trialstats.report.format import (
     fmt_p,
     fmt_pct,
     fmt_unit,
-    level_text,
 )
 
 #: the longest list of excluded files printed in the report (all are in metrics.csv)

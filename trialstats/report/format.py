@@ -87,8 +87,3 @@ def apa_f(df1: float, df2: float, f: float, p: float, eta2_p: float) -> str:
             f"partial eta squared = {fmt_unit(eta2_p, 2)}")
 
 
-def level_text(value: object) -> str:
-    """A factor level as written in the protocol: ``200`` rather than ``200.0``."""
-    if isinstance(value, float) and value.is_integer():
-        return str(int(value))
-    return str(value)

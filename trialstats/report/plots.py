@@ -13,7 +13,7 @@ from typing import Any
 import pandas as pd
 
 from trialstats import figures as F
-from trialstats.report.format import level_text
+from trialstats.protocol import level_text
 
 #: units of the study's metrics (docs/log-format.md)
 UNITS = {"D2C": "m²", "TCT": "s", "SE": "deg"}
