@@ -29,7 +29,7 @@ import pandas as pd
 from matplotlib.figure import Figure
 
 from trialstats._atomic import atomic_write_bytes
-from trialstats.protocol import level_text
+from trialstats.protocol import all_numeric, level_text
 
 matplotlib.use("Agg")  # never a window; safe in worker processes and on servers
 
@@ -207,7 +207,7 @@ def interaction_figure(cells: pd.DataFrame, *, method: str, delay: str,
     else categorical. ``cells`` has the columns of :func:`comparison_figure`.
     """
     fig = _new_figure(2.55)
-    numeric = all(isinstance(d, int | float) and not isinstance(d, bool) for d in delay_levels)
+    numeric = all_numeric(delay_levels)
     pos = ({d: float(d) for d in delay_levels} if numeric
            else {d: float(i) for i, d in enumerate(delay_levels)})
     spacing = (np.diff(sorted(pos.values())).min() if len(pos) > 1 else 1.0)

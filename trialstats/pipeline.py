@@ -30,7 +30,7 @@ import pandas as pd
 
 from trialstats._atomic import atomic_dir, atomic_write_text
 from trialstats.errors import InputError, UsageError
-from trialstats.protocol import Protocol, load_protocol
+from trialstats.protocol import Protocol, all_numeric, load_protocol
 
 #: what summary.json says made it; an existing --out folder is replaced only if it says so
 GENERATOR = "trialstats analyze"
@@ -130,7 +130,7 @@ def read_metrics_csv(path: str | Path, protocol: Protocol) -> pd.DataFrame:
                 values.append(level)
             present = [v for v in values if v is not None]
             dtype = ("Int64" if all(isinstance(v, int) for v in present) else
-                     "Float64" if all(isinstance(v, int | float) for v in present) else "str")
+                     "Float64" if all_numeric(present) else "str")
             out[key] = pd.Series(values, dtype=dtype)
         elif key == design.repetition:
             nums = pd.to_numeric(col.where(~empty, None), errors="coerce")
@@ -427,7 +427,7 @@ class Samples:
 def _by_size(levels: Sequence[Any], reverse: bool = False) -> list[Any]:
     """Numeric levels sorted (largest first with ``reverse``); others in the protocol's order
     (reversed with ``reverse``)."""
-    if all(isinstance(v, int | float) and not isinstance(v, bool) for v in levels):
+    if all_numeric(levels):
         return sorted(levels, reverse=reverse)
     return list(reversed(levels)) if reverse else list(levels)
 

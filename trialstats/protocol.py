@@ -37,6 +37,15 @@ def level_text(value: object) -> str:
     return str(value)
 
 
+def all_numeric(values: Any) -> bool:
+    """Every value a number (not a bool): such levels sort, and sit on a numeric axis, by size.
+
+    >>> all_numeric([200, 400.0]), all_numeric([200, "fast"]), all_numeric([True])
+    (True, False, False)
+    """
+    return all(isinstance(v, int | float) and not isinstance(v, bool) for v in values)
+
+
 @dataclass(frozen=True)
 class Factor:
     """A within-subject factor: its name, levels in display order and optional reference level."""

@@ -30,7 +30,7 @@ from trialstats.logs import (
     trial_stem,
 )
 from trialstats.metrics import METRIC_COLUMNS, metrics_from_projection
-from trialstats.protocol import Protocol
+from trialstats.protocol import Protocol, all_numeric
 from trialstats.route import Route
 
 if TYPE_CHECKING:
@@ -231,7 +231,7 @@ def _design_dtype(values: list[Any]) -> Any:
     present = [v for v in values if v is not None and not (isinstance(v, float) and math.isnan(v))]
     if present and all(isinstance(v, int) and not isinstance(v, bool) for v in present):
         return "Int64"
-    if present and all(isinstance(v, int | float) and not isinstance(v, bool) for v in present):
+    if present and all_numeric(present):
         return "Float64"
     return "str"
 

@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from trialstats.protocol import level_text
+from trialstats.protocol import all_numeric, level_text
 from trialstats.report.format import (
     DASH,
     apa_f,
@@ -166,7 +166,7 @@ def cells_table(protocol: Any, counts: Mapping[str, Any], method: str | None,
     cells = counts["cells"]
     if method is not None and delay is not None and len(d.factors) == 2:
         delays = list(d.allowed_levels(delay))
-        delays = sorted(delays) if all(isinstance(x, int | float) for x in delays) else delays
+        delays = sorted(delays) if all_numeric(delays) else delays
         rows = []
         for m in d.allowed_levels(method):
             row = [level_text(m)]

@@ -27,6 +27,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from trialstats.protocol import all_numeric
+
 if TYPE_CHECKING:
     from trialstats.protocol import Protocol
 
@@ -183,7 +185,7 @@ def random_slopes_covariance(design: WithinDesign, factor: str, slope_sd: float,
     axis = design.names.index(factor)
     if scores is None:
         lv = design.levels[axis]
-        numeric = all(isinstance(v, int | float) and not isinstance(v, bool) for v in lv)
+        numeric = all_numeric(lv)
         scores = [float(v) for v in lv] if numeric else list(range(len(lv)))
     c = np.asarray(scores, dtype=float)
     c = c - c.mean()
