@@ -3,22 +3,38 @@
 from __future__ import annotations
 
 import sys
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
+from contextlib import contextmanager
 from typing import TypeVar
 
 T = TypeVar("T")
 
 
-def progress(items: Iterable[T], total: int | None = None, description: str = "") -> Iterator[T]:
-    """Yield ``items``, drawing a rich progress bar on stderr if it is a terminal."""
+@contextmanager
+def progress_bar(total: int | None,
+                 description: str = "") -> Iterator[Callable[[int], None] | None]:
+    """A rich bar on stderr, as a function that sets the count done; None if not a terminal.
+
+    For work counted elsewhere (worker processes adding to a shared counter) as well as for
+    :func:`progress`.
+    """
     if not sys.stderr.isatty():
-        yield from items
+        yield None
         return
     from rich.console import Console
     from rich.progress import Progress
 
     with Progress(console=Console(stderr=True), transient=True) as bar:
         task = bar.add_task(description, total=total)
-        for item in items:
+        yield lambda done: bar.update(task, completed=done)
+
+
+def progress(items: Iterable[T], total: int | None = None, description: str = "") -> Iterator[T]:
+    """Yield ``items``, drawing a rich progress bar on stderr if it is a terminal."""
+    with progress_bar(total, description) as set_done:
+        if set_done is None:
+            yield from items
+            return
+        for done, item in enumerate(items, 1):
             yield item
-            bar.advance(task)
+            set_done(done)

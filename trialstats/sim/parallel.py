@@ -12,6 +12,7 @@ atomically. The files do not depend on the number of processes.
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
@@ -45,20 +46,21 @@ def simulate_to_dir(protocol: Protocol, out: str | os.PathLike[str], participant
 
 
 _COUNTER: Any = None  # shared count of progress units, set in each worker
-_BAR: _Bar | None = None  # the bar to advance directly, when the work runs in this process
+#: sets the bar's count directly, when the work runs in this process
+_SET_DONE: Callable[[int], None] | None = None
 
 
-def _init_worker(counter: Any, bar: _Bar | None = None) -> None:
-    global _COUNTER, _BAR
-    _COUNTER, _BAR = counter, bar
+def _init_worker(counter: Any, set_done: Callable[[int], None] | None = None) -> None:
+    global _COUNTER, _SET_DONE
+    _COUNTER, _SET_DONE = counter, set_done
 
 
 def _tick(k: int) -> None:
     if _COUNTER is not None:
         with _COUNTER.get_lock():
             _COUNTER.value += k
-        if _BAR is not None:
-            _BAR.update(_COUNTER.value)
+        if _SET_DONE is not None:
+            _SET_DONE(_COUNTER.value)
 
 
 def _simulate_and_write(args: tuple[Protocol, list[Trial], SimConfig, Path]) -> tuple[int, int]:
@@ -75,46 +77,28 @@ def _simulate_and_write(args: tuple[Protocol, list[Trial], SimConfig, Path]) -> 
 def _run_and_write(protocol: Protocol, trials: list[Trial], cfg: SimConfig, folder: Path,
                    jobs: int) -> list[tuple[int, int]]:
     import multiprocessing as mp
-    import sys
     import time
+
+    from trialstats._progress import progress_bar
 
     fork = mp.get_context("fork")
     counter = fork.Value("l", 0)
     parts = [(protocol, trials[i::jobs], cfg, folder) for i in range(jobs)]
     total = 2 * len(trials)
-    bar = _Bar(total) if sys.stderr.isatty() else None
-    try:
-        if jobs == 1:  # no process polls the counter here: the ticks advance the bar
-            _init_worker(counter, bar)
-            return [_simulate_and_write(parts[0])]
-        with ProcessPoolExecutor(max_workers=jobs, mp_context=fork,
-                                 initializer=_init_worker, initargs=(counter,)) as pool:
-            futures = [pool.submit(_simulate_and_write, part) for part in parts]
-            while not all(f.done() for f in futures):
-                if bar is not None:
-                    bar.update(counter.value)
-                time.sleep(0.1)
-            return [f.result() for f in futures]
-    finally:
-        _init_worker(None)
-        if bar is not None:
-            bar.close()
-
-
-class _Bar:
-    """A rich progress bar on stderr, advanced to absolute counts."""
-
-    def __init__(self, total: int) -> None:
-        from rich.console import Console
-        from rich.progress import Progress
-
-        self.progress = Progress(console=Console(stderr=True), transient=True)
-        self.progress.start()
-        self.task = self.progress.add_task("simulating, then writing trials", total=total)
-
-    def update(self, done: int) -> None:
-        self.progress.update(self.task, completed=done)
-
-    def close(self) -> None:
-        self.progress.stop()
+    with progress_bar(total, "simulating, then writing trials") as set_done:
+        try:
+            if jobs == 1:  # no process polls the counter here: the ticks advance the bar
+                _init_worker(counter, set_done)
+                return [_simulate_and_write(parts[0])]
+            with ProcessPoolExecutor(max_workers=jobs, mp_context=fork,
+                                     initializer=_init_worker, initargs=(counter,)) as pool:
+                futures = [pool.submit(_simulate_and_write, part) for part in parts]
+                while True:
+                    if set_done is not None:
+                        set_done(counter.value)
+                    if all(f.done() for f in futures):
+                        return [f.result() for f in futures]
+                    time.sleep(0.1)
+        finally:
+            _init_worker(None)
 
