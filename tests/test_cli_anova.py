@@ -137,3 +137,27 @@ def test_an_output_that_is_a_folder_is_a_usage_error(tmp_path: Path, capsys, opt
                      "id", "--within", "angle", option, str(folder), *other)
     assert code == 2 and f"{folder}: is a folder" in err and err.count("\n") == 1
     assert not (tmp_path / "a.csv").exists() and not (tmp_path / "p.csv").exists()
+
+
+def test_homogeneity_option_decides_the_auto_transform(tmp_path: Path, capsys) -> None:
+    import numpy as np
+    from scipy import stats
+
+    # 12 subjects x 4 skewed cells of one distribution: Levene rejects, Brown-Forsythe does not
+    Y = np.exp(0.8 * np.random.default_rng(8).normal(size=(12, 4)))
+    table = tmp_path / "t.csv"
+    pd.DataFrame([{"s": i, "c": j, "y": Y[i, j]} for i in range(12) for j in range(4)]).to_csv(
+        table, index=False)
+    assert stats.levene(*Y.T, center="mean").pvalue < 0.05
+    assert stats.levene(*Y.T, center="median").pvalue >= 0.05
+    base = ["anova", str(table), "--dv", "y", "--subject", "s", "--within", "c",
+            "--transform", "auto"]
+    assert _run(capsys, *base, "-o", str(tmp_path / "bf.csv"))[0] == 0
+    code, err = _run(capsys, *base, "--homogeneity", "levene", "-o", str(tmp_path / "lev.csv"))
+    assert code == 0 and "transform log" in err
+    assert pd.read_csv(tmp_path / "bf.csv")["transform"].tolist() == ["none"]
+    assert pd.read_csv(tmp_path / "lev.csv")["transform"].tolist() == ["log"]
+    with pytest.raises(SystemExit) as exc:
+        main([*base, "--homogeneity", "bartlett", "-o", str(tmp_path / "x.csv")])
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and "--homogeneity" in err and err.count("\n") == 1

@@ -51,6 +51,7 @@ def test_defaults_of_a_minimal_protocol() -> None:
     assert p.validity.rollover is True and p.validity.rollover_roll_deg is None
     assert {m.transform for m in p.metrics.values()} == {"none"}
     assert p.analysis.alpha == 0.05 and p.analysis.p_adjust == "holm"
+    assert p.analysis.homogeneity == "brown_forsythe"
     assert p.analysis.method_factor is None  # no factor has a reference level
     assert p.design.baseline is None
     assert p.route.start == (0.0, 0.0) and p.route.heading_deg == 0.0
@@ -78,6 +79,8 @@ def test_rollover_roll_threshold() -> None:
     (MINIMAL + "[metrics]\nRMS = { transform = 'log' }\n", r"unknown key 'metrics.RMS'"),
     (MINIMAL + "[analysis]\nalpha = 1.5\n", r"'analysis.alpha'"),
     (MINIMAL + "[analysis]\np_adjust = 'tukey'\n", r"'analysis.p_adjust'"),
+    (MINIMAL + "[analysis]\nhomogeneity = 'bartlett'\n", r"'analysis.homogeneity': expected "
+                                                         r"one of \['brown_forsythe', 'levene'\]"),
     (MINIMAL + "[validity]\nmax_offroad_s = -1\n", r"'validity.max_offroad_s': expected a "
                                                    r"number > 0"),
     (MINIMAL + "[validity]\nrollover = 'yes'\n", r"'validity.rollover': expected true or false"),

@@ -9,7 +9,7 @@ import pytest
 import statsmodels.formula.api as smf
 from scipy import stats
 
-from trialstats.errors import InputError
+from trialstats.errors import InputError, UsageError
 from trialstats.stats import assumption_checks, choose_transform, rm_anova
 from trialstats.stats.anova import anova_frame
 
@@ -69,6 +69,21 @@ def test_auto_logs_when_homogeneity_is_rejected() -> None:
     # the same data already logged: homogeneous, so auto keeps them
     keep = choose_transform(np.log(Y), "auto", 0.05, "D2C", np.log(Y).ravel() + 100)
     assert keep["chosen"] == "none" and "not rejected" in keep["reason"]
+
+
+def test_auto_follows_the_homogeneity_test_asked_for() -> None:
+    # skewed cells of one distribution: the mean-centred Levene test rejects, the
+    # median-centred Brown-Forsythe test does not (scipy is the oracle for both p values)
+    Y = np.exp(0.8 * np.random.default_rng(8).normal(size=(12, 4)))
+    lev = choose_transform(Y, "auto", 0.05, "D2C", Y.ravel(), test="levene")
+    bf = choose_transform(Y, "auto", 0.05, "D2C", Y.ravel(), test="brown_forsythe")
+    assert lev["p"] == pytest.approx(stats.levene(*Y.T, center="mean").pvalue, rel=1e-12)
+    assert bf["p"] == pytest.approx(stats.levene(*Y.T, center="median").pvalue, rel=1e-12)
+    assert (lev["test"], lev["chosen"]) == ("levene", "log")
+    assert (bf["test"], bf["chosen"]) == ("brown_forsythe", "none")
+    assert choose_transform(Y, "auto", 0.05, "D2C", Y.ravel())["test"] == "brown_forsythe"
+    with pytest.raises(UsageError, match="homogeneity: expected one of"):
+        choose_transform(Y, "auto", 0.05, "D2C", Y.ravel(), test="bartlett")
 
 
 def test_auto_does_not_log_non_positive_values_and_log_refuses_them() -> None:

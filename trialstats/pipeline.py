@@ -320,7 +320,7 @@ def _statistics(table: pd.DataFrame, protocol: Protocol,
             _ordered(valid, protocol), subject=design.subject, within=list(design.factors),
             metrics=dict(protocol.metrics), baseline=design.baseline, method=an.method_factor,
             delay=an.delay_factor, alpha=an.alpha, p_adjust=an.p_adjust,
-            aggregate=an.aggregate, reference=reference,
+            aggregate=an.aggregate, reference=reference, homogeneity=an.homogeneity,
         )
     except InputError as exc:
         return None, f"cannot run the analysis: {exc} ({why})"

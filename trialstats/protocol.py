@@ -22,6 +22,8 @@ DEFAULT_VALIDITY = {"max_offroad_s": 5.0, "min_avg_speed_kmh": 18.0, "rollover":
 METRIC_NAMES = ("D2C", "TCT", "SE")
 TRANSFORMS = ("none", "log", "auto")
 P_ADJUST = ("holm", "bonferroni", "sidak", "fdr_bh", "none")
+#: the homogeneity-of-variance tests that can decide a metric's ``auto`` transform
+HOMOGENEITY_TESTS = ("brown_forsythe", "levene")
 
 
 def level_text(value: object) -> str:
@@ -120,6 +122,9 @@ class Analysis:
     method_factor: str | None = None
     #: the other factor of the normalized scores (e.g. delay)
     delay_factor: str | None = None
+    #: the test that decides ``transform = "auto"``: Brown-Forsythe (median-centred, robust to
+    #: skew) or Levene (mean-centred, what SPSS's GLM reports)
+    homogeneity: str = "brown_forsythe"
 
 
 @dataclass(frozen=True)
@@ -322,7 +327,7 @@ def _parse_analysis(raw: Any, where: str, design: Design) -> Analysis:
     raw = {} if raw is None else raw
     if not isinstance(raw, dict):
         raise _err(where, "analysis", "a table")
-    allowed = {"alpha", "p_adjust", "aggregate", "method_factor", "delay_factor"}
+    allowed = {"alpha", "p_adjust", "aggregate", "method_factor", "delay_factor", "homogeneity"}
     _check_keys(raw, allowed, where, "analysis.")
     alpha = _number(raw.get("alpha", 0.05), where, "analysis.alpha")
     if not 0 < alpha < 1:
@@ -333,6 +338,9 @@ def _parse_analysis(raw: Any, where: str, design: Design) -> Analysis:
     aggregate = raw.get("aggregate", "mean")
     if aggregate not in ("mean", "median"):
         raise _err(where, "analysis.aggregate", "'mean' or 'median'")
+    homogeneity = raw.get("homogeneity", "brown_forsythe")
+    if homogeneity not in HOMOGENEITY_TESTS:
+        raise _err(where, "analysis.homogeneity", f"one of {list(HOMOGENEITY_TESTS)}")
     names = design.factor_names
     method = raw.get("method_factor")
     if method is None:
@@ -348,7 +356,7 @@ def _parse_analysis(raw: Any, where: str, design: Design) -> Analysis:
         raise _err(where, "analysis.delay_factor", f"a factor of {names} other than the method")
     if method is not None and design.factor(method).reference is None:
         raise _err(where, "analysis.method_factor", f"a factor with a 'reference' level ({method})")
-    return Analysis(alpha, p_adjust, aggregate, method, delay)
+    return Analysis(alpha, p_adjust, aggregate, method, delay, homogeneity)
 
 
 def parse_protocol(text: str, where: str = "<protocol>", base: Path | None = None) -> Protocol:

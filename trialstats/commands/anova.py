@@ -11,7 +11,7 @@ import argparse
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from trialstats.protocol import P_ADJUST, TRANSFORMS
+from trialstats.protocol import HOMOGENEITY_TESTS, P_ADJUST, TRANSFORMS
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -33,8 +33,11 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     p.add_argument("--within", nargs="+", required=True, metavar="COL",
                    help="within-subject factor column(s), one to three")
     p.add_argument("--transform", choices=TRANSFORMS, default="none",
-                   help="none, log (all values > 0) or auto (log when Brown-Forsythe "
-                   "rejects homogeneity at --alpha) (default: none)")
+                   help="none, log (all values > 0) or auto (log when the --homogeneity test "
+                   "rejects at --alpha) (default: none)")
+    p.add_argument("--homogeneity", choices=HOMOGENEITY_TESTS, default="brown_forsythe",
+                   help="the test that decides --transform auto: brown_forsythe "
+                   "(median-centred) or levene (mean-centred, as SPSS) (default: brown_forsythe)")
     p.add_argument("--aggregate", choices=("mean", "median"), default="mean",
                    help="how repetitions per subject x cell are combined (default: mean)")
     p.add_argument("--alpha", type=float, default=0.05,
@@ -94,7 +97,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         result = run_analysis(table, subject=args.subject, within=args.within, metrics=metrics,
                               alpha=args.alpha, p_adjust=args.p_adjust,
-                              aggregate=args.aggregate)
+                              aggregate=args.aggregate, homogeneity=args.homogeneity)
     except UsageError as exc:  # name the file: the message says "table: ..."
         raise UsageError(_in_file(str(exc), args.table)) from None
     except InputError as exc:

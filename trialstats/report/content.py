@@ -106,8 +106,10 @@ def protocol_section(protocol: Any, summary: Mapping[str, Any]) -> list[dict[str
           f"{a.p_adjust} method within each family."))
     mrows = [[m, s.transform, f"{s.direction} is better", fmt_num(s.weight, 3)]
              for m, s in protocol.metrics.items()]
+    test = {"brown_forsythe": "the Brown-Forsythe test", "levene": "Levene's test"}
     blocks.append(table("Metrics as configured in the protocol (transform: none, log, or auto = "
-                        "log when homogeneity of variance is rejected).",
+                        f"log when {test.get(a.homogeneity, a.homogeneity)} rejects homogeneity "
+                        "of variance).",
                         ["metric", "transform", "direction", "score weight"], mrows,
                         align=["l", "l", "l", "r"]))
     sw = summary["software"]

@@ -20,7 +20,12 @@ from trialstats.errors import UsageError
 from trialstats.protocol import Factor, MetricSpec
 from trialstats.stats.aggregate import AGGREGATES, aggregate_cells, check_columns, describe_cell
 from trialstats.stats.anova import STATISTICS, anova_frame
-from trialstats.stats.assumptions import apply_transform, assumption_checks, choose_transform
+from trialstats.stats.assumptions import (
+    HOMOGENEITY_TESTS,
+    apply_transform,
+    assumption_checks,
+    choose_transform,
+)
 from trialstats.stats.pairwise import (
     P_ADJUST,
     PAIRWISE_COLUMNS,
@@ -157,6 +162,7 @@ def run_analysis(
     p_adjust: str = "holm",
     aggregate: str = "mean",
     reference: Any = None,
+    homogeneity: str = "brown_forsythe",
 ) -> AnalysisResult:
     """Analyze a tidy metrics table (valid trials only, baseline rows included).
 
@@ -165,7 +171,8 @@ def run_analysis(
     dropped). ``baseline`` ({factor: level}) identifies the rows outside the factorial;
     ``method`` is the factor with a reference level (a name with ``reference=``, or a protocol
     ``Factor``) and ``delay`` the other factor of the normalized scores; without method, delay
-    and baseline there are no scores.
+    and baseline there are no scores. ``homogeneity`` (``brown_forsythe`` or ``levene``) is
+    the test that decides a metric's ``auto`` transform.
 
     >>> rng = np.random.default_rng(1)
     >>> rows = [{"subject": s, "method": m, "delay": d, "TCT": 60 + 5 * d + rng.normal()}
@@ -187,6 +194,9 @@ def run_analysis(
     method, delay = _factor_name(method), _factor_name(delay)
     _validate(table, subject, within, metrics, baseline, method, delay, alpha, p_adjust,
               aggregate)
+    if homogeneity not in HOMOGENEITY_TESTS:
+        raise UsageError(f"homogeneity: expected one of {list(HOMOGENEITY_TESTS)}, "
+                         f"got {homogeneity!r}")
     want_scores = method is not None and delay is not None and baseline is not None
     if want_scores:
         if sorted(within) != sorted([method, delay]):
@@ -207,7 +217,8 @@ def run_analysis(
         agg = aggregate_cells(factorial, m, subject, within, aggregate=aggregate,
                               levels=design_levels)
         raw_rows = pd.to_numeric(table[m], errors="coerce").to_numpy(dtype=float)
-        decision = choose_transform(agg.Y, spec.transform, alpha, m, raw_rows)
+        decision = choose_transform(agg.Y, spec.transform, alpha, m, raw_rows,
+                                    test=homogeneity)
         tr = decision["chosen"]
         out["transforms"].append(pd.DataFrame([decision]))
         Yt = apply_transform(agg.Y, tr)

@@ -202,14 +202,16 @@ def rm_anova(
     aggregate: str = "mean",
     *,
     alpha: float = 0.05,
+    homogeneity: str = "brown_forsythe",
 ) -> pd.DataFrame:
     """Repeated-measures ANOVA of a tidy table (pingouin's ``rm_anova``, for 1 to 3 factors).
 
     Repetitions are aggregated per subject x cell (``aggregate``: mean or median), subjects
-    missing a cell are removed, and ``transform`` (none, log or auto: log when Brown-Forsythe
-    rejects homogeneity at ``alpha``) is applied to the subject x cell values. Returns one row
-    per source with the columns ``source`` and :data:`STATISTICS`. ``.attrs`` holds the
-    ``transform`` decision (a dict), ``removed`` and ``cell_counts`` (DataFrames).
+    missing a cell are removed, and ``transform`` (none, log or auto: log when the
+    ``homogeneity`` test, Brown-Forsythe or Levene, rejects at ``alpha``) is applied to the
+    subject x cell values. Returns one row per source with the columns ``source`` and
+    :data:`STATISTICS`. ``.attrs`` holds the ``transform`` decision (a dict), ``removed`` and
+    ``cell_counts`` (DataFrames).
 
     >>> import pingouin as pg
     >>> df = pg.read_dataset("rm_anova2")
@@ -228,7 +230,7 @@ def rm_anova(
         raise UsageError(f"within: expected one to three factors, got {within}")
     agg = aggregate_cells(data, dv, subject, within, aggregate=aggregate)
     raw_rows = pd.to_numeric(data[dv], errors="coerce").to_numpy(dtype=float)
-    decision = choose_transform(agg.Y, transform, alpha, dv, raw_rows)
+    decision = choose_transform(agg.Y, transform, alpha, dv, raw_rows, test=homogeneity)
     out = anova_frame(apply_transform(agg.Y, decision["chosen"]), within)
     out.attrs.update(transform=decision, removed=agg.removed, cell_counts=agg.cell_counts)
     return out

@@ -3,7 +3,8 @@
 Normality: Shapiro-Wilk on the residuals of the additive subject + cell model, per cell and
 pooled. Homogeneity of variance across cells: Levene (mean-centred) and Brown-Forsythe
 (median-centred, robust to skew), both from :func:`scipy.stats.levene`. Sphericity comes with
-the ANOVA (Mauchly). ``auto`` log-transforms when Brown-Forsythe rejects homogeneity at alpha.
+the ANOVA (Mauchly). ``auto`` log-transforms when the chosen homogeneity test (Brown-Forsythe
+unless told otherwise) rejects at alpha.
 """
 
 from __future__ import annotations
@@ -17,11 +18,14 @@ import pandas as pd
 from scipy import stats
 
 from trialstats.errors import InputError, UsageError
+from trialstats.protocol import HOMOGENEITY_TESTS
 from trialstats.stats.aggregate import describe_cell
 
 TRANSFORMS = ("none", "log", "auto")
 
-#: which homogeneity test decides ``auto``
+#: which homogeneity test decides ``auto`` unless told otherwise (HOMOGENEITY_TESTS: the
+#: choices): median-centred, because the metrics are skewed (D2C most), where the mean-centred
+#: test rejects too often
 AUTO_TEST = "brown_forsythe"
 
 
@@ -62,16 +66,20 @@ def homogeneity(Y: np.ndarray) -> dict[str, tuple[float, float]]:
 
 def choose_transform(
     Y_raw: np.ndarray, requested: str, alpha: float, metric: str, raw_values: np.ndarray,
-    what: str = "table",
+    what: str = "table", test: str = AUTO_TEST,
 ) -> dict[str, Any]:
     """Decide the transform of one metric; returns requested, chosen, test, statistic, p, reason.
 
     ``Y_raw`` are the subject x cell values on the raw scale, ``raw_values`` every row's value
-    (checked for positivity when a log is asked for).
+    (checked for positivity when a log is asked for); ``test`` decides ``auto``
+    (``brown_forsythe`` or ``levene``).
     """
     if requested not in TRANSFORMS:
         raise UsageError(f"{metric}: transform: expected one of {list(TRANSFORMS)}, "
                          f"got {requested!r}")
+    if test not in HOMOGENEITY_TESTS:
+        raise UsageError(f"homogeneity: expected one of {list(HOMOGENEITY_TESTS)}, "
+                         f"got {test!r}")
     row: dict[str, Any] = {"metric": metric, "requested": requested, "chosen": requested,
                            "test": None, "statistic": np.nan, "p": np.nan, "reason": ""}
     if requested == "none":
@@ -81,8 +89,8 @@ def choose_transform(
         check_log_ok(raw_values, metric, what)
         row["reason"] = "as requested"
         return row
-    W, p = homogeneity(Y_raw)[AUTO_TEST]
-    row.update(test=AUTO_TEST, statistic=W, p=p)
+    W, p = homogeneity(Y_raw)[test]
+    row.update(test=test, statistic=W, p=p)
     if not p < alpha:
         row.update(chosen="none", reason=f"homogeneity not rejected (p = {p:.3g} >= {alpha})")
         return row

@@ -192,8 +192,8 @@ def subject_cell_means(table: pd.DataFrame, protocol: Protocol, metric: str,
 
     Aggregation and listwise deletion are those of the analysis
     (:func:`trialstats.stats.aggregate_cells`), and so is the transform decision
-    (:func:`trialstats.stats.choose_transform`; ``auto``: log when Brown-Forsythe rejects
-    equal variances across cells at the protocol's alpha, as the study did for D2C), so power
+    (:func:`trialstats.stats.choose_transform`; ``auto``: log when the protocol's homogeneity
+    test rejects equal variances across cells at its alpha, as the study did for D2C), so power
     is planned on the scale the study will be analysed on.
     """
     from trialstats.stats.aggregate import aggregate_cells
@@ -218,7 +218,8 @@ def subject_cell_means(table: pd.DataFrame, protocol: Protocol, metric: str,
                           levels=dict(zip(wd.names, map(list, wd.levels), strict=True)),
                           what=where)
     decision = choose_transform(agg.Y, protocol.metric(metric).transform,
-                                protocol.analysis.alpha, metric, df[metric].to_numpy(), where)
+                                protocol.analysis.alpha, metric, df[metric].to_numpy(), where,
+                                test=protocol.analysis.homogeneity)
     transform = decision["chosen"]
     columns = (pd.MultiIndex.from_tuples(agg.cells) if len(wd.names) > 1
                else [c[0] for c in agg.cells])
