@@ -91,16 +91,19 @@ def choose_transform(
         return row
     W, p = homogeneity(Y_raw)[test]
     row.update(test=test, statistic=W, p=p)
+    by = "Levene" if test == "levene" else "Brown-Forsythe"
     if not p < alpha:
-        row.update(chosen="none", reason=f"homogeneity not rejected (p = {p:.3g} >= {alpha})")
+        row.update(chosen="none", reason=f"homogeneity not rejected by {by} (p = {p:.3g} >= "
+                   f"{alpha})")
         return row
     v = np.asarray(raw_values, dtype=float)
     bad = int(np.sum(v[~np.isnan(v)] <= 0))
     if bad:
-        row.update(chosen="none", reason=f"homogeneity rejected (p = {p:.3g} < {alpha}) but "
-                   f"{bad} values are <= 0, so no log")
+        row.update(chosen="none", reason=f"homogeneity rejected by {by} (p = {p:.3g} < "
+                   f"{alpha}) but {bad} values are <= 0, so no log")
     else:
-        row.update(chosen="log", reason=f"homogeneity rejected (p = {p:.3g} < {alpha})")
+        row.update(chosen="log", reason=f"homogeneity rejected by {by} (p = {p:.3g} < "
+                   f"{alpha})")
     return row
 
 
