@@ -2,7 +2,8 @@
 
 For each seed: ``simulate_to_dir`` writes the study's design (9 participants x 3 repetitions,
 432 trials), ``trialstats.table.metrics_table`` reads the files back and
-``trialstats.stats.run_analysis`` runs the protocol's analysis, exactly as
+``trialstats.pipeline.protocol_analysis`` runs the protocol's analysis (the one
+``trialstats analyze`` runs, every setting of the protocol included), exactly as
 ``tests/test_sim_fidelity.py`` does for seed 0. Each claim is then checked per delay where it is
 stated per delay, so a seed has 33 checks, the count ``docs/simulator.md`` reports:
 
@@ -31,9 +32,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from trialstats.pipeline import protocol_analysis
 from trialstats.protocol import Protocol, bundled_protocol_path, load_protocol
 from trialstats.sim.parallel import simulate_to_dir
-from trialstats.stats import run_analysis
 from trialstats.stats.analysis import AnalysisResult
 from trialstats.table import metrics_table
 
@@ -46,13 +47,8 @@ def study(proto: Protocol, seed: int, folder: Path) -> tuple[pd.DataFrame, Analy
     """Simulate one study into ``folder`` and analyze it: (metrics table, AnalysisResult)."""
     simulate_to_dir(proto, folder, participants=9, repetitions=3, seed=seed)
     table = metrics_table(folder, proto)
-    d = proto.design
-    res = run_analysis(table[table["valid"]], subject=d.subject, within=d.factor_names,
-                       metrics=proto.metrics, baseline=d.baseline,
-                       method=d.factor(proto.analysis.method_factor),
-                       delay=d.factor(proto.analysis.delay_factor),
-                       alpha=proto.analysis.alpha, p_adjust=proto.analysis.p_adjust,
-                       aggregate=proto.analysis.aggregate)
+    # the analysis trialstats analyze runs, with every setting of the protocol
+    res = protocol_analysis(table[table["valid"]].reset_index(drop=True), proto)
     return table, res
 
 

@@ -18,7 +18,7 @@ from trialstats.protocol import bundled_protocol_path, load_protocol
 pytestmark = pytest.mark.slow
 
 #: checks that did not hold on every one of seeds 0-9 (docs/simulator.md, "Seeds"): the share
-#: of valid trials (on none), the interactions, Control for D2C (8 of 10) and ePTGC below PTGC
+#: of valid trials (on none), the interactions, Control for D2C (9 of 10) and ePTGC below PTGC
 #: in SE at 1000 ms (9 of 10)
 NOT_EVERY_SEED = ("85-98 % valid", "method:delay_ms", "D2C method p", "ePTGC < PTGC SE 1000")
 
@@ -44,7 +44,7 @@ def test_direction_claims_hold_on_every_seed(seed_checks) -> None:
 
 
 def test_at_most_three_of_33_checks_fail_on_any_seed(seed_checks) -> None:
-    # seeds 5-8 fail 2, 2, 3, 2 (docs/simulator.md); a change that loses claims shows here
+    # seeds 5-8 fail 1, 2, 3, 2 (docs/simulator.md); a change that loses claims shows here
     seed, checks = seed_checks
     failed = [name for name, holds, counted in checks if counted and not holds]
     assert len(failed) <= 3, (seed, failed)

@@ -300,28 +300,35 @@ def analyze(input_path: str | Path, protocol: str | Path | None = None,
                          f"{source.path}: {error}" if error else None)
 
 
+def protocol_analysis(valid: pd.DataFrame, protocol: Protocol) -> Any:
+    """``run_analysis`` of valid trials with every setting the protocol makes (the analysis
+    ``trialstats analyze`` runs): its factors and their levels, baseline, metrics, alpha, p
+    adjustment, aggregate and homogeneity test. Returns the ``AnalysisResult``."""
+    from trialstats.stats import run_analysis
+
+    design, an = protocol.design, protocol.analysis
+    reference = design.factor(an.method_factor).reference if an.method_factor else None
+    return run_analysis(
+        # the protocol's Factors: its levels, so a level without valid trials shows up as
+        # missing cells instead of silently leaving the design
+        _ordered(valid, protocol), subject=design.subject, within=list(design.factors),
+        metrics=dict(protocol.metrics), baseline=design.baseline, method=an.method_factor,
+        delay=an.delay_factor, alpha=an.alpha, p_adjust=an.p_adjust, aggregate=an.aggregate,
+        reference=reference, homogeneity=an.homogeneity,
+    )
+
+
 def _statistics(table: pd.DataFrame, protocol: Protocol,
                 counts: Mapping[str, Any]) -> tuple[Any, str | None]:
     """``run_analysis`` on the valid trials, or None and why it cannot run (too few complete
     subjects and the like: data problems, which the report's accounting then explains)."""
-    from trialstats.stats import run_analysis
-
-    design, an = protocol.design, protocol.analysis
     valid = table[table["valid"].astype(bool)].reset_index(drop=True)
     excluded = ", ".join(f"{r} {n}" for r, n in counts["by_reason"].items() if n)
     why = f"{counts['valid']} of {counts['files']} trials valid; excluded: {excluded or 'none'}"
     if valid.empty:
         return None, f"no valid trials to analyze ({why})"
-    reference = design.factor(an.method_factor).reference if an.method_factor else None
     try:
-        analysis = run_analysis(
-            # the protocol's Factors: its levels, so a level without valid trials shows up
-            # as missing cells instead of silently leaving the design
-            _ordered(valid, protocol), subject=design.subject, within=list(design.factors),
-            metrics=dict(protocol.metrics), baseline=design.baseline, method=an.method_factor,
-            delay=an.delay_factor, alpha=an.alpha, p_adjust=an.p_adjust,
-            aggregate=an.aggregate, reference=reference, homogeneity=an.homogeneity,
-        )
+        analysis = protocol_analysis(valid, protocol)
     except InputError as exc:
         return None, f"cannot run the analysis: {exc} ({why})"
     return analysis, None
