@@ -169,7 +169,8 @@ def test_fit_pilot_leaves_out_incomplete_participants():
 
 def test_fit_pilot_auto_logs_a_heteroscedastic_metric():
     mu = cell_means(STUDY, np.log(200.0), main={"delay_ms": np.log([1, 2, 4, 8, 16])})
-    # on the raw scale the SD grows with the mean: Brown-Forsythe rejects, so auto logs it
+    # on the raw scale the SD grows with the mean: the protocol's homogeneity test (Levene for
+    # the study) rejects, so auto logs it
     truth = MetricTruth(mu, compound_symmetry(15, 0.3, 0.2), trial_sd=0.2, scale="lognormal")
     table = simulate_trials(STUDY, {"D2C": truth}, 12, repetitions=2, seed=3)
     _, info = fit_pilot(table, PROTOCOL, metrics=["D2C"])
@@ -291,3 +292,40 @@ segments = [{ straight = 100.0 }]
     expected = table.groupby(["driver", "gain"])["TCT"].mean().unstack("gain")[[0.5, 1.0]]
     np.testing.assert_allclose(truths["TCT"].means, expected.mean().to_numpy())
     np.testing.assert_allclose(truths["TCT"].cov, np.cov(expected.to_numpy(), rowvar=False))
+
+
+def _skewed_one_factor(homogeneity: str):
+    """A 12 x 4 one-factor pilot whose cells share one skewed distribution (Levene rejects,
+    Brown-Forsythe does not), and a protocol deciding D2C's auto transform by ``homogeneity``."""
+    from trialstats.protocol import parse_protocol
+
+    text = f"""[design]
+subject = "participant"
+repetition = "repetition"
+factors = [{{ name = "cell", levels = [1, 2, 3, 4] }}]
+[route]
+width_m = 4.0
+segments = [{{ straight = 100.0 }}]
+[metrics]
+D2C = {{ transform = "auto" }}
+[analysis]
+homogeneity = "{homogeneity}"
+"""
+    Y = np.exp(0.8 * np.random.default_rng(8).normal(size=(12, 4)))
+    table = pd.DataFrame([{"participant": f"P{i}", "repetition": 1, "cell": j + 1,
+                           "D2C": Y[i, j], "valid": True} for i in range(12) for j in range(4)])
+    assert stats.levene(*Y.T, center="mean").pvalue < 0.05  # the oracle: scipy
+    assert stats.levene(*Y.T, center="median").pvalue >= 0.05
+    return table, parse_protocol(text)
+
+
+@pytest.mark.parametrize(("homogeneity", "chosen"), [("levene", "log"),
+                                                      ("brown_forsythe", "none")])
+def test_fit_pilot_and_analyze_decide_auto_by_the_protocols_test(homogeneity, chosen):
+    from trialstats.pipeline import protocol_analysis
+
+    table, proto = _skewed_one_factor(homogeneity)
+    _, info = fit_pilot(table, proto, metrics=["D2C"])
+    assert info["D2C"]["transform"] == chosen
+    decision = protocol_analysis(table, proto).transforms.iloc[0]
+    assert (decision["test"], decision["chosen"]) == (homogeneity, chosen)

@@ -102,3 +102,17 @@ def test_rm_anova_auto_records_the_decision() -> None:
     assert (t["requested"], t["chosen"]) == ("auto", "log")
     ref = pg.rm_anova(_long(np.log(Y)), dv="y", within="cell", subject="subject")
     assert aov["F"][0] == pytest.approx(ref["F"][0], rel=1e-10)
+
+
+def test_rm_anova_and_run_analysis_take_the_homogeneity_test() -> None:
+    from trialstats.protocol import MetricSpec
+    from trialstats.stats import run_analysis
+
+    Y = np.exp(0.8 * np.random.default_rng(8).normal(size=(12, 4)))  # Levene rejects, BF not
+    lev = rm_anova(_long(Y), dv="y", subject="subject", within="cell", transform="auto",
+                   homogeneity="levene")
+    bf = rm_anova(_long(Y), dv="y", subject="subject", within="cell", transform="auto")
+    assert (lev.attrs["transform"]["chosen"], bf.attrs["transform"]["chosen"]) == ("log", "none")
+    with pytest.raises(UsageError, match="homogeneity: expected one of"):
+        run_analysis(_long(Y), subject="subject", within=["cell"],
+                     metrics={"y": MetricSpec("y", transform="auto")}, homogeneity="welch")

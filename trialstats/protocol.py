@@ -22,7 +22,9 @@ DEFAULT_VALIDITY = {"max_offroad_s": 5.0, "min_avg_speed_kmh": 18.0, "rollover":
 METRIC_NAMES = ("D2C", "TCT", "SE")
 TRANSFORMS = ("none", "log", "auto")
 P_ADJUST = ("holm", "bonferroni", "sidak", "fdr_bh", "none")
-#: the homogeneity-of-variance tests that can decide a metric's ``auto`` transform
+#: the homogeneity-of-variance tests that can decide a metric's ``auto`` transform; the first is
+#: the default: median-centred, because the metrics are skewed (D2C most), where the
+#: mean-centred test rejects equal variances too often (docs/statistics.md)
 HOMOGENEITY_TESTS = ("brown_forsythe", "levene")
 
 
@@ -124,7 +126,7 @@ class Analysis:
     delay_factor: str | None = None
     #: the test that decides ``transform = "auto"``: Brown-Forsythe (median-centred, robust to
     #: skew) or Levene (mean-centred, what SPSS's GLM reports)
-    homogeneity: str = "brown_forsythe"
+    homogeneity: str = HOMOGENEITY_TESTS[0]
 
 
 @dataclass(frozen=True)
@@ -338,7 +340,7 @@ def _parse_analysis(raw: Any, where: str, design: Design) -> Analysis:
     aggregate = raw.get("aggregate", "mean")
     if aggregate not in ("mean", "median"):
         raise _err(where, "analysis.aggregate", "'mean' or 'median'")
-    homogeneity = raw.get("homogeneity", "brown_forsythe")
+    homogeneity = raw.get("homogeneity", HOMOGENEITY_TESTS[0])
     if homogeneity not in HOMOGENEITY_TESTS:
         raise _err(where, "analysis.homogeneity", f"one of {list(HOMOGENEITY_TESTS)}")
     names = design.factor_names

@@ -35,7 +35,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     p.add_argument("--transform", choices=TRANSFORMS, default="none",
                    help="none, log (all values > 0) or auto (log when the --homogeneity test "
                    "rejects at --alpha) (default: none)")
-    p.add_argument("--homogeneity", choices=HOMOGENEITY_TESTS, default="brown_forsythe",
+    p.add_argument("--homogeneity", choices=HOMOGENEITY_TESTS, default=HOMOGENEITY_TESTS[0],
                    help="the test that decides --transform auto: brown_forsythe "
                    "(median-centred) or levene (mean-centred, as SPSS) (default: brown_forsythe)")
     p.add_argument("--aggregate", choices=("mean", "median"), default="mean",

@@ -21,6 +21,7 @@ from trialstats.protocol import Factor, MetricSpec
 from trialstats.stats.aggregate import AGGREGATES, aggregate_cells, check_columns, describe_cell
 from trialstats.stats.anova import STATISTICS, anova_frame
 from trialstats.stats.assumptions import (
+    AUTO_TEST,
     HOMOGENEITY_TESTS,
     apply_transform,
     assumption_checks,
@@ -162,7 +163,7 @@ def run_analysis(
     p_adjust: str = "holm",
     aggregate: str = "mean",
     reference: Any = None,
-    homogeneity: str = "brown_forsythe",
+    homogeneity: str = AUTO_TEST,
 ) -> AnalysisResult:
     """Analyze a tidy metrics table (valid trials only, baseline rows included).
 

@@ -20,6 +20,7 @@ import pandas as pd
 from scipy import stats
 
 from trialstats.errors import UsageError
+from trialstats.protocol import HOMOGENEITY_TESTS
 
 #: the statistics of every effect, in output order
 STATISTICS = ("SS", "df1", "df2", "MS", "F", "p", "eps_gg", "p_gg", "eps_hf", "p_hf",
@@ -202,7 +203,7 @@ def rm_anova(
     aggregate: str = "mean",
     *,
     alpha: float = 0.05,
-    homogeneity: str = "brown_forsythe",
+    homogeneity: str = HOMOGENEITY_TESTS[0],
 ) -> pd.DataFrame:
     """Repeated-measures ANOVA of a tidy table (pingouin's ``rm_anova``, for 1 to 3 factors).
 

@@ -23,10 +23,8 @@ from trialstats.stats.aggregate import describe_cell
 
 TRANSFORMS = ("none", "log", "auto")
 
-#: which homogeneity test decides ``auto`` unless told otherwise (HOMOGENEITY_TESTS: the
-#: choices): median-centred, because the metrics are skewed (D2C most), where the mean-centred
-#: test rejects too often
-AUTO_TEST = "brown_forsythe"
+#: which homogeneity test decides ``auto`` unless told otherwise (the protocol's default)
+AUTO_TEST = HOMOGENEITY_TESTS[0]
 
 
 def check_log_ok(values: np.ndarray | pd.Series, metric: str, what: str = "table") -> None:
