@@ -116,3 +116,17 @@ def test_rm_anova_and_run_analysis_take_the_homogeneity_test() -> None:
     with pytest.raises(UsageError, match="homogeneity: expected one of"):
         run_analysis(_long(Y), subject="subject", within=["cell"],
                      metrics={"y": MetricSpec("y", transform="auto")}, homogeneity="welch")
+
+
+def test_on_skewed_cells_levene_rejects_too_often_and_brown_forsythe_does_not() -> None:
+    # docs/statistics.md: why auto's default is Brown-Forsythe. 2,000 seeded draws of 12
+    # subjects x 4 cells from one log-normal distribution (log-sd 0.8): equal variances hold
+    rates = {"levene": 0, "brown_forsythe": 0}
+    for seed in range(2000):
+        Y = np.exp(0.8 * np.random.default_rng(seed).normal(size=(12, 4)))
+        rates["levene"] += stats.levene(*Y.T, center="mean").pvalue < 0.05
+        rates["brown_forsythe"] += stats.levene(*Y.T, center="median").pvalue < 0.05
+    assert rates == {"levene": 554, "brown_forsythe": 85}  # 27.7 % and 4.2 % (the docs)
+    # the second is inside the 99 % binomial interval of the nominal 5 %, the first far above
+    lo, hi = stats.binom.ppf([0.005, 0.995], 2000, 0.05)
+    assert lo <= rates["brown_forsythe"] <= hi < rates["levene"]
