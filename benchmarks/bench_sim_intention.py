@@ -3,8 +3,8 @@
 The first 9 ePTGC trials of the schedule of 3 participants x 1 repetition (seed 0) are simulated
 one at a time; the classifier's class at every 10 Hz fit is compared with the truth: the heading
 change of the route over the next 2 s of the *delayed* view the gaze looks at (a turn is more
-than 20 deg), as ``tests/test_sim_output.py`` does. Prints the accuracy and, per class, the
-precision and recall. Usage::
+than 20 deg); ``tests/test_sim_output.py`` uses the same function. Prints the accuracy and,
+per class, the precision and recall. Usage::
 
     python benchmarks/bench_sim_intention.py [--trials 9]
 """
@@ -22,7 +22,9 @@ from trialstats.sim.design import schedule
 from trialstats.sim.gaze import LEFT, RIGHT, STRAIGHT
 
 
-def _classes_and_truth(proto, route: Route, trial) -> tuple[list[int], list[int]]:
+def classes_and_truth(proto, route: Route, trial) -> tuple[list[int], list[int]]:
+    """One trial simulated alone: the classifier's class at each 10 Hz fit from 2 s on, and
+    the truth at the same fits (used by ``tests/test_sim_output.py`` too)."""
     original = runner.GazeBatch._fit_aoi
     captured: list[int] = []
 
@@ -60,7 +62,7 @@ def main() -> None:
     trials = [t for t in schedule(proto, 3, 1, seed=0) if t.method == "ePTGC"][: args.trials]
     got, truth = [], []
     for trial in trials:
-        g, tr = _classes_and_truth(proto, route, trial)
+        g, tr = classes_and_truth(proto, route, trial)
         got += g
         truth += tr
     got_a, truth_a = np.array(got), np.array(truth)

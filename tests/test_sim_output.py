@@ -12,7 +12,6 @@ from trialstats.cli import main
 from trialstats.logs import discover_trials, gaze_path, read_gaze, read_log, read_sidecar
 from trialstats.protocol import bundled_protocol_path, load_protocol
 from trialstats.sim.design import schedule
-from trialstats.sim.gaze import LEFT, RIGHT, STRAIGHT
 from trialstats.sim.runner import simulate_batch
 
 #: a short time limit keeps these tests fast; the files are complete all the same
@@ -96,42 +95,20 @@ def test_a_trial_does_not_depend_on_its_batch(quick_protocol) -> None:
     np.testing.assert_array_equal(together[5].gaze["gaze_x"], alone.gaze["gaze_x"])
 
 
-def test_intention_classifier_errs_but_informs() -> None:
+def test_intention_classifier_errs_but_informs(intention) -> None:
     # ePTGC's classifier reads the gaze, not the route: against the truth (the heading change
-    # over the next 2 s of the *delayed* view it looks at) it must be right mostly, not always
+    # over the next 2 s of the *delayed* view it looks at; benchmarks/bench_sim_intention.py)
+    # it must be right mostly, not always
     from trialstats.route import Route
-    from trialstats.sim import runner
 
     proto = load_protocol(bundled_protocol_path())
     route = Route.from_protocol(proto)
     trials = [t for t in schedule(proto, 2, 1, seed=0) if t.method == "ePTGC"][:3]
-    original = runner.GazeBatch._fit_aoi
     correct = total = 0
-    for trial in trials:  # one at a time: the spy needs a batch of one row
-        captured: list[int] = []
-
-        def spy(self, captured=captured):
-            original(self)
-            captured.append(int(self.intent[0]))
-
-        runner.GazeBatch._fit_aoi = spy
-        try:
-            res = simulate_batch(proto, [trial])[0]
-        finally:
-            runner.GazeBatch._fit_aoi = original
-        t, x, y = res.log["t"], res.log["x"], res.log["y"]
-        s, _ = route.project_path(x, y)
-        heading = np.unwrap(route.heading_at(s))
-        delay = trial.delay_ms / 1000 / 2  # the gaze looks at the downlink's video
-        for k in range(20, len(captured)):
-            j = np.searchsorted(t, k * 0.1 - delay)
-            j2 = np.searchsorted(t, k * 0.1 - delay + 2.0)
-            if j2 >= len(t):
-                break
-            turn = np.degrees(heading[j2] - heading[j])
-            truth = LEFT if turn > 20 else RIGHT if turn < -20 else STRAIGHT
-            correct += int(captured[k] == truth)
-            total += 1
+    for trial in trials:
+        got, truth = intention.classes_and_truth(proto, route, trial)
+        correct += sum(g == tr for g, tr in zip(got, truth, strict=True))
+        total += len(got)
     accuracy = correct / total
     assert total > 500
     assert 0.6 < accuracy < 0.99
