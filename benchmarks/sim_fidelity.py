@@ -86,6 +86,7 @@ def checks(table: pd.DataFrame, res: AnalysisResult) -> list[tuple[str, bool, bo
 def _means_row(table: pd.DataFrame) -> dict[str, float]:
     m = table[table["valid"]].groupby(["method", "delay_ms"])[list(METRICS)].mean()
     row = {"valid %": 100.0 * float(table["valid"].mean())}
+    row.update({f"DC {metric} 0": float(m.loc[("DC", 0), metric]) for metric in METRICS})
     row.update({f"{meth} {metric} {d}": float(m.loc[(meth, d), metric])
                 for metric in METRICS for d in (200, 400, *BIG)
                 for meth in ("DC", "PTGC", "ePTGC")})
