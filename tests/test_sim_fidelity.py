@@ -4,18 +4,21 @@ The simulator talks to the toolkit only through its files: ``simulate_to_dir`` w
 trials, ``trialstats.table.metrics_table`` reads them back and ``trialstats.stats.run_analysis``
 runs the study's analysis. Each test is one claim of issue 4 about what the study found (paper
 Section IV, STUDY.md); the simulator's effects must come from its mechanisms (no parameter is
-per method or per delay), so a claim they do not produce is marked here as an expected failure
-rather than written in. Seed 0 is one of the seeds the third calibration pass chose its
-parameters on (docs/simulator.md), so passing here is in-sample;
-``tests/test_sim_fidelity_seeds.py`` checks seeds the calibration never saw.
+per method or per delay), so a claim they do not produce is to be marked here as a strict
+expected failure rather than written in (none is, at present). Seed 0 is one of the seeds the
+calibration passes chose their parameters on (docs/simulator.md), so passing here is
+in-sample; ``tests/test_sim_fidelity_seeds.py`` checks seeds the calibration never saw.
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 import numpy as np
 import pandas as pd
 import pytest
 
+from trialstats.pipeline import protocol_analysis
 from trialstats.protocol import bundled_protocol_path, load_protocol
 
 pytestmark = pytest.mark.slow
@@ -45,12 +48,6 @@ def _means(table: pd.DataFrame) -> pd.DataFrame:
     return table[table["valid"]].groupby(["method", "delay_ms"])[["D2C", "TCT", "SE"]].mean()
 
 
-#: claims the simulator does not reproduce (docs/simulator.md, "How it compares, honestly");
-#: strict, so that a change that makes one hold shows up
-NOT_REPRODUCED = pytest.mark.xfail(strict=True, reason="not reproduced by the simulator's "
-                                   "mechanisms; see docs/simulator.md")
-
-
 def test_every_file_is_accounted_for(study) -> None:
     _, table = study
     assert len(table) == 432
@@ -75,12 +72,20 @@ def test_direct_control_degrades_with_delay(study, metric) -> None:
     assert np.all(np.diff(values) > 0), values
 
 
-@NOT_REPRODUCED
 def test_at_most_98_percent_of_trials_valid(study) -> None:
-    # the simulated operators lose only a few trials (at 1000 ms, too slow or off the road);
-    # the study lost 37 of 432
+    # the study lost 37 of 432; the simulated operators lose trials to distractions timed on
+    # a delayed view (off the road, overcorrection rollovers) and to driving slowly
     _, table = study
     assert table["valid"].mean() <= 0.98
+
+
+def test_most_exclusions_are_at_large_delays_and_some_leave_the_road(study) -> None:
+    # the same distractions come at every delay; judged on an older picture and answered
+    # later, they end off the road mostly at large delays
+    _, table = study
+    invalid = table[~table["valid"]]
+    assert "offroad" in set(invalid["exclusion"].str.split(";").explode())
+    assert (invalid["delay_ms"] >= 800).mean() > 0.5, invalid[["file", "exclusion"]]
 
 
 @pytest.mark.parametrize(("method", "metric"), [
@@ -112,6 +117,19 @@ def test_eptgc_overall_score_above_ptgc_at_most_delays(analysis) -> None:
 def test_anova_effects_significant(analysis, metric, source) -> None:
     aov = analysis.anova.set_index(["metric", "source"])
     assert aov.loc[(metric, source), "p"] < 0.05, aov.loc[(metric, source)].to_dict()
+
+
+def test_log_d2c_effects_significant(simulated) -> None:
+    # the study's Table IV is for log(D2C) whatever a homogeneity test says about this sample
+    proto, table, _ = simulated
+    metrics = dict(proto.metrics)
+    metrics["D2C"] = dataclasses.replace(metrics["D2C"], transform="log")
+    res = protocol_analysis(table[table["valid"]].reset_index(drop=True),
+                            dataclasses.replace(proto, metrics=metrics))
+    aov = res.anova[res.anova["metric"] == "D2C"].set_index("source")
+    assert (aov["transform"] == "log").all()
+    assert (aov["p"] < 0.05).all(), aov["p"].to_dict()
+    assert (aov["p_gg"] < 0.05).all(), aov["p_gg"].to_dict()
 
 
 @pytest.mark.parametrize(("metric", "source"), [

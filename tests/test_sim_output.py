@@ -175,9 +175,10 @@ def test_a_trial_does_not_depend_on_its_batch_when_the_batch_is_compacted(tmp_pa
     # (runner._take); the survivors must still match their runs alone, row for row
     from trialstats.sim import runner
 
+    # (1.4 deg: 6 of the 16 roll over, enough for a cut at 30 %)
     path = tmp_path / "rolly.toml"
     path.write_text(bundled_protocol_path().read_text()
-                    + "\n[simulator]\ntime_limit_s = 15.0\nrollover_roll_deg = 1.6\n")
+                    + "\n[simulator]\ntime_limit_s = 15.0\nrollover_roll_deg = 1.4\n")
     proto = load_protocol(path)
     trials = schedule(proto, 1, 1, seed=3)
     cuts: list[int] = []

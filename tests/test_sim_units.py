@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from trialstats.errors import UsageError
-from trialstats.protocol import bundled_protocol_path, load_protocol
+from trialstats.protocol import RouteSpec, bundled_protocol_path, load_protocol
 from trialstats.route import Route
 from trialstats.sim.config import SimConfig
 from trialstats.sim.gaze import GazeBatch, gaze_targets, project_to_screen, screen_to_ground
@@ -22,7 +22,12 @@ from trialstats.sim.guidance import (
     steer_to_curvature,
 )
 from trialstats.sim.network import FifoLink
-from trialstats.sim.operator import OperatorBatch, draw_participant, trial_parameters
+from trialstats.sim.operator import (
+    OperatorBatch,
+    draw_participant,
+    stays_on_road,
+    trial_parameters,
+)
 from trialstats.sim.road import RoadTable
 from trialstats.sim.vehicle import VehicleBatch
 
@@ -310,6 +315,135 @@ def test_operator_slows_down_when_steering_is_harder_than_usual(route: Route) ->
     assert _operator_throttle_brake(cfg, route, 40.0) == calm
     off = SimConfig(effort_caution=0.0)
     assert _operator_throttle_brake(off, route, 0.0) == _operator_throttle_brake(off, route, 300.0)
+
+
+def _pose_on_first_straight(route: Route, v: float) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    x0, y0 = route.point_at(10.0)  # the first curve starts at 80 m
+    return ({"x": np.array([x0]), "y": np.array([y0]), "psi": np.array([route.heading_at(10.0)]),
+             "v": np.array([v])}, np.array([10.0]))
+
+
+def test_time_to_line_crossing_with_the_wheel_held_is_the_closed_form(route: Route) -> None:
+    cfg = SimConfig()
+    pose, s = _pose_on_first_straight(route, 10.0)
+    wheel = 15.0  # 1 deg at the road wheels
+    tan_d = math.tan(math.radians(wheel / cfg.steering_ratio))
+    beta = math.atan(cfg.cg_to_rear_m / cfg.wheelbase_m * tan_d)
+    radius = cfg.wheelbase_m / (math.cos(beta) * tan_d)  # about 160 m
+    # the centre of gravity starts at beta off the road's heading, on a circle of that radius:
+    # its offset is R (cos(beta) - cos(beta + d / R)); the body leaves the 7 m road at 2.6 m
+    edge = 0.5 * route.width_m - cfg.half_width_m
+    reach = radius * (math.acos(math.cos(beta) - edge / radius) - beta)
+    crossing = reach / 10.0
+    road = RoadTable(route)
+
+    def stays(horizon: float, acc: float = 0.0, w: float = wheel) -> bool:
+        return bool(stays_on_road(road, cfg, pose, s, np.array([w]), np.array([acc]),
+                                  np.array([horizon]))[0][0])
+
+    assert stays(0.98 * crossing) and not stays(1.02 * crossing)
+    assert not stays(1.02 * crossing, w=-wheel)  # the same to the right
+    assert stays(6.0, w=0.0)  # straight along a straight
+    # braking at 5 m/s^2 from 10 m/s stops the car after 10 m, before it crosses (28 m)
+    assert stays(30.0, acc=-5.0)
+    # accelerating, it covers the distance sooner: 10 t + 1.5 t^2 = reach
+    t_acc = (-10.0 + math.sqrt(100.0 + 6.0 * reach)) / 3.0
+    assert stays(0.98 * t_acc, acc=3.0) and not stays(1.02 * t_acc, acc=3.0)
+    _, s_end, v_end = stays_on_road(road, cfg, pose, s, np.array([0.0]), np.array([3.0]),
+                                    np.array([2.0]))
+    assert s_end[0] == pytest.approx(10.0 + 20.0 + 6.0, abs=0.01)
+    assert v_end[0] == pytest.approx(16.0)
+
+
+def test_held_course_is_the_course_the_vehicle_drives() -> None:
+    # the operator's idea of the held wheel's course against the vehicle model itself
+    cfg = SimConfig(drag_coeff=0.0, rolling_decel=0.0)
+    pose = {"x": np.zeros(1), "y": np.zeros(1), "psi": np.zeros(1), "v": np.full(1, 10.0)}
+    for wheel in (30.0, 90.0):
+        car = VehicleBatch(cfg, 1, np.zeros(1), np.zeros(1), np.zeros(1), np.full(1, 10.0))
+        car.sw[:] = wheel  # the actuator already there
+        for _ in range(125):  # 1.25 s
+            car.step(np.full(1, wheel), np.zeros(1), np.zeros(1), np.ones(1, bool))
+        # a straight road along x through the origin (s = 50 m there), its edge exactly where
+        # the car's body is after 1.25 s
+        width = 2.0 * (abs(float(car.y[0])) + cfg.half_width_m)
+        spec = RouteSpec(width_m=width, start=(-50.0, 0.0), segments=({"straight": 300.0},),
+                         closed=False)
+        road = RoadTable(Route.from_spec(spec))
+        for horizon, inside in ((0.98 * 1.25, True), (1.02 * 1.25, False)):
+            stays = stays_on_road(road, cfg, pose, np.array([50.0]), np.array([wheel]),
+                                  np.zeros(1), np.array([horizon]))[0][0]
+            assert bool(stays) is inside, (wheel, horizon, float(car.y[0]))
+
+
+def test_operator_looks_away_only_if_it_could_still_brake_for_the_curve(route: Route) -> None:
+    cfg = SimConfig()
+    op, seen = _operator(cfg, route)  # 10 m/s at 10 m; the 11 m curve begins at 80 m
+    op.s_seen[:] = 10.0
+    op.steer[:] = 0.0
+    rows = np.array([0])
+    op.pedals = (np.zeros(1), np.zeros(1))
+    assert op.may_look_away(rows, seen, np.array([1.0]))[0]
+    # full throttle for 3 s: 19 m/s at 53.5 m, where braking comfortably for the curve
+    # (26.5 m on, at 2 m/s^2, to sqrt(lat_acc x 11 m)) allows only about 12 m/s
+    op.pedals = (np.ones(1), np.zeros(1))
+    v_allow = math.sqrt(op.p["lat_acc"][0] * 11.0 + 2.0 * cfg.decel_comfort * 26.5)
+    assert v_allow < 19.0
+    assert not op.may_look_away(rows, seen, np.array([3.0]))[0]
+    road = RoadTable(route)
+    assert stays_on_road(road, cfg, {k: seen[k] for k in ("x", "y", "psi", "v")}, op.s_seen,
+                         np.zeros(1), np.full(1, cfg.accel_max), np.array([3.0]))[0][0]
+
+
+def test_operator_holds_wheel_pedals_and_impressions_while_not_looking(route: Route) -> None:
+    cfg = SimConfig()
+    op, seen = _operator(cfg, route)
+    op.tick(seen, np.zeros((1, 3)))
+    before = (op.steer.copy(), op.theta_near.copy(), op.worry.copy(), op.effort.copy(),
+              op.pedals)
+    seen2 = dict(seen, y=seen["y"] + 1.0)  # the scene moved: a looking operator would steer
+    jolt = np.full((1, 3), 2.0)
+    steer, throttle, brake = op.tick(seen2, jolt, hold=np.array([True]))
+    assert steer[0] == before[0][0] and op.theta_near[0] == before[1][0]
+    assert op.worry[0] == before[2][0] and op.effort[0] == before[3][0]
+    assert (throttle[0], brake[0]) == (before[4][0][0], before[4][1][0])
+    steer, *_ = op.tick(seen2, jolt, hold=np.array([False]))
+    assert steer[0] != before[0][0]
+
+
+def test_a_distraction_takes_the_eyes_off_the_screen_only_when_judged_safe() -> None:
+    cfg = SimConfig.from_mapping({"glance_prob": 0.0, "blink_prob": 0.0, "dropout_prob": 0.0,
+                                  "lapse_per_min": 6.0, "lapse_median_s": 1.0})
+    # the stream: an urge at tick 0 (uniform 0), for the median time (normal 0): 1 s
+    draws = np.zeros((1, 30, 2))
+    draws[:, 1:, 0] = 1.0
+    uniforms, normals = np.full((1, 25), 0.5), np.zeros((1, 18))
+    target = (np.array([0.5]), np.array([0.6]))
+
+    def run(safe: bool) -> tuple[list[bool], list[float]]:
+        eyes = GazeBatch(cfg, 1, np.array([0.01]), draws)
+        asked: list[float] = []
+
+        def judge(rows: np.ndarray, seconds: np.ndarray) -> np.ndarray:
+            asked.extend(seconds.tolist())
+            return np.full(len(rows), safe)
+
+        lost = []
+        for _ in range(14):
+            gx, _ = eyes.tick(target, np.array([False]), normals, uniforms, judge)
+            lost.append(bool(np.isnan(gx).all()))
+            assert eyes.distracted[0] == lost[-1]
+        return lost, asked
+
+    lost, asked = run(True)
+    assert lost == [True] * 10 + [False] * 4
+    # asked once, for the 10 ticks away, the operator's tick after them and the margin
+    assert asked == [pytest.approx(1.1 + cfg.lapse_margin_s)]
+    assert run(False)[0] == [False] * 14
+    # no urge is acted on while looking at a tangent point
+    eyes = GazeBatch(cfg, 1, np.array([0.01]), draws)
+    eyes.tick(target, np.array([True]), normals, uniforms, lambda r, t: np.ones(1, bool))
+    assert not eyes.distracted[0]
 
 
 def test_simulator_table_keys_are_validated(tmp_path) -> None:

@@ -44,6 +44,7 @@ class SimConfig:
     # -- vehicle (kinematic bicycle) ---------------------------------------------------------
     wheelbase_m: float = 2.8
     cg_to_rear_m: float = 1.4
+    half_width_m: float = 0.9  # half the vehicle's width (its body leaves the road before its CG)
     steering_ratio: float = 15.0  # steering-wheel degrees per road-wheel degree
     road_wheel_limit_deg: float = 30.0
     actuator_tau_s: float = 0.1  # first-order lag of the steering actuator
@@ -85,7 +86,7 @@ class SimConfig:
     decel_comfort: float = 2.0  # ... reached by braking at most this hard (m/s^2)
     caution: float = 0.45  # speed x 1 / (1 + c * recent mean |lateral error seen| in m)
     effort_caution: float = 0.008  # speed x 1 / (1 + c * steering rate beyond the usual, deg/s)
-    effort_ref_deg_s: float = 45.0  # the usual steering rate (DC at 0 ms: about 41 deg/s)
+    effort_ref_deg_s: float = 45.0  # the usual steering rate (DC at 0 ms: about 42 deg/s)
     caution_tau_s: float = 3.0  # memory of those impressions
     gain_speed_ref: float = 8.0  # above this speed the gains fall as 1/v (crossover model)
     speed_gain: float = 0.3  # throttle per m/s of speed error
@@ -101,6 +102,10 @@ class SimConfig:
     glance_prob: float = 0.03  # per 0.1 s: start a glance away from the road
     blink_prob: float = 0.015  # per 0.1 s: a blink (all samples of the tick missing)
     dropout_prob: float = 0.01  # per sample: a lost track
+    lapse_per_min: float = 10.0  # urges to look away (eyes off the screen, hands still) ...
+    lapse_median_s: float = 1.5  # ... for a log-normal time: median ...
+    lapse_sd: float = 0.5  # ... and log-sd; acted on only if the car, as seen, would stay on
+    lapse_margin_s: float = 0.0  # ... the road and brakeable for the time away and this margin
     aoi_window_s: float = 0.3  # gaze samples per AOI fit
 
     # -- guidance (PTGC / ePTGC, Stanley) ----------------------------------------------------

@@ -9,7 +9,10 @@ Targets (per 0.1 s tick): a guiding fixation on the road centre 1-2 s ahead (Lan
 Lappi 2014), or, when a curve lies within that preview, the tangent point of its inner edge
 (Land and Lee 1994). Between ticks the eye pursues the moving target; a change of target is a
 saccade that lands within about 30 ms. Occasional glances leave the road; fixation noise is
-Gaussian; blinks lose whole ticks and the tracker loses single samples (NaN).
+Gaussian; blinks lose whole ticks and the tracker loses single samples (NaN). Now and then the
+operator is distracted: the eyes leave the screen (the tracker reports nothing) for a
+log-normally distributed time, and the operator, who cannot see the road, holds the wheel and the
+pedals (:attr:`GazeBatch.distracted`; see :class:`~trialstats.sim.operator.OperatorBatch`).
 
 The area of interest (AOI) is a bivariate Gaussian fitted to the last ``aoi_window_s`` of valid
 samples at 10 Hz (mean x, mean y, sd x, sd y; paper Section II). The intention classifier turns it
@@ -25,6 +28,7 @@ noise and a drift off the centreline make it err.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 
@@ -95,7 +99,10 @@ def gaze_targets(road: RoadTable, x: np.ndarray, y: np.ndarray, psi: np.ndarray,
 class GazeBatch:
     """Eye movements of a batch of operators and the ePTGC intention classifier."""
 
-    def __init__(self, cfg: SimConfig, n: int, fix_noise: np.ndarray) -> None:
+    def __init__(self, cfg: SimConfig, n: int, fix_noise: np.ndarray,
+                 lapse_draws: np.ndarray | None = None) -> None:
+        """``lapse_draws``: (n, ticks, 2) per trial: a uniform (does an urge to look away come
+        at this tick?) and a standard normal (its log-duration), from a stream of their own."""
         self.cfg = cfg
         self.m = cfg.gaze_per_tick
         self.window = max(self.m, round(cfg.aoi_window_s * 90.0))
@@ -104,6 +111,10 @@ class GazeBatch:
         self.prev = None  # last tick's target (gx, gy)
         self.glance_left = np.zeros(n, dtype=np.int64)
         self.glance_at = np.zeros((n, 2))
+        self.lapse_draws = lapse_draws if lapse_draws is not None else np.ones((n, 1, 2))
+        self.lapse_left = np.zeros(n, dtype=np.int64)  # ticks of distraction still to come
+        self.distracted = np.zeros(n, dtype=bool)
+        self.k = 0  # ticks so far
         self.fix_noise = fix_noise
         self.intent = np.zeros(n, dtype=np.int64)
         self.candidate = np.zeros(n, dtype=np.int64)
@@ -113,13 +124,19 @@ class GazeBatch:
         self.ramp = ramp[None, :]
 
     def tick(self, target: tuple[np.ndarray, np.ndarray], on_curve: np.ndarray,
-             normals: np.ndarray, uniforms: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+             normals: np.ndarray, uniforms: np.ndarray,
+             may_look_away: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
+             ) -> tuple[np.ndarray, np.ndarray]:
         """The tick's 9 samples per trial (NaN when lost); also refits the AOI and the intent.
 
         ``on_curve``: looking at a tangent point; drivers rarely look away in curves, so no
         glance starts then (Land and Lee 1994: most fixations in a curve are near the TP).
 
-        ``normals``: (n, >= 2*m) standard normals; ``uniforms``: (n, >= m + 5) in [0, 1).
+        ``normals``: (n, >= 2*m) standard normals; ``uniforms``: (n, >= m + 5) in [0, 1);
+        ``may_look_away(rows, seconds)``: whether the operators of ``rows`` judge it safe to
+        leave wheel and pedals as they are for that long
+        (:meth:`~trialstats.sim.operator.OperatorBatch.may_look_away`); without it, no
+        distractions.
         """
         cfg, m = self.cfg, self.m
         tx, ty = target
@@ -132,6 +149,24 @@ class GazeBatch:
                                                    0.15 + 0.3 * uniforms[:, m + 3]]),
                                   self.glance_at)
         glancing = self.glance_left > 0
+        # distractions are self-paced (Senders et al. 1967; Godthelp 1988): an urge to look away
+        # is acted on only where the road asks little (no tangent point, no glance) and the
+        # operator judges it safe to leave wheel and pedals for the time away; their durations
+        # are log-normal (Wierwille 1993)
+        draws = self.lapse_draws[:, min(self.k, self.lapse_draws.shape[1] - 1)]
+        self.k += 1
+        away = cfg.lapse_median_s * np.exp(cfg.lapse_sd * draws[:, 1])
+        ticks = np.maximum(np.round(away / cfg.tick_s), 1).astype(np.int64)
+        p_lapse = cfg.lapse_per_min * cfg.tick_s / 60.0
+        begin = (self.lapse_left == 0) & ~on_curve & ~glancing & (draws[:, 0] < p_lapse)
+        if begin.any() and may_look_away is not None:
+            r = np.flatnonzero(begin)
+            # the hands stay until the operator's first tick after the eyes are back
+            begin[r] = may_look_away(r, (ticks[r] + 1) * cfg.tick_s + cfg.lapse_margin_s)
+        else:
+            begin[:] = False
+        self.lapse_left = np.where(begin, ticks, np.maximum(self.lapse_left - 1, 0))
+        self.distracted = self.lapse_left > 0
         tx = np.where(glancing, self.glance_at[:, 0], tx)
         ty = np.where(glancing, self.glance_at[:, 1], ty)
         px, py = (tx, ty) if self.prev is None else self.prev
@@ -141,7 +176,8 @@ class GazeBatch:
         sd = self.fix_noise[:, None]
         gx = gx + sd * normals[:, :m]
         gy = gy + sd * normals[:, m:2 * m]
-        lost = (uniforms[:, :m] < cfg.dropout_prob) | (uniforms[:, m + 4] < cfg.blink_prob)[:, None]
+        lost = ((uniforms[:, :m] < cfg.dropout_prob)
+                | ((uniforms[:, m + 4] < cfg.blink_prob) | self.distracted)[:, None])
         gx = np.where(lost, np.nan, np.clip(gx, 0.0, 1.0))
         gy = np.where(lost, np.nan, np.clip(gy, 0.0, 1.0))
         self.hist_x = np.concatenate([self.hist_x[:, m:], gx], axis=1)

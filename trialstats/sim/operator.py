@@ -15,7 +15,10 @@ delay compensation), and
 * chooses a speed it can brake down from, comfortably, to every curve ahead (a comfortable
   lateral acceleration in each), slower as the perceived delay grows, after the vehicle has
   seemed hard to keep on the centreline, and while the operator has had to steer harder than
-  usual (task-difficulty homeostasis); throttle and brake follow the speed error.
+  usual (task-difficulty homeostasis); throttle and brake follow the speed error;
+* while distracted (eyes off the screen, see :class:`~trialstats.sim.gaze.GazeBatch`) holds
+  the wheel and the pedals where they were, and on looking back reacts to how far the scene
+  has moved meanwhile.
 
 >>> import numpy as np
 >>> p = draw_participant(np.random.default_rng(1), SimConfig())
@@ -68,6 +71,37 @@ def trial_parameters(rng: np.random.Generator, cfg: SimConfig, person: dict[str,
     }
 
 
+def stays_on_road(road: RoadTable, cfg: SimConfig, pose: dict[str, np.ndarray], s: np.ndarray,
+                  wheel: np.ndarray, acc: np.ndarray,
+                  horizon: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Where a vehicle at ``pose`` (x, y, psi, v; ``s`` its arc length) with the wheel held at
+    ``wheel`` degrees and the pedals at an acceleration ``acc`` (m/s^2) keeps its whole width on
+    the road for ``horizon`` seconds (a time to line crossing longer than the horizon, Godthelp
+    1984). Returns (stays, arc length reached, speed reached).
+
+    The course is the vehicle model's (:class:`~trialstats.sim.vehicle.VehicleBatch`): the
+    centre of gravity moves at the slip angle beta off the heading, on a circle of curvature
+    cos(beta) tan(delta) / L; a braking vehicle stops and stays.
+    """
+    tau = np.linspace(0.0, 1.0, 16)[None, :] * horizon[:, None]
+    v, acc = pose["v"][:, None], acc[:, None]
+    stop = np.where(acc < 0.0, v / np.maximum(-acc, 1e-9), np.inf)
+    t = np.minimum(tau, stop)
+    dist = v * t + 0.5 * acc * t * t
+    tan_d = np.tan(np.radians(wheel / cfg.steering_ratio))[:, None]
+    beta = np.arctan(cfg.cg_to_rear_m / cfg.wheelbase_m * tan_d)
+    kappa = np.cos(beta) * tan_d / cfg.wheelbase_m
+    # points of the arc: the chord 2 sin(a) / kappa = d sin(a) / a, at the course + a
+    a = 0.5 * kappa * dist
+    chord = dist * np.sinc(a / np.pi)
+    course = pose["psi"][:, None] + beta
+    x = pose["x"][:, None] + chord * np.cos(course + a)
+    y = pose["y"][:, None] + chord * np.sin(course + a)
+    s_on, e = road.project(x, y, s[:, None] + dist)
+    stays = (np.abs(e) <= 0.5 * road.width_m - cfg.half_width_m).all(axis=1)
+    return stays, s_on[:, -1], np.maximum(v[:, 0] + acc[:, 0] * t[:, -1], 0.0)
+
+
 def to_vehicle_frame(px: np.ndarray, py: np.ndarray, x: np.ndarray, y: np.ndarray,
                      psi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """World points -> (forward X, left Y) in the frame of a pose; broadcasts over points."""
@@ -89,12 +123,40 @@ class OperatorBatch:
         self.s_pred = np.zeros(n)
         self.worry = np.zeros(n)  # leaky mean of the lateral error seen (m)
         self.effort = np.zeros(n)  # leaky mean of the operator's steering rate (deg/s)
+        self.pedals = (np.zeros(n), np.zeros(n))  # last throttle and brake
         self.sw_limit = cfg.road_wheel_limit_deg * cfg.steering_ratio
 
-    def tick(self, seen: dict[str, np.ndarray], noise: np.ndarray) -> tuple[np.ndarray, ...]:
+    def allowed_speed(self, s: np.ndarray, lat_acc: np.ndarray) -> np.ndarray:
+        """The speed at arc length ``s`` from which the operator can brake comfortably
+        (``decel_comfort``) to every curve in the next ``speed_preview_m`` (``lat_acc`` in
+        each): v^2 = v_curve^2 + 2 a d."""
+        cfg = self.cfg
+        d = np.linspace(0.0, cfg.speed_preview_m, 21)
+        kappa = np.abs(self.road.curvature(s[:, None] + d[None, :]))
+        v_curve2 = lat_acc[:, None] / np.maximum(kappa, 1e-4)
+        return np.sqrt(v_curve2 + 2.0 * cfg.decel_comfort * d[None, :]).min(axis=1)
+
+    def may_look_away(self, rows: np.ndarray, seen: dict[str, np.ndarray],
+                      seconds: np.ndarray) -> np.ndarray:
+        """Whether the operators of ``rows`` judge, from the delayed view ``seen``, that wheel
+        and pedals may stay as they are for ``seconds``: the vehicle keeps its width on the road
+        (:func:`stays_on_road`) and ends no faster than it could brake from, comfortably, for
+        the curves ahead (:meth:`allowed_speed`)."""
+        cfg = self.cfg
+        throttle, brake = self.pedals
+        acc = cfg.accel_max * throttle[rows] - cfg.brake_max * brake[rows]
+        pose = {k: seen[k][rows] for k in ("x", "y", "psi", "v")}
+        stays, s_end, v_end = stays_on_road(self.road, cfg, pose, self.s_seen[rows],
+                                            self.steer[rows], acc, seconds)
+        return stays & (v_end <= self.allowed_speed(s_end, self.p["lat_acc"][rows]))
+
+    def tick(self, seen: dict[str, np.ndarray], noise: np.ndarray,
+             hold: np.ndarray | None = None) -> tuple[np.ndarray, ...]:
         """One 10 Hz decision from the delayed view ``seen`` (x, y, psi, v, yaw_rate).
 
-        ``noise``: standard normals, columns 0-2 used here. Returns steer (deg), throttle, brake.
+        ``noise``: standard normals, columns 0-2 used here; ``hold``: True where the operator is
+        not looking (wheel, pedals and impressions stay as they were). Returns steer (deg),
+        throttle, brake.
         """
         cfg, p, road = self.cfg, self.p, self.road
         x, y, psi, v, yr = (seen[k] for k in ("x", "y", "psi", "v", "yaw_rate"))
@@ -118,23 +180,25 @@ class OperatorBatch:
         first = np.isnan(self.theta_near)
         d_near = np.where(first, 0.0, th_near - self.theta_near)
         d_far = np.where(first, 0.0, th_far - self.theta_far)
-        self.theta_near, self.theta_far = th_near, th_far
+        # the angles last seen are what a look back is compared with
+        looked = np.ones(len(x), dtype=bool) if hold is None else ~hold
+        self.theta_near = np.where(looked, th_near, self.theta_near)
+        self.theta_far = np.where(looked, th_far, self.theta_far)
         dt = cfg.tick_s
         # crossover model: operators keep the loop's crossover frequency, so gain ~ 1 / speed
         gain = p["gain"] * cfg.gain_speed_ref / np.maximum(v, cfg.gain_speed_ref)
         d_phi = gain * (cfg.k_far * d_far + cfg.k_near * d_near + cfg.k_int * th_near * dt)
         steer = self.steer + np.degrees(d_phi) + cfg.motor_noise_deg * p["noise"] * noise[:, 2]
         steer = np.clip(steer, -self.sw_limit, self.sw_limit)
+        steer = np.where(looked, steer, self.steer)
         rate = np.abs(steer - self.steer) / dt
         self.steer = steer
         # speed: slow enough to brake comfortably to every curve ahead (v^2 = vc^2 + 2 a d),
         # slower after the vehicle has seemed hard to keep on the centreline or to steer, and
         # with delay
-        d = np.linspace(0.0, cfg.speed_preview_m, 21)
-        kappa = np.abs(road.curvature(self.s_pred[:, None] + d[None, :]))
-        v_curve2 = p["lat_acc"][:, None] / np.maximum(kappa, 1e-4)
-        v_allow = np.sqrt(v_curve2 + 2.0 * cfg.decel_comfort * d[None, :]).min(axis=1)
+        v_allow = self.allowed_speed(self.s_pred, p["lat_acc"])
         a = dt / cfg.caution_tau_s
+        a = np.where(looked, a, 0.0)
         self.worry = (1.0 - a) * self.worry + a * np.abs(e_seen)
         self.effort = (1.0 - a) * self.effort + a * rate
         # task-difficulty homeostasis (Fuller 2005): steering harder than usual to keep the
@@ -143,6 +207,7 @@ class OperatorBatch:
         v_des = np.minimum(p["v_pref"], v_allow) / (1.0 + cfg.caution * self.worry
                                                     + cfg.effort_caution * strain)
         u = cfg.speed_gain * (v_des - v)  # v: the delayed speedometer's speed
-        throttle = np.clip(u, 0.0, 1.0)
-        brake = np.clip(-0.6 * u, 0.0, 1.0)
+        throttle = np.where(looked, np.clip(u, 0.0, 1.0), self.pedals[0])
+        brake = np.where(looked, np.clip(-0.6 * u, 0.0, 1.0), self.pedals[1])
+        self.pedals = (throttle, brake)
         return self.steer.copy(), throttle, brake

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 
@@ -48,6 +49,7 @@ __all__ = ["TrialResult", "simulate_batch"]
 #: uniforms: 0-8 sample dropout, 9-12 glances, 13 blink, 14 uplink loss, 15-24 downlink loss
 N_NORMAL, N_UNIFORM = 32, 25
 NOISE_BLOCK = 200  # ticks of noise drawn at a time
+LAPSE_STREAM = 1  # the distractions' stream: the trial's seed, spawn key (LAPSE_STREAM,)
 
 
 class _Noise:
@@ -123,18 +125,20 @@ def simulate_batch(protocol: Protocol, trials: list[Trial], cfg: SimConfig | Non
                        np.full(n, cfg.start_speed))
     road = RoadTable(route)
     op = OperatorBatch(cfg, road, p)
-    eyes = GazeBatch(cfg, n, p["fix_noise"])
+    n_steps = round(cfg.time_limit_s / dt)
+    n_ticks = n_steps // every + 1
+    # distractions draw from a stream of their own, so the other streams stay as they were
+    lapse_draws = np.stack([_lapse_draws(t.seed, n_ticks) for t in trials])
+    eyes = GazeBatch(cfg, n, p["fix_noise"], lapse_draws)
     tracker = StanleyTracker(cfg, n, n_pts)
     n_hist = max(2, round(cfg.trend_s / tick_s) + 1)
     steer_hist = np.zeros((n, n_hist))
 
-    n_steps = round(cfg.time_limit_s / dt)
     n_log = n_steps // cfg.log_every + 2
     cols = ("t", "x", "y", "steer", "speed", "throttle", "brake", "steer_applied", "roll",
             "rollover")
     log = {c: np.zeros((n, n_log)) for c in cols}
     n_log_i = np.zeros(n, dtype=np.int64)
-    n_ticks = n_steps // every + 1
     gaze_x = np.full((n, n_ticks, cfg.gaze_per_tick), np.nan, dtype=np.float32)
     gaze_y = np.full((n, n_ticks, cfg.gaze_per_tick), np.nan, dtype=np.float32)
     n_tick_i = np.zeros(n, dtype=np.int64)
@@ -198,7 +202,8 @@ def simulate_batch(protocol: Protocol, trials: list[Trial], cfg: SimConfig | Non
             down.receive(t)
             seen = {kk: down.latest(kk) for kk in ("x", "y", "psi", "v", "yaw_rate")}
             t_seen = down.latest("t")
-            steer, throttle, brake = op.tick(seen, normals)
+            # distracted (since the last tick): the operator does not look at the screen
+            steer, throttle, brake = op.tick(seen, normals, hold=eyes.distracted)
             steer = np.where(down.has_packet, steer, 0.0)
             throttle = np.where(down.has_packet, throttle, 0.0)
             op.steer = steer
@@ -210,7 +215,7 @@ def simulate_batch(protocol: Protocol, trials: list[Trial], cfg: SimConfig | Non
             target, on_curve = gaze_targets(road, seen["x"], seen["y"], seen["psi"], seen["v"],
                                             op.s_seen, st["look_ahead"], cfg)
             gx, gy = eyes.tick(target, on_curve, normals[:, 3:3 + 2 * cfg.gaze_per_tick],
-                               uniforms)
+                               uniforms, partial(_may_look_away, op, seen, down.has_packet))
             rows = ids[active]
             gaze_x[rows, n_tick_i[rows]] = gx[active]
             gaze_y[rows, n_tick_i[rows]] = gy[active]
@@ -268,6 +273,18 @@ def simulate_batch(protocol: Protocol, trials: list[Trial], cfg: SimConfig | Non
                                                    "gaze_y": gaze_y[i].ravel()[:g]},
                                    bool(finished[i]), bool(rolled[i])))
     return results
+
+
+def _may_look_away(op: OperatorBatch, seen: dict[str, np.ndarray], has_view: np.ndarray,
+                   rows: np.ndarray, seconds: np.ndarray) -> np.ndarray:
+    """The operator's judgement on the delayed view; before its first frame, nothing to judge."""
+    return op.may_look_away(rows, seen, seconds) & has_view[rows]
+
+
+def _lapse_draws(seed: int, n_ticks: int) -> np.ndarray:
+    """A trial's (uniform, standard normal) per tick for distractions (seeded from the trial)."""
+    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(LAPSE_STREAM,)))
+    return np.stack([rng.random(n_ticks), rng.standard_normal(n_ticks)], axis=-1)
 
 
 def _take(obj: object, keep: np.ndarray, n: int) -> None:
