@@ -15,15 +15,14 @@ existing logs folder are printed (e.g. ``sample_logs/``). Usage::
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import re
 import tempfile
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from sim_fidelity import protocol_with  # this folder: the same --set as the fidelity script
 
-from trialstats.protocol import bundled_protocol_path, load_protocol
 from trialstats.sim.design import Trial
 from trialstats.sim.runner import simulate_batch
 from trialstats.sim.writer import write_protocol, write_trial
@@ -69,15 +68,7 @@ def main() -> None:
         print(rates.groupby(["delay_ms", "method"])["steer_rate"].mean().unstack()
               .round(1).to_string())
         return
-    proto = load_protocol(bundled_protocol_path())
-    sim = dict(proto.simulator)
-    for item in args.overrides:
-        key, _, value = item.partition("=")
-        try:
-            sim[key] = float(value)
-        except ValueError:
-            parser.error(f"--set {item}: expected KEY=NUMBER")
-    proto = dataclasses.replace(proto, simulator=sim)
+    proto = protocol_with(args.overrides, parser)
     results = simulate_batch(proto, small_design())
     with tempfile.TemporaryDirectory(prefix="sim_cells_") as tmp:
         folder = Path(tmp)
@@ -88,7 +79,7 @@ def main() -> None:
         rates = steering_rates(folder)
     cells = table.groupby(["method", "delay_ms"])[["D2C", "TCT", "SE", "valid"]].mean()
     cells = cells.join(rates.groupby(["method", "delay_ms"])["steer_rate"].mean())
-    print(f"[simulator] table: {sim or 'the defaults'}; 18 trials per cell")
+    print(f"[simulator] table: {proto.simulator or 'the defaults'}; 18 trials per cell")
     with pd.option_context("display.width", 200):
         print(cells.round(2).unstack(0).to_string())
 

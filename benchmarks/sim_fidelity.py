@@ -43,6 +43,20 @@ METRICS = ("D2C", "TCT", "SE")
 SOURCES = ("method", "delay_ms", "method:delay_ms")
 
 
+def protocol_with(overrides: list[str], parser: argparse.ArgumentParser) -> Protocol:
+    """The bundled study protocol with ``--set KEY=NUMBER`` overrides in its [simulator] table
+    (validated when the simulation reads them)."""
+    proto = load_protocol(bundled_protocol_path())
+    sim = dict(proto.simulator)
+    for item in overrides:
+        key, _, value = item.partition("=")
+        try:
+            sim[key] = float(value)
+        except ValueError:
+            parser.error(f"--set {item}: expected KEY=NUMBER")
+    return dataclasses.replace(proto, simulator=sim)
+
+
 def study(proto: Protocol, seed: int, folder: Path) -> tuple[pd.DataFrame, AnalysisResult]:
     """Simulate one study into ``folder`` and analyze it: (metrics table, AnalysisResult)."""
     simulate_to_dir(proto, folder, participants=9, repetitions=3, seed=seed)
@@ -101,15 +115,7 @@ def main() -> None:
     parser.add_argument("--means", action="store_true",
                         help="also print the share of valid trials and the means")
     args = parser.parse_args()
-    proto = load_protocol(bundled_protocol_path())
-    sim = dict(proto.simulator)
-    for item in args.overrides:
-        key, _, value = item.partition("=")
-        try:
-            sim[key] = float(value)
-        except ValueError:
-            parser.error(f"--set {item}: expected KEY=NUMBER")
-    proto = dataclasses.replace(proto, simulator=sim)
+    proto = protocol_with(args.overrides, parser)
     results: dict[int, list[tuple[str, bool, bool]]] = {}
     means: dict[int, dict[str, float]] = {}
     t0 = time.perf_counter()
@@ -121,7 +127,7 @@ def main() -> None:
     names = [c[0] for c in results[args.seeds[0]]]
     counted = {c[0]: c[2] for c in results[args.seeds[0]]}
     width = max(len(n) for n in names)
-    print(f"[simulator] table: {sim or 'the defaults'}; seeds {args.seeds}; "
+    print(f"[simulator] table: {proto.simulator or 'the defaults'}; seeds {args.seeds}; "
           f"{time.perf_counter() - t0:.0f} s")
     print(f"{'check':<{width}}  " + " ".join(f"s{s:<3}" for s in args.seeds) + "  holds")
     for i, name in enumerate(names):

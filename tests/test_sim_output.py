@@ -170,17 +170,22 @@ def test_jitter_and_loss_run_and_delay_the_commands(tmp_path) -> None:
     assert lags["noisy"] >= lags["plain"]
 
 
+def _rolly(tmp_path, roll_deg: float) -> tuple:
+    """A 15-s study in which some of one participant's 16 trials roll over early."""
+    path = tmp_path / "rolly.toml"
+    path.write_text(bundled_protocol_path().read_text()
+                    + f"\n[simulator]\ntime_limit_s = 15.0\nrollover_roll_deg = {roll_deg}\n")
+    proto = load_protocol(path)
+    return proto, schedule(proto, 1, 1, seed=3)
+
+
 def test_a_trial_does_not_depend_on_its_batch_when_the_batch_is_compacted(tmp_path) -> None:
     # early rollovers end some trials, so the runner cuts the batch down to the running rows
     # (runner._take); the survivors must still match their runs alone, row for row
     from trialstats.sim import runner
 
     # (1.4 deg: 6 of the 16 roll over, enough for a cut at 30 %)
-    path = tmp_path / "rolly.toml"
-    path.write_text(bundled_protocol_path().read_text()
-                    + "\n[simulator]\ntime_limit_s = 15.0\nrollover_roll_deg = 1.4\n")
-    proto = load_protocol(path)
-    trials = schedule(proto, 1, 1, seed=3)
+    proto, trials = _rolly(tmp_path, 1.4)
     cuts: list[int] = []
     original = runner._take
 
@@ -206,11 +211,7 @@ def test_a_trial_does_not_depend_on_its_batch_when_the_batch_is_compacted(tmp_pa
 
 def test_progress_counts_every_trial_once(tmp_path) -> None:
     # some trials roll over early, the rest run into the time limit: each is reported once
-    path = tmp_path / "rolly.toml"
-    path.write_text(bundled_protocol_path().read_text()
-                    + "\n[simulator]\ntime_limit_s = 15.0\nrollover_roll_deg = 1.6\n")
-    proto = load_protocol(path)
-    trials = schedule(proto, 1, 1, seed=3)
+    proto, trials = _rolly(tmp_path, 1.6)
     ended: list[int] = []
     results = simulate_batch(proto, trials, progress=ended.append)
     assert 0 < sum(r.rolled_over for r in results) < len(trials)
