@@ -5,8 +5,11 @@ Default: 9 participants x DC/PTGC/ePTGC x 0/200/600/1000 ms x 2 repetitions (18 
 cell, fixed seeds), simulated in one batch with the protocol's ``[simulator]`` table and any
 ``--set`` overrides, written to a temporary folder and read back by ``metrics_table``. Prints
 per method x delay the means of D2C, TCT, SE, the share of valid trials and the operator's
-mean steering-wheel rate (deg/s; all trials). With ``--logs DIR`` only the steering rates of an
-existing logs folder are printed (e.g. ``sample_logs/``). Usage::
+mean steering-wheel rate (deg/s; all trials). With ``--logs DIR`` only the steering rates and
+the distractions of an existing logs folder are printed (e.g. ``sample_logs/``): distractions
+are the runs of missing gaze of at least ``DISTRACTION_S`` (a blink loses 0.1 s), per cell
+their number per minute of driving, their mean duration and the share of the time they take
+(of the cell, and in the trial where it is largest). Usage::
 
     python benchmarks/sim_cells.py [--set context_weight=0 ...]
     python benchmarks/sim_cells.py --logs sample_logs
@@ -29,6 +32,8 @@ from trialstats.sim.writer import write_protocol, write_trial
 from trialstats.table import metrics_table
 
 STEM = re.compile(r"_(DC|PTGC|ePTGC)_(\d+)ms_r\d+$")
+GAZE_HZ = 90.0
+DISTRACTION_S = 0.25  # a blink loses one 0.1 s tick; a distraction is longer
 
 
 def steering_rates(folder: Path) -> pd.DataFrame:
@@ -43,6 +48,36 @@ def steering_rates(folder: Path) -> pd.DataFrame:
                                                                   - log["t"].iloc[0])
         rows.append((m.group(1), int(m.group(2)), rate))
     return pd.DataFrame(rows, columns=["method", "delay_ms", "steer_rate"])
+
+
+def distractions(folder: Path) -> pd.DataFrame:
+    """Per gaze file in ``folder``: method, delay, duration (s), number and total time of the runs
+    of missing gaze lasting at least ``DISTRACTION_S``."""
+    rows = []
+    for path in sorted(folder.glob("*_r*.gaze.parquet")):
+        m = STEM.search(path.name.removesuffix(".gaze.parquet"))
+        if m is None:
+            continue
+        gaze = pd.read_parquet(path, columns=["t", "gaze_x"])
+        lost = gaze["gaze_x"].isna().to_numpy().astype(np.int8)
+        edges = np.diff(np.concatenate([[0], lost, [0]]))
+        runs = (np.flatnonzero(edges == -1) - np.flatnonzero(edges == 1)) / GAZE_HZ
+        runs = runs[runs >= DISTRACTION_S]
+        rows.append((m.group(1), int(m.group(2)), float(gaze["t"].iloc[-1]), len(runs),
+                     float(runs.sum())))
+    return pd.DataFrame(rows, columns=["method", "delay_ms", "t", "n", "away_s"])
+
+
+def distraction_summary(trials: pd.DataFrame) -> pd.DataFrame:
+    """Per method x delay: distractions per minute, mean duration (s), share of the time away
+    (%) and its largest share in one trial (%)."""
+    trials = trials.assign(share=100.0 * trials["away_s"] / trials["t"])
+    g = trials.groupby(["method", "delay_ms"])
+    total = g[["t", "n", "away_s"]].sum()
+    return pd.DataFrame({"per_min": 60.0 * total["n"] / total["t"],
+                         "mean_s": total["away_s"] / total["n"],
+                         "share_%": 100.0 * total["away_s"] / total["t"],
+                         "max_share_%": g["share"].max()})
 
 
 def small_design() -> list[Trial]:
@@ -61,12 +96,19 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--set", dest="overrides", nargs="*", default=[], metavar="KEY=VALUE")
     parser.add_argument("--logs", type=Path, default=None,
-                        help="only the steering rates of this logs folder")
+                        help="only the steering rates and distractions of this logs folder")
     args = parser.parse_args()
     if args.logs is not None:
         rates = steering_rates(args.logs)
+        print("steering-wheel rate (deg/s)")
         print(rates.groupby(["delay_ms", "method"])["steer_rate"].mean().unstack()
               .round(1).to_string())
+        away = distractions(args.logs)
+        print(f"\ndistractions (missing gaze >= {DISTRACTION_S} s)")
+        print(distraction_summary(away).round(2).to_string())
+        print(f"all: {60.0 * away['n'].sum() / away['t'].sum():.2f} per minute, "
+              f"{away['away_s'].sum() / away['n'].sum():.2f} s each, "
+              f"{100.0 * away['away_s'].sum() / away['t'].sum():.1f} % of the time")
         return
     proto = protocol_with(args.overrides, parser)
     results = simulate_batch(proto, small_design())
