@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import re
 import tempfile
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -36,17 +37,24 @@ GAZE_HZ = 90.0
 DISTRACTION_S = 0.25  # a blink loses one 0.1 s tick; a distraction is longer
 
 
+def _trial_files(folder: Path, suffix: str) -> Iterator[tuple[str, int, Path]]:
+    """(method, delay, path) of the simulator's files ending in ``suffix`` in ``folder``."""
+    for path in sorted(folder.glob(f"*_r*{suffix}")):
+        m = STEM.search(path.name.removesuffix(suffix))
+        if m is not None:
+            yield m.group(1), int(m.group(2)), path
+
+
 def steering_rates(folder: Path) -> pd.DataFrame:
     """Mean |change of the steering command| per second of each trial log in ``folder``."""
     rows = []
-    for path in sorted(folder.glob("*_r*.parquet")):
-        m = STEM.search(path.name.removesuffix(".parquet"))
-        if m is None:
+    for method, delay, path in _trial_files(folder, ".parquet"):
+        if path.name.endswith(".gaze.parquet"):
             continue
         log = pd.read_parquet(path, columns=["t", "steer"])
         rate = np.abs(np.diff(log["steer"].to_numpy())).sum() / (log["t"].iloc[-1]
                                                                   - log["t"].iloc[0])
-        rows.append((m.group(1), int(m.group(2)), rate))
+        rows.append((method, delay, rate))
     return pd.DataFrame(rows, columns=["method", "delay_ms", "steer_rate"])
 
 
@@ -54,17 +62,13 @@ def distractions(folder: Path) -> pd.DataFrame:
     """Per gaze file in ``folder``: method, delay, duration (s), number and total time of the runs
     of missing gaze lasting at least ``DISTRACTION_S``."""
     rows = []
-    for path in sorted(folder.glob("*_r*.gaze.parquet")):
-        m = STEM.search(path.name.removesuffix(".gaze.parquet"))
-        if m is None:
-            continue
+    for method, delay, path in _trial_files(folder, ".gaze.parquet"):
         gaze = pd.read_parquet(path, columns=["t", "gaze_x"])
         lost = gaze["gaze_x"].isna().to_numpy().astype(np.int8)
         edges = np.diff(np.concatenate([[0], lost, [0]]))
         runs = (np.flatnonzero(edges == -1) - np.flatnonzero(edges == 1)) / GAZE_HZ
         runs = runs[runs >= DISTRACTION_S]
-        rows.append((m.group(1), int(m.group(2)), float(gaze["t"].iloc[-1]), len(runs),
-                     float(runs.sum())))
+        rows.append((method, delay, float(gaze["t"].iloc[-1]), len(runs), float(runs.sum())))
     return pd.DataFrame(rows, columns=["method", "delay_ms", "t", "n", "away_s"])
 
 
