@@ -16,15 +16,25 @@ def progress_bar(total: int | None,
     """A rich bar on stderr, as a function that sets the count done; None if not a terminal.
 
     For work counted elsewhere (worker processes adding to a shared counter) as well as for
-    :func:`progress`.
+    :func:`progress`. The bar shows the count done of ``total``, the time spent and, from
+    the rate so far, the time remaining.
     """
     if not sys.stderr.isatty():
         yield None
         return
     from rich.console import Console
-    from rich.progress import Progress
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
 
-    with Progress(console=Console(stderr=True), transient=True) as bar:
+    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+               TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn())
+    with Progress(*columns, console=Console(stderr=True), transient=True) as bar:
         task = bar.add_task(description, total=total)
         yield lambda done: bar.update(task, completed=done)
 

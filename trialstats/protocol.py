@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from trialstats.compute import Compute, parse_compute
 from trialstats.errors import UsageError
 
 Level = str | int | float
@@ -144,6 +145,8 @@ class Protocol:
     path: Path | None = None
     #: the file's text, so it can be copied verbatim next to simulated logs
     source_text: str = ""
+    #: the ``[compute]`` table: where the parallel work runs (``trialstats.compute``)
+    compute: Compute = field(default_factory=Compute)
 
     def metric(self, name: str) -> MetricSpec:
         return self.metrics.get(name, MetricSpec(name))
@@ -368,7 +371,7 @@ def parse_protocol(text: str, where: str = "<protocol>", base: Path | None = Non
     except tomllib.TOMLDecodeError as exc:
         raise UsageError(f"{where}: not valid TOML: {exc}") from None
     allowed = {"name", "description", "design", "route", "validity", "metrics", "analysis",
-               "simulator"}
+               "simulator", "compute"}
     _check_keys(raw, allowed, where, "")
     name = _string(raw.get("name", Path(where).stem), where, "name")
     description = raw.get("description", "")
@@ -390,6 +393,7 @@ def parse_protocol(text: str, where: str = "<protocol>", base: Path | None = Non
         description=description,
         path=None,
         source_text=text,
+        compute=parse_compute(raw.get("compute"), where),
     )
 
 

@@ -11,15 +11,13 @@ cannot be analyzed, an orphan sidecar or gaze file and a file of unknown kind ea
 from __future__ import annotations
 
 import math
-import os
 from collections.abc import Iterator, Sequence
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from trialstats._progress import progress
+from trialstats.compute import Compute, auto_chunk, chunked, default_cores, map_ordered
 from trialstats.errors import InputError
 from trialstats.logs import (
     first_line,
@@ -109,64 +107,67 @@ def _unforeseen(path: Path, exc: Exception) -> str:
     return f"{path}: cannot analyze ({type(exc).__name__}: {first_line(exc)})"
 
 
-# -- parallel work: each worker builds the route once ------------------------------------------
-_WORKER: tuple[Path, Protocol, Route] | None = None
-
-
-def _init_worker(logs_dir: Path, protocol: Protocol, route: Route) -> None:
-    global _WORKER
-    _WORKER = (logs_dir, protocol, route)
-
-
-def _analyze_chunk(paths: Sequence[Path]) -> list[dict[str, Any]]:
-    assert _WORKER is not None
-    logs_dir, protocol, route = _WORKER
+# -- the rows, in order, chunk by chunk, on any scheduler (trialstats.compute) ---------------
+def _analyze_chunk(context: tuple[Path, Protocol, Route], paths: Sequence[Path]
+                   ) -> list[dict[str, Any]]:
+    logs_dir, protocol, route = context
     return analyze_files(paths, logs_dir, protocol, route)
 
 
-def _default_jobs() -> int:
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # not on Linux
-        return max(1, os.cpu_count() or 1)
+def _compute_of(protocol: Protocol, compute: Compute | None, jobs: int | None) -> Compute:
+    return (compute or protocol.compute).but(workers=jobs)
 
 
-def _rows(trials: list[Path], logs_dir: Path, protocol: Protocol, jobs: int | None,
-          show_progress: bool) -> Iterator[list[dict[str, Any]]]:
-    jobs = _default_jobs() if jobs is None else jobs
+def _row_chunks(logs_dir: Path, protocol: Protocol, compute: Compute,
+                show_progress: bool) -> Iterator[list[dict[str, Any]]]:
+    """Every row of the table but the duplicate marks, sorted by ``file``, chunk by chunk as
+    the trials are analyzed (never all of them in memory)."""
+    trials, unmatched = scan_folder(logs_dir)
+    trials, shared = _split_shared_stems(trials)
+
+    def rel(path: Path) -> str:
+        return path.relative_to(logs_dir).as_posix()
+
+    # sorted up front, so the rows can be written as they come (the table is sorted by file)
+    trials.sort(key=rel)
+    errors = sorted(((rel(p), reason) for p, reason in [*unmatched, *shared]), reverse=True)
     # built here, so a bad route is a usage error before any worker starts
     route = Route.from_protocol(protocol)
-    if jobs <= 1 or len(trials) < PARALLEL_MIN_FILES:
-        chunks = [trials[i:i + 16] for i in range(0, len(trials), 16)]
-        items: Any = (analyze_files(c, logs_dir, protocol, route) for c in chunks)
-        yield from (progress(items, len(chunks), "metrics") if show_progress else items)
-        return
-    # several chunks per worker balance the load; map() keeps the input order, so the result
-    # does not depend on the number of workers
-    size = max(1, math.ceil(len(trials) / (jobs * 32)))
-    chunks = [trials[i:i + size] for i in range(0, len(trials), size)]
-    import multiprocessing as mp
+    if compute.is_local and len(trials) < PARALLEL_MIN_FILES:
+        compute = Compute("local", 1, compute.chunk_size)  # a pool costs more than it saves
+    workers = compute.workers or default_cores()
+    serial = compute.is_local and workers <= 1
+    # several chunks per worker balance the load; the rows do not depend on the chunks
+    size = compute.chunk_size or (16 if serial else auto_chunk(len(trials), workers))
+    chunks = chunked(trials, size)
+    if not serial and compute.is_local:
+        import pyarrow.parquet  # noqa: F401  (imported once, before the workers fork)
+    results = map_ordered(_analyze_chunk, chunks, context=(logs_dir, protocol, route),
+                          compute=compute, default_workers=workers, units=len,
+                          description="reading trials", show_progress=show_progress)
+    for chunk_rows in results:
+        out: list[dict[str, Any]] = []
+        for row in chunk_rows:
+            while errors and errors[-1][0] < row["file"]:
+                out.append(_error_row(*errors.pop()))
+            out.append(row)
+        yield out
+    if errors:
+        yield [_error_row(*e) for e in reversed(errors)]
 
-    # fork (where there is one) starts workers without importing everything again; what they
-    # all need is imported once here rather than in each of them
-    ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else None
-    if ctx is not None:
-        import pyarrow.parquet  # noqa: F401
-    with ProcessPoolExecutor(jobs, mp_context=ctx, initializer=_init_worker,
-                             initargs=(logs_dir, protocol, route)) as pool:
-        results = pool.map(_analyze_chunk, chunks)
-        # while the workers start, import what the table itself needs (they do not need it)
-        import pandas  # noqa: F401
 
-        yield from (progress(results, len(chunks), "metrics") if show_progress else results)
+def _error_row(rel: str, reason: str) -> dict[str, Any]:
+    return {"file": rel, "valid": False, "exclusion": "error", "message": f"{rel}: {reason}"}
 
 
 def metrics_table(logs_dir: str | Path, protocol: Protocol, jobs: int | None = None,
-                  show_progress: bool = False) -> pd.DataFrame:
+                  show_progress: bool = False, compute: Compute | None = None) -> pd.DataFrame:
     """The metrics of every trial under ``logs_dir``, one row per file found.
 
-    ``jobs`` worker processes (default: all cores for folders of at least
-    ``PARALLEL_MIN_FILES`` trials, else this process); the table does not depend on it.
+    ``compute`` (default: the protocol's ``[compute]``) says where the trials are read, in
+    chunks (:mod:`trialstats.compute`); ``jobs`` overrides its number of workers (default: all
+    cores for folders of at least ``PARALLEL_MIN_FILES`` trials, else this process). The table
+    does not depend on either. :func:`write_metrics` writes the same table without holding it.
 
     >>> import tempfile
     >>> from trialstats.protocol import load_protocol, bundled_protocol_path
@@ -174,18 +175,170 @@ def metrics_table(logs_dir: str | Path, protocol: Protocol, jobs: int | None = N
     Index(['file', 'participant', 'method', 'delay_ms'], dtype='str')
     """
     logs_dir = Path(logs_dir)
-    trials, unmatched = scan_folder(logs_dir)
-    trials, shared = _split_shared_stems(trials)
     rows: list[dict[str, Any]] = []
-    for chunk in _rows(trials, logs_dir, protocol, jobs, show_progress):
+    for chunk in _row_chunks(logs_dir, protocol, _compute_of(protocol, compute, jobs),
+                             show_progress):
         rows.extend(chunk)
-    for path, reason in [*unmatched, *shared]:
-        rel = path.relative_to(logs_dir).as_posix()
-        rows.append({"file": rel, "valid": False, "exclusion": "error",
-                     "message": f"{rel}: {reason}"})
     _mark_duplicate_trials(rows, protocol)
-    rows.sort(key=lambda r: r["file"])
     return _to_frame(rows, protocol)
+
+
+#: rows per piece of the written table (and per Parquet row group), whatever the chunks were
+WRITE_BLOCK = 8192
+
+
+def write_metrics(logs_dir: str | Path, protocol: Protocol, out: str | Path,
+                  jobs: int | None = None, show_progress: bool = False,
+                  compute: Compute | None = None) -> dict[str, int]:
+    """Write the table :func:`metrics_table` returns to ``out`` (``.csv`` as
+    :func:`table_to_csv` writes it, byte for byte, or ``.parquet``), atomically, without
+    holding it in memory.
+
+    The rows are spooled to a temporary file as the chunks finish, with what the header and
+    the column types need (the extra sidecar keys, the types of the design keys) and the keys
+    that find duplicate trials; then they are written in blocks of ``WRITE_BLOCK`` rows. Memory
+    grows only with a few bytes per trial (its path and key). Returns the counts ``files``,
+    ``valid``, ``errors``.
+    """
+    import pickle
+    import tempfile
+
+    from trialstats._atomic import atomic_file
+
+    logs_dir, out = Path(logs_dir), Path(out)
+    design = protocol.design
+    keys = [design.subject, *design.factor_names, design.repetition]
+    stats = _ColumnStats(keys)
+    seen: dict[tuple[Any, ...], list[tuple[int, str]]] = {}
+    n = 0
+    with tempfile.TemporaryFile(prefix="trialstats-rows-") as spool:
+        for chunk in _row_chunks(logs_dir, protocol, _compute_of(protocol, compute, jobs),
+                                 show_progress):
+            for row in chunk:
+                stats.add(row)
+                if row.get("exclusion") != "error":
+                    seen.setdefault(tuple(row[k] for k in keys), []).append((n, row["file"]))
+                n += 1
+            pickle.dump(chunk, spool, protocol=pickle.HIGHEST_PROTOCOL)
+        updates = _duplicate_updates(seen, keys)
+        del seen
+        spool.seek(0)
+        counts = {"files": n, "valid": 0, "errors": 0}
+        with atomic_file(out) as tmp:
+            writer = _TableWriter(tmp, out.suffix.lower() == ".parquet")
+            index = 0
+            for block in _blocks(spool):
+                for row in block:
+                    row.update(updates.get(index, {}))
+                    counts["valid"] += bool(row.get("valid"))
+                    counts["errors"] += row.get("exclusion") == "error"
+                    index += 1
+                writer.write(_to_frame(block, protocol, stats))
+            if index == 0:
+                writer.write(_to_frame([], protocol, stats))
+            writer.close()
+    return counts
+
+
+def _blocks(spool: Any) -> Iterator[list[dict[str, Any]]]:
+    """The spooled rows again, in blocks of ``WRITE_BLOCK``."""
+    import pickle
+
+    block: list[dict[str, Any]] = []
+    while True:
+        try:
+            chunk = pickle.load(spool)
+        except EOFError:
+            break
+        for row in chunk:
+            block.append(row)
+            if len(block) == WRITE_BLOCK:
+                yield block
+                block = []
+    if block:
+        yield block
+
+
+class _ColumnStats:
+    """What the column set and the column types of the whole table depend on, gathered row
+    by row: the extra sidecar keys with a few representative values (the type pandas infers
+    from a column depends only on the kinds of value in it: its smallest and largest integer
+    for the int64 range, one value of every other type, whether one is missing), and whether
+    each design key's values are all integers or all numbers."""
+
+    def __init__(self, keys: list[str]) -> None:
+        self.keys = keys
+        self.rows = 0
+        self.design: dict[str, list[bool]] = {k: [False, True, True] for k in keys}
+        self.extra: dict[str, dict[Any, Any]] = {}
+        self.extra_count: dict[str, int] = {}
+
+    def add(self, row: dict[str, Any]) -> None:
+        self.rows += 1
+        for k in self.keys:
+            v = row.get(k)
+            if v is None or (isinstance(v, float) and math.isnan(v)):
+                continue
+            flags = self.design[k]
+            flags[0] = True
+            flags[1] = flags[1] and isinstance(v, int) and not isinstance(v, bool)
+            flags[2] = flags[2] and all_numeric([v])
+        for k, v in row.items():
+            if k in self.design or k == "file" or k in TAIL_COLUMNS:
+                continue
+            reps = self.extra.setdefault(k, {})
+            self.extra_count[k] = self.extra_count.get(k, 0) + 1
+            if isinstance(v, int) and not isinstance(v, bool):
+                reps["min"] = v if "min" not in reps else min(reps["min"], v)
+                reps["max"] = v if "max" not in reps else max(reps["max"], v)
+            else:
+                reps.setdefault(type(v), v)
+
+    def design_dtype(self, key: str) -> str:
+        present, ints, nums = self.design[key]
+        return "Int64" if present and ints else "Float64" if present and nums else "str"
+
+    def extra_dtype(self, key: str) -> Any:
+        import pandas as pd
+
+        values = list(self.extra[key].values())
+        if self.extra_count[key] < self.rows:
+            values.append(None)  # a row without the key
+        return pd.Series(values, dtype=object).infer_objects().dtype
+
+
+class _TableWriter:
+    """Pieces of the table, appended to a CSV or to a Parquet file (one row group each)."""
+
+    def __init__(self, path: Path, parquet: bool) -> None:
+        self.path, self.parquet = path, parquet
+        self.first = True
+        self.pq: Any = None
+        self.fh: Any = None if parquet else open(path, "w", encoding="utf-8", newline="")
+
+    def write(self, frame: pd.DataFrame) -> None:
+        if self.fh is not None:
+            self.fh.write(frame.to_csv(index=False, header=self.first, lineterminator="\n"))
+        else:
+            import pyarrow as pa
+            import pyarrow.parquet as pq
+
+            for col in frame.columns:  # a column of mixed types is written as its text
+                if str(frame[col].dtype) == "object":
+                    frame[col] = frame[col].map(lambda v: None if v is None else str(v))
+            if self.pq is None:
+                table = pa.Table.from_pandas(frame, preserve_index=False)
+                self.pq = pq.ParquetWriter(self.path, table.schema, compression="zstd")
+            else:
+                table = pa.Table.from_pandas(frame, schema=self.pq.schema, preserve_index=False)
+            self.pq.write_table(table)
+        self.first = False
+
+    def close(self) -> None:
+        if self.fh is not None:
+            self.fh.close()
+        if self.pq is not None:
+            self.pq.close()
 
 
 def _split_shared_stems(trials: list[Path]) -> tuple[list[Path], list[tuple[Path, str]]]:
@@ -211,20 +364,29 @@ def _mark_duplicate_trials(rows: list[dict[str, Any]], protocol: Protocol) -> No
     counted twice: both become errors naming the other."""
     design = protocol.design
     keys = [design.subject, *design.factor_names, design.repetition]
-    seen: dict[tuple[Any, ...], list[dict[str, Any]]] = {}
-    for row in rows:
+    seen: dict[tuple[Any, ...], list[tuple[int, str]]] = {}
+    for i, row in enumerate(rows):
         if row.get("exclusion") != "error":
-            seen.setdefault(tuple(row[k] for k in keys), []).append(row)
-    for group in seen.values():
+            seen.setdefault(tuple(row[k] for k in keys), []).append((i, row["file"]))
+    for i, update in _duplicate_updates(seen, keys).items():
+        rows[i].update(update)
+
+
+def _duplicate_updates(seen: dict[tuple[Any, ...], list[tuple[int, str]]],
+                       keys: list[str]) -> dict[int, dict[str, Any]]:
+    """Row index -> the error marks of a duplicate trial, from key -> [(index, file)]."""
+    updates: dict[int, dict[str, Any]] = {}
+    for key, group in seen.items():
         if len(group) < 2:
             continue
-        for row in group:
-            names = [r["file"] for r in group if r is not row]
+        what = ", ".join(f"{k}={v}" for k, v in zip(keys, key, strict=True))
+        for i, file in group:
+            names = [f for j, f in group if j != i]
             others = ", ".join(names[:3]) + (f" and {len(names) - 3} more" if len(names) > 3
                                              else "")
-            what = ", ".join(f"{k}={row[k]}" for k in keys)
-            row.update({"valid": False, "exclusion": "error",
-                        "message": f"{row['file']}: the same trial ({what}) as {others}"})
+            updates[i] = {"valid": False, "exclusion": "error",
+                          "message": f"{file}: the same trial ({what}) as {others}"}
+    return updates
 
 
 def _design_dtype(values: list[Any]) -> Any:
@@ -236,12 +398,16 @@ def _design_dtype(values: list[Any]) -> Any:
     return "str"
 
 
-def _to_frame(rows: list[dict[str, Any]], protocol: Protocol) -> pd.DataFrame:
+def _to_frame(rows: list[dict[str, Any]], protocol: Protocol,
+              stats: _ColumnStats | None = None) -> pd.DataFrame:
+    """The rows as a frame; with ``stats`` (of the whole table), a piece of the whole table
+    with its columns and column types."""
     import pandas as pd
 
     design = protocol.design
     keys = [design.subject, *design.factor_names, design.repetition]
-    extra = sorted({k for r in rows for k in r} - {"file", *keys, *TAIL_COLUMNS})
+    extra = sorted(stats.extra if stats is not None else
+                   {k for r in rows for k in r} - {"file", *keys, *TAIL_COLUMNS})
     columns = ["file", *keys, *extra, *TAIL_COLUMNS]
     data: dict[str, Any] = {}
     for col in columns:
@@ -256,12 +422,16 @@ def _to_frame(rows: list[dict[str, Any]], protocol: Protocol) -> pd.DataFrame:
         elif col in ("file", "exclusion", "message"):
             data[col] = pd.Series([v or "" for v in values], dtype="str")
         elif col in keys:
-            dtype = _design_dtype(values)
+            dtype = _design_dtype(values) if stats is None else stats.design_dtype(col)
             if dtype == "str":
                 values = [None if v is None else str(v) for v in values]
             data[col] = pd.Series(values, dtype=dtype)
-        else:
+        elif stats is None:
             data[col] = pd.Series(values, dtype=object).infer_objects()
+        else:
+            series = pd.Series(values, dtype=object)
+            dtype = stats.extra_dtype(col)
+            data[col] = series if str(dtype) == "object" else series.astype(dtype)
     return pd.DataFrame(data, columns=columns)
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from trialstats.commands import add_compute_options, compute_of
 from trialstats.errors import UsageError
 
 HELP = "per-trial metrics (D2C, TCT, SE, ...) and the validity filter for a folder of trial logs"
@@ -24,14 +25,13 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     p.add_argument("--protocol", metavar="FILE", type=Path, default=None,
                    help="protocol TOML describing the study (default: LOGS_DIR/protocol.toml)")
     p.add_argument("-o", "--output", metavar="OUT.csv", type=Path, required=True,
-                   help="where to write the metrics table (CSV, written atomically)")
+                   help="where to write the metrics table: OUT.csv, or OUT.parquet for Parquet "
+                   "(written atomically, row by row as the trials are read)")
     p.add_argument("--strict", action="store_true",
                    help="exit with status 1 if any file could not be analyzed (exclusion "
                    "'error'); by default such files are reported in the table and the exit "
                    "status is 0")
-    p.add_argument("-j", "--jobs", metavar="N", type=int, default=None,
-                   help="worker processes (default: all cores for large folders, 1 for small "
-                   "ones); the output does not depend on it")
+    add_compute_options(p, "all cores for large folders, 1 for small ones")
     p.set_defaults(func=run)
     return p
 
@@ -39,25 +39,27 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 def run(args: argparse.Namespace) -> int:
     import sys
 
-    from trialstats.cli import check_output, write_output
+    from trialstats.cli import check_output
     from trialstats.protocol import load_protocol
-    from trialstats.table import metrics_table, table_to_csv
+    from trialstats.table import write_metrics
 
     logs_dir: Path = args.logs_dir
     if not logs_dir.is_dir():
         raise UsageError(f"{logs_dir}: no such folder")
-    if args.jobs is not None and args.jobs < 1:
-        raise UsageError(f"--jobs: expected a number >= 1, got {args.jobs}")
+    if args.output.suffix.lower() not in (".csv", ".parquet"):
+        raise UsageError(f"-o {args.output}: expected a .csv or .parquet file name")
     check_output(args.output)
     proto_path = args.protocol if args.protocol is not None else logs_dir / "protocol.toml"
     if args.protocol is None and not proto_path.is_file():
         raise UsageError(f"{proto_path}: no such protocol file (give one with --protocol FILE)")
     protocol = load_protocol(proto_path)
-    table = metrics_table(logs_dir, protocol, jobs=args.jobs, show_progress=True)
-    write_output(args.output, table_to_csv(table))
-    n_err = int((table["exclusion"] == "error").sum()) if len(table) else 0
-    n_valid = int(table["valid"].sum()) if len(table) else 0
-    sys.stderr.write(f"{len(table)} files: {n_valid} valid, {len(table) - n_valid} excluded "
+    try:
+        counts = write_metrics(logs_dir, protocol, args.output, show_progress=True,
+                               compute=compute_of(args, protocol))
+    except OSError as exc:  # a path that cannot be written: one line, not a traceback
+        raise UsageError(f"{args.output}: cannot write: {exc.strerror or exc}") from None
+    n, n_valid, n_err = counts["files"], counts["valid"], counts["errors"]
+    sys.stderr.write(f"{n} files: {n_valid} valid, {n - n_valid} excluded "
                      f"({n_err} errors) -> {args.output}\n")
     if args.strict and n_err:
         return 1
