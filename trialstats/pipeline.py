@@ -253,7 +253,7 @@ def check_out(out: Path, source: Source) -> None:
 
 def analyze(input_path: str | Path, protocol: str | Path | None = None,
             out: str | Path = "reports", jobs: int | None = None,
-            show_progress: bool = False) -> AnalyzeResult:
+            show_progress: bool = False, scheduler: Any = None) -> AnalyzeResult:
     """Run the whole analysis of a logs folder or metrics CSV and write every output to ``out``.
 
     ``protocol`` defaults to ``INPUT/protocol.toml`` for a logs folder and is required for a
@@ -261,7 +261,8 @@ def analyze(input_path: str | Path, protocol: str | Path | None = None,
     messages. When the data cannot support the statistics (no valid trial, fewer than two
     subjects with every cell), metrics.csv, summary.json, the route figure and a report of the
     data accounting are still written and ``error`` of the result says why. Same inputs give
-    byte-identical outputs.
+    byte-identical outputs. ``scheduler`` and ``jobs`` override the protocol's ``[compute]``
+    for reading the logs (``docs/compute.md``); the outputs do not depend on them.
     """
     from trialstats.report import build_report_data, make_figures, render_pdf
     from trialstats.report.outputs import build_summary, dumps, write_tables
@@ -274,7 +275,8 @@ def analyze(input_path: str | Path, protocol: str | Path | None = None,
         from trialstats.table import metrics_table
 
         _say(show_progress, f"reading the trial logs in {source.path}")
-        table = metrics_table(source.path, proto, jobs=jobs, show_progress=show_progress)
+        table = metrics_table(source.path, proto, show_progress=show_progress,
+                              compute=proto.compute.but(scheduler=scheduler, workers=jobs))
         if table.empty:
             raise InputError(f"{source.path}: no trial logs found (.csv, .csv.gz or .parquet "
                              "with a sidecar .json)")

@@ -31,6 +31,8 @@ from trialstats.synth.tidy import MetricTruth
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
+    from trialstats.compute import Compute
+
 #: studies simulated per call of rm_anova_batch (bounds memory: 5000 x 24 x 15 floats = 14 MB)
 CHUNK = 5000
 
@@ -180,7 +182,8 @@ def pairwise_adjusted_pvalues(Y: np.ndarray, design: WithinDesign,
 def power_curve(design: WithinDesign, truths: dict[str, MetricTruth],
                 participants: Sequence[int], sims: int = 2000, seed: int = 0,
                 alpha: float = 0.05, method: str | None = None, reference: Level | None = None,
-                other: str | None = None, p_adjust: str = "holm") -> pd.DataFrame:
+                other: str | None = None, p_adjust: str = "holm",
+                compute: Compute | None = None, show_progress: bool = True) -> pd.DataFrame:
     """Estimated power per metric, effect and number of participants.
 
     ANOVA effects: ``power`` is the share of simulated studies with Greenhouse-Geisser corrected
@@ -190,27 +193,42 @@ def power_curve(design: WithinDesign, truths: dict[str, MetricTruth],
     by ``p_adjust`` over all method pairs at that level, the analysis' family). ``mc_se`` is
     the Monte Carlo standard error.
     Columns: ``metric, effect, kind, participants, sims, power, mc_se, power_uncorrected``.
-    Seeded per (seed, metric, participants): the same call gives the same table.
+    Seeded per (seed, metric, participants): the same call gives the same table, and each
+    such point is one task of ``compute`` (default: this process; :mod:`trialstats.compute`),
+    so the table does not depend on where the points run.
     """
-    from trialstats._progress import progress
+    from trialstats.compute import map_ordered
 
     families = []
     # the comparisons are simple effects of a two-factor design (as in trialstats.stats)
     if method is not None and other is not None and len(design.names) == 2:
         families = method_pairs(design, method, other)
-    rows = []
     jobs = [(mi, metric, truth, n) for mi, (metric, truth) in enumerate(truths.items())
             for n in participants]
-    for mi, metric, truth, n in progress(jobs, total=len(jobs), description="power"):
-        rng = np.random.default_rng([seed, mi, n])
-        hits = _rejections(design, truth, n, sims, rng, alpha, families, reference, p_adjust)
-        for (kind, effect), (k_gg, k_unc) in hits.items():
-            pw = k_gg / sims
-            rows.append({"metric": metric, "effect": effect, "kind": kind,
-                         "participants": n, "sims": sims, "power": pw,
-                         "mc_se": float(np.sqrt(pw * (1 - pw) / sims)),
-                         "power_uncorrected": k_unc / sims})
+    context = (design, sims, seed, alpha, families, reference, p_adjust)
+    rows = [row for point in map_ordered(_point, jobs, context=context, compute=compute,
+                                         default_workers=1, description="power",
+                                         show_progress=show_progress)
+            for row in point]
     return pd.DataFrame(rows)
+
+
+def _point(context: tuple[WithinDesign, int, int, float, list[list[Comparison]],
+                          Level | None, str],
+           job: tuple[int, str, MetricTruth, int]) -> list[dict[str, object]]:
+    """The rows of one (metric, participants) point of :func:`power_curve`."""
+    design, sims, seed, alpha, families, reference, p_adjust = context
+    mi, metric, truth, n = job
+    rng = np.random.default_rng([seed, mi, n])
+    hits = _rejections(design, truth, n, sims, rng, alpha, families, reference, p_adjust)
+    rows: list[dict[str, object]] = []
+    for (kind, effect), (k_gg, k_unc) in hits.items():
+        pw = k_gg / sims
+        rows.append({"metric": metric, "effect": effect, "kind": kind,
+                     "participants": n, "sims": sims, "power": pw,
+                     "mc_se": float(np.sqrt(pw * (1 - pw) / sims)),
+                     "power_uncorrected": k_unc / sims})
+    return rows
 
 
 def _rejections(design: WithinDesign, truth: MetricTruth, n: int, sims: int,

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from trialstats.commands import add_compute_options
+
 HELP = "run the whole analysis and write CSV/JSON results, figures and report.pdf"
 
 DESCRIPTION = """\
@@ -33,6 +35,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         "--out", metavar="DIR", type=Path, default=Path("reports"),
         help="output folder, replaced as a whole when the run succeeds (default: reports/)",
     )
+    add_compute_options(parser, "all cores for large folders, 1 for small ones")
     parser.set_defaults(func=run)
     return parser
 
@@ -40,9 +43,15 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 def run(args: argparse.Namespace) -> int:
     import sys
 
+    from trialstats.compute import check_scheduler
+    from trialstats.errors import UsageError
     from trialstats.pipeline import analyze
 
-    result = analyze(args.input, protocol=args.protocol, out=args.out, show_progress=True)
+    if args.jobs is not None and args.jobs < 1:
+        raise UsageError(f"--jobs: expected a number >= 1, got {args.jobs}")
+    scheduler = None if args.scheduler is None else check_scheduler(args.scheduler)
+    result = analyze(args.input, protocol=args.protocol, out=args.out, show_progress=True,
+                     jobs=args.jobs, scheduler=scheduler)
     print(result.describe())
     if result.error is not None:
         # the data could not support the statistics; the report still shows the accounting

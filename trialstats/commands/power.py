@@ -10,6 +10,7 @@ import argparse
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from trialstats.commands import add_compute_options, compute_of
 from trialstats.errors import UsageError
 
 if TYPE_CHECKING:
@@ -76,6 +77,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("-o", "--output", type=Path, default=Path("power.csv"), metavar="power.csv",
                    help="CSV to write; the figure goes next to it as .pdf and .png "
                    "(default power.csv)")
+    add_compute_options(p, "1, this process")
     p.set_defaults(func=run)
 
 
@@ -101,6 +103,7 @@ def run(args: argparse.Namespace) -> int:
     for path in (args.output, *(args.output.with_suffix(x) for x in (".pdf", ".png"))):
         check_output(path)
     protocol = load_protocol(args.protocol)
+    compute = compute_of(args, protocol)
     design = WithinDesign.from_protocol(protocol)
     if args.effects is not None:
         truths = load_effects(args.effects, protocol)
@@ -123,7 +126,7 @@ def run(args: argparse.Namespace) -> int:
     reference = design_reference(protocol, method)
     curve = power_curve(design, truths, participants, sims=args.sims, seed=args.seed,
                         alpha=analysis.alpha, method=method, reference=reference, other=other,
-                        p_adjust=analysis.p_adjust)
+                        p_adjust=analysis.p_adjust, compute=compute)
     write_output(args.output, curve.to_csv(index=False, lineterminator="\n"))
     fig = power_figure(curve, args.target)
     try:

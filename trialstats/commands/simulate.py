@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from trialstats.commands import add_compute_options, compute_of
 from trialstats.errors import UsageError
 
 
@@ -28,9 +29,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
                    help="repetitions of each condition per participant (default: 3)")
     p.add_argument("--seed", metavar="S", type=int, default=0,
                    help="random seed; the same seed gives byte-identical files (default: 0)")
-    p.add_argument("--jobs", metavar="J", type=int, default=None,
-                   help="worker processes (default: up to 2, by CPU count); "
-                   "the output does not depend on it")
+    add_compute_options(p, "up to 2 on this machine, by CPU count")
     p.set_defaults(func=run)
     return p
 
@@ -43,8 +42,6 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--participants: expected an integer >= 1, got {args.participants}")
     if args.repetitions < 1:
         raise UsageError(f"--repetitions: expected an integer >= 1, got {args.repetitions}")
-    if args.jobs is not None and args.jobs < 1:
-        raise UsageError(f"--jobs: expected an integer >= 1, got {args.jobs}")
     if args.seed < 0:
         raise UsageError(f"--seed: expected an integer >= 0, got {args.seed}")
     # load_protocol names a missing or bad protocol file in a one-line usage error
@@ -62,6 +59,7 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--out: {out} is a non-empty folder without protocol.toml (not "
                          "simulated logs); refusing to replace it, choose a new folder")
     summary = simulate_to_dir(protocol, args.out, participants=args.participants,
-                              repetitions=args.repetitions, seed=args.seed, jobs=args.jobs)
+                              repetitions=args.repetitions, seed=args.seed,
+                              compute=compute_of(args, protocol))
     print(summary)
     return 0

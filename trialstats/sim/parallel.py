@@ -1,8 +1,10 @@
-"""A whole experiment into a folder: worker processes, their files, the progress bar.
+"""A whole experiment into a folder: batches of trials as tasks, their files, the progress bar.
 
-:func:`simulate_to_dir` schedules the protocol's design, splits the trials over up to two
-processes (each one vectorized batch that writes its own files) and replaces the output folder
-atomically. The files do not depend on the number of processes.
+:func:`simulate_to_dir` schedules the protocol's design, splits the trials into batches (each
+one vectorized :func:`~trialstats.sim.runner.simulate_batch`), runs them where the protocol's
+``[compute]`` (or ``compute``) says -- this machine's processes, a dask cluster
+(:mod:`trialstats.compute`) -- and replaces the output folder atomically. Every trial has its
+own seed, so the files do not depend on the batches, the scheduler or the number of workers.
 
 >>> from trialstats.protocol import load_protocol, bundled_protocol_path
 >>> simulate_to_dir(load_protocol(bundled_protocol_path()), "logs")  # doctest: +SKIP
@@ -11,94 +13,92 @@ atomically. The files do not depend on the number of processes.
 
 from __future__ import annotations
 
+import math
 import os
-from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
+import tempfile
 from pathlib import Path
-from typing import Any
 
+from trialstats.compute import Compute, default_cores, map_ordered, tick
 from trialstats.protocol import Protocol
 from trialstats.sim.config import SimConfig
 from trialstats.sim.design import Trial, schedule
 from trialstats.sim.runner import simulate_batch
 
+#: trials per batch on a remote scheduler when neither workers nor chunk_size say
+REMOTE_BATCH = 48
+
 
 def simulate_to_dir(protocol: Protocol, out: str | os.PathLike[str], participants: int = 9,
-                    repetitions: int = 3, seed: int = 0, jobs: int | None = None) -> str:
+                    repetitions: int = 3, seed: int = 0, jobs: int | None = None,
+                    compute: Compute | None = None, show_progress: bool = True) -> str:
     """Simulate the protocol's experiment into folder ``out`` (replaced atomically).
 
-    Returns a one-line summary. The trials are split over ``jobs`` processes (default: up to
-    2), each simulating its share as one batch and writing its files; the files do not depend
-    on ``jobs``. A progress bar (trials simulated, then written) goes to stderr on a terminal.
+    Returns a one-line summary. ``compute`` (default: the protocol's ``[compute]``) says
+    where the batches run; ``jobs`` overrides its workers (default on this machine: up to 2
+    processes, each simulating its share as one batch and writing its files; on a dask
+    scheduler the workers send the files' bytes back, so no shared file system is needed).
+    The files do not depend on either. A progress bar (trials simulated, then written) goes
+    to stderr on a terminal.
     """
     from trialstats._atomic import atomic_dir
     from trialstats.sim.writer import write_protocol
 
     cfg = SimConfig.from_protocol(protocol)
     trials = schedule(protocol, participants, repetitions, seed)
-    jobs = max(1, min(jobs or min(2, os.cpu_count() or 1), len(trials)))
+    compute = (compute or protocol.compute).but(workers=jobs)
+    parts = _batches(trials, compute)
     with atomic_dir(out) as work:
         write_protocol(work, protocol)
-        counts = _run_and_write(protocol, trials, cfg, Path(work), jobs)
+        folder = Path(work) if compute.is_local else None
+        counts = []
+        for n_fin, n_roll, files in map_ordered(
+                _simulate_and_write, parts, context=(protocol, cfg, folder), compute=compute,
+                default_workers=len(parts), units=lambda _part: 0, total=2 * len(trials),
+                description="simulating, then writing trials", show_progress=show_progress):
+            _write_files(Path(work), files)
+            counts.append((n_fin, n_roll))
     n_fin, n_roll = (sum(c[i] for c in counts) for i in (0, 1))
     return (f"simulated {len(trials)} trials ({n_fin} finished, {n_roll} rolled over, "
             f"{len(trials) - n_fin - n_roll} unfinished) into {out}")
 
 
-_COUNTER: Any = None  # shared count of progress units, set in each worker
-#: sets the bar's count directly, when the work runs in this process
-_SET_DONE: Callable[[int], None] | None = None
+def _batches(trials: list[Trial], compute: Compute) -> list[list[Trial]]:
+    """The batches: one per worker (the vectorized step is cheapest per trial in large
+    batches), or of ``compute.chunk_size`` trials."""
+    if compute.chunk_size is not None:
+        n = math.ceil(len(trials) / compute.chunk_size)
+    elif compute.workers is not None:
+        n = compute.workers
+    elif compute.is_local:
+        n = min(2, default_cores())
+    elif compute.scheduler == "dask":
+        n = default_cores()
+    else:  # a cluster of unknown size
+        n = math.ceil(len(trials) / REMOTE_BATCH)
+    n = max(1, min(n, len(trials)))
+    return [trials[i::n] for i in range(n)]
 
 
-def _init_worker(counter: Any, set_done: Callable[[int], None] | None = None) -> None:
-    global _COUNTER, _SET_DONE
-    _COUNTER, _SET_DONE = counter, set_done
-
-
-def _tick(k: int) -> None:
-    if _COUNTER is not None:
-        with _COUNTER.get_lock():
-            _COUNTER.value += k
-        if _SET_DONE is not None:
-            _SET_DONE(_COUNTER.value)
-
-
-def _simulate_and_write(args: tuple[Protocol, list[Trial], SimConfig, Path]) -> tuple[int, int]:
+def _simulate_and_write(context: tuple[Protocol, SimConfig, Path | None], trials: list[Trial]
+                        ) -> tuple[int, int, list[tuple[str, bytes]]]:
+    """Simulate one batch and write its files into the folder, or (no folder: a remote
+    worker) return them as (name, bytes)."""
     from trialstats.sim.writer import write_trial
 
-    protocol, trials, cfg, folder = args
-    results = simulate_batch(protocol, trials, cfg, progress=_tick)
-    for res in results:
-        write_trial(folder, res)
-        _tick(1)
-    return sum(r.finished for r in results), sum(r.rolled_over for r in results)
+    protocol, cfg, folder = context
+    results = simulate_batch(protocol, trials, cfg, progress=tick)
+    files: list[tuple[str, bytes]] = []
+    with tempfile.TemporaryDirectory(prefix="trialstats-sim-") as tmp:
+        for res in results:
+            write_trial(folder or Path(tmp), res)
+            tick(1)
+        if folder is None:
+            files = [(p.name, p.read_bytes()) for p in sorted(Path(tmp).iterdir())]
+    return (sum(r.finished for r in results), sum(r.rolled_over for r in results), files)
 
 
-def _run_and_write(protocol: Protocol, trials: list[Trial], cfg: SimConfig, folder: Path,
-                   jobs: int) -> list[tuple[int, int]]:
-    import multiprocessing as mp
-    import time
+def _write_files(folder: Path, files: list[tuple[str, bytes]]) -> None:
+    from trialstats._atomic import atomic_write_bytes
 
-    from trialstats._progress import progress_bar
-
-    fork = mp.get_context("fork")
-    counter = fork.Value("l", 0)
-    parts = [(protocol, trials[i::jobs], cfg, folder) for i in range(jobs)]
-    total = 2 * len(trials)
-    with progress_bar(total, "simulating, then writing trials") as set_done:
-        try:
-            if jobs == 1:  # no process polls the counter here: the ticks advance the bar
-                _init_worker(counter, set_done)
-                return [_simulate_and_write(parts[0])]
-            with ProcessPoolExecutor(max_workers=jobs, mp_context=fork,
-                                     initializer=_init_worker, initargs=(counter,)) as pool:
-                futures = [pool.submit(_simulate_and_write, part) for part in parts]
-                while True:
-                    if set_done is not None:
-                        set_done(counter.value)
-                    if all(f.done() for f in futures):
-                        return [f.result() for f in futures]
-                    time.sleep(0.1)
-        finally:
-            _init_worker(None)
-
+    for name, data in files:
+        atomic_write_bytes(folder / name, data)
