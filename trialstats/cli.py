@@ -15,7 +15,7 @@ from collections.abc import Sequence
 
 from trialstats.errors import TrialstatsError, UsageError
 
-COMMANDS = ("simulate", "metrics", "anova", "analyze", "power")
+COMMANDS = ("simulate", "simulate-sweep", "metrics", "anova", "analyze", "power")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -58,7 +58,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"trialstats {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     for name in COMMANDS:
-        importlib.import_module(f"trialstats.commands.{name}").add_parser(sub)
+        module = name.replace("-", "_")  # simulate-sweep: trialstats/commands/simulate_sweep.py
+        importlib.import_module(f"trialstats.commands.{module}").add_parser(sub)
     return parser
 
 

@@ -40,6 +40,8 @@ R = TypeVar("R")
 
 #: ``[compute]`` keys of the protocol
 COMPUTE_KEYS = ("scheduler", "workers", "chunk_size")
+#: how long to try to reach a scheduler address before giving up
+CONNECT_TIMEOUT = "10s"
 INSTALL_HINT = "pip install 'trialstats[dask]' (or: pip install 'dask[distributed]')"
 
 
@@ -342,7 +344,7 @@ class _client:
             client = d.Client(cluster)
         else:
             try:
-                client = d.Client(scheduler, timeout="10s")
+                client = d.Client(scheduler, timeout=CONNECT_TIMEOUT)
             except (OSError, TimeoutError) as exc:
                 raise UsageError(f"--scheduler {scheduler}: cannot connect to a dask scheduler "
                                  f"there ({type(exc).__name__}: {exc})") from None

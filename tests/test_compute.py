@@ -1,0 +1,229 @@
+"""Where the work runs (trialstats.compute): the same outputs, byte for byte, on this process,
+this machine's worker processes and a dask cluster (in-process, loopback only); the streamed
+metrics table equals the in-memory one; the protocol's [compute] table is checked."""
+
+from __future__ import annotations
+
+import shutil
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from logmaker import lap_log, offset_points, sidecar, write_trial
+from test_cli_metrics import ROUTE, STUDY, make_folder
+
+import trialstats.table
+from trialstats.cli import main
+from trialstats.compute import Compute, map_ordered, parse_compute, tick
+from trialstats.errors import UsageError
+from trialstats.protocol import bundled_protocol_path, parse_protocol
+from trialstats.table import metrics_table, table_to_csv, write_metrics
+
+distributed = pytest.importorskip("distributed")
+
+
+def _slow_square(context: int, item: int) -> int:
+    import time
+
+    tick(2)
+    time.sleep(0.002 * (7 - item % 7))  # later items often finish first
+    return context + item * item
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    """An in-process dask cluster (threads, inproc:// transport: no network at all)."""
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
+                                  dashboard_address=None) as c, distributed.Client(c) as client:
+        yield client
+
+
+def test_results_come_in_the_order_of_the_items_everywhere(cluster) -> None:
+    want = [5 + i * i for i in range(20)]
+    assert list(map_ordered(_slow_square, range(20), context=5)) == want
+    assert list(map_ordered(_slow_square, range(20), context=5,
+                            compute=Compute("local", 3))) == want
+    assert list(map_ordered(_slow_square, range(20), context=5,
+                            compute=Compute(cluster))) == want
+    assert list(map_ordered(_slow_square, range(20), context=5,
+                            compute=Compute(cluster.scheduler.address))) == want
+
+
+def test_progress_counts_every_unit_once(monkeypatch) -> None:
+    import trialstats._progress as prog
+
+    seen: list[int] = []
+
+    class Bar:
+        def __enter__(self):
+            return seen.append
+
+        def __exit__(self, *exc):
+            return False
+
+    monkeypatch.setattr(prog, "progress_bar", lambda total, description="": Bar())
+    list(map_ordered(_slow_square, range(6), context=0, units=lambda i: 1, total=18,
+                     show_progress=True))
+    # each item: 2 ticked while it runs + 1 when it finishes
+    assert seen[-1] == 18 and seen == sorted(seen)
+
+
+def test_the_dask_scheduler_without_dask_says_how_to_install_it(monkeypatch) -> None:
+    monkeypatch.setitem(sys.modules, "distributed", None)
+    with pytest.raises(UsageError, match=r"pip install 'trialstats\[dask\]'"):
+        list(map_ordered(_slow_square, [1, 2], context=0, compute=Compute("dask", 2)))
+
+
+def test_an_address_without_a_scheduler_is_a_one_line_usage_error(tmp_path, monkeypatch,
+                                                                   capsys) -> None:
+    import trialstats.compute
+
+    monkeypatch.setattr(trialstats.compute, "CONNECT_TIMEOUT", "1s")
+    logs = make_folder(tmp_path / "logs")
+    code = main(["metrics", str(logs), "-o", str(tmp_path / "m.csv"),
+                 "--scheduler", "tcp://127.0.0.1:9"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and "\n" not in err
+    assert "tcp://127.0.0.1:9: cannot connect to a dask scheduler" in err
+
+
+@pytest.mark.parametrize(("text", "message"), [
+    ('[compute]\nscheduler = "cluster"\n', "compute.scheduler"),
+    ("[compute]\nworkers = 0\n", "compute.workers': expected an integer >= 1"),
+    ("[compute]\nchunk_size = 1.5\n", "compute.chunk_size"),
+    ("[compute]\nthreads = 2\n", "unknown key 'compute.threads'"),
+    ("compute = 3\n", "key 'compute': expected a table"),
+])
+def test_bad_compute_tables_name_the_key(text, message) -> None:
+    base = bundled_protocol_path().read_text(encoding="utf-8")
+    with pytest.raises(UsageError, match=message):
+        parse_protocol(text + base if text.startswith("compute") else base + "\n" + text,
+                       "p.toml")
+
+
+def test_the_compute_table_and_the_command_line_over_it() -> None:
+    base = bundled_protocol_path().read_text(encoding="utf-8")
+    proto = parse_protocol(base + '\n[compute]\nscheduler = "tcp://127.0.0.1:8786"\n'
+                           "workers = 4\nchunk_size = 64\n", "p.toml")
+    assert proto.compute == Compute("tcp://127.0.0.1:8786", 4, 64)
+    assert proto.compute.but(scheduler="local") == Compute("local", 4, 64)
+    assert parse_compute(None, "p.toml") == Compute()
+
+
+def _messy(folder: Path) -> Path:
+    """make_folder's good and bad files, random paths, extra sidecar keys of several types
+    (present in some rows only) and a duplicate trial."""
+    logs = make_folder(folder)
+    rng = np.random.default_rng(3)
+    for i in range(9):
+        log = lap_log(ROUTE, speed_mps=8.0 + i % 4)
+        s = log["t"].to_numpy() * (8.0 + i % 4)
+        x, y = offset_points(ROUTE, s, rng.normal(0, 1.0, len(s)))
+        extra = {"site": "lab"} if i % 2 else {"age": 20 + i, "score": 0.5 * i}
+        write_trial(logs / f"sub{i % 3}", f"rand_{i}", log.assign(x=x, y=y),
+                    sidecar(f"P{10 + i}", repetition=i % 3 + 1, **extra))
+    write_trial(logs, "zz_copy_of_rand_0", lap_log(ROUTE), sidecar("P10", repetition=1))
+    return logs
+
+
+@pytest.mark.parametrize("block", [2, 5, 8192])
+def test_the_streamed_table_is_the_table(tmp_path, monkeypatch, block) -> None:
+    logs = _messy(tmp_path / "logs")
+    monkeypatch.setattr(trialstats.table, "WRITE_BLOCK", block)
+    out = tmp_path / "m.csv"
+    counts = write_metrics(logs, STUDY, out, compute=Compute("local", 1, chunk_size=3))
+    table = metrics_table(logs, STUDY, jobs=1)
+    assert out.read_bytes() == table_to_csv(table).encode()
+    assert "duplicate" not in out.read_text() and "the same trial" in out.read_text()
+    assert {"age", "score", "site"} <= set(table.columns)
+    assert counts == {"files": len(table), "valid": int(table["valid"].sum()),
+                      "errors": int((table["exclusion"] == "error").sum())}
+
+
+def test_parquet_output_holds_the_same_table(tmp_path) -> None:
+    logs = _messy(tmp_path / "logs")
+    assert main(["metrics", str(logs), "-o", str(tmp_path / "m.parquet")]) == 0
+    back = pd.read_parquet(tmp_path / "m.parquet")
+    # the same columns, types and values as the table in memory (pandas' own reader)
+    pd.testing.assert_frame_equal(back, metrics_table(logs, STUDY), check_exact=True)
+
+
+def test_metrics_on_dask_is_byte_identical_to_local(tmp_path, cluster) -> None:
+    logs = _messy(tmp_path / "logs")
+    local, dask = tmp_path / "local.csv", tmp_path / "dask.csv"
+    assert main(["metrics", str(logs), "-o", str(local), "-j", "1"]) == 0
+    for chunk in (1, 4, None):
+        write_metrics(logs, STUDY, dask, compute=Compute(cluster, chunk_size=chunk))
+        assert dask.read_bytes() == local.read_bytes()
+    assert main(["metrics", str(logs), "-o", str(dask), "--scheduler",
+                 cluster.scheduler.address]) == 0
+    assert dask.read_bytes() == local.read_bytes()
+
+
+def test_simulate_on_dask_writes_the_same_files(tmp_path, cluster) -> None:
+    from trialstats.sim.parallel import simulate_to_dir
+
+    local, dask = tmp_path / "local", tmp_path / "dask"
+    simulate_to_dir(STUDY, local, participants=1, repetitions=1, seed=4, jobs=1)
+    simulate_to_dir(STUDY, dask, participants=1, repetitions=1, seed=4,
+                    compute=Compute(cluster, chunk_size=5))
+    names = sorted(p.name for p in local.iterdir())
+    assert names == sorted(p.name for p in dask.iterdir()) and len(names) == 3 * 16 + 1
+    for name in names:
+        assert (local / name).read_bytes() == (dask / name).read_bytes(), name
+
+
+def test_power_on_dask_is_the_same_table(cluster) -> None:
+    from test_power import EFFECTS, PROTOCOL
+
+    from trialstats.power import power_curve
+    from trialstats.synth.effects import load_effects
+    from trialstats.synth.model import WithinDesign
+
+    design = WithinDesign.from_protocol(PROTOCOL)
+    truths = load_effects(EFFECTS, PROTOCOL)
+    kw = {"sims": 200, "seed": 3, "method": "method", "reference": "DC", "other": "delay_ms"}
+    local = power_curve(design, truths, [6, 9], **kw)
+    dask = power_curve(design, truths, [6, 9], compute=Compute(cluster), **kw)
+    assert table_to_csv(local) == table_to_csv(dask)
+
+
+@pytest.mark.slow
+def test_a_tiny_sweep_on_a_dask_cluster_is_the_local_sweep_byte_for_byte(tmp_path,
+                                                                          cluster) -> None:
+    args = ["simulate-sweep", "--set", "caution=0.5,1", "--seeds", "1:2", "--participants", "3",
+            "--repetitions", "1"]
+    local, dask = tmp_path / "local", tmp_path / "dask"
+    assert main([*args, "--out", str(local), "-j", "1"]) == 0
+    assert main([*args, "--out", str(dask), "--scheduler", cluster.scheduler.address]) == 0
+    text = (local / "sweep.csv").read_bytes()
+    assert text == (dask / "sweep.csv").read_bytes()
+    table = pd.read_csv(local / "sweep.csv", keep_default_na=False)
+    assert list(table["caution"]) == [0.5, 1.0] and list(table["seed"]) == [1, 1]
+    assert (table["error"] == "").all() and table["TCT_delay_ms_p"].between(0, 1).all()
+
+
+def test_sweep_rows_are_the_studies_simulate_and_analyze_give(tmp_path) -> None:
+    """A sweep's row is the analysis of the folder 'trialstats simulate --seed S' writes."""
+    from trialstats.pipeline import protocol_analysis
+    from trialstats.sweep import protocol_with, summary_row, sweep
+
+    table = sweep(STUDY, {"caution": [0.7]}, [1], participants=3, repetitions=1,
+                  compute=Compute("local", 1))
+    proto = protocol_with(STUDY, {"caution": 0.7})
+    logs = tmp_path / "logs"
+    assert main(["simulate", "--out", str(logs), "--participants", "3", "--repetitions", "1",
+                 "--seed", "1", "-j", "1"]) == 0
+    shutil.copy  # the folder above has the bundled protocol; the sweep's has caution = 0.7
+    from trialstats.sim.parallel import simulate_to_dir
+
+    simulate_to_dir(proto, logs, participants=3, repetitions=1, seed=1, jobs=1)
+    metrics = metrics_table(logs, proto, jobs=1)
+    res = protocol_analysis(metrics[metrics["valid"]].reset_index(drop=True), proto)
+    want = summary_row(metrics, res, proto)
+    row = table.iloc[0]
+    assert row["trials"] == 48 and row["valid"] == int(metrics["valid"].sum())
+    aov = res.anova.set_index(["metric", "source"])
+    assert row["SE_method_p"] == aov.loc[("SE", "method"), "p"] == want["SE_method_p"]
