@@ -24,7 +24,6 @@ Simulator parameters can be overridden (``--set key=value``, as the protocol's
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import tempfile
 import time
 from pathlib import Path
@@ -32,11 +31,11 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from trialstats.pipeline import protocol_analysis
+from trialstats import sweep
+from trialstats.errors import UsageError
 from trialstats.protocol import Protocol, bundled_protocol_path, load_protocol
-from trialstats.sim.parallel import simulate_to_dir
 from trialstats.stats.analysis import AnalysisResult
-from trialstats.table import metrics_table
+from trialstats.sweep import parse_set
 
 BIG = (600, 800, 1000)
 METRICS = ("D2C", "TCT", "SE")
@@ -45,25 +44,22 @@ SOURCES = ("method", "delay_ms", "method:delay_ms")
 
 def protocol_with(overrides: list[str], parser: argparse.ArgumentParser) -> Protocol:
     """The bundled study protocol with ``--set KEY=NUMBER`` overrides in its [simulator] table
-    (validated when the simulation reads them)."""
-    proto = load_protocol(bundled_protocol_path())
-    sim = dict(proto.simulator)
-    for item in overrides:
-        key, _, value = item.partition("=")
-        try:
-            sim[key] = float(value)
-        except ValueError:
-            parser.error(f"--set {item}: expected KEY=NUMBER")
-    return dataclasses.replace(proto, simulator=sim)
+    (trialstats.sweep's parser; validated when the simulation reads them)."""
+    try:
+        values = parse_set(overrides)
+    except UsageError as exc:
+        parser.error(str(exc))
+    many = [k for k, v in values.items() if len(v) != 1]
+    if many:
+        parser.error(f"--set {many[0]}: one value here (trialstats simulate-sweep sweeps several)")
+    return sweep.protocol_with(load_protocol(bundled_protocol_path()),
+                               {k: v[0] for k, v in values.items()})
 
 
 def study(proto: Protocol, seed: int, folder: Path) -> tuple[pd.DataFrame, AnalysisResult]:
-    """Simulate one study into ``folder`` and analyze it: (metrics table, AnalysisResult)."""
-    simulate_to_dir(proto, folder, participants=9, repetitions=3, seed=seed)
-    table = metrics_table(folder, proto)
-    # the analysis trialstats analyze runs, with every setting of the protocol
-    res = protocol_analysis(table[table["valid"]].reset_index(drop=True), proto)
-    return table, res
+    """Simulate one study into ``folder`` and analyze it: (metrics table, AnalysisResult)
+    (``trialstats.sweep.simulate_study``: the analysis trialstats analyze runs)."""
+    return sweep.simulate_study(proto, seed, folder, participants=9, repetitions=3)
 
 
 def checks(table: pd.DataFrame, res: AnalysisResult) -> list[tuple[str, bool, bool]]:

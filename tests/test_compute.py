@@ -4,7 +4,6 @@ metrics table equals the in-memory one; the protocol's [compute] table is checke
 
 from __future__ import annotations
 
-import shutil
 import sys
 from pathlib import Path
 
@@ -200,30 +199,48 @@ def test_a_tiny_sweep_on_a_dask_cluster_is_the_local_sweep_byte_for_byte(tmp_pat
     assert main([*args, "--out", str(dask), "--scheduler", cluster.scheduler.address]) == 0
     text = (local / "sweep.csv").read_bytes()
     assert text == (dask / "sweep.csv").read_bytes()
-    table = pd.read_csv(local / "sweep.csv", keep_default_na=False)
+    table = pd.read_csv(local / "sweep.csv")
     assert list(table["caution"]) == [0.5, 1.0] and list(table["seed"]) == [1, 1]
-    assert (table["error"] == "").all() and table["TCT_delay_ms_p"].between(0, 1).all()
+    # with 3 participants and 1 repetition an invalid trial can leave too few complete
+    # participants: such a study is a row with the reason and no statistics
+    analysed = table["error"].isna()
+    assert analysed.any() and table.loc[analysed, "TCT_delay_ms_p"].between(0, 1).all()
+    assert table.loc[~analysed, "TCT_delay_ms_p"].isna().all()
 
 
-def test_sweep_rows_are_the_studies_simulate_and_analyze_give(tmp_path) -> None:
-    """A sweep's row is the analysis of the folder 'trialstats simulate --seed S' writes."""
+def test_a_sweep_study_is_what_simulate_and_analyze_give(tmp_path) -> None:
+    """A study of seed S has the files of 'trialstats simulate --seed S' and its row the
+    analysis 'trialstats analyze' runs on them."""
     from trialstats.pipeline import protocol_analysis
-    from trialstats.sweep import protocol_with, summary_row, sweep
 
-    table = sweep(STUDY, {"caution": [0.7]}, [1], participants=3, repetitions=1,
-                  compute=Compute("local", 1))
-    proto = protocol_with(STUDY, {"caution": 0.7})
-    logs = tmp_path / "logs"
-    assert main(["simulate", "--out", str(logs), "--participants", "3", "--repetitions", "1",
-                 "--seed", "1", "-j", "1"]) == 0
-    shutil.copy  # the folder above has the bundled protocol; the sweep's has caution = 0.7
-    from trialstats.sim.parallel import simulate_to_dir
-
-    simulate_to_dir(proto, logs, participants=3, repetitions=1, seed=1, jobs=1)
-    metrics = metrics_table(logs, proto, jobs=1)
-    res = protocol_analysis(metrics[metrics["valid"]].reset_index(drop=True), proto)
-    want = summary_row(metrics, res, proto)
-    row = table.iloc[0]
-    assert row["trials"] == 48 and row["valid"] == int(metrics["valid"].sum())
+    sweep_dir, logs = tmp_path / "sweep", tmp_path / "logs"
+    common = ["--participants", "3", "--repetitions", "1", "-j", "1"]
+    assert main(["simulate-sweep", "--seeds", "1", "--out", str(sweep_dir), "--logs",
+                 *common]) == 0
+    assert main(["simulate", "--seed", "1", "--out", str(logs), *common]) == 0
+    kept = sweep_dir / "logs" / "study_00000"
+    names = sorted(p.name for p in logs.iterdir())
+    assert names == sorted(p.name for p in kept.iterdir())
+    assert all((logs / n).read_bytes() == (kept / n).read_bytes() for n in names)
+    metrics = metrics_table(logs, STUDY, jobs=1)
+    res = protocol_analysis(metrics[metrics["valid"]].reset_index(drop=True), STUDY)
+    row = pd.read_csv(sweep_dir / "sweep.csv").iloc[0]
+    assert row["trials"] == len(metrics) == 48
+    assert row["valid_share"] == metrics["valid"].mean()
     aov = res.anova.set_index(["metric", "source"])
-    assert row["SE_method_p"] == aov.loc[("SE", "method"), "p"] == want["SE_method_p"]
+    for metric in ("D2C", "TCT", "SE"):
+        assert row[f"{metric}_method:delay_ms_p"] == aov.loc[(metric, "method:delay_ms"), "p"]
+        assert row[f"{metric}_delay_ms_eta2_p"] == aov.loc[(metric, "delay_ms"), "eta2_p"]
+    scores = res.scores.groupby("method", observed=True)["P_overall"].mean()
+    assert row["overall_score_ePTGC"] == pytest.approx(scores["ePTGC"], rel=1e-15)
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    (["--set", "caution"], "--set caution: expected KEY=NUMBER"),
+    (["--set", "nonsense=1"], "unknown key 'simulator.nonsense'"),
+    (["--seeds", "5:5"], "--seeds 5:5: expected at least one seed"),
+])
+def test_sweep_usage_errors_are_one_line(tmp_path, capsys, args, message) -> None:
+    assert main(["simulate-sweep", "--out", str(tmp_path / "o"), *args]) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and "\n" not in err
