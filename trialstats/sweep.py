@@ -3,7 +3,7 @@
 A study is one run of the simulator for a set of ``[simulator]`` parameters and a seed
 (:func:`simulate_study`: :func:`~trialstats.sim.simulate_to_dir` into a temporary folder,
 :func:`~trialstats.table.metrics_table`, :func:`~trialstats.pipeline.protocol_analysis`, the
-folder deleted). :func:`sweep` runs the grid of parameters x seeds as tasks of
+folder deleted). :func:`run_sweep` runs the grid of parameters x seeds as tasks of
 :func:`trialstats.compute.map_ordered` and returns :func:`summary_row` of each, in grid order,
 so the table is the same on every scheduler. ``trialstats simulate-sweep`` is its command.
 
@@ -146,7 +146,7 @@ def _study(context: tuple[Protocol, int, int, Path | None],
     return {**head, **summary_row(table, res, proto), "error": error}
 
 
-def sweep(protocol: Protocol, grid: Mapping[str, Sequence[float]], seeds: Sequence[int],
+def run_sweep(protocol: Protocol, grid: Mapping[str, Sequence[float]], seeds: Sequence[int],
           participants: int = 9, repetitions: int = 3, compute: Compute | None = None,
           logs_dir: str | Path | None = None, show_progress: bool = False) -> pd.DataFrame:
     """Every combination of the ``grid`` values (first key slowest) x ``seeds``, simulated

@@ -49,7 +49,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 def run(args: argparse.Namespace) -> int:
     from trialstats._atomic import atomic_dir, atomic_write_text
     from trialstats.protocol import bundled_protocol_path, load_protocol
-    from trialstats.sweep import parse_seeds, parse_set, sweep
+    from trialstats.sweep import parse_seeds, parse_set, run_sweep
     from trialstats.table import table_to_csv
 
     grid = parse_set(args.overrides)
@@ -69,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
                          "sweep); refusing to replace it, choose a new folder")
     with atomic_dir(out) as work:
         atomic_write_text(work / "protocol.toml", protocol.source_text)
-        table = sweep(protocol, grid, seeds, participants=args.participants,
+        table = run_sweep(protocol, grid, seeds, participants=args.participants,
                       repetitions=args.repetitions, compute=compute,
                       logs_dir=work / "logs" if args.logs else None, show_progress=True)
         atomic_write_text(work / SWEEP_CSV, table_to_csv(table))

@@ -53,7 +53,8 @@ def simulate_to_dir(protocol: Protocol, out: str | os.PathLike[str], participant
         counts = []
         for n_fin, n_roll, files in map_ordered(
                 _simulate_and_write, parts, context=(protocol, cfg, folder), compute=compute,
-                default_workers=len(parts), units=lambda _part: 0, total=2 * len(trials),
+                default_workers=min(len(parts), default_cores()), units=lambda _part: 0,
+                total=2 * len(trials),
                 description="simulating, then writing trials", show_progress=show_progress):
             _write_files(Path(work), files)
             counts.append((n_fin, n_roll))
