@@ -46,9 +46,9 @@ def run(args: argparse.Namespace) -> int:
     logs_dir: Path = args.logs_dir
     if not logs_dir.is_dir():
         raise UsageError(f"{logs_dir}: no such folder")
+    check_output(args.output)
     if args.output.suffix.lower() not in (".csv", ".parquet"):
         raise UsageError(f"-o {args.output}: expected a .csv or .parquet file name")
-    check_output(args.output)
     proto_path = args.protocol if args.protocol is not None else logs_dir / "protocol.toml"
     if args.protocol is None and not proto_path.is_file():
         raise UsageError(f"{proto_path}: no such protocol file (give one with --protocol FILE)")
