@@ -50,7 +50,8 @@ def test_results_come_in_the_order_of_the_items_everywhere(cluster) -> None:
                             compute=Compute(cluster.scheduler.address))) == want
 
 
-def test_progress_counts_every_unit_once(monkeypatch) -> None:
+@pytest.mark.parametrize("where", ["process", "local", "dask"])
+def test_progress_counts_every_unit_once(monkeypatch, cluster, where) -> None:
     import trialstats._progress as prog
 
     seen: list[int] = []
@@ -63,9 +64,12 @@ def test_progress_counts_every_unit_once(monkeypatch) -> None:
             return False
 
     monkeypatch.setattr(prog, "progress_bar", lambda total, description="": Bar())
+    compute = {"process": Compute("local", 1), "local": Compute("local", 2),
+               "dask": Compute(cluster)}[where]
     list(map_ordered(_slow_square, range(6), context=0, units=lambda i: 1, total=18,
-                     show_progress=True))
-    # each item: 2 ticked while it runs + 1 when it finishes
+                     compute=compute, show_progress=True))
+    # each item: 2 ticked while it runs + 1 when it finishes; never more, never backwards
+    # (dask: events that arrive after their task was gathered are not counted twice)
     assert seen[-1] == 18 and seen == sorted(seen)
 
 

@@ -162,14 +162,23 @@ def _run_local(func: Callable[[Any, Any], Any], item: Any) -> Any:
     return func(_CONTEXT, item)
 
 
-def _run_dask(func: Callable[[Any, Any], Any], context: Any, item: Any, topic: str) -> Any:
+def _run_dask(func: Callable[[Any, Any], Any], context: Any, item: Any, topic: str,
+              index: int) -> tuple[Any, int]:
+    """The task on a dask worker: its result and the units it ticked (the events that carry
+    the ticks to the bar while it runs may arrive late; the count returned is exact)."""
     from distributed import get_worker
 
     worker = get_worker()
-    # each tick is an event on the scheduler, which the client subscribes to
-    _LOCAL.report = lambda k: worker.log_event(topic, int(k))
+    ticked = [0]
+
+    def report(k: int) -> None:
+        ticked[0] += k
+        # an event on the scheduler, which the client subscribes to
+        worker.log_event(topic, [index, int(k)])
+
+    _LOCAL.report = report
     try:
-        return func(context, item)
+        return func(context, item), ticked[0]
     finally:
         _LOCAL.report = None
 
@@ -182,14 +191,30 @@ class _Bar:
         self.finished = 0
         self.ticked = 0
         self.lock = threading.Lock()
+        #: dask: ticks per task still running (from events), and the tasks already counted
+        self.live: dict[int, int] = {}
+        self.counted: set[int] = set()
 
     def add_ticks(self, k: int) -> None:
         with self.lock:
             self.ticked += k
 
+    def add_event(self, index: int, k: int) -> None:
+        with self.lock:
+            if index not in self.counted:  # a late event of a finished task: counted already
+                self.live[index] = self.live.get(index, 0) + k
+
+    def finish(self, index: int, ticks: int) -> None:
+        with self.lock:
+            self.live.pop(index, None)
+            self.counted.add(index)
+            self.finished += ticks
+
     def show(self, extra: int = 0) -> None:
         if self.set_done is not None:
-            self.set_done(self.finished + self.ticked + extra)
+            with self.lock:
+                done = self.finished + self.ticked + sum(self.live.values())
+            self.set_done(done + extra)
 
 
 def map_ordered(func: Callable[[Any, T], R], items: Iterable[T], *, context: Any = None,
@@ -256,33 +281,38 @@ def _local_pool(func: Callable[[Any, Any], Any], items: list[Any], context: Any,
     counter = (ctx or mp).Value("q", 0)
     with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_local,
                              initargs=(context, counter)) as pool:
-        yield from _ordered(lambda item: pool.submit(_run_local, func, item), items, workers,
-                            weight, bar, lambda fs: wait(fs, 0.1, FIRST_COMPLETED),
+        yield from _ordered(lambda _i, item: pool.submit(_run_local, func, item), items,
+                            workers, weight, bar, lambda fs: wait(fs, 0.1, FIRST_COMPLETED),
                             lambda: counter.value)
 
 
-def _ordered(submit: Callable[[Any], Any], items: list[Any], workers: int,
+def _ordered(submit: Callable[[int, Any], Any], items: list[Any], workers: int,
              weight: Callable[[Any], int], bar: _Bar, wait_some: Callable[[list[Any]], Any],
-             running_ticks: Callable[[], int]) -> Iterator[Any]:
-    """Keep ``3 * workers`` tasks in flight, yield their results in order."""
+             running_ticks: Callable[[], int], with_ticks: bool = False) -> Iterator[Any]:
+    """Keep ``3 * workers`` tasks in flight, yield their results in order. ``with_ticks``:
+    a task's result is (result, units it ticked)."""
     window = 3 * workers
-    pending: collections.deque[tuple[Any, Any]] = collections.deque()
-    todo = iter(items)
-    for item in todo:
-        pending.append((item, submit(item)))
+    pending: collections.deque[tuple[int, Any, Any]] = collections.deque()
+    todo = iter(enumerate(items))
+    for index, item in todo:
+        pending.append((index, item, submit(index, item)))
         if len(pending) >= window:
             break
     while pending:
-        item, future = pending[0]
+        index, item, future = pending[0]
         while not future.done():
-            wait_some([f for _, f in pending])
+            wait_some([f for _, _, f in pending])
             bar.show(running_ticks())
         pending.popleft()
         result = future.result()  # a task's exception is raised here, in order
-        bar.finished += weight(item)
+        if with_ticks:
+            result, ticks = result
+            bar.finish(index, ticks)
+        with bar.lock:
+            bar.finished += weight(item)
         bar.show(running_ticks())
         for nxt in todo:
-            pending.append((nxt, submit(nxt)))
+            pending.append((*nxt, submit(*nxt)))
             break
         del future
         yield result
@@ -300,15 +330,15 @@ def _dask(func: Callable[[Any, Any], Any], items: list[Any], context: Any, compu
                          f"install it with {INSTALL_HINT}") from None
     with _client(compute, distributed) as client:
         topic = f"trialstats-progress-{os.getpid()}-{next(_TOPIC_COUNT)}"
-        client.subscribe_topic(topic, lambda event: bar.add_ticks(int(event[1])))
+        client.subscribe_topic(topic, lambda event: bar.add_event(*event[1]))
         try:
             # a list of one: scatter would send the parts of a tuple as separate objects
             shared = client.scatter([context], broadcast=True)[0]
             n_workers = max(1, sum(client.nthreads().values()))
 
-            def submit(item: Any) -> Any:
+            def submit(index: int, item: Any) -> Any:
                 # pure=False: two equal items are two tasks (and never merged)
-                return client.submit(_run_dask, func, shared, item, topic, pure=False)
+                return client.submit(_run_dask, func, shared, item, topic, index, pure=False)
 
             def wait_some(futures: list[Any]) -> None:
                 try:
@@ -317,7 +347,7 @@ def _dask(func: Callable[[Any, Any], Any], items: list[Any], context: Any, compu
                     pass
 
             yield from _ordered(submit, items, n_workers, weight, bar, wait_some,
-                                lambda: 0)
+                                lambda: 0, with_ticks=True)
         finally:
             client.unsubscribe_topic(topic)
 
