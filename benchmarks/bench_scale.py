@@ -74,9 +74,32 @@ def subset(src: Path, n: int) -> Path:
     return dest
 
 
-def run(folder: Path, jobs: int | None) -> dict[str, float]:
+def copies(src: Path, n: int) -> Path:
+    """A folder of ``n`` trials made of the generated ones, each Parquet file hard-linked
+    under several names with its own sidecar (another participant each time): a fleet larger
+    than the disk would hold as distinct files, for the 100,000-trial run."""
+    dest = WORK / f"links{n}"
+    if (dest / ".complete").is_file():
+        return dest
+    dest.mkdir(parents=True, exist_ok=True)
+    stems = sorted(p.name[:-len(".parquet")] for p in src.glob("*.parquet"))
+    for i in range(n):
+        stem, copy = stems[i % len(stems)], i // len(stems)
+        target = dest / f"c{copy}_{stem}.parquet"
+        if not target.exists():
+            os.link(src / f"{stem}.parquet", target)
+        meta = json.loads((src / f"{stem}.json").read_text())
+        meta["participant"] = f"C{copy}{meta['participant']}"
+        (dest / f"c{copy}_{stem}.json").write_text(json.dumps(meta))
+    if not (dest / "protocol.toml").exists():
+        os.link(src / "protocol.toml", dest / "protocol.toml")
+    (dest / ".complete").write_text(str(n))
+    return dest
+
+
+def run(folder: Path, jobs: int | None, out: str = "out.csv") -> dict[str, float]:
     cmd = [sys.executable, "-m", "trialstats.cli", "metrics", str(folder), "-o",
-           str(WORK / "out.csv")]
+           str(WORK / out)]
     if jobs is not None:
         cmd += ["--jobs", str(jobs)]
     out = subprocess.run([sys.executable, "-c", _RUNNER, *cmd], check=True,
@@ -88,8 +111,19 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", type=int, nargs="+", default=[2000, 5000, 10000, 20000])
     parser.add_argument("--repeat", type=int, default=1, help="timed runs per size (best of)")
+    parser.add_argument("--links", type=int, default=0, metavar="N",
+                        help="instead: one run of N trials (e.g. 100000) made of hard links to "
+                        "the generated files, written as Parquet")
     args = parser.parse_args()
     src = fleet(max(args.sizes))
+    if args.links:
+        folder = copies(src, args.links)
+        load = os.getloadavg()[0]
+        r = run(folder, None, "out.parquet")
+        print(f"{args.links} trials (hard links to {max(args.sizes)} files) -> Parquet: "
+              f"{r['wall']:.0f} s, {1000 * r['wall'] / args.links:.2f} ms/trial, peak "
+              f"{r['rss_mb']:.0f} MB; load average {load:.1f} -> {os.getloadavg()[0]:.1f}")
+        return
     rows = []
     load = os.getloadavg()
     for n in args.sizes:

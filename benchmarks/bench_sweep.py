@@ -1,9 +1,10 @@
 """Benchmark: a simulation sweep on a local dask cluster of 2 workers against the same sweep
 run serially (issue 17).
 
-The studies are small so 200 of them fit in minutes: the study's route, validity and analysis,
+The studies are small so 200 of them fit in minutes: the study's validity rules and analysis,
 but a design of 2 methods (DC, ePTGC) x 2 delays (200, 800 ms) plus the 0 ms baseline, 2
-simulated participants, 1 repetition: 10 trials per study (the full study has 432). Each is
+simulated participants, 1 repetition: 10 trials per study (the full study has 432), on a
+254 m loop (the study's is 622 m). Each is
 simulated, its metrics read and the protocol's analysis run (``trialstats simulate-sweep``), and
 the command is run twice as a fresh process, in the same run:
 
@@ -39,6 +40,12 @@ def small_protocol(folder: Path) -> Path:
     text = text.replace('levels = ["DC", "PTGC", "ePTGC"]', 'levels = ["DC", "ePTGC"]')
     text = text.replace("levels = [200, 400, 600, 800, 1000]", "levels = [200, 800]")
     assert 'levels = ["DC", "ePTGC"]' in text and "levels = [200, 800]" in text
+    # a shorter loop: straights of 60 and 20 m joined by four 90-degree left turns of 15 m
+    # radius (254 m; the study's is 622 m), so a trial takes about 40 s instead of 100 s
+    start, end = text.index("segments = ["), text.index("[validity]")
+    loop = ", ".join(["{ straight = 60.0 }", "{ arc_radius = 15.0, angle_deg = 90.0 }",
+                      "{ straight = 20.0 }", "{ arc_radius = 15.0, angle_deg = 90.0 }"] * 2)
+    text = text[:start] + f"segments = [{loop}]\n\n" + text[end:]
     path = folder / "small.toml"
     path.write_text(text, encoding="utf-8")
     return path

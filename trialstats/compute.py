@@ -386,10 +386,10 @@ class _client:
             thing.close()
 
 
-def auto_chunk(n: int, workers: int, per_worker: int = 32, lo: int = 16, hi: int = 256) -> int:
+def auto_chunk(n: int, workers: int, per_worker: int = 32, lo: int = 16, hi: int = 64) -> int:
     """Items per task: several tasks per worker (they balance the load), within [lo, hi].
 
     >>> auto_chunk(2000, 2), auto_chunk(100, 1), auto_chunk(100_000, 2)
-    (32, 16, 256)
+    (32, 16, 64)
     """
     return max(lo, min(hi, math.ceil(n / max(1, workers * per_worker))))
