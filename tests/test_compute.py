@@ -20,8 +20,6 @@ from trialstats.errors import UsageError
 from trialstats.protocol import bundled_protocol_path, parse_protocol
 from trialstats.table import metrics_table, table_to_csv, write_metrics
 
-distributed = pytest.importorskip("distributed")
-
 
 def _slow_square(context: int, item: int) -> int:
     import time
@@ -34,6 +32,7 @@ def _slow_square(context: int, item: int) -> int:
 @pytest.fixture(scope="module")
 def cluster():
     """An in-process dask cluster (threads, inproc:// transport: no network at all)."""
+    distributed = pytest.importorskip("distributed")
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
                                   dashboard_address=None) as c, distributed.Client(c) as client:
         yield client
@@ -83,6 +82,8 @@ def test_an_address_without_a_scheduler_is_a_one_line_usage_error(tmp_path, monk
                                                                    capsys) -> None:
     import trialstats.compute
 
+    pytest.importorskip("distributed")
+
     monkeypatch.setattr(trialstats.compute, "CONNECT_TIMEOUT", "1s")
     logs = make_folder(tmp_path / "logs")
     code = main(["metrics", str(logs), "-o", str(tmp_path / "m.csv"),
@@ -113,6 +114,17 @@ def test_the_compute_table_and_the_command_line_over_it() -> None:
     assert proto.compute == Compute("tcp://127.0.0.1:8786", 4, 64)
     assert proto.compute.but(scheduler="local") == Compute("local", 4, 64)
     assert parse_compute(None, "p.toml") == Compute()
+
+
+@pytest.mark.parametrize("module", ["trialstats.compute", "trialstats.sweep",
+                                    "trialstats.sim.parallel"])
+def test_doctests(module) -> None:
+    import doctest
+    import importlib
+
+    result = doctest.testmod(importlib.import_module(module),
+                             optionflags=doctest.NORMALIZE_WHITESPACE)
+    assert result.failed == 0
 
 
 def _messy(folder: Path) -> Path:
