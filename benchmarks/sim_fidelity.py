@@ -1,24 +1,26 @@
-"""The simulator's fidelity claims (issue 4) over several seeds, through the real pipeline.
+"""The simulator's fidelity claims (issue 13) over several seeds, through the real pipeline.
 
 For each seed: ``simulate_to_dir`` writes the study's design (9 participants x 3 repetitions,
 432 trials), ``trialstats.table.metrics_table`` reads the files back and
 ``trialstats.pipeline.protocol_analysis`` runs the protocol's analysis (the one
-``trialstats analyze`` runs, every setting of the protocol included), exactly as
-``tests/test_sim_fidelity.py`` does for seed 0. Each claim is then checked per delay where it is
-stated per delay, so a seed has 33 checks, the count ``docs/simulator.md`` reports:
+``trialstats analyze`` runs, every setting of the protocol included, with D2C log-transformed as
+in the study's Table IV). Each claim of issue 13's "What it must show" is checked per delay
+where it is stated per delay, so a seed has 59 checks:
 
 * every 0 ms trial valid; 85-98 % of all trials valid (2)
 * DC's D2C, TCT and SE grow with every delay step (3)
-* PTGC and ePTGC below DC in TCT and SE at 600, 800 and 1000 ms (12)
-* ePTGC below PTGC in TCT and SE there (6)
-* ePTGC's overall score above PTGC's at most delays (1)
-* Control, Delay and Control x Delay significant for D2C, TCT and SE, uncorrected (9)
+* PTGC and ePTGC below DC in D2C, TCT and SE at 400, 600, 800 and 1000 ms (24), and in D2C at
+  200 ms (2)
+* ePTGC's overall score above PTGC's at every delay (5)
+* Control, Delay and Control x Delay for log(D2C), TCT and SE with p_GG < .05 (9)
+* Delay significant (p_GG < .05) within PTGC and within ePTGC, for each metric (6)
+* the overall score P at 400-1000 ms within 15 points of the study's Table V (8; the issue's
+  claim is on the mean over seeds, which the table prints below)
 
-and, beside them (not counted), the same nine ANOVA effects with the Greenhouse-Geisser p.
 Simulator parameters can be overridden (``--set key=value``, as the protocol's
 ``[simulator]`` table would) to see what a change does across seeds. Usage::
 
-    python benchmarks/sim_fidelity.py [--seeds 0 1 2 3 4] [--set caution=0.5 ...]
+    python benchmarks/sim_fidelity.py [--seeds 0 1 2 3 4] [--set caution=0.5 ...] [--means]
 """
 
 from __future__ import annotations
@@ -36,9 +38,10 @@ from trialstats.pipeline import protocol_analysis
 from trialstats.protocol import Protocol, bundled_protocol_path, load_protocol
 from trialstats.sim.parallel import simulate_to_dir
 from trialstats.stats.analysis import AnalysisResult
+from trialstats.stats.anova import rm_anova
 from trialstats.table import metrics_table
 
-BIG = (600, 800, 1000)
+BIG = (400, 600, 800, 1000)
 METRICS = ("D2C", "TCT", "SE")
 SOURCES = ("method", "delay_ms", "method:delay_ms")
 
@@ -57,17 +60,58 @@ def protocol_with(overrides: list[str], parser: argparse.ArgumentParser) -> Prot
     return dataclasses.replace(proto, simulator=sim)
 
 
+#: the study's Table V: overall P (%) at 400, 600, 800, 1000 ms
+TABLE_V = {"PTGC": (30, 49, 41, 27), "ePTGC": (60, 71, 61, 41)}
+TABLE_V_DELAYS = (400, 600, 800, 1000)
+
+
+def log_d2c(proto: Protocol) -> Protocol:
+    """The protocol with D2C log-transformed (the study's Table IV is for log(D2C))."""
+    metrics = dict(proto.metrics)
+    metrics["D2C"] = dataclasses.replace(metrics["D2C"], transform="log")
+    return dataclasses.replace(proto, metrics=metrics)
+
+
 def study(proto: Protocol, seed: int, folder: Path) -> tuple[pd.DataFrame, AnalysisResult]:
     """Simulate one study into ``folder`` and analyze it: (metrics table, AnalysisResult)."""
-    simulate_to_dir(proto, folder, participants=9, repetitions=3, seed=seed)
+    simulate_to_dir(proto, folder, participants=9, repetitions=3, seed=seed, jobs=1)
     table = metrics_table(folder, proto)
-    # the analysis trialstats analyze runs, with every setting of the protocol
-    res = protocol_analysis(table[table["valid"]].reset_index(drop=True), proto)
+    # the analysis trialstats analyze runs, with every setting of the protocol, log(D2C)
+    res = protocol_analysis(table[table["valid"]].reset_index(drop=True), log_d2c(proto))
     return table, res
 
 
+def delay_within(table: pd.DataFrame, method: str, metric: str) -> float:
+    """p_GG of Delay in a one-way RM-ANOVA within one guided method (log for D2C)."""
+    data = table[table["valid"] & (table["method"] == method) & (table["delay_ms"] > 0)]
+    aov = rm_anova(data, dv=metric, subject="participant", within="delay_ms",
+                   transform="log" if metric == "D2C" else "none")
+    return float(aov.set_index("source").loc["delay_ms", "p_gg"])
+
+
+def table_v(res: AnalysisResult) -> dict[tuple[str, int], float]:
+    """The simulated Table V: overall P (%) per guided method and delay."""
+    s = res.scores.set_index(["method", "delay_ms"])["P_overall"]
+    return {(m, d): 100.0 * float(s.loc[(m, d)]) for m in TABLE_V for d in TABLE_V_DELAYS}
+
+
+def claim_names(delays: tuple[int, ...] = (200, 400, 600, 800, 1000)) -> list[str]:
+    """The names of :func:`checks`' claims, in its order (tests parametrize over them)."""
+    names = ["0 ms trials all valid", "85-98 % valid"]
+    names += [f"DC {metric} grows" for metric in METRICS]
+    names += [f"{method} < DC {metric} {d}" for method in ("PTGC", "ePTGC") for metric in METRICS
+              for d in ((200, *BIG) if metric == "D2C" else BIG)]
+    names += [f"ePTGC overall > PTGC {d}" for d in delays]
+    names += [f"{metric} {source} p_gg < .05" for metric in METRICS for source in SOURCES]
+    names += [f"Delay within {method} {metric} p_gg < .05" for method in ("PTGC", "ePTGC")
+              for metric in METRICS]
+    names += [f"Table V {method} {d} within 15 ({p})" for method, study_p in TABLE_V.items()
+              for d, p in zip(TABLE_V_DELAYS, study_p, strict=True)]
+    return names
+
+
 def checks(table: pd.DataFrame, res: AnalysisResult) -> list[tuple[str, bool, bool]]:
-    """(check, holds, counted) for one study; 33 counted checks."""
+    """(check, holds, counted) for one study: the 59 claims of :func:`claim_names`."""
     out: list[tuple[str, bool, bool]] = []
     base = table[table["delay_ms"] == 0]
     out.append(("0 ms trials all valid", bool(base["valid"].all()), True))
@@ -76,24 +120,29 @@ def checks(table: pd.DataFrame, res: AnalysisResult) -> list[tuple[str, bool, bo
     for metric in METRICS:
         dc = [m.loc[("DC", d), metric] for d in (0, 200, 400, 600, 800, 1000)]
         out.append((f"DC {metric} grows", bool(np.all(np.diff(dc) > 0)), True))
-    for metric in ("TCT", "SE"):
-        for method in ("PTGC", "ePTGC"):
-            for d in BIG:
+    for method in ("PTGC", "ePTGC"):
+        for metric in METRICS:
+            for d in ((200, *BIG) if metric == "D2C" else BIG):
                 out.append((f"{method} < DC {metric} {d}",
                             bool(m.loc[(method, d), metric] < m.loc[("DC", d), metric]), True))
-        for d in BIG:
-            out.append((f"ePTGC < PTGC {metric} {d}",
-                        bool(m.loc[("ePTGC", d), metric] < m.loc[("PTGC", d), metric]), True))
     s = res.scores.set_index(["method", "delay_ms"])["P_overall"]
-    delays = sorted({d for _, d in s.index})
-    better = sum(s.loc[("ePTGC", d)] > s.loc[("PTGC", d)] for d in delays)
-    out.append(("ePTGC overall > PTGC most delays", bool(better > len(delays) / 2), True))
+    for d in sorted({d for _, d in s.index}):
+        out.append((f"ePTGC overall > PTGC {d}",
+                    bool(s.loc[("ePTGC", d)] > s.loc[("PTGC", d)]), True))
     aov = res.anova.set_index(["metric", "source"])
-    for column, counted in (("p", True), ("p_gg", False)):
+    for metric in METRICS:
+        for source in SOURCES:
+            out.append((f"{metric} {source} p_gg < .05",
+                        bool(aov.loc[(metric, source), "p_gg"] < 0.05), True))
+    for method in ("PTGC", "ePTGC"):
         for metric in METRICS:
-            for source in SOURCES:
-                label = f"{metric} {source} {'p' if counted else 'p_gg'} < .05"
-                out.append((label, bool(aov.loc[(metric, source), column] < 0.05), counted))
+            out.append((f"Delay within {method} {metric} p_gg < .05",
+                        bool(delay_within(table, method, metric) < 0.05), True))
+    tv = table_v(res)
+    for method, study_p in TABLE_V.items():
+        for d, p in zip(TABLE_V_DELAYS, study_p, strict=True):
+            out.append((f"Table V {method} {d} within 15 ({p})",
+                        bool(abs(tv[(method, d)] - p) <= 15), True))
     return out
 
 
@@ -102,7 +151,7 @@ def _means_row(table: pd.DataFrame) -> dict[str, float]:
     row = {"valid %": 100.0 * float(table["valid"].mean())}
     row.update({f"DC {metric} 0": float(m.loc[("DC", 0), metric]) for metric in METRICS})
     row.update({f"{meth} {metric} {d}": float(m.loc[(meth, d), metric])
-                for metric in METRICS for d in (200, 400, *BIG)
+                for metric in METRICS for d in (200, *BIG)
                 for meth in ("DC", "PTGC", "ePTGC")})
     return row
 
@@ -118,11 +167,13 @@ def main() -> None:
     proto = protocol_with(args.overrides, parser)
     results: dict[int, list[tuple[str, bool, bool]]] = {}
     means: dict[int, dict[str, float]] = {}
+    tables_v: dict[int, dict[tuple[str, int], float]] = {}
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="sim_fidelity_") as tmp:
         for seed in args.seeds:
             table, res = study(proto, seed, Path(tmp) / f"seed{seed}")
             results[seed] = checks(table, res)
+            tables_v[seed] = table_v(res)
             means[seed] = _means_row(table)
     names = [c[0] for c in results[args.seeds[0]]]
     counted = {c[0]: c[2] for c in results[args.seeds[0]]}
@@ -139,6 +190,14 @@ def main() -> None:
     total = sum(c[2] for c in results[args.seeds[0]])
     print(f"{'failed (of ' + str(total) + ' counted)':<{width}}  "
           + " ".join(f"{f:<4}" for f in fails) + f"  mean {np.mean(fails):.1f}")
+    tvs = {seed: tv for seed, tv in tables_v.items()}
+    print("simulated Table V (overall P %, mean over the seeds) beside the study's:")
+    for method, study_p in TABLE_V.items():
+        sim = [np.mean([tvs[s][(method, d)] for s in args.seeds]) for d in TABLE_V_DELAYS]
+        print(f"  {method:6s} " + " ".join(f"{v:5.0f} ({p:2d})" for v, p in
+                                         zip(sim, study_p, strict=True))
+              + "  within 15: " + str(all(abs(v - p) <= 15 for v, p in
+                                           zip(sim, study_p, strict=True))))
     if args.means:
         frame = pd.DataFrame(means).T
         with pd.option_context("display.width", 200, "display.max_columns", 40):

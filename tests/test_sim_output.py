@@ -181,23 +181,23 @@ def _rolly(tmp_path, roll_deg: float) -> tuple:
 
 def test_a_trial_does_not_depend_on_its_batch_when_the_batch_is_compacted(tmp_path) -> None:
     # early rollovers end some trials, so the runner cuts the batch down to the running rows
-    # (runner._take); the survivors must still match their runs alone, row for row
+    # (runner._Batch.take); the survivors must still match their runs alone, row for row
     from trialstats.sim import runner
 
     # (1.4 deg: 6 of the 16 roll over, enough for a cut at 30 %)
     proto, trials = _rolly(tmp_path, 1.4)
     cuts: list[int] = []
-    original = runner._take
+    original = runner._Batch.take
 
-    def spy(obj, keep, n):
-        cuts.append(n)
-        original(obj, keep, n)
+    def spy(self, keep):
+        cuts.append(len(self.rows.ids))
+        original(self, keep)
 
-    runner._take = spy
+    runner._Batch.take = spy
     try:
         together = simulate_batch(proto, trials)
     finally:
-        runner._take = original
+        runner._Batch.take = original
     assert cuts, "no compaction happened: the test no longer checks it"
     rolled = [r.rolled_over for r in together]
     assert 0 < sum(rolled) < len(trials)

@@ -16,7 +16,7 @@ from trialstats.sim.config import SimConfig
 from trialstats.sim.gaze import GazeBatch, gaze_targets, project_to_screen, screen_to_ground
 from trialstats.sim.guidance import (
     StanleyTracker,
-    align_to_vehicle,
+    lane_return,
     integrate_path,
     shape_by_context,
     steer_to_curvature,
@@ -222,7 +222,7 @@ def test_stanley_on_a_circle_steers_the_circle_anywhere_along_a_segment(along: f
     cfg = SimConfig()
     radius, ds = 20.0, 1.3
     tracker = StanleyTracker(cfg, 1, 30)
-    tracker.load(np.arange(1), _circle_path(radius, ds, 30))
+    tracker.load(np.arange(1), _circle_path(radius, ds, 30), np.zeros(1, dtype=np.int64))
     a = 5 * ds / radius + along * ds / radius  # on segment 5 (arc and chord nearly coincide)
     tracker.j[:] = 5
     px, py = radius * np.sin(a), radius * (1.0 - np.cos(a))
@@ -231,15 +231,53 @@ def test_stanley_on_a_circle_steers_the_circle_anywhere_along_a_segment(along: f
     assert sw[0] == pytest.approx(expected, rel=0.02)
 
 
-def test_aligned_path_starts_along_the_wheels() -> None:
-    # the aligned path's tangent at its first point is the direction given (not its chord)
-    radius, ds, psi = 15.0, 1.5, 0.7
-    path = align_to_vehicle(_circle_path(radius, ds, 12), np.array([0]), np.array([3.0]),
-                            np.array([-2.0]), np.array([psi]))[0]
-    np.testing.assert_allclose(path[0], [3.0, -2.0])
-    chord = math.atan2(path[1, 1] - path[0, 1], path[1, 0] - path[0, 0])
-    # on a circle the first chord points half its turn (ds / 2R) beyond the tangent
-    assert chord == pytest.approx(psi + ds / (2 * radius), abs=1e-9)
+def test_truncation_starts_tracking_at_the_segment_of_now_and_keeps_the_path_in_place() -> None:
+    # a world-frame path loaded with its first 4 segments past: tracking starts one segment
+    # before them (the vehicle may lag), and the path is not moved onto the vehicle, so a
+    # front axle 0.5 m to the right of it is steered left (towards the path), by Stanley's
+    # distance term atan(k e / (k_soft + v)) on a straight path
+    cfg = SimConfig()
+    path = np.stack([np.arange(30) * 1.0, np.zeros(30)], axis=-1)[None]
+    tracker = StanleyTracker(cfg, 1, 30)
+    tracker.load(np.arange(1), path, np.array([4]))
+    assert tracker.j[0] == 3
+    sw = tracker.steer(np.array([4.5]), np.array([-0.5]), np.zeros(1), np.array([10.0]))
+    expected = math.degrees(math.atan2(cfg.stanley_k * 0.5, cfg.stanley_soft + 10.0))
+    assert sw[0] == pytest.approx(expected * cfg.steering_ratio, rel=1e-6)
+    assert tracker.ax[0, 0] == 0.0 and tracker.ay[0, 0] == 0.0  # where it was predicted
+
+
+def test_lane_prior_returns_only_the_starting_offset(route: Route) -> None:
+    # on the route's first straight, a path 1.5 m left of the centreline with a 0.5 m drift
+    # further left: the prior removes the start's offset with exp(-tau / tau_s) and keeps the
+    # drift (the path's own shape)
+    road = RoadTable(route)
+    s = np.linspace(5.0, 25.0, 11)[None]
+    x, y = road.point(s)
+    _, _, c, sn, _ = road.frame(s)
+    e = 1.5 + np.linspace(0.0, 0.5, 11)[None]
+    taus = np.linspace(0.0, 2.0, 11)
+    bx, by = lane_return(road, x - sn * e, y + c * e, s, taus, 1.0)
+    _, e_after = road.project(bx, by, s)
+    np.testing.assert_allclose(e_after[0], e[0] - 1.5 * (1 - np.exp(-taus)), atol=1e-6)
+
+
+def test_guided_operator_relaxes_compensatory_steering_only_inside_the_band(route: Route) -> None:
+    # the same view and noise: a supervising operator (path shown, inside the band) turns the
+    # wheel by the near-point terms x supervisory_gain; once the path departs, in full
+    cfg = SimConfig()
+    turns = {}
+    for case, display in (("DC", None),
+                          ("inside", {"shown": np.ones(1, bool), "departs": np.zeros(1, bool)}),
+                          ("departs", {"shown": np.ones(1, bool), "departs": np.ones(1, bool)})):
+        op, seen = _operator(cfg, route)
+        seen["y"] = seen["y"] + 0.8  # off the centreline: the near point asks for a correction
+        op.theta_near[:], op.theta_far[:] = 0.0, 0.0
+        steer, _, _ = op.tick(seen, np.zeros((1, 3)), display=display)
+        turns[case] = float(steer[0])
+    assert turns["departs"] == pytest.approx(turns["DC"])
+    assert abs(turns["inside"]) < abs(turns["DC"])
+    assert abs(turns["inside"]) > 0.0
 
 
 def test_context_shapes_a_turn_the_commands_began_and_never_starts_one() -> None:
@@ -459,7 +497,7 @@ def test_simulator_table_keys_are_validated(tmp_path) -> None:
 
 
 @pytest.mark.parametrize("name", ["config", "design", "gaze", "guidance", "network", "operator",
-                                  "parallel", "road", "runner", "vehicle", "writer"])
+                                  "parallel", "probe", "road", "runner", "vehicle", "writer"])
 def test_docstring_examples(name: str) -> None:
     import doctest
     import importlib

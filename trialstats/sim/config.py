@@ -111,19 +111,25 @@ class SimConfig:
     # -- guidance (PTGC / ePTGC, Stanley) ----------------------------------------------------
     horizon_s: float = 3.0  # prediction horizon; must exceed the largest delay
     pred_dt_s: float = 0.1  # spacing of the predicted trajectory's points
+    pedal_hold_s: float = 1.0  # predicted speed: the pedals' acceleration held this long
     trend_s: float = 0.3  # PTGC: commands' trend measured over this window ...
     trend_hold_s: float = 0.1  # ... and extrapolated for this long
     context_weight: float = 0.6  # PTGC: pull of the road's curvature on the commands' ...
     context_commit: float = 3.0  # ... in full once the commands ask 1/c of the road's curve
     context_straight: float = 0.6  # ... and its agreement on straights
-    lidar_range_m: float = 30.0  # ... within this far along the path (the LiDAR's range)
-    bound_at_operator: int = 1  # 1: also bound the path in the delayed view (0: vehicle only)
+    lidar_window_m: float = 32.0  # the LiDAR's square window around the vehicle (side, m):
+    # the road known to the context (shaping and the drivable-area bound) lies within it
     road_margin_m: float = 1.0  # predicted path kept this far inside the road edges
+    lane_return_s: float = 3.0  # the context's lane prior: the path's start offset decays
+    # with this time constant over the horizon (0: no lane prior)
     intention_deg: float = 15.0  # ePTGC: AOI bearing beyond which a turn is classified
     intention_sd_max: float = 0.06  # ... AOI sd x above which the last class is kept
     tp_offset_m: float = 3.5  # ePTGC: the path passes a tangent point this far out (half road)
     tp_tighten: float = 0.5  # ePTGC: 0 the aim-point arc, 1 the tighter of it and sin(th)/D
-    command_weight: float = 0.5  # ePTGC: share of the commands' curvature in the path
+    command_weight: float = 0.7  # ePTGC: share of the commands' curvature in the path
+    supervisory_gain: float = 0.4  # guided operator: share of compensatory steering kept
+    # while the predicted path stays within this of the centreline (1 where it departs):
+    supervision_band_m: float = 0.75
     stanley_k: float = 1.5  # Stanley gain (Hoffmann et al. 2007)
     stanley_soft: float = 1.0  # softening speed (m/s)
 
@@ -157,7 +163,7 @@ class SimConfig:
     def _check(self, where: str) -> None:
         positive = ("time_limit_s", "wheelbase_m", "steering_ratio", "road_wheel_limit_deg",
                     "actuator_tau_s", "horizon_s", "pred_dt_s", "friction_acc",
-                    "rollover_roll_deg", "roll_freq_hz", "camera_height_m")
+                    "rollover_roll_deg", "roll_freq_hz", "camera_height_m", "lidar_window_m")
         for key in positive:
             if getattr(self, key) <= 0:
                 raise UsageError(f"{where}: key 'simulator.{key}': expected a number > 0")

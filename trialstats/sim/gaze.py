@@ -123,6 +123,17 @@ class GazeBatch:
         ramp = np.minimum(1.0, (np.arange(self.m) + 1.0) / 3.0)  # saccade lands in ~30 ms
         self.ramp = ramp[None, :]
 
+    #: the per-trial state arrays (what :meth:`take` keeps)
+    STATE = ("hist_x", "hist_y", "glance_left", "glance_at", "lapse_draws", "lapse_left",
+             "distracted", "fix_noise", "intent", "candidate", "on_road", "aoi")
+
+    def take(self, keep: np.ndarray) -> None:
+        """Keep only the batch rows ``keep`` (the runner drops trials that have ended)."""
+        for name in self.STATE:
+            setattr(self, name, getattr(self, name)[keep])
+        if self.prev is not None:
+            self.prev = (self.prev[0][keep], self.prev[1][keep])
+
     def tick(self, target: tuple[np.ndarray, np.ndarray], on_curve: np.ndarray,
              normals: np.ndarray, uniforms: np.ndarray,
              may_look_away: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,

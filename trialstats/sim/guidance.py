@@ -20,11 +20,17 @@ normal to at most ``width/2 - road_margin_m`` from the centreline (the LiDAR dri
 the paper). Neither use of the context adds a turn the commands or the intention did not ask
 for.
 
-On the vehicle, each arriving trajectory loses its first ``t_d`` (the time since the pose it
-starts from); the rest is aligned to the vehicle's pose (moved to start at its front axle,
-along its heading), bounded to the road the vehicle's own sensors see, and tracked with the
-Stanley lateral controller (Hoffmann et al. 2007) at 100 Hz. The predicted path is that of the
-front axle, where Stanley measures. Throttle and brake stay the operator's.
+The paths are time-stamped and kept in the world frame: point ``i`` is where the predictor
+expects the front axle at ``t_seen + i * pred_dt_s``, ``t_seen`` being the time of the pose the
+delayed video showed. The path travels the uplink like the commands. On the vehicle, each
+arriving path loses its first ``t_d`` (its points whose time stamps are already past: the
+truncation of paper Section II), is bounded to the road within the vehicle's own LiDAR window,
+and is tracked from where the vehicle really is with the Stanley lateral controller (Hoffmann
+et al. 2007) at 100 Hz, on the lateral and heading error between the actual front axle and the
+path. "Aligned with s(t)" (paper II) is read as time alignment: the remaining time stamps start
+now, the path stays where it was predicted, so the error is real and the tracking corrects the
+vehicle's drift without waiting for the operator. The predicted path is that of the front axle,
+where Stanley measures. Throttle and brake stay the operator's.
 
 >>> import numpy as np
 >>> kappa = np.zeros((1, 5)); xs, ys = integrate_path(np.zeros(1), np.zeros(1), np.zeros(1),
@@ -61,12 +67,15 @@ def max_curvature(cfg: SimConfig) -> float:
 
 def integrate_path(x0: np.ndarray, y0: np.ndarray, psi0: np.ndarray, v: np.ndarray,
                    kappa: np.ndarray, dtau: float) -> tuple[np.ndarray, np.ndarray]:
-    """Points of a path from poses (n,) with curvature (n, M) at speed v: (n, M) x and y."""
-    ds = (v * dtau)[:, None]
-    dpsi = kappa * ds
-    psi = psi0[:, None] + np.concatenate([np.zeros((len(x0), 1)), np.cumsum(dpsi[:, :-1],
-                                                                            axis=1)], axis=1)
-    mid = psi[:, :-1] + 0.5 * dpsi[:, :-1]
+    """Points of a path from poses (n,) with curvature (n, M) at speed v: (n, M) x and y.
+
+    ``v``: the speed per row (n,), or per point (n, M)."""
+    ds = v[:, :-1] * dtau if v.ndim == 2 else np.repeat((v * dtau)[:, None],
+                                                          kappa.shape[1] - 1, axis=1)
+    dpsi = kappa[:, :-1] * ds
+    psi = psi0[:, None] + np.concatenate([np.zeros((len(x0), 1)), np.cumsum(dpsi, axis=1)],
+                                         axis=1)
+    mid = psi[:, :-1] + 0.5 * dpsi
     zero = np.zeros((len(x0), 1))
     xs = x0[:, None] + np.concatenate([zero, np.cumsum(ds * np.cos(mid), axis=1)], axis=1)
     ys = y0[:, None] + np.concatenate([zero, np.cumsum(ds * np.sin(mid), axis=1)], axis=1)
@@ -86,6 +95,31 @@ def bound_to_road(road: RoadTable, xs: np.ndarray, ys: np.ndarray, s_guess: np.n
     out = np.abs(e) > lim
     e_cl = np.clip(e, -lim, lim)
     return np.where(out, cx - sn * e_cl, xs), np.where(out, cy + c * e_cl, ys)
+
+
+def lane_return(road: RoadTable, xs: np.ndarray, ys: np.ndarray, s_guess: np.ndarray,
+                taus: np.ndarray, tau_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """The context's lane prior: the path's offset from the centreline at its start decays
+    over the horizon with time constant ``tau_s`` (n, M).
+
+    Each point moves along the road normal by ``-e_0 (1 - exp(-tau / tau_s))``, ``e_0`` the
+    start's offset: a predictor trained on drives that keep to the lane expects a vehicle that
+    is off the centreline to return to it. Only the start's offset is returned: the shape of the
+    path (a turn the commands or the intention ask for, or its absence) is kept, so the prior
+    never starts a turn.
+
+    >>> from trialstats.route import Route
+    >>> from trialstats.protocol import load_protocol, bundled_protocol_path
+    >>> road = RoadTable(Route.from_protocol(load_protocol(bundled_protocol_path())))
+    >>> xs, ys = np.array([[0.0, 5.0, 10.0]]), np.full((1, 3), 1.0)  # 1 m left, straight
+    >>> bx, by = lane_return(road, xs, ys, xs, np.array([0.0, 1.0, 100.0]), 1.0)
+    >>> [round(float(v), 3) for v in by[0]]
+    [1.0, 0.368, 0.0]
+    """
+    s, e = road.project(xs, ys, s_guess, iterations=4)
+    _, _, c, sn, _ = road.frame(s)
+    shift = e[:, :1] * (1.0 - np.exp(-taus / tau_s))[None, :]
+    return xs + sn * shift, ys - c * shift
 
 
 def ptgc_curvature(steer_hist: np.ndarray, cfg: SimConfig, taus: np.ndarray) -> np.ndarray:
@@ -113,7 +147,8 @@ def shape_by_context(k_commands: np.ndarray, k_road: np.ndarray, cfg: SimConfig)
     """PTGC's context: the commands' curvature pulled towards the road's where they agree (n, M).
 
     ``k_road`` is the centreline's curvature where each predicted point will be (the LiDAR
-    view, within ``lidar_range_m``; NaN beyond it). The predictor, like one trained on drives
+    view, within its window ``lidar_window_m``; NaN beyond it). The predictor, like one trained
+    on drives
     that stay on the road, expects the path to follow the road the commands head into: at
     each point the commands' curvature moves towards the road's by ``context_weight`` times
     their agreement, ``clip(context_commit * k_commands / k_road, 0, 1)``. So the context
@@ -135,7 +170,8 @@ def shape_by_context(k_commands: np.ndarray, k_road: np.ndarray, cfg: SimConfig)
 
 
 def eptgc_curvature(aoi: np.ndarray, intent: np.ndarray, k_commands: np.ndarray,
-                    cfg: SimConfig, on_road: np.ndarray | None = None) -> np.ndarray:
+                    cfg: SimConfig, on_road: np.ndarray | None = None,
+                    k_road: np.ndarray | None = None) -> np.ndarray:
     """ePTGC: the PTGC path while the intention is "straight", a gaze arc in turns (n, M).
 
     In a turn the AOI centre is read as the tangent point of the inner edge; the aim point lies
@@ -157,45 +193,38 @@ def eptgc_curvature(aoi: np.ndarray, intent: np.ndarray, k_commands: np.ndarray,
     k_concentric = -side * np.abs(Y) / (D * D)
     k_tight = np.where(np.abs(k_concentric) > np.abs(k_beside), k_concentric, k_beside)
     k_gaze = (1.0 - cfg.tp_tighten) * k_beside + cfg.tp_tighten * k_tight
+    k_int = np.repeat(k_gaze[:, None], k_commands.shape[1], axis=1)
+    if k_road is not None:
+        # intention + context (the MT module's mode for the intended manoeuvre): where the
+        # visible road has a curve the way the intention says, the path takes the road's
+        # shape (the straight before the curve, the curve, its exit); otherwise the gaze arc
+        # (a wrong intention bends the path where the road does not)
+        fits = (np.isfinite(k_road) & (np.abs(k_road) > 2e-3) & (
+            np.sign(np.nan_to_num(k_road)) == np.where(intent == LEFT, 1.0, -1.0)[:, None]
+        )).any(axis=1)
+        # beyond the visible road, what the commands say
+        k_int = np.where(fits[:, None], np.where(np.isnan(k_road), k_commands, k_road), k_int)
     w = cfg.command_weight
     turning = (intent == LEFT) | (intent == RIGHT)
     if on_road is not None:
         turning &= on_road
-    blended = (1.0 - w) * k_gaze[:, None] + w * k_commands
+    blended = (1.0 - w) * k_int + w * k_commands
     return np.where(turning[:, None], blended, k_commands)
 
 
-def align_to_vehicle(traj: np.ndarray, first_kept: np.ndarray, x: np.ndarray, y: np.ndarray,
-                     psi: np.ndarray) -> np.ndarray:
-    """Drop each path's first ``first_kept`` points and move the rest onto the vehicle's pose.
+def in_window(xs: np.ndarray, ys: np.ndarray, x: np.ndarray, y: np.ndarray, psi: np.ndarray,
+              side: float) -> np.ndarray:
+    """Whether path points (n, M) lie in the LiDAR's square window (``side`` m) about poses (n,).
 
-    The time alignment drops the ``t_d`` already past; the spatial alignment rotates the rest
-    about its first point so its heading there becomes ``psi`` and translates that point to
-    ``(x, y)``: the front axle and the direction it moves in (heading plus road-wheel angle),
-    where Stanley measures. The dropped points are replaced at the
-    end by continuing the last segment, so every row keeps ``M`` points.
-
-    Why rigid: a path left where it was predicted pulls the vehicle back onto a course
-    dead-reckoned from a pose ``t_d`` old, and one only translated makes the vehicle re-trace
-    the heading it had ``t_d`` ago; both turn the delay into a heading oscillation on the
-    vehicle (we tried). Aligned, the path carries the predicted *shape* of the motion from now.
+    >>> import numpy as np
+    >>> in_window(np.array([[0.0, 15.0, 17.0]]), np.zeros((1, 3)), np.zeros(1), np.zeros(1),
+    ...           np.zeros(1), 32.0).tolist()
+    [[True, True, False]]
     """
-    n, m, _ = traj.shape
-    j0 = np.clip(first_kept, 0, m - 2)
-    k = j0[:, None] + np.arange(m)[None, :]
-    kept = traj[np.arange(n)[:, None], np.minimum(k, m - 1)]
-    last = traj[:, -1] - traj[:, -2]
-    kept = kept + np.maximum(k - (m - 1), 0)[..., None] * last[:, None, :]
-    # the path's tangent at its first point (not its first chord, which already points half
-    # the first segment's turn further): a chord aligned with the wheels would turn the whole
-    # path by that half-turn and the vehicle would steer too little (12 % at 10 m/s)
-    d0, d1 = kept[:, 1] - kept[:, 0], kept[:, 2] - kept[:, 1]
-    h0 = np.arctan2(d0[:, 1], d0[:, 0])
-    turn = (np.arctan2(d1[:, 1], d1[:, 0]) - h0 + np.pi) % (2.0 * np.pi) - np.pi
-    rot = psi - (h0 - 0.5 * turn)
-    c, s_ = np.cos(rot)[:, None], np.sin(rot)[:, None]
-    rx, ry = kept[..., 0] - kept[:, :1, 0], kept[..., 1] - kept[:, :1, 1]
-    return np.stack([x[:, None] + c * rx - s_ * ry, y[:, None] + s_ * rx + c * ry], axis=-1)
+    dx, dy = xs - x[:, None], ys - y[:, None]
+    c, s_ = np.cos(psi)[:, None], np.sin(psi)[:, None]
+    half = 0.5 * side
+    return (np.abs(dx * c + dy * s_) <= half) & (np.abs(-dx * s_ + dy * c) <= half)
 
 
 class StanleyTracker:
@@ -223,12 +252,21 @@ class StanleyTracker:
         self.j = np.zeros(n, dtype=np.int64)  # current segment
         self._base = np.arange(n) * (m - 1)
 
-    def rebatch(self, n: int) -> None:
-        """After the batch was cut to ``n`` rows (see runner)."""
-        self._base = np.arange(n) * (self.m - 1)
+    #: the per-trial state arrays (what :meth:`take` keeps)
+    STATE = ("ax", "ay", "ux", "uy", "length", "heading", "kappa", "j")
 
-    def load(self, rows: np.ndarray, paths: np.ndarray) -> None:
-        """New (aligned) trajectories for ``rows``; tracking restarts at their first segment."""
+    def take(self, keep: np.ndarray) -> None:
+        """Keep only the batch rows ``keep`` (the runner drops trials that have ended)."""
+        for name in self.STATE:
+            setattr(self, name, getattr(self, name)[keep])
+        self._base = np.arange(len(keep)) * (self.m - 1)
+
+    def load(self, rows: np.ndarray, paths: np.ndarray, first: np.ndarray) -> None:
+        """New world-frame trajectories for ``rows``; tracking restarts at segment ``first``.
+
+        ``first`` is the truncation: the segment that holds the path's time stamp "now" (the
+        first ``t_d`` of the path is already past). The path is not moved: Stanley measures the
+        vehicle's real error against it."""
         d = np.diff(paths, axis=1)
         seg = np.maximum(np.hypot(d[..., 0], d[..., 1]), 1e-6)
         h = np.unwrap(np.arctan2(d[..., 1], d[..., 0]), axis=1)
@@ -244,7 +282,9 @@ class StanleyTracker:
         self.length[rows] = seg
         self.heading[rows] = h
         self.kappa[rows] = k
-        self.j[rows] = 0
+        # one segment back: the vehicle may lag the time stamp (it then catches up, one
+        # segment per step at most, in :meth:`steer`)
+        self.j[rows] = np.clip(first - 1, 0, self.m - 2)
 
     def steer(self, px: np.ndarray, py: np.ndarray, wheels: np.ndarray,
               v: np.ndarray) -> np.ndarray:

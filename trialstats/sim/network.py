@@ -44,8 +44,14 @@ class FifoLink:
         self._rows = np.arange(n)
         self._due = np.inf  # no packet can arrive before this time
 
-    def rebatch(self, n: int) -> None:
-        """After the batch was cut to ``n`` rows (see runner): row indices and the fast path."""
+    def take(self, keep: np.ndarray) -> None:
+        """Keep only the queues ``keep`` (the runner drops trials that have ended)."""
+        self.buf = {name: b[keep] for name, b in self.buf.items()}
+        self.current = {name: c[keep] for name, c in self.current.items()}
+        self.arrival, self.lost = self.arrival[keep], self.lost[keep]
+        self.last_arrival, self.next, self.good = (self.last_arrival[keep], self.next[keep],
+                                                   self.good[keep])
+        n = len(keep)
         self.n = n
         self._rows = np.arange(n)
         self._due = -np.inf  # re-derived at the next receive

@@ -126,6 +126,16 @@ class OperatorBatch:
         self.pedals = (np.zeros(n), np.zeros(n))  # last throttle and brake
         self.sw_limit = cfg.road_wheel_limit_deg * cfg.steering_ratio
 
+    #: the per-trial state arrays (what :meth:`take` keeps; ``p`` and ``pedals`` besides)
+    STATE = ("steer", "theta_near", "theta_far", "s_seen", "s_pred", "worry", "effort")
+
+    def take(self, keep: np.ndarray) -> None:
+        """Keep only the batch rows ``keep`` (the runner drops trials that have ended)."""
+        for name in self.STATE:
+            setattr(self, name, getattr(self, name)[keep])
+        self.p = {k: v[keep] for k, v in self.p.items()}
+        self.pedals = (self.pedals[0][keep], self.pedals[1][keep])
+
     def allowed_speed(self, s: np.ndarray, lat_acc: np.ndarray) -> np.ndarray:
         """The speed at arc length ``s`` from which the operator can brake comfortably
         (``decel_comfort``) to every curve in the next ``speed_preview_m`` (``lat_acc`` in
@@ -150,13 +160,31 @@ class OperatorBatch:
                                             self.steer[rows], acc, seconds)
         return stays & (v_end <= self.allowed_speed(s_end, self.p["lat_acc"][rows]))
 
+    def supervise(self, shown: np.ndarray, departs: np.ndarray) -> np.ndarray:
+        """The share of the compensatory (near-point) steering an operator keeps (n,).
+
+        Under guidance the vehicle keeps its own path, so the operator's task changes from
+        closing the lateral loop to supervising it (Sheridan 1992): the guidance (far-point,
+        anticipatory) level of the two-level steering model (Donges 1978) stays, while the
+        compensatory level is relaxed to ``supervisory_gain`` as long as the predicted path
+        stays within ``supervision_band_m`` of the centreline, and returns in full when it
+        departs (satisficing:
+        correcting only outside a band of acceptable states, Goodrich and Boer 1998; the
+        lowered compensatory control of a driver sharing control with an automation, Abbink
+        et al. 2012).
+        """
+        return np.where(shown & ~departs, self.cfg.supervisory_gain, 1.0)
+
     def tick(self, seen: dict[str, np.ndarray], noise: np.ndarray,
-             hold: np.ndarray | None = None) -> tuple[np.ndarray, ...]:
+             hold: np.ndarray | None = None,
+             display: dict[str, np.ndarray] | None = None) -> tuple[np.ndarray, ...]:
         """One 10 Hz decision from the delayed view ``seen`` (x, y, psi, v, yaw_rate).
 
         ``noise``: standard normals, columns 0-2 used here; ``hold``: True where the operator is
-        not looking (wheel, pedals and impressions stay as they were). Returns steer (deg),
-        throttle, brake.
+        not looking (wheel, pedals and impressions stay as they were). ``display``: under
+        guidance, where the operator station draws a predicted path over the video
+        (``shown``) and whether it leaves the operator's band about the centreline
+        (``departs``); see :meth:`supervise`. Returns steer (deg), throttle, brake.
         """
         cfg, p, road = self.cfg, self.p, self.road
         x, y, psi, v, yr = (seen[k] for k in ("x", "y", "psi", "v", "yaw_rate"))
@@ -166,6 +194,9 @@ class OperatorBatch:
         psi_p = psi + yr * tau
         xp = x + v * tau * np.cos(psi + 0.5 * yr * tau)
         yp = y + v * tau * np.sin(psi + 0.5 * yr * tau)
+        compensatory = np.ones(len(x))
+        if display is not None:
+            compensatory = self.supervise(display["shown"], display["departs"])
         self.s_pred, _ = road.project(xp, yp, self.s_seen + v * tau)
         # two-point visual control (Salvucci and Gray 2004)
         # with delay the operator looks further ahead (a longer preview offsets part of the lag)
@@ -187,7 +218,8 @@ class OperatorBatch:
         dt = cfg.tick_s
         # crossover model: operators keep the loop's crossover frequency, so gain ~ 1 / speed
         gain = p["gain"] * cfg.gain_speed_ref / np.maximum(v, cfg.gain_speed_ref)
-        d_phi = gain * (cfg.k_far * d_far + cfg.k_near * d_near + cfg.k_int * th_near * dt)
+        d_phi = gain * (cfg.k_far * d_far
+                        + compensatory * (cfg.k_near * d_near + cfg.k_int * th_near * dt))
         steer = self.steer + np.degrees(d_phi) + cfg.motor_noise_deg * p["noise"] * noise[:, 2]
         steer = np.clip(steer, -self.sw_limit, self.sw_limit)
         steer = np.where(looked, steer, self.steer)

@@ -2,9 +2,15 @@
 
 :func:`simulate_batch` runs any list of trials (see :func:`trialstats.sim.design.schedule`)
 together: numpy arrays over the trials, the vehicle at 100 Hz, operators, predictors and gaze at
-10 Hz. Each trial draws its noise from its own seeded generator, so a trial's result does not
-depend on which other trials share its batch (or worker process); trials that have ended are
-dropped from the batch as it goes.
+10 Hz. Each trial draws its noise from its own seeded generator (named streams, :data:`NORMALS`
+and :data:`UNIFORMS`), so a trial's result does not depend on which other trials share its
+batch (or worker process); trials that have ended are dropped from the batch as it goes (every
+component keeps its per-trial state in arrays it lists itself and cuts with ``take``).
+
+One 100 Hz step (:meth:`_Batch.step`): the 20 Hz log (and the finish and rollover checks), the
+downlink's packet, at 10 Hz the operator station (:meth:`_Batch.station`: the operator, the gaze
+and the predicted path), then the vehicle (:meth:`_Batch.vehicle`: the uplink, the tracking of
+the received path, the vehicle model).
 
 >>> from trialstats.protocol import load_protocol, bundled_protocol_path
 >>> from trialstats.sim.design import schedule
@@ -16,9 +22,11 @@ dropped from the batch as it goes.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import partial
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -30,9 +38,8 @@ from trialstats.sim.design import METHODS, Trial
 from trialstats.sim.gaze import GazeBatch, gaze_targets
 from trialstats.sim.guidance import (
     StanleyTracker,
-    align_to_vehicle,
-    bound_to_road,
     eptgc_curvature,
+    in_window,
     integrate_path,
     ptgc_curvature,
     shape_by_context,
@@ -42,30 +49,65 @@ from trialstats.sim.operator import OperatorBatch, draw_participant, trial_param
 from trialstats.sim.road import RoadTable
 from trialstats.sim.vehicle import VehicleBatch
 
-__all__ = ["TrialResult", "simulate_batch"]
+if TYPE_CHECKING:
+    from trialstats.sim.probe import PredictionProbe
 
-#: standard normals and uniforms each trial draws per operator tick
-#: normals: 0-2 operator, 3-20 gaze, 21 uplink jitter, 22-31 downlink jitter (one per step)
-#: uniforms: 0-8 sample dropout, 9-12 glances, 13 blink, 14 uplink loss, 15-24 downlink loss
-N_NORMAL, N_UNIFORM = 32, 25
+__all__ = ["NORMALS", "UNIFORMS", "TrialResult", "simulate_batch"]
+
+#: each trial's standard normals per operator tick, by stream (name, count); the order is the
+#: order of the columns drawn, so it fixes what a seed produces
+NORMALS = (("operator", 3),  # perceptual noise on the near and far angle, motor noise
+           ("gaze", 18),  # fixation noise: 9 samples x (x, y)
+           ("uplink_jitter", 1),
+           ("downlink_jitter", 10))  # one per 100 Hz step of the tick
+#: each trial's uniforms per operator tick, by stream
+UNIFORMS = (("gaze", 14),  # 9 sample dropouts, 4 for a glance (start, length, x, y), a blink
+            ("uplink_loss", 1),
+            ("downlink_loss", 10))
 NOISE_BLOCK = 200  # ticks of noise drawn at a time
 LAPSE_STREAM = 1  # the distractions' stream: the trial's seed, spawn key (LAPSE_STREAM,)
+
+
+def _columns(streams: tuple[tuple[str, int], ...]) -> dict[str, slice]:
+    out, start = {}, 0
+    for name, count in streams:
+        out[name] = slice(start, start + count)
+        start += count
+    return out
 
 
 class _Noise:
     """Per-trial random streams, drawn in blocks so the loop stays vectorized."""
 
+    normal_cols = _columns(NORMALS)
+    uniform_cols = _columns(UNIFORMS)
+
     def __init__(self, rngs: list[np.random.Generator]) -> None:
         self.rngs = rngs
         self.start = -NOISE_BLOCK
+        self._n = sum(c for _, c in NORMALS)
+        self._u = sum(c for _, c in UNIFORMS)
 
-    def at(self, tick: int) -> tuple[np.ndarray, np.ndarray]:
+    def at(self, tick: int) -> None:
+        """Make ``tick``'s draws current."""
         if tick >= self.start + NOISE_BLOCK:
             self.start = tick
-            self.normal = np.stack([r.standard_normal((NOISE_BLOCK, N_NORMAL)) for r in self.rngs])
-            self.uniform = np.stack([r.random((NOISE_BLOCK, N_UNIFORM)) for r in self.rngs])
-        k = tick - self.start
-        return self.normal[:, k], self.uniform[:, k]
+            self.normals = np.stack([r.standard_normal((NOISE_BLOCK, self._n)) for r in self.rngs])
+            self.uniforms = np.stack([r.random((NOISE_BLOCK, self._u)) for r in self.rngs])
+        self.k = tick - self.start
+
+    def normal(self, stream: str) -> np.ndarray:
+        """The current tick's standard normals of ``stream``: (rows, count)."""
+        return self.normals[:, self.k, self.normal_cols[stream]]
+
+    def uniform(self, stream: str) -> np.ndarray:
+        """The current tick's uniforms of ``stream``: (rows, count)."""
+        return self.uniforms[:, self.k, self.uniform_cols[stream]]
+
+    def take(self, keep: np.ndarray) -> None:
+        self.rngs = [self.rngs[i] for i in keep]
+        if self.start >= 0:
+            self.normals, self.uniforms = self.normals[keep], self.uniforms[keep]
 
 
 @dataclass
@@ -77,202 +119,326 @@ class TrialResult:
     rolled_over: bool
 
 
-def simulate_batch(protocol: Protocol, trials: list[Trial], cfg: SimConfig | None = None,
-                   route: Route | None = None,
-                   progress: Callable[[int], None] | None = None) -> list[TrialResult]:
-    """Simulate ``trials`` together; returns each trial's 20 Hz log and 90 Hz gaze.
+@dataclass
+class _Rows:
+    """The runner's own per-trial state of the running batch (one row per running trial)."""
 
-    ``progress`` is called with the number of trials that have just ended.
-    """
-    cfg = cfg or SimConfig.from_protocol(protocol)
-    route = route or Route.from_protocol(protocol)
-    n = len(trials)
-    if n == 0:
-        return []
-    delays = np.array([t.delay_ms for t in trials]) / 1000.0
-    if delays.max() + 0.3 >= cfg.horizon_s:
-        raise UsageError(f"{protocol.path or '<protocol>'}: key 'simulator.horizon_s': the "
-                         f"prediction horizon ({cfg.horizon_s} s) must exceed the largest delay"
-                         f" ({delays.max():g} s) by more than 0.3 s")
-    method = np.array([METHODS.index(t.method) for t in trials])
-    guided = method > 0
-    eptgc = method == 2
-    rngs = [np.random.default_rng(t.seed) for t in trials]
-    persons = {t.person_seed: draw_participant(np.random.default_rng(t.person_seed), cfg)
-               for t in trials}
-    params = [trial_parameters(r, cfg, persons[t.person_seed], t.delay_ms / 1000.0,
-                               (t.order - 1) / max(t.n_trials - 1, 1))
-              for r, t in zip(rngs, trials, strict=True)]
-    p = {k: np.array([q[k] for q in params]) for k in params[0]}
-    noise = _Noise(rngs)
+    ids: np.ndarray  # the rows' trials (indices into the batch's trial list)
+    active: np.ndarray
+    s_car: np.ndarray  # arc length reached (at the log rate)
+    throttle: np.ndarray
+    brake: np.ndarray
+    steer_hist: np.ndarray  # (rows, k) the last commands, for PTGC's trend
+    d_up: np.ndarray
+    d_down: np.ndarray
+    guided: np.ndarray
+    eptgc: np.ndarray
+    look_ahead: np.ndarray
+    # the predicted path drawn at the operator station (guided methods) and whether it left
+    # the operator's band about the centreline
+    shown: np.ndarray
+    departs: np.ndarray
 
-    dt, every = cfg.dt_s, cfg.operator_every
-    tick_s = cfg.tick_s
-    d_up = delays * cfg.uplink_share
-    d_down = delays - d_up
-    jitter = cfg.jitter_ms / 1000.0
-    slack = 4.0 * jitter + 0.3
-    down = FifoLink(n, int((d_down.max() + slack) / dt) + 8,
-                    {k: () for k in ("x", "y", "psi", "v", "yaw_rate", "t")})
-    taus = np.arange(round(cfg.horizon_s / cfg.pred_dt_s) + 1) * cfg.pred_dt_s
-    n_pts = len(taus)
-    up = FifoLink(n, int((d_up.max() + slack) / tick_s) + 8,
-                  {"steer": (), "throttle": (), "brake": (), "t_seen": (), "traj": (n_pts, 2)})
+    def take(self, keep: np.ndarray) -> _Rows:
+        return _Rows(**{f.name: getattr(self, f.name)[keep] for f in dataclasses.fields(self)})
 
-    x0, y0 = route.point_at(0.0)
-    psi0 = float(route.heading_at(0.0))
-    car = VehicleBatch(cfg, n, np.full(n, x0), np.full(n, y0), np.full(n, psi0),
-                       np.full(n, cfg.start_speed))
-    road = RoadTable(route)
-    op = OperatorBatch(cfg, road, p)
-    n_steps = round(cfg.time_limit_s / dt)
-    n_ticks = n_steps // every + 1
-    # distractions draw from a stream of their own, so the other streams stay as they were
-    lapse_draws = np.stack([_lapse_draws(t.seed, n_ticks) for t in trials])
-    eyes = GazeBatch(cfg, n, p["fix_noise"], lapse_draws)
-    tracker = StanleyTracker(cfg, n, n_pts)
-    n_hist = max(2, round(cfg.trend_s / tick_s) + 1)
-    steer_hist = np.zeros((n, n_hist))
 
-    n_log = n_steps // cfg.log_every + 2
-    cols = ("t", "x", "y", "steer", "speed", "throttle", "brake", "steer_applied", "roll",
-            "rollover")
-    log = {c: np.zeros((n, n_log)) for c in cols}
-    n_log_i = np.zeros(n, dtype=np.int64)
-    gaze_x = np.full((n, n_ticks, cfg.gaze_per_tick), np.nan, dtype=np.float32)
-    gaze_y = np.full((n, n_ticks, cfg.gaze_per_tick), np.nan, dtype=np.float32)
-    n_tick_i = np.zeros(n, dtype=np.int64)
+LOG_COLUMNS = ("t", "x", "y", "steer", "speed", "throttle", "brake", "steer_applied", "roll",
+               "rollover")
 
-    finished = np.zeros(n, dtype=bool)
-    rolled = np.zeros(n, dtype=bool)
-    # per-trial state of the running batch; "ids" maps its rows to the trials. When many
-    # trials have ended, the batch is compacted to the running ones (the loop's cost is per
-    # row, and the slowest trial of a batch takes twice as long as the typical one).
-    ids = np.arange(n)
-    st = {"active": np.ones(n, dtype=bool), "s_car": np.zeros(n), "steer": np.zeros(n),
-          "throttle": np.zeros(n), "brake": np.zeros(n), "steer_hist": steer_hist,
-          "d_up": d_up, "d_down": d_down, "guided": guided, "eptgc": eptgc,
-          "look_ahead": p["look_ahead"]}
-    lf = cfg.wheelbase_m - cfg.cg_to_rear_m
 
-    for step in range(n_steps + 1):
-        t = step * dt
-        m_rows = len(ids)
-        active = st["active"]
-        if step % cfg.log_every == 0:
-            # progress along the loop, finish and rollover are decided at the 20 Hz log rate
-            s_car = road.project(car.x, car.y, st["s_car"] + car.v * cfg.log_every * dt)[0]
-            st["s_car"] = s_car
-            rows, j = ids[active], n_log_i[ids[active]]
-            for c, val in (("t", t), ("x", car.x), ("y", car.y), ("steer", op.steer),
-                           ("speed", car.v), ("throttle", st["throttle"]),
-                           ("brake", st["brake"]), ("steer_applied", car.sw),
-                           ("roll", car.roll), ("rollover", car.rolled.astype(float))):
-                log[c][rows, j] = np.broadcast_to(val, (m_rows,))[active]
-            n_log_i[rows] += 1
-            done = active & (s_car >= route.length + cfg.overrun_m)
-            finished[ids[done]] = True
-            rolled[ids[active & car.rolled]] = True
-            ended = active & (done | car.rolled)
-            active = active & ~ended
-            st["active"] = active
-            n_active = int(active.sum())
-            if progress is not None and ended.any():
-                progress(int(ended.sum()))
-            if n_active == 0:
-                break
-            if n_active <= 0.7 * m_rows and step % every == 0:
-                keep = np.flatnonzero(active)
-                ids = ids[keep]
-                for obj in (car, op, eyes, tracker, down, up, noise):
-                    _take(obj, keep, m_rows)
-                st = {k: v[keep] for k, v in st.items()}
-                m_rows = len(ids)
-                active = st["active"]
-        normals, uniforms = noise.at(step // every)
-        sub = step % every
-        zeros = np.zeros(m_rows)
-        no_loss = np.zeros(m_rows, dtype=bool)
-        down.send(t, st["d_down"], jitter * normals[:, 22 + sub] if jitter else zeros,
-                  uniforms[:, 15 + sub] < cfg.loss if cfg.loss else no_loss,
-                  x=car.x, y=car.y, psi=car.psi, v=car.v, yaw_rate=car.yaw_rate,
-                  t=np.full(m_rows, t))
-        if step % every == 0:
-            k = step // every
-            down.receive(t)
-            seen = {kk: down.latest(kk) for kk in ("x", "y", "psi", "v", "yaw_rate")}
-            t_seen = down.latest("t")
-            # distracted (since the last tick): the operator does not look at the screen
-            steer, throttle, brake = op.tick(seen, normals, hold=eyes.distracted)
-            steer = np.where(down.has_packet, steer, 0.0)
-            throttle = np.where(down.has_packet, throttle, 0.0)
-            op.steer = steer
-            st["steer"], st["throttle"], st["brake"] = steer, throttle, brake
-            hist = np.concatenate([st["steer_hist"][:, 1:], steer[:, None]], axis=1)
-            if k == 0:
-                hist[:] = steer[:, None]
-            st["steer_hist"] = hist
-            target, on_curve = gaze_targets(road, seen["x"], seen["y"], seen["psi"], seen["v"],
-                                            op.s_seen, st["look_ahead"], cfg)
-            gx, gy = eyes.tick(target, on_curve, normals[:, 3:3 + 2 * cfg.gaze_per_tick],
-                               uniforms, partial(_may_look_away, op, seen, down.has_packet))
-            rows = ids[active]
-            gaze_x[rows, n_tick_i[rows]] = gx[active]
-            gaze_y[rows, n_tick_i[rows]] = gy[active]
-            n_tick_i[rows] += 1
-            # the guided methods' predicted trajectory, from the seen pose (of the front axle)
-            v_pred = np.maximum(seen["v"], 2.0)
-            k_pt = ptgc_curvature(hist, cfg, taus)
-            if cfg.context_weight:
-                ahead = v_pred[:, None] * taus[None, :]
-                k_road = road.curvature(op.s_seen[:, None] + lf + ahead)
-                k_road = np.where(ahead <= cfg.lidar_range_m, k_road, np.nan)
-                k_pt = shape_by_context(k_pt, k_road, cfg)
-            k_ep = eptgc_curvature(eyes.aoi, eyes.intent, k_pt, cfg, eyes.on_road)
-            kappa = np.where(st["eptgc"][:, None], k_ep, k_pt)
-            xs, ys = integrate_path(seen["x"] + lf * np.cos(seen["psi"]),
-                                    seen["y"] + lf * np.sin(seen["psi"]), seen["psi"], v_pred,
-                                    kappa, cfg.pred_dt_s)
-            if cfg.bound_at_operator:
-                # the context (the delayed LiDAR view): keep the predicted path on the road
-                xs, ys = bound_to_road(road, xs, ys,
-                                       op.s_seen[:, None] + v_pred[:, None] * taus,
-                                       cfg.road_margin_m)
-            up_lost = uniforms[:, 14] < cfg.loss if cfg.loss else no_loss
-            up.send(t, st["d_up"], jitter * normals[:, 21] if jitter else zeros, up_lost,
-                    steer=steer, throttle=throttle, brake=brake, t_seen=t_seen,
-                    traj=np.stack([xs, ys], axis=-1))
-        guided_rows = st["guided"]
-        fresh = up.receive(t) & guided_rows
-        # the front axle and the direction it moves in: where the paths are aligned and tracked
+class _Batch:
+    """Every component of a batch of trials, and one 100 Hz step of them all."""
+
+    def __init__(self, protocol: Protocol, trials: list[Trial], cfg: SimConfig, route: Route,
+                 probe: PredictionProbe | None) -> None:
+        n = len(trials)
+        self.cfg, self.route, self.trials, self.probe = cfg, route, trials, probe
+        delays = np.array([t.delay_ms for t in trials]) / 1000.0
+        if delays.max() + 0.3 >= cfg.horizon_s:
+            raise UsageError(f"{protocol.path or '<protocol>'}: key 'simulator.horizon_s': the "
+                             f"prediction horizon ({cfg.horizon_s} s) must exceed the largest "
+                             f"delay ({delays.max():g} s) by more than 0.3 s")
+        method = np.array([METHODS.index(t.method) for t in trials])
+        rngs = [np.random.default_rng(t.seed) for t in trials]
+        persons = {t.person_seed: draw_participant(np.random.default_rng(t.person_seed), cfg)
+                   for t in trials}
+        params = [trial_parameters(r, cfg, persons[t.person_seed], t.delay_ms / 1000.0,
+                                   (t.order - 1) / max(t.n_trials - 1, 1))
+                  for r, t in zip(rngs, trials, strict=True)]
+        p = {k: np.array([q[k] for q in params]) for k in params[0]}
+        self.noise = _Noise(rngs)
+        dt = cfg.dt_s
+        d_up = delays * cfg.uplink_share
+        d_down = delays - d_up
+        self.jitter = cfg.jitter_ms / 1000.0
+        slack = 4.0 * self.jitter + 0.3
+        self.down = FifoLink(n, int((d_down.max() + slack) / dt) + 8,
+                             {k: () for k in ("x", "y", "psi", "v", "yaw_rate", "sw", "t")})
+        self.taus = np.arange(round(cfg.horizon_s / cfg.pred_dt_s) + 1) * cfg.pred_dt_s
+        n_pts = len(self.taus)
+        self.up = FifoLink(n, int((d_up.max() + slack) / cfg.tick_s) + 8,
+                           {"steer": (), "throttle": (), "brake": (), "t_seen": (),
+                            "traj": (n_pts, 2)})
+        x0, y0 = route.point_at(0.0)
+        psi0 = float(route.heading_at(0.0))
+        self.car = VehicleBatch(cfg, n, np.full(n, x0), np.full(n, y0), np.full(n, psi0),
+                                np.full(n, cfg.start_speed))
+        self.road = RoadTable(route)
+        self.op = OperatorBatch(cfg, self.road, p)
+        self.n_steps = round(cfg.time_limit_s / dt)
+        n_ticks = self.n_steps // cfg.operator_every + 1
+        # distractions draw from a stream of their own, so the other streams stay as they were
+        lapse_draws = np.stack([_lapse_draws(t.seed, n_ticks) for t in trials])
+        self.eyes = GazeBatch(cfg, n, p["fix_noise"], lapse_draws)
+        self.tracker = StanleyTracker(cfg, n, n_pts)
+        n_hist = max(2, round(cfg.trend_s / cfg.tick_s) + 1)
+        zeros = np.zeros(n)
+        self.rows = _Rows(ids=np.arange(n), active=np.ones(n, dtype=bool), s_car=zeros.copy(),
+                          throttle=zeros.copy(), brake=zeros.copy(),
+                          steer_hist=np.zeros((n, n_hist)), d_up=d_up, d_down=d_down,
+                          guided=method > 0, eptgc=method == 2, look_ahead=p["look_ahead"],
+                          shown=np.zeros(n, dtype=bool), departs=np.zeros(n, dtype=bool))
+        self.lf = cfg.wheelbase_m - cfg.cg_to_rear_m
+        # the outputs, indexed by trial
+        n_log = self.n_steps // cfg.log_every + 2
+        self.log = {c: np.zeros((n, n_log)) for c in LOG_COLUMNS}
+        self.n_log = np.zeros(n, dtype=np.int64)
+        self.gaze_x = np.full((n, n_ticks, cfg.gaze_per_tick), np.nan, dtype=np.float32)
+        self.gaze_y = np.full((n, n_ticks, cfg.gaze_per_tick), np.nan, dtype=np.float32)
+        self.n_tick = np.zeros(n, dtype=np.int64)
+        self.finished = np.zeros(n, dtype=bool)
+        self.rolled = np.zeros(n, dtype=bool)
+
+    # -- the batch's rows ----------------------------------------------------------------------
+    def take(self, keep: np.ndarray) -> None:
+        """Keep only the running rows ``keep`` in every component (the loop's cost is per row,
+        and the slowest trial of a batch takes twice as long as the typical one)."""
+        for part in (self.car, self.op, self.eyes, self.tracker, self.down, self.up,
+                     self.noise):
+            part.take(keep)
+        self.rows = self.rows.take(keep)
+
+    # -- one step ------------------------------------------------------------------------------
+    def step(self, step: int, progress: Callable[[int], None] | None) -> bool:
+        """Advance the batch by one 100 Hz step; False once every trial has ended."""
+        cfg = self.cfg
+        if step % cfg.log_every == 0 and not self._log(step, progress):
+            return False
+        self.noise.at(step // cfg.operator_every)
+        t = step * cfg.dt_s
+        r, car = self.rows, self.car
+        sub = step % cfg.operator_every
+        jitter = (self.jitter * self.noise.normal("downlink_jitter")[:, sub] if self.jitter
+                  else np.zeros(len(r.ids)))
+        lost = (self.noise.uniform("downlink_loss")[:, sub] < cfg.loss if cfg.loss
+                else np.zeros(len(r.ids), dtype=bool))
+        self.down.send(t, r.d_down, jitter, lost, x=car.x, y=car.y, psi=car.psi, v=car.v,
+                       yaw_rate=car.yaw_rate, sw=car.sw, t=np.full(len(r.ids), t))
+        if step % cfg.operator_every == 0:
+            self.station(step // cfg.operator_every, t)
+        self.vehicle(t)
+        return True
+
+    def _log(self, step: int, progress: Callable[[int], None] | None) -> bool:
+        """The 20 Hz log; progress along the loop, finish and rollover are decided here."""
+        cfg, r, car, road = self.cfg, self.rows, self.car, self.road
+        t = step * cfg.dt_s
+        m_rows = len(r.ids)
+        r.s_car = road.project(car.x, car.y, r.s_car + car.v * cfg.log_every * cfg.dt_s)[0]
+        act = r.active
+        rows, j = r.ids[act], self.n_log[r.ids[act]]
+        for c, val in (("t", t), ("x", car.x), ("y", car.y), ("steer", self.op.steer),
+                       ("speed", car.v), ("throttle", r.throttle), ("brake", r.brake),
+                       ("steer_applied", car.sw), ("roll", car.roll),
+                       ("rollover", car.rolled.astype(float))):
+            self.log[c][rows, j] = np.broadcast_to(val, (m_rows,))[act]
+        self.n_log[rows] += 1
+        done = act & (r.s_car >= self.route.length + cfg.overrun_m)
+        self.finished[r.ids[done]] = True
+        self.rolled[r.ids[act & car.rolled]] = True
+        ended = act & (done | car.rolled)
+        r.active = act & ~ended
+        if progress is not None and ended.any():
+            progress(int(ended.sum()))
+        n_active = int(r.active.sum())
+        if n_active == 0:
+            return False
+        if n_active <= 0.7 * m_rows and step % cfg.operator_every == 0:
+            self.take(np.flatnonzero(r.active))
+        return True
+
+    def station(self, k: int, t: float) -> None:
+        """The operator station at 10 Hz: the delayed view, the operator, the gaze, the
+        predicted path (guided methods), and the uplink's packet."""
+        cfg, r, road, op, eyes = self.cfg, self.rows, self.road, self.op, self.eyes
+        down = self.down
+        down.receive(t)
+        seen = {kk: down.latest(kk) for kk in ("x", "y", "psi", "v", "yaw_rate", "sw")}
+        t_seen = down.latest("t")
+        display = {"shown": r.shown, "departs": r.departs}
+        # distracted (since the last tick): the operator does not look at the screen
+        steer, throttle, brake = op.tick(seen, self.noise.normal("operator"),
+                                         hold=eyes.distracted, display=display)
+        steer = np.where(down.has_packet, steer, 0.0)
+        throttle = np.where(down.has_packet, throttle, 0.0)
+        op.steer = steer
+        r.throttle, r.brake = throttle, brake
+        hist = np.concatenate([r.steer_hist[:, 1:], steer[:, None]], axis=1)
+        if k == 0:
+            hist[:] = steer[:, None]
+        r.steer_hist = hist
+        target, on_curve = gaze_targets(road, seen["x"], seen["y"], seen["psi"], seen["v"],
+                                        op.s_seen, r.look_ahead, cfg)
+        gx, gy = eyes.tick(target, on_curve, self.noise.normal("gaze"),
+                           self.noise.uniform("gaze"),
+                           partial(_may_look_away, op, seen, down.has_packet))
+        rows = r.ids[r.active]
+        self.gaze_x[rows, self.n_tick[rows]] = gx[r.active]
+        self.gaze_y[rows, self.n_tick[rows]] = gy[r.active]
+        self.n_tick[rows] += 1
+        xs, ys = self.predict(seen, hist, t_seen)
+        if self.probe is not None:
+            fx, fy = self.car.front_axle()
+            self.probe.record(k, r.ids, r.guided & r.active & down.has_packet, r.eptgc,
+                              t, fx, fy, t_seen, xs, ys)
+        lost = (self.noise.uniform("uplink_loss")[:, 0] < cfg.loss if cfg.loss
+                else np.zeros(len(r.ids), dtype=bool))
+        jitter = (self.jitter * self.noise.normal("uplink_jitter")[:, 0] if self.jitter
+                  else np.zeros(len(r.ids)))
+        self.up.send(t, r.d_up, jitter, lost, steer=steer, throttle=throttle, brake=brake,
+                     t_seen=t_seen, traj=np.stack([xs, ys], axis=-1))
+
+    def predict(self, seen: dict[str, np.ndarray], hist: np.ndarray,
+                t_seen: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The guided methods' predicted front-axle path from the delayed view, in the world
+        frame, its points time-stamped ``t_seen + taus``; also what the station draws of it."""
+        cfg, r, road, op, eyes, taus = self.cfg, self.rows, self.road, self.op, self.eyes, \
+            self.taus
+        # the speed: the seen speed changed by the pedals' acceleration (the commands just
+        # sent), held for ``pedal_hold_s``
+        acc = cfg.accel_max * r.throttle - cfg.brake_max * r.brake - cfg.rolling_decel
+        held = np.minimum(taus, cfg.pedal_hold_s)[None, :]
+        v_pts = np.maximum(seen["v"][:, None] + acc[:, None] * held, 2.0)
+        k_pt = ptgc_curvature(hist, cfg, taus)
+        ahead = np.concatenate([np.zeros((len(acc), 1)),
+                                np.cumsum(v_pts[:, :-1] * cfg.pred_dt_s, axis=1)], axis=1)
+        s_ahead = op.s_seen[:, None] + self.lf + ahead
+        # the road the (delayed) LiDAR view shows: its window about the seen pose
+        cx, cy = road.point(s_ahead)
+        visible = in_window(cx, cy, seen["x"], seen["y"], seen["psi"], cfg.lidar_window_m)
+        k_road = np.where(visible, road.curvature(s_ahead), np.nan)
+        if cfg.context_weight:
+            k_pt = shape_by_context(k_pt, k_road, cfg)
+        k_ep = eptgc_curvature(eyes.aoi, eyes.intent, k_pt, cfg, eyes.on_road, k_road)
+        kappa = np.where(r.eptgc[:, None], k_ep, k_pt)
+        # from the seen front axle, along the direction it moves in (heading + road wheels)
+        course = seen["psi"] + np.radians(seen["sw"] / cfg.steering_ratio)
+        xs, ys = integrate_path(seen["x"] + self.lf * np.cos(seen["psi"]),
+                                seen["y"] + self.lf * np.sin(seen["psi"]), course,
+                                v_pts, kappa, cfg.pred_dt_s)
+        # the context: the lane prior, and the drivable area the delayed LiDAR view shows
+        bx, by, off = _bound_visible(road, xs, ys, s_ahead, seen, cfg, taus)
+        # what the station draws over the video: whether the path leaves the operator's band
+        # where the vehicle will drive it (from the perceived delay on; the part before it is
+        # past by the time a command arrives)
+        ahead_of_delay = taus[None, :] >= op.p["perceived_delay"][:, None]
+        r.departs = (np.where(ahead_of_delay, off, 0.0) > cfg.supervision_band_m).any(axis=1)
+        r.shown = r.guided & self.down.has_packet
+        return bx, by
+
+    def vehicle(self, t: float) -> None:
+        """The vehicle at 100 Hz: the uplink's newest packet; guided, the received path,
+        truncated by its time stamps and tracked from the real pose; then the vehicle model."""
+        cfg, r, car, up = self.cfg, self.rows, self.car, self.up
+        fresh = up.receive(t) & r.guided
+        # the front axle and the direction it moves in: where the path is tracked
         fx, fy = car.front_axle()
         wheels = car.psi + np.radians(car.sw / cfg.steering_ratio)
         if fresh.any():
             f = np.flatnonzero(fresh)
-            kept = np.round((t - up.latest("t_seen")[f]) / cfg.pred_dt_s).astype(np.int64)
-            path = align_to_vehicle(up.latest("traj")[f], kept, fx[f], fy[f], wheels[f])
+            path = up.latest("traj")[f]
+            # truncation: the first t_d of the path (time stamps before now) is past
+            first = np.floor((t - up.latest("t_seen")[f]) / cfg.pred_dt_s + 1e-9)
+            first = first.astype(np.int64)
             along = np.concatenate([np.zeros((len(f), 1)), np.cumsum(np.hypot(
                 *np.moveaxis(np.diff(path, axis=1), -1, 0)), axis=1)], axis=1)
-            bx, by = bound_to_road(road, path[..., 0], path[..., 1],
-                                   st["s_car"][f, None] + along, cfg.road_margin_m)
-            tracker.load(f, np.stack([bx, by], axis=-1))
-        sw_guided = tracker.steer(fx, fy, wheels, car.v)
-        sw_cmd = np.where(guided_rows, sw_guided, up.latest("steer"))
+            # the vehicle's own LiDAR: the drivable area within its window, now
+            s_guess = (r.s_car[f, None] + along
+                       - np.take_along_axis(along, np.minimum(first, along.shape[1] - 1)[:, None],
+                                            axis=1))
+            pose = {"x": car.x[f], "y": car.y[f], "psi": car.psi[f]}
+            bx, by, _ = _bound_visible(self.road, path[..., 0], path[..., 1], s_guess, pose,
+                                       cfg)
+            self.tracker.load(f, np.stack([bx, by], axis=-1), first)
+        sw_guided = self.tracker.steer(fx, fy, wheels, car.v)
+        sw_cmd = np.where(r.guided, sw_guided, up.latest("steer"))
         sw_cmd = np.where(up.has_packet, sw_cmd, 0.0)
-        car.step(sw_cmd, up.latest("throttle"), up.latest("brake"), active)
+        car.step(sw_cmd, up.latest("throttle"), up.latest("brake"), r.active)
+
+    def results(self) -> list[TrialResult]:
+        cfg = self.cfg
+        out = []
+        for i, tr in enumerate(self.trials):
+            m = int(self.n_log[i])
+            trial_log = {c: self.log[c][i, :m].copy() for c in LOG_COLUMNS}
+            g = int(self.n_tick[i]) * cfg.gaze_per_tick
+            tg = np.arange(g) / (cfg.gaze_per_tick / cfg.tick_s)
+            out.append(TrialResult(tr, trial_log, {"t": tg, "gaze_x": self.gaze_x[i].ravel()[:g],
+                                                   "gaze_y": self.gaze_y[i].ravel()[:g]},
+                                   bool(self.finished[i]), bool(self.rolled[i])))
+        return out
+
+
+def simulate_batch(protocol: Protocol, trials: list[Trial], cfg: SimConfig | None = None,
+                   route: Route | None = None,
+                   progress: Callable[[int], None] | None = None,
+                   probe: PredictionProbe | None = None) -> list[TrialResult]:
+    """Simulate ``trials`` together; returns each trial's 20 Hz log and 90 Hz gaze.
+
+    ``progress`` is called with the number of trials that have just ended. ``probe`` (a
+    :class:`~trialstats.sim.probe.PredictionProbe`) records the predicted paths and the path
+    driven, for measuring the predictor's error; it changes nothing in the simulation.
+    """
+    cfg = cfg or SimConfig.from_protocol(protocol)
+    route = route or Route.from_protocol(protocol)
+    if not trials:
+        return []
+    batch = _Batch(protocol, trials, cfg, route, probe)
+    for step in range(batch.n_steps + 1):
+        if not batch.step(step, progress):
+            break
     else:  # no break: the time limit ends the trials still running (each counted once)
         if progress is not None:
-            progress(int(st["active"].sum()))
-    results = []
-    for i, tr in enumerate(trials):
-        m = int(n_log_i[i])
-        trial_log = {c: log[c][i, :m].copy() for c in cols}
-        g = int(n_tick_i[i]) * cfg.gaze_per_tick
-        tg = (np.arange(g) / (cfg.gaze_per_tick / tick_s))
-        results.append(TrialResult(tr, trial_log, {"t": tg, "gaze_x": gaze_x[i].ravel()[:g],
-                                                   "gaze_y": gaze_y[i].ravel()[:g]},
-                                   bool(finished[i]), bool(rolled[i])))
-    return results
+            progress(int(batch.rows.active.sum()))
+    return batch.results()
+
+
+def _bound_visible(road: RoadTable, xs: np.ndarray, ys: np.ndarray, s_guess: np.ndarray,
+                   pose: dict[str, np.ndarray], cfg: SimConfig,
+                   taus: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The road context on paths (n, M): with ``taus``, first the lane prior
+    (:func:`~trialstats.sim.guidance.lane_return`, ``lane_return_s``); then the points within
+    the LiDAR window about ``pose`` moved into the drivable area (``|e| <= width/2 -
+    road_margin_m``, along the road normal). Also returns each point's distance from the
+    centreline after the prior and before the bound, where visible (0 elsewhere).
+
+    One projection onto the centreline serves both (the inner loop's costliest step); the
+    lane prior's shift along the normal is :func:`lane_return`'s, applied in the road frame.
+    """
+    s, e = road.project(xs, ys, s_guess, iterations=4)
+    cx, cy, c, sn, _ = road.frame(s)
+    moved = np.zeros(e.shape, dtype=bool)
+    if taus is not None and cfg.lane_return_s > 0:
+        e = e - e[:, :1] * (1.0 - np.exp(-taus / cfg.lane_return_s))[None, :]
+        moved[:] = True
+    lim = 0.5 * road.width_m - cfg.road_margin_m
+    visible = in_window(xs, ys, pose["x"], pose["y"], pose["psi"], cfg.lidar_window_m)
+    out = visible & (np.abs(e) > lim)
+    e_b = np.where(out, np.clip(e, -lim, lim), e)
+    moved |= out
+    return (np.where(moved, cx - sn * e_b, xs), np.where(moved, cy + c * e_b, ys),
+            np.where(visible, np.abs(e), 0.0))
 
 
 def _may_look_away(op: OperatorBatch, seen: dict[str, np.ndarray], has_view: np.ndarray,
@@ -285,20 +451,3 @@ def _lapse_draws(seed: int, n_ticks: int) -> np.ndarray:
     """A trial's (uniform, standard normal) per tick for distractions (seeded from the trial)."""
     rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(LAPSE_STREAM,)))
     return np.stack([rng.random(n_ticks), rng.standard_normal(n_ticks)], axis=-1)
-
-
-def _take(obj: object, keep: np.ndarray, n: int) -> None:
-    """Keep only the batch rows ``keep`` of every per-trial array held by ``obj``."""
-    for name, value in list(vars(obj).items()):
-        if isinstance(value, np.ndarray) and value.ndim and value.shape[0] == n:
-            setattr(obj, name, value[keep])
-        elif isinstance(value, dict):
-            setattr(obj, name, {k: v[keep] if isinstance(v, np.ndarray) and v.ndim
-                                and v.shape[0] == n else v for k, v in value.items()})
-        elif isinstance(value, tuple) and value and all(
-                isinstance(v, np.ndarray) and v.shape[:1] == (n,) for v in value):
-            setattr(obj, name, tuple(v[keep] for v in value))
-        elif isinstance(value, list) and len(value) == n:
-            setattr(obj, name, [value[int(i)] for i in keep])
-    if hasattr(obj, "rebatch"):
-        obj.rebatch(len(keep))

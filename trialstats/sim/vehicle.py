@@ -47,6 +47,14 @@ class VehicleBatch:
         self._lag = 1.0 - math.exp(-cfg.dt_s / cfg.actuator_tau_s)
         self._w = 2.0 * math.pi * cfg.roll_freq_hz
 
+    #: the per-trial state arrays (what :meth:`take` keeps)
+    STATE = ("x", "y", "psi", "v", "sw", "ay", "roll", "roll_rate", "yaw_rate", "rolled")
+
+    def take(self, keep: np.ndarray) -> None:
+        """Keep only the batch rows ``keep`` (the runner drops trials that have ended)."""
+        for name in self.STATE:
+            setattr(self, name, getattr(self, name)[keep])
+
     def front_axle(self) -> tuple[np.ndarray, np.ndarray]:
         lf = self.cfg.wheelbase_m - self.cfg.cg_to_rear_m
         return self.x + lf * np.cos(self.psi), self.y + lf * np.sin(self.psi)

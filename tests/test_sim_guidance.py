@@ -1,0 +1,88 @@
+"""Guided control on instrumented trials: what the vehicle-side tracking does, and the
+predictor's error against the path actually driven (issue 13; docs/simulator.md)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from trialstats.protocol import bundled_protocol_path, load_protocol
+from trialstats.route import Route
+from trialstats.sim import runner
+from trialstats.sim.config import SimConfig
+from trialstats.sim.design import schedule
+from trialstats.sim.probe import PAPER_TABLE_II, PredictionProbe
+
+
+def _pushed(trial, push_at_s: float, push_m: float, seconds: float) -> np.ndarray:
+    """The lateral gap (m) between a trial pushed ``push_m`` sideways at ``push_at_s`` and the
+    same trial unpushed, every 0.1 s for ``seconds`` after the push (same seed, same noise)."""
+    proto = load_protocol(bundled_protocol_path())
+    cfg, route = SimConfig.from_protocol(proto), Route.from_protocol(proto)
+    tracks = []
+    for push in (0.0, push_m):
+        batch = runner._Batch(proto, [trial], cfg, route, None)
+        k0 = round(push_at_s / cfg.dt_s)
+        ys = []
+        for step in range(k0 + round(seconds / cfg.dt_s) + 1):
+            if step == k0:
+                # a sideways push of the vehicle (a gust, a rut): along the road's normal
+                c = np.cos(batch.car.psi)
+                batch.car.x = batch.car.x - np.sin(batch.car.psi) * push
+                batch.car.y = batch.car.y + c * push
+            assert batch.step(step, None)
+            if step >= k0 and (step - k0) % 10 == 0:
+                ys.append((batch.car.x[0], batch.car.y[0], batch.car.psi[0]))
+        tracks.append(np.array(ys))
+    base, pushed = tracks
+    # the gap across the unpushed vehicle's heading
+    dx, dy = pushed[:, 0] - base[:, 0], pushed[:, 1] - base[:, 1]
+    return -dx * np.sin(base[:, 2]) + dy * np.cos(base[:, 2])
+
+
+@pytest.fixture(scope="module")
+def trial_1000ms():
+    proto = load_protocol(bundled_protocol_path())
+    return next(t for t in schedule(proto, 1, 1, seed=0) if t.delay_ms == 1000)
+
+
+def test_vehicle_side_tracking_removes_lateral_error_that_dc_leaves_to_the_operator(
+        trial_1000ms) -> None:
+    # 0.5 m push on the first straight (t = 3 s) at 1000 ms. Under DC nothing can react for a
+    # whole round trip: the push reaches the operator's screen after 0.5 s and the answer the
+    # vehicle after another 0.5 s, so the gap stays 0.5 m (the commands in flight are the
+    # unpushed run's). Under PTGC and ePTGC the vehicle tracks the world-frame path it holds,
+    # on its real error: it starts returning at once, with no new command (Stanley's distance
+    # term alone closes e' = -k v / (k_soft + v) e, about 1.3 / s here, behind the actuator's
+    # lag: well over 40 % of the push gone in 0.9 s)
+    gaps = {m: _pushed(dataclasses.replace(trial_1000ms, method=m), 3.0, 0.5, 0.9)
+            for m in ("DC", "PTGC", "ePTGC")}
+    np.testing.assert_allclose(gaps["DC"], 0.5, atol=0.02)
+    for method in ("PTGC", "ePTGC"):
+        assert gaps[method][-1] < 0.3, (method, gaps[method].round(3))
+        assert np.all(np.diff(gaps[method][1:]) < 0.01), (method, gaps[method].round(3))
+
+
+@pytest.fixture(scope="module")
+def prediction_errors():
+    # every guided condition of 3 participants (30 trials, seed 0: a calibration seed)
+    proto = load_protocol(bundled_protocol_path())
+    trials = [t for t in schedule(proto, 3, 1, seed=0) if t.method != "DC"]
+    probe = PredictionProbe(every=5)
+    runner.simulate_batch(proto, trials, probe=probe)
+    return probe.errors().set_index(["method", "horizon_s"])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("method", ["PTGC", "ePTGC"])
+@pytest.mark.parametrize("horizon", [1, 2, 3])
+@pytest.mark.parametrize("metric", ["FDE", "ADE"])
+def test_predictor_error_is_the_papers_table_ii_within_25_percent(prediction_errors, method,
+                                                                  horizon, metric) -> None:
+    # measured against the path the vehicle then drove (benchmarks/bench_sim_prediction.py
+    # prints the table); the paper: C-model for PTGC, E+C-model for ePTGC
+    paper = PAPER_TABLE_II[method][horizon][0 if metric == "FDE" else 1]
+    got = prediction_errors.loc[(method, horizon), metric]
+    assert got == pytest.approx(paper, rel=0.25), (method, horizon, metric, got, paper)
