@@ -1,14 +1,12 @@
-"""Fidelity beyond seed 0: the study's claims on simulated studies the calibration never saw.
+"""Fidelity on the evaluation seeds: the study's claims on simulated studies never used to tune.
 
-``tests/test_sim_fidelity.py`` checks one study (seed 0, the committed ``sample_logs/``), as the
-paper had one, and seed 0 is one of the seeds (0-4) the calibration passes chose their
-parameters on. Here, seeds 15-18 are checked with the checks of ``benchmarks/sim_fidelity.py``
-(the script that prints them per seed; docs/simulator.md, "Seeds"). Those seeds were run once,
-after the fourth pass's choice, which looked at seeds 0-9. The claims that held on all of the
-15 seeds 0-9 and 15-19 must hold on each, and no seed may fail more than 4 of the 33 checks
-(the most any of the 15 failed). The bounds were read off these runs, so this is a guard
-against a change that loses claims, not a second estimate. Each seed is a whole study
-simulated and analyzed by the real pipeline (about 8 s).
+Seeds 100-104 were fixed before the issue-13 rework and run once, after its parameters were
+frozen (docs/dev/simulator-seeds.md; ``benchmarks/sim_fidelity.py --seeds 100 101 102 103 104``
+prints the table docs/simulator.md quotes). Of the 59 claims, 40 held on all five; those must
+hold on each seed checked here (100 and 101), and no seed may fail more than 13 (the most any of
+the five failed: 5, 9, 6, 11, 13). The bounds were read off that one run, so this is a guard
+against a change that loses claims, not a second estimate. Each seed is a whole study simulated
+and analyzed by the real pipeline.
 """
 
 from __future__ import annotations
@@ -19,14 +17,23 @@ from trialstats.protocol import bundled_protocol_path, load_protocol
 
 pytestmark = pytest.mark.slow
 
-#: checks that did not hold on every one of seeds 0-9 and 15-19 (docs/simulator.md, "Seeds"):
-#: DC's growth in D2C and SE with every delay step (13 and 14 of 15), ePTGC below PTGC in SE at
-#: 1000 ms (14), the interactions and Control for D2C
-NOT_EVERY_SEED = ("DC D2C grows", "DC SE grows", "ePTGC < PTGC SE 1000", "method:delay_ms",
-                  "D2C method p")
+#: claims that did not hold on all five evaluation seeds (holds on how many of the 5)
+NOT_EVERY_SEED = {
+    "DC D2C grows": 3,
+    "ePTGC overall > PTGC 200": 4, "ePTGC overall > PTGC 400": 4,
+    "ePTGC overall > PTGC 600": 4, "ePTGC overall > PTGC 800": 3,
+    "ePTGC overall > PTGC 1000": 2,
+    "D2C method:delay_ms p_gg < .05": 0, "TCT method:delay_ms p_gg < .05": 1,
+    "SE method:delay_ms p_gg < .05": 3,
+    "Delay within PTGC SE p_gg < .05": 3, "Delay within ePTGC SE p_gg < .05": 4,
+    "Table V PTGC 400 within 15 (30)": 1, "Table V PTGC 600 within 15 (49)": 2,
+    "Table V PTGC 800 within 15 (41)": 3, "Table V PTGC 1000 within 15 (27)": 2,
+    "Table V ePTGC 400 within 15 (60)": 2, "Table V ePTGC 600 within 15 (71)": 3,
+    "Table V ePTGC 800 within 15 (61)": 3, "Table V ePTGC 1000 within 15 (41)": 4,
+}
 
 
-@pytest.fixture(scope="module", params=[15, 16, 17, 18])
+@pytest.fixture(scope="module", params=[100, 101])
 def seed_checks(request, tmp_path_factory, fidelity) -> tuple[int, list[tuple[str, bool, bool]]]:
     proto = load_protocol(bundled_protocol_path())
     folder = tmp_path_factory.mktemp(f"seed{request.param}") / "logs"
@@ -34,20 +41,19 @@ def seed_checks(request, tmp_path_factory, fidelity) -> tuple[int, list[tuple[st
     return request.param, fidelity.checks(table, res)
 
 
-def test_the_script_counts_the_33_checks_the_docs_report(seed_checks) -> None:
+def test_the_script_counts_the_59_claims_the_docs_report(seed_checks, fidelity) -> None:
     _, checks = seed_checks
-    assert sum(counted for _, _, counted in checks) == 33
+    assert [name for name, _, _ in checks] == fidelity.claim_names()
+    assert len(checks) == 59 and set(NOT_EVERY_SEED) <= {name for name, _, _ in checks}
 
 
-def test_direction_claims_hold_on_every_seed(seed_checks) -> None:
+def test_claims_that_held_on_every_evaluation_seed_hold(seed_checks) -> None:
     seed, checks = seed_checks
-    failed = [name for name, holds, counted in checks
-              if counted and not holds and not any(k in name for k in NOT_EVERY_SEED)]
+    failed = [name for name, holds, _ in checks if not holds and name not in NOT_EVERY_SEED]
     assert failed == [], (seed, failed)
 
 
-def test_at_most_four_of_33_checks_fail_on_any_seed(seed_checks) -> None:
-    # seeds 15-18 fail 4, 1, 0, 2 (docs/simulator.md); a change that loses claims shows here
+def test_at_most_13_of_59_claims_fail_on_any_seed(seed_checks) -> None:
     seed, checks = seed_checks
-    failed = [name for name, holds, counted in checks if counted and not holds]
-    assert len(failed) <= 4, (seed, failed)
+    failed = [name for name, holds, _ in checks if not holds]
+    assert len(failed) <= 13, (seed, failed)

@@ -16,8 +16,8 @@ from trialstats.sim.config import SimConfig
 from trialstats.sim.gaze import GazeBatch, gaze_targets, project_to_screen, screen_to_ground
 from trialstats.sim.guidance import (
     StanleyTracker,
-    lane_return,
     integrate_path,
+    lane_return,
     shape_by_context,
     steer_to_curvature,
 )
