@@ -86,8 +86,19 @@ class Design:
 
 
 @dataclass(frozen=True)
+class LanePathEntry:
+    """One entry of an OpenDRIVE route path: a lane of a road, optionally over ``s_range``
+    (``(from, to)`` in the road's own ``s``, from < to, whatever the driving direction)."""
+
+    road: str
+    lane: int
+    s_range: tuple[float, float] | None = None
+
+
+@dataclass(frozen=True)
 class RouteSpec:
-    width_m: float
+    #: None only for an OpenDRIVE route, whose width comes from the map's lane widths
+    width_m: float | None
     start: tuple[float, float] = (0.0, 0.0)
     heading_deg: float = 0.0
     #: each ``{"straight": L}`` or ``{"arc_radius": R, "angle_deg": A}`` (A > 0 turns left)
@@ -96,6 +107,9 @@ class RouteSpec:
     centerline_csv: Path | None = None
     #: a closed loop: start and finish coincide
     closed: bool | None = None
+    #: absolute path of an OpenDRIVE map (instead of segments), and the lanes driven in it
+    xodr: Path | None = None
+    lane_path: tuple[LanePathEntry, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -237,8 +251,11 @@ def _parse_design(raw: Any, where: str) -> Design:
 def _parse_route(raw: Any, where: str, base: Path) -> RouteSpec:
     if not isinstance(raw, dict):
         raise UsageError(f"{where}: missing required table [route]")
-    allowed = {"width_m", "start", "heading_deg", "segments", "centerline_csv", "closed"}
+    allowed = {"width_m", "start", "heading_deg", "segments", "centerline_csv", "closed",
+               "xodr", "path"}
     _check_keys(raw, allowed, where, "route.")
+    if "xodr" in raw or "path" in raw:
+        return _parse_xodr_route(raw, where, base)
     if "width_m" not in raw:
         raise UsageError(f"{where}: missing required key 'route.width_m'")
     width = _number(raw["width_m"], where, "route.width_m", positive=True)
@@ -277,6 +294,54 @@ def _parse_route(raw: Any, where: str, base: Path) -> RouteSpec:
         else:
             raise _err(where, key, "{ straight = L } or { arc_radius = R, angle_deg = A }")
     return RouteSpec(width, start_xy, heading, tuple(parsed), None, closed)
+
+
+def _parse_xodr_route(raw: dict[str, Any], where: str, base: Path) -> RouteSpec:
+    """``[route] xodr = "map.xodr"`` with ``path = [{ road, lane, s }, ...]``; the map itself
+    is read when the route is built (``trialstats.opendrive``)."""
+    for key in ("segments", "centerline_csv", "start", "heading_deg"):
+        if key in raw:
+            raise UsageError(f"{where}: key 'route.{key}' cannot be combined with 'route.xodr' "
+                             "(the map gives the route's geometry)")
+    if "xodr" not in raw or "path" not in raw:
+        raise UsageError(f"{where}: an OpenDRIVE route needs both 'route.xodr' and 'route.path'")
+    xodr = base / _string(raw["xodr"], where, "route.xodr")
+    if not xodr.is_file():
+        raise _err(where, "route.xodr", f"an existing OpenDRIVE file (no {xodr})")
+    width = None
+    if "width_m" in raw:
+        width = _number(raw["width_m"], where, "route.width_m", positive=True)
+    closed = raw.get("closed")
+    if closed is not None and not isinstance(closed, bool):
+        raise _err(where, "route.closed", "true or false")
+    entries = raw["path"]
+    shape = "a non-empty list of { road = <id>, lane = <id> } tables (optional s = [from, to])"
+    if not isinstance(entries, list) or not entries:
+        raise _err(where, "route.path", shape)
+    parsed: list[LanePathEntry] = []
+    for i, e in enumerate(entries):
+        key = f"route.path[{i}]"
+        if not isinstance(e, dict) or "road" not in e or "lane" not in e:
+            raise _err(where, key, "a table { road = <id>, lane = <id> } (optional s = [from, to])")
+        _check_keys(e, {"road", "lane", "s"}, where, f"{key}.")
+        road, lane = e["road"], e["lane"]
+        # OpenDRIVE ids are integers in most maps; a string id is taken as written
+        if isinstance(road, bool) or not isinstance(road, int | str) or road == "":
+            raise _err(where, f"{key}.road", "an OpenDRIVE road id (an integer)")
+        if isinstance(lane, bool) or not isinstance(lane, int) or lane == 0:
+            raise _err(where, f"{key}.lane", "a non-zero integer lane id (< 0 right of the "
+                       "reference line, > 0 left)")
+        s_range = None
+        if "s" in e:
+            s = e["s"]
+            if not isinstance(s, list) or len(s) != 2:
+                raise _err(where, f"{key}.s", "[from, to] in the road's s (m)")
+            lo, hi = (_number(v, where, f"{key}.s") for v in s)
+            if not 0 <= lo < hi:
+                raise _err(where, f"{key}.s", "[from, to] with 0 <= from < to")
+            s_range = (lo, hi)
+        parsed.append(LanePathEntry(str(road).strip(), lane, s_range))
+    return RouteSpec(width, closed=closed, xodr=xodr, lane_path=tuple(parsed))
 
 
 def _parse_validity(raw: Any, where: str) -> Validity:

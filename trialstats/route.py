@@ -115,6 +115,8 @@ class Route:
         """Build the dense centreline of a protocol's ``[route]`` table."""
         if spec.centerline_csv is not None:
             return cls._from_csv(spec, max_step)
+        if spec.xodr is not None:
+            return cls._from_xodr(spec, max_step)
         x, y = spec.start
         h = math.radians(spec.heading_deg)
         pts = [np.array([[x, y]])]
@@ -190,12 +192,43 @@ class Route:
         return cls(xy, spec.width_m, closed, _curves_from_curvature(route), route.curvature)
 
     @classmethod
+    def _from_xodr(cls, spec: RouteSpec, max_step: float) -> Route:
+        """The centre of the lanes of ``spec.lane_path`` in an OpenDRIVE map.
+
+        The lane centre is sampled exactly on the map's geometry at most ``max_step`` apart
+        (``trialstats.opendrive.lane_route``), so unlike a centreline CSV it is not resampled.
+        """
+        from trialstats import opendrive
+
+        assert spec.xodr is not None
+        where = str(spec.xodr)
+        lanes = opendrive.lane_route(opendrive.read_xodr(spec.xodr), spec.lane_path, max_step)
+        xy = lanes.xy
+        width = spec.width_m if spec.width_m is not None else lanes.width_m
+        gap = float(np.hypot(*(xy[-1] - xy[0])))
+        closed = spec.closed
+        if closed is None:
+            closed = gap < CLOSE_TOL_M and len(xy) > 2
+        elif closed and gap >= CLOSE_TOL_M:
+            raise UsageError(f"{where}: route.closed = true, but the lane centre of route.path "
+                             f"ends {gap:.3g} m from its start (at ({xy[-1, 0]:.3f}, "
+                             f"{xy[-1, 1]:.3f}), start ({xy[0, 0]:.3f}, {xy[0, 1]:.3f}))")
+        if closed:
+            # the loop's last point is its first (a mm gap would be a kinked closing segment)
+            xy = np.vstack([xy[:-1], xy[:1]])
+        route = cls(xy, width, closed)
+        return cls(xy, width, closed, _curves_from_curvature(route), route.curvature)
+
+    @classmethod
     def from_protocol(cls, protocol: Protocol) -> Route:
-        """The route of a protocol's ``[route]`` table; errors name the protocol file."""
+        """The route of a protocol's ``[route]`` table; errors name the protocol file (or the
+        centreline CSV or OpenDRIVE map they are about)."""
         try:
             return cls.from_spec(protocol.route)
         except UsageError as exc:
-            if protocol.path is None or str(exc).startswith(str(protocol.route.centerline_csv)):
+            own = [str(p) for p in (protocol.route.centerline_csv, protocol.route.xodr)
+                   if p is not None]
+            if protocol.path is None or any(str(exc).startswith(p) for p in own):
                 raise
             raise UsageError(f"{protocol.path}: {exc}") from None
 
