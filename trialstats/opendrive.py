@@ -406,35 +406,35 @@ def _spiral_local(ds: np.ndarray, k0: float, k1: float,
     return x, y, heading
 
 
-def _poly3_u(ds: np.ndarray, b: float, c: float, d: float) -> np.ndarray:
-    """The local ``u`` at arc length ``ds`` along ``v(u) = a + b u + c u^2 + d u^3``
-    (Newton's method on the Gauss-Legendre arc length)."""
-    def speed(u: np.ndarray) -> np.ndarray:
-        return np.sqrt(1.0 + (b + 2.0 * c * u + 3.0 * d * u * u) ** 2)
-
-    def arc(u: np.ndarray) -> np.ndarray:
-        # 32 panels of 16 nodes on [0, u]: the integrand is smooth, so this is exact to rounding
-        edges = u[:, None] * np.arange(33)[None, :] / 32.0
+def _param_at_arc_length(ds: np.ndarray, speed: Callable[[np.ndarray], np.ndarray],
+                         p_per_m: float) -> np.ndarray:
+    """The curve parameter ``p`` at which the arc length from ``p = 0`` is ``ds``, for a curve
+    whose ``|dP/dp|`` is ``speed(p)``: Newton's method on the arc length summed by composite
+    Gauss-Legendre (32 panels of 16 nodes; the integrand is smooth, so this is exact to
+    rounding). ``p_per_m`` is the first guess's scale."""
+    def arc(p: np.ndarray) -> np.ndarray:
+        edges = p[:, None] * np.arange(33)[None, :] / 32.0
         nodes = edges[:, :-1, None] + (edges[:, 1:, None] - edges[:, :-1, None]) * _GL_X
         return ((edges[:, 1:, None] - edges[:, :-1, None]) * _GL_W * speed(nodes)).sum((1, 2))
 
-    u = ds / math.sqrt(1.0 + b * b)
+    p = ds * p_per_m
     for _ in range(50):
-        step = (arc(u) - ds) / speed(u)
-        u = u - step
-        if np.all(np.abs(step) < 1e-13 * np.maximum(1.0, np.abs(ds))):
+        step = (arc(p) - ds) / speed(p)
+        p = p - step
+        if np.all(np.abs(step) < 1e-13 * np.maximum(1.0, np.abs(p))):
             break
-    return u
+    return p
 
 
 def sample_geometry(geom: Geometry, ds: np.ndarray | float
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``x, y, heading`` at local arc lengths ``ds`` (0 ... length) along one geometry.
 
-    poly3 is sampled by true arc length (``s`` along a reference line is arc length; ``u`` is
-    found by Newton's method); paramPoly3 maps ``s`` linearly onto ``p`` (``p = ds`` for
-    ``pRange="arcLength"``, ``ds / length`` for ``"normalized"``), as the standard's pRange
-    defines it and CARLA and esmini evaluate it.
+    ``s`` along a reference line is arc length, so poly3 and paramPoly3 are sampled by true
+    arc length: the parameter (``u``; ``p`` in ``[0, length]`` for ``pRange="arcLength"`` or
+    ``[0, 1]`` for ``"normalized"``) is the one whose arc length from the start is ``ds``
+    (as CARLA evaluates them). For a paramPoly3 with ``pRange="arcLength"`` written as the
+    standard intends, ``p`` then equals ``ds``.
 
     >>> g = Geometry(0.0, 1.0, 2.0, math.pi / 2, 10.0, "arc", (("curvature", -0.1),))
     >>> x, y, h = sample_geometry(g, np.array([10 * math.pi / 2]))
@@ -452,13 +452,19 @@ def sample_geometry(geom: Geometry, ds: np.ndarray | float
         u, v, h = _spiral_local(ds, geom.param("curvStart"), geom.param("curvEnd"), geom.length)
     elif kind == "poly3":
         a, b, c, d = (geom.param(k) for k in "abcd")
-        u = _poly3_u(ds, b, c, d)
+        u = _param_at_arc_length(
+            ds, lambda q: np.sqrt(1.0 + (b + q * (2.0 * c + 3.0 * d * q)) ** 2),
+            1.0 / math.sqrt(1.0 + b * b))
         v = a + u * (b + u * (c + u * d))
         h = np.arctan(b + u * (2.0 * c + 3.0 * d * u))
     elif kind == "paramPoly3":
-        p = ds if dict(geom.params)["pRange"] == "arcLength" else ds / geom.length
         au, bu, cu, du, av, bv, cv, dv = (geom.param(k) for k in
                                           ("aU", "bU", "cU", "dU", "aV", "bV", "cV", "dV"))
+        normalized = dict(geom.params)["pRange"] == "normalized"
+        p = _param_at_arc_length(
+            ds, lambda q: np.hypot(bu + q * (2.0 * cu + 3.0 * du * q),
+                                   bv + q * (2.0 * cv + 3.0 * dv * q)),
+            1.0 / geom.length if normalized else 1.0)
         u = au + p * (bu + p * (cu + p * du))
         v = av + p * (bv + p * (cv + p * dv))
         h = np.arctan2(bv + p * (2.0 * cv + 3.0 * dv * p), bu + p * (2.0 * cu + 3.0 * du * p))
