@@ -111,6 +111,12 @@ class RouteSpec:
     xodr: Path | None = None
     lane_path: tuple[LanePathEntry, ...] = ()
 
+    @property
+    def input_files(self) -> tuple[Path, ...]:
+        """The files the route is read from (a centreline CSV, an OpenDRIVE map): inputs of
+        the protocol, never trials, even when they sit in the logs folder."""
+        return tuple(p for p in (self.centerline_csv, self.xodr) if p is not None)
+
 
 @dataclass(frozen=True)
 class Validity:

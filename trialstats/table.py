@@ -175,6 +175,10 @@ def metrics_table(logs_dir: str | Path, protocol: Protocol, jobs: int | None = N
     """
     logs_dir = Path(logs_dir)
     trials, unmatched = scan_folder(logs_dir)
+    # the route's own files (map, centreline CSV) may sit beside the protocol in the folder
+    route_files = {p.resolve() for p in protocol.route.input_files}
+    trials = [p for p in trials if p.resolve() not in route_files]
+    unmatched = [(p, why) for p, why in unmatched if p.resolve() not in route_files]
     trials, shared = _split_shared_stems(trials)
     rows: list[dict[str, Any]] = []
     for chunk in _rows(trials, logs_dir, protocol, jobs, show_progress):
