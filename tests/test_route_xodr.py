@@ -18,10 +18,16 @@ import xodrmaker as X
 
 from trialstats.cli import main
 from trialstats.errors import UsageError
-from trialstats.protocol import LanePathEntry, load_protocol, parse_protocol
+from trialstats.protocol import LanePathEntry, load_protocol
 from trialstats.route import Route
-from trialstats.synth import MetricTruth, WithinDesign, cell_means, compound_symmetry
-from trialstats.synth import simulate_trials, write_trial_logs
+from trialstats.synth import (
+    MetricTruth,
+    WithinDesign,
+    cell_means,
+    compound_symmetry,
+    simulate_trials,
+    write_trial_logs,
+)
 
 DESIGN = """name = "lanes"
 [design]

@@ -7,6 +7,7 @@ evaluation, never by ``trialstats.opendrive``.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -29,9 +30,9 @@ def spiral_end(x: float, y: float, h: float, k0: float, k1: float,
     n = max(1, math.ceil(length / 5.0))
     cuts = [length * i / n for i in range(n + 1)]
     dx = sum(quad(lambda u: math.cos(heading(u)), a, b, **QUAD)[0]
-             for a, b in zip(cuts[:-1], cuts[1:], strict=True))
+             for a, b in itertools.pairwise(cuts))
     dy = sum(quad(lambda u: math.sin(heading(u)), a, b, **QUAD)[0]
-             for a, b in zip(cuts[:-1], cuts[1:], strict=True))
+             for a, b in itertools.pairwise(cuts))
     return x + dx, y + dy, heading(length)
 
 

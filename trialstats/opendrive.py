@@ -39,6 +39,7 @@ lane-width semantics above; the geometry itself uses ``scipy.special.fresnel`` f
 
 from __future__ import annotations
 
+import itertools
 import math
 import xml.etree.ElementTree as ET
 from collections.abc import Callable, Sequence
@@ -681,7 +682,7 @@ def _road_samples(road: Road, lane: int, s0: float, s1: float, max_step: float,
     step = max_step
     for _ in range(6):
         pieces = [np.linspace(a, b, max(1, math.ceil((b - a) / step)) + 1)[:-1]
-                  for a, b in zip(knots[:-1], knots[1:], strict=True)]
+                  for a, b in itertools.pairwise(knots)]
         s = np.concatenate([*pieces, [s1]])
         x, y, _, t = lane_centre(road, lane, s, where)
         chord = float(np.hypot(np.diff(x), np.diff(y)).max()) if len(s) > 1 else 0.0
