@@ -150,3 +150,24 @@ def test_analyze_logs_driven_along_a_map_lane(tmp_path: Path) -> None:
     assert (tmp_path / "out" / "figures" / "route.png").is_file()
     anova = pd.read_csv(tmp_path / "out" / "anova.csv")
     assert set(anova["metric"]) >= {"D2C", "TCT", "SE"}
+
+
+def test_the_worked_example_of_docs_protocol_md(tmp_path: Path) -> None:
+    text = (Path(__file__).resolve().parents[1] / "docs" / "protocol.md").read_text()
+    section = text[text.index("### A route on an OpenDRIVE map"):]
+    toml = section[section.index("```toml\n") + 8:]
+    toml = toml[:toml.index("```")]
+    xml = section[section.index("```xml\n") + 7:]
+    xml = xml[:xml.index("```")]
+    path = write_protocol(tmp_path, toml.removeprefix("[route]\n"), xml)
+    route = Route.from_protocol(load_protocol(path))
+    # the numbers the docs quote, from the closed form written there
+    assert route.xy[0] == pytest.approx([0.0, -1.75], abs=1e-12)
+    assert route.xy[-1] == pytest.approx([61.75, 50.0], abs=1e-12)
+    assert route.length == pytest.approx(40 + 21.75 * math.pi / 2 + 30, abs=1e-3)
+    assert round(route.length, 2) == 104.16
+    assert route.width_m == 3.5 and not route.closed
+    # the curve (for the figures) is found from the polyline's turning, as for a centreline
+    # CSV; on a short arc the half-steps at its ends cost 1.5 % of the radius
+    (curve,) = route.curves
+    assert curve.radius == pytest.approx(21.75, rel=0.02)

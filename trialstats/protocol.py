@@ -275,7 +275,8 @@ def _parse_route(raw: Any, where: str, base: Path) -> RouteSpec:
         raise _err(where, "route.closed", "true or false")
     has_seg, has_csv = "segments" in raw, "centerline_csv" in raw
     if has_seg == has_csv:
-        raise UsageError(f"{where}: [route] needs exactly one of 'segments' or 'centerline_csv'")
+        raise UsageError(f"{where}: [route] needs exactly one of 'segments', 'centerline_csv' "
+                         "or 'xodr'")
     if has_csv:
         csv = base / _string(raw["centerline_csv"], where, "route.centerline_csv")
         if not csv.is_file():
