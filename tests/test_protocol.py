@@ -113,7 +113,7 @@ def test_errors_name_file_and_key(text: str, expected: str) -> None:
 
 def test_segments_and_csv_are_exclusive(tmp_path: Path) -> None:
     text = MINIMAL.replace("segments", 'centerline_csv = "c.csv"\nsegments')
-    with pytest.raises(UsageError, match="exactly one of 'segments' or 'centerline_csv'"):
+    with pytest.raises(UsageError, match="exactly one of 'segments', 'centerline_csv' or 'xodr'"):
         parse_protocol(text, "p.toml", tmp_path)
     text = MINIMAL.replace("segments = [{ straight = 100.0 }]", 'centerline_csv = "c.csv"')
     with pytest.raises(UsageError, match=r"'route.centerline_csv': expected an existing file"):
