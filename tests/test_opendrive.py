@@ -22,6 +22,7 @@ from trialstats.opendrive import (
     Geometry,
     lane_borders,
     lane_centre,
+    lane_curvature,
     lane_route,
     parse_xodr,
     reference_line,
@@ -333,3 +334,66 @@ def test_georeference_is_not_applied() -> None:
                       "]]></geoReference>")
     x, y, _ = reference_line(parse_xodr(text).roads["1"], np.array([0.0]))
     assert (x[0], y[0]) == (10.0, 20.0)
+
+
+def test_lane_curvature_against_finite_differences() -> None:
+    """The lane centre's curvature against (x'y'' - y'x'') / |P'|^3 by central differences of
+    its points, on every road and lane of the junction map (spirals, poly3, paramPoly3,
+    laneOffset and widening lanes), away from the joins of geometries and records."""
+    odr = parse_xodr(X.junction_map())
+    h = 1e-3
+    for rid, lanes in (("1", (-2, -1, 1)), ("10", (-1, 1)), ("2", (-1, 1))):
+        road = odr.roads[rid]
+        joins = np.array([g.s for g in road.geometry] + [60.0, 80.0, road.length])
+        s = np.linspace(0.5, road.length - 0.5, 157)
+        s = s[np.min(np.abs(s[:, None] - joins[None, :]), axis=1) > 0.1]
+        for ln in lanes:
+            pts = [lane_centre(road, ln, s + k * h)[:2] for k in (-1, 0, 1)]
+            (xm, ym), (x0, y0), (xp, yp) = pts
+            dx, dy = (xp - xm) / (2 * h), (yp - ym) / (2 * h)
+            ddx, ddy = (xp - 2 * x0 + xm) / h ** 2, (yp - 2 * y0 + ym) / h ** 2
+            expected = (dx * ddy - dy * ddx) / (dx * dx + dy * dy) ** 1.5
+            assert lane_curvature(road, ln, s) == pytest.approx(expected, abs=2e-6)
+
+
+def test_junction_map_reference_lines_by_ode_integration() -> None:
+    """Roads 1 and 10 integrated as one ODE x' = cos h, y' = sin h, h' = k(s) from road 1's
+    start (scipy's solve_ivp at tight tolerances, curvature written out here): every point of
+    their reference lines, and lane -1's centre at hand-computed offsets, to 1e-7 m."""
+    from scipy.integrate import solve_ivp
+
+    # road 1: line 30, spiral 0 -> 0.02 over 20, arc 0.02 over 25, spiral 0.02 -> -0.01 over
+    # 20; then road 10: arc -0.03 over 18 (tests/xodrmaker.py junction_map)
+    def k(s: float) -> float:
+        if s < 30:
+            return 0.0
+        if s < 50:
+            return 0.02 * (s - 30) / 20
+        if s < 75:
+            return 0.02
+        if s < 95:
+            return 0.02 - 0.03 * (s - 75) / 20
+        return -0.03
+
+    s = np.linspace(0.0, 113.0, 227)
+    sol = solve_ivp(lambda u, z: [math.cos(z[2]), math.sin(z[2]), k(u)], (0.0, 113.0),
+                    [5.0, -3.0, 0.1], t_eval=s, rtol=1e-12, atol=1e-12, max_step=0.5,
+                    method="DOP853")
+    odr = parse_xodr(X.junction_map())
+    r1, r10 = odr.roads["1"], odr.roads["10"]
+    on1 = s <= r1.length
+    x1, y1, h1 = reference_line(r1, s[on1])
+    x10, y10, h10 = reference_line(r10, s[~on1] - r1.length)
+    x, y = np.concatenate([x1, x10]), np.concatenate([y1, y10])
+    assert np.hypot(x - sol.y[0], y - sol.y[1]).max() < 1e-7
+    assert np.concatenate([h1, h10]) == pytest.approx(sol.y[2], abs=1e-9)
+    # lane -1 on road 1: laneOffset 0.2 + 0.001 s; width 3.25 + 0.01 s, then 3.85 from s = 60,
+    # plus 0.0005 ds^2 - 1e-5 ds^3 from s = 80
+    s1 = s[on1]
+    ds = np.clip(s1 - 80.0, 0.0, None)
+    w = np.where(s1 < 60, 3.25 + 0.01 * s1, 3.85 + 0.0005 * ds ** 2 - 1e-5 * ds ** 3)
+    t = 0.2 + 0.001 * s1 - w / 2
+    cx, cy, _, _ = lane_centre(r1, -1, s1)
+    ex = sol.y[0][on1] - t * np.sin(sol.y[2][on1])
+    ey = sol.y[1][on1] + t * np.cos(sol.y[2][on1])
+    assert np.hypot(cx - ex, cy - ey).max() < 1e-7

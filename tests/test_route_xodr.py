@@ -114,8 +114,16 @@ def test_closed_loop_of_two_roads(tmp_path: Path) -> None:
     r = LOOP_RADIUS + 1.75
     assert route.length == pytest.approx(2 * LOOP_STRAIGHT + 2 * math.pi * r, abs=2e-3)
     assert len(route.curves) == 2
-    # (found from the polyline's turning, as for a centreline CSV: radii to 0.3 %)
-    assert all(c.radius == pytest.approx(r, rel=3e-3) for c in route.curves)
+    # the lane centre's own curvature: 1 / r on both half circles
+    assert all(c.radius == pytest.approx(r, rel=1e-9) for c in route.curves)
+    assert route.curvature_at(np.array([10.0, 100.0])) == pytest.approx([0.0, 1 / r], rel=1e-9)
+    # driven the other way round (lane 1, against s): right turns inside, radius 30 - 1.75
+    write_protocol(tmp_path, 'xodr = "map.xodr"\npath = [ { road = 2, lane = 1 }, '
+                   '{ road = 1, lane = 1 } ]\n')
+    back = Route.from_protocol(load_protocol(path))
+    assert back.closed and [c.direction for c in back.curves] == ["right", "right"]
+    assert all(c.radius == pytest.approx(28.25, rel=1e-9) for c in back.curves)
+    assert back.length == pytest.approx(2 * LOOP_STRAIGHT + 2 * math.pi * 28.25, abs=2e-3)
     assert [c.angle_deg for c in route.curves] == pytest.approx([180.0, 180.0], abs=0.5)
     assert route.width_m == pytest.approx(3.5)
     with pytest.raises(UsageError, match=r"route\.closed = true, but the lane centre"):
@@ -167,7 +175,5 @@ def test_the_worked_example_of_docs_protocol_md(tmp_path: Path) -> None:
     assert route.length == pytest.approx(40 + 21.75 * math.pi / 2 + 30, abs=1e-3)
     assert round(route.length, 2) == 104.16
     assert route.width_m == 3.5 and not route.closed
-    # the curve (for the figures) is found from the polyline's turning, as for a centreline
-    # CSV; on a short arc the half-steps at its ends cost 1.5 % of the radius
     (curve,) = route.curves
-    assert curve.radius == pytest.approx(21.75, rel=0.02)
+    assert curve.radius == pytest.approx(21.75, rel=1e-9) and curve.direction == "left"

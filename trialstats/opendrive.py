@@ -488,9 +488,10 @@ def reference_line(road: Road, s: np.ndarray) -> tuple[np.ndarray, np.ndarray, n
     return x, y, h
 
 
-def _cubic_at(records: Sequence[Cubic], s: np.ndarray, origin: float = 0.0) -> np.ndarray:
-    """Piecewise cubic: at each ``s`` the record with the largest start <= ``s - origin``
-    (0 before the first record)."""
+def _cubic_at(records: Sequence[Cubic], s: np.ndarray, origin: float = 0.0,
+              deriv: int = 0) -> np.ndarray:
+    """Piecewise cubic (or its first or second derivative): at each ``s`` the record with the
+    largest start <= ``s - origin`` (0 before the first record)."""
     out = np.zeros_like(s)
     if not records:
         return out
@@ -503,8 +504,63 @@ def _cubic_at(records: Sequence[Cubic], s: np.ndarray, origin: float = 0.0) -> n
         r = records[i]
         sel = which == i
         d = local[sel] - r.start
-        out[sel] = r.a + d * (r.b + d * (r.c + d * r.d))
+        if deriv == 0:
+            out[sel] = r.a + d * (r.b + d * (r.c + d * r.d))
+        elif deriv == 1:
+            out[sel] = r.b + d * (2.0 * r.c + 3.0 * d * r.d)
+        else:
+            out[sel] = 2.0 * r.c + 6.0 * d * r.d
     return out
+
+
+def _geometry_curvature(geom: Geometry, ds: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Curvature (1/m, left positive) of one geometry at local arc lengths ``ds`` and its
+    derivative along the arc length."""
+    kind = geom.kind
+    if kind == "line":
+        return np.zeros_like(ds), np.zeros_like(ds)
+    if kind == "arc":
+        return np.full_like(ds, geom.param("curvature")), np.zeros_like(ds)
+    if kind == "spiral":
+        k0, k1 = geom.param("curvStart"), geom.param("curvEnd")
+        rate = (k1 - k0) / geom.length
+        return k0 + rate * ds, np.full_like(ds, rate)
+    if kind == "poly3":
+        _a, b, c, d = (geom.param(k) for k in "abcd")
+        u = _param_at_arc_length(
+            ds, lambda q: np.sqrt(1.0 + (b + q * (2.0 * c + 3.0 * d * q)) ** 2),
+            1.0 / math.sqrt(1.0 + b * b))
+        d1, d2, d3 = b + u * (2.0 * c + 3.0 * d * u), 2.0 * c + 6.0 * d * u, 6.0 * d
+        q = 1.0 + d1 * d1
+        k = d2 / q ** 1.5
+        dk_du = d3 / q ** 1.5 - 3.0 * d1 * d2 * d2 / q ** 2.5
+        return k, dk_du / np.sqrt(q)
+    _au, bu, cu, du, _av, bv, cv, dv = (geom.param(k) for k in
+                                      ("aU", "bU", "cU", "dU", "aV", "bV", "cV", "dV"))
+    normalized = dict(geom.params)["pRange"] == "normalized"
+    p = _param_at_arc_length(
+        ds, lambda q: np.hypot(bu + q * (2.0 * cu + 3.0 * du * q),
+                               bv + q * (2.0 * cv + 3.0 * dv * q)),
+        1.0 / geom.length if normalized else 1.0)
+    u1, u2, u3 = bu + p * (2.0 * cu + 3.0 * du * p), 2.0 * cu + 6.0 * du * p, 6.0 * du
+    v1, v2, v3 = bv + p * (2.0 * cv + 3.0 * dv * p), 2.0 * cv + 6.0 * dv * p, 6.0 * dv
+    cross, q = u1 * v2 - v1 * u2, u1 * u1 + v1 * v1
+    k = cross / q ** 1.5
+    dk_dp = (u1 * v3 - v1 * u3) / q ** 1.5 - 3.0 * cross * (u1 * u2 + v1 * v2) / q ** 2.5
+    return k, dk_dp / np.sqrt(q)
+
+
+def reference_curvature(road: Road, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Curvature of a road's reference line at ``s`` (1/m, left positive) and its ``d/ds``."""
+    s = np.asarray(s, dtype=float)
+    starts = np.array([g.s for g in road.geometry])
+    which = np.clip(np.searchsorted(starts, s, side="right") - 1, 0, len(starts) - 1)
+    k, dk = np.empty_like(s), np.empty_like(s)
+    for i in np.unique(which):
+        sel = which == i
+        g = road.geometry[i]
+        k[sel], dk[sel] = _geometry_curvature(g, s[sel] - g.s)
+    return k, dk
 
 
 def lane_offset(road: Road, s: np.ndarray) -> np.ndarray:
@@ -517,16 +573,17 @@ def _section_index(road: Road, s: np.ndarray) -> np.ndarray:
     return np.clip(np.searchsorted(starts, s, side="right") - 1, 0, len(starts) - 1)
 
 
-def lane_borders(road: Road, lane_id: int, s: np.ndarray,
-                 where: str = "<xodr>") -> tuple[np.ndarray, np.ndarray]:
+def lane_borders(road: Road, lane_id: int, s: np.ndarray, where: str = "<xodr>",
+                 deriv: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """Lateral positions ``t`` (m, left of the reference line) of a lane's inner and outer
     borders at road coordinates ``s``: ``laneOffset`` plus the widths of the lanes between it
-    and the centre lane (each a cubic in ``ds`` from its ``sOffset`` within the section)."""
+    and the centre lane (each a cubic in ``ds`` from its ``sOffset`` within the section).
+    ``deriv`` = 1 or 2: their first or second derivatives along ``s`` instead."""
     s = np.asarray(s, dtype=float)
     if lane_id == 0:
         raise UsageError(f"{where}: road {road.id}: lane 0 is the centre lane (no width); "
                          "choose a lane id < 0 (right) or > 0 (left)")
-    inner = lane_offset(road, s)
+    inner = _cubic_at(road.lane_offsets, s, 0.0, deriv)
     outer = inner.copy()
     sign = 1.0 if lane_id > 0 else -1.0
     which = _section_index(road, s)
@@ -540,7 +597,7 @@ def lane_borders(road: Road, lane_id: int, s: np.ndarray,
                 raise UsageError(f"{where}: line {sec.line}: road {road.id}: lane {j} does not "
                                  f"exist in the laneSection at s = {sec.s:g} (lanes: "
                                  f"{sorted(k for k in sec.lanes if k)})")
-            w = _cubic_at(lane.widths, s[sel], sec.s)
+            w = _cubic_at(lane.widths, s[sel], sec.s, deriv)
             if j == lane_id:
                 inner[sel], outer[sel] = t, t + sign * w
             else:
@@ -560,6 +617,26 @@ def lane_centre(road: Road, lane_id: int, s: np.ndarray, where: str = "<xodr>"
     t = 0.5 * (inner + outer)
     x, y, h = reference_line(road, s)
     return x - t * np.sin(h), y + t * np.cos(h), h, t
+
+
+def lane_curvature(road: Road, lane_id: int, s: np.ndarray,
+                   where: str = "<xodr>") -> np.ndarray:
+    """Curvature (1/m, left of increasing ``s`` positive) of the lane's centre at ``s``.
+
+    For ``P(s) = R(s) + t(s) N(s)`` on a reference line of curvature ``k`` (``T' = k N``,
+    ``N' = -k T``): ``P' = (1 - k t) T + t' N`` and
+    ``P'' = -(k' t + 2 k t') T + ((1 - k t) k + t'') N``, so the curvature
+    ``(P' x P'') / |P'|^3`` is
+    ``((1 - k t)^2 k + (1 - k t) t'' + t' (k' t + 2 k t')) / ((1 - k t)^2 + t'^2)^(3/2)``
+    (``k / (1 - k t)`` where the offset is constant).
+    """
+    s = np.asarray(s, dtype=float)
+    k, dk = reference_curvature(road, s)
+    t = 0.5 * np.add(*lane_borders(road, lane_id, s, where))
+    t1 = 0.5 * np.add(*lane_borders(road, lane_id, s, where, 1))
+    t2 = 0.5 * np.add(*lane_borders(road, lane_id, s, where, 2))
+    a = 1.0 - k * t
+    return (a * a * k + a * t2 + t1 * (dk * t + 2.0 * k * t1)) / (a * a + t1 * t1) ** 1.5
 
 
 def _drivable(lane: Lane | None) -> bool:
@@ -672,11 +749,14 @@ def _connected(odr: OpenDriveMap, a: LanePathEntry, b: LanePathEntry) -> str | N
 
 
 def _road_samples(road: Road, lane: int, s0: float, s1: float, max_step: float,
-                  where: str) -> tuple[np.ndarray, np.ndarray]:
-    """Lane-centre points and the half width of the drivable band from s0 to s1, at most
-    ``max_step`` apart along the lane centre (geometry and lane-section starts are vertices)."""
+                  where: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Lane-centre points, their curvature and the half width of the drivable band from s0 to
+    s1 in driving order, at most ``max_step`` apart along the lane centre (the starts of
+    geometries, lane sections and polynomial records are vertices)."""
     breaks = [g.s for g in road.geometry] + [sec.s for sec in road.sections]
     breaks += [o.start for o in road.lane_offsets]
+    breaks += [sec.s + w.start for sec in road.sections for ln in sec.lanes.values()
+               for w in ln.widths]
     inner = sorted({b for b in breaks if s0 < b < s1})
     knots = np.array([s0, *inner, s1])
     step = max_step
@@ -693,9 +773,12 @@ def _road_samples(road: Road, lane: int, s0: float, s1: float, max_step: float,
     right, left = road_edges(road, lane, s, where)
     half = np.minimum(t - right, left - t)
     xy = np.column_stack([x, y])
-    if lane > 0:  # driven against s
-        xy, half = xy[::-1], half[::-1]
-    return xy, half
+    if lane < 0:
+        return xy, lane_curvature(road, lane, s, where), half
+    # driven against s: reversed, turning the other way; a vertex's curvature is that of the
+    # stretch after it in driving order, i.e. just below its s
+    kappa = -lane_curvature(road, lane, np.maximum(np.nextafter(s, -np.inf), 0.0), where)
+    return xy[::-1], kappa[::-1], half[::-1]
 
 
 @dataclass(frozen=True)
@@ -705,6 +788,9 @@ class LaneRoute:
     xy: np.ndarray
     #: twice the smallest distance from the lane centre to an edge of the drivable band (m)
     width_m: float
+    #: curvature of the lane centre at each point (1/m, left of the driving direction
+    #: positive), of the stretch that follows the point
+    curvature: np.ndarray
 
 
 def lane_route(odr: OpenDriveMap, path: Sequence[LanePathEntry],
@@ -733,8 +819,9 @@ def lane_route(odr: OpenDriveMap, path: Sequence[LanePathEntry],
                              "and the last entry's end may be cut)")
     pts: list[np.ndarray] = []
     halves: list[np.ndarray] = []
+    kappas: list[np.ndarray] = []
     for i, (e, (road, s0, s1)) in enumerate(zip(path, checked, strict=True)):
-        xy, half = _road_samples(road, e.lane, s0, s1, max_step, odr.where)
+        xy, kappa, half = _road_samples(road, e.lane, s0, s1, max_step, odr.where)
         if pts:
             gap = float(np.hypot(*(xy[0] - pts[-1][-1])))
             if gap > JOIN_TOL_M:
@@ -743,11 +830,14 @@ def lane_route(odr: OpenDriveMap, path: Sequence[LanePathEntry],
                     f"{_describe(i - 1, path[i - 1])} ends (lane centres at "
                     f"({pts[-1][-1][0]:.3f}, {pts[-1][-1][1]:.3f}) and ({xy[0][0]:.3f}, "
                     f"{xy[0][1]:.3f})): the roads are linked but their geometry does not meet")
-            xy, half = xy[1:], half[1:]  # the shared point once
+            # the shared point once, with the curvature of the road that follows it
+            kappas[-1] = np.append(kappas[-1][:-1], kappa[0])
+            xy, half, kappa = xy[1:], half[1:], kappa[1:]
         pts.append(xy)
         halves.append(half)
+        kappas.append(kappa)
     width = 2.0 * float(np.concatenate(halves).min())
     if not width > 0:
         raise UsageError(f"{odr.where}: the lanes of route.path have no positive width "
                          "somewhere along the path; give route.width_m")
-    return LaneRoute(np.vstack(pts), width)
+    return LaneRoute(np.vstack(pts), width, np.concatenate(kappas))

@@ -196,14 +196,15 @@ class Route:
         """The centre of the lanes of ``spec.lane_path`` in an OpenDRIVE map.
 
         The lane centre is sampled exactly on the map's geometry at most ``max_step`` apart
-        (``trialstats.opendrive.lane_route``), so unlike a centreline CSV it is not resampled.
+        (``trialstats.opendrive.lane_route``), so unlike a centreline CSV it is not resampled,
+        and its curvature is the lane centre's own (not the polyline's turning).
         """
         from trialstats import opendrive
 
         assert spec.xodr is not None
         where = str(spec.xodr)
         lanes = opendrive.lane_route(opendrive.read_xodr(spec.xodr), spec.lane_path, max_step)
-        xy = lanes.xy
+        xy, kappa = lanes.xy, lanes.curvature
         width = spec.width_m if spec.width_m is not None else lanes.width_m
         gap = float(np.hypot(*(xy[-1] - xy[0])))
         closed = spec.closed
@@ -216,7 +217,8 @@ class Route:
         if closed:
             # the loop's last point is its first (a mm gap would be a kinked closing segment)
             xy = np.vstack([xy[:-1], xy[:1]])
-        route = cls(xy, width, closed)
+            kappa = np.append(kappa[:-1], kappa[0])
+        route = cls(xy, width, closed, (), kappa)
         return cls(xy, width, closed, _curves_from_curvature(route), route.curvature)
 
     @classmethod
