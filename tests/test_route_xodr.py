@@ -146,11 +146,13 @@ def test_analyze_logs_driven_along_a_map_lane(tmp_path: Path) -> None:
     table = simulate_trials(design, truths, 6, 2, seed=3)
     logs = tmp_path / "logs"
     written = write_trial_logs(table, protocol, logs, seed=3)
-    # the protocol copied into the logs folder names the map relative to itself
-    (logs / "map.xodr").write_text(X.loop_map(LOOP_RADIUS, LOOP_STRAIGHT), encoding="utf-8")
+    # the writer copies the map beside the protocol's copy, which names it relative to itself
+    assert (logs / "map.xodr").read_text() == X.loop_map(LOOP_RADIUS, LOOP_STRAIGHT)
     assert main(["analyze", str(logs), "--out", str(tmp_path / "out")]) == 0
     metrics = pd.read_csv(tmp_path / "out" / "metrics.csv")
+    # the map in the logs folder is an input of the protocol, not a trial: no row
     assert len(metrics) == len(written) == 24 and metrics["valid"].all()
+    assert "map.xodr" not in set(metrics["file"])
     merged = metrics.merge(written, on="file", suffixes=("", "_true"))
     for name in ("D2C", "TCT", "SE"):
         assert merged[name].to_numpy() == pytest.approx(merged[f"{name}_true"].to_numpy(),
@@ -177,3 +179,25 @@ def test_the_worked_example_of_docs_protocol_md(tmp_path: Path) -> None:
     assert route.width_m == 3.5 and not route.closed
     (curve,) = route.curves
     assert curve.radius == pytest.approx(21.75, rel=1e-9) and curve.direction == "left"
+
+
+def test_a_centreline_csv_in_the_logs_folder_is_not_a_trial(tmp_path: Path) -> None:
+    from trialstats.table import metrics_table
+
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    (logs / "centre.csv").write_text("x,y\n0,0\n50,0\n100,0\n")
+    path = logs / "protocol.toml"
+    path.write_text(DESIGN + '[route]\nwidth_m = 4.0\ncenterline_csv = "centre.csv"\n')
+    table = metrics_table(logs, load_protocol(path), jobs=1)
+    assert table.empty  # before, centre.csv was read as a trial log and excluded as an error
+
+
+def test_simulated_logs_carry_the_map_their_protocol_names(tmp_path: Path) -> None:
+    from trialstats.sim.writer import write_protocol as write_sim_protocol
+
+    protocol = load_protocol(write_protocol(tmp_path / "proto", LOOP_ROUTE, X.loop_map()))
+    write_sim_protocol(tmp_path / "sim", protocol)
+    copied = load_protocol(tmp_path / "sim" / "protocol.toml")
+    assert copied.route.xodr == tmp_path / "sim" / "map.xodr"
+    assert (tmp_path / "sim" / "map.xodr").read_text() == X.loop_map()

@@ -486,6 +486,30 @@ def load_protocol(path: str | Path) -> Protocol:
     return Protocol(**{**proto.__dict__, "path": path.resolve()})
 
 
+def copy_route_files(protocol: Protocol, folder: str | Path) -> list[Path]:
+    """Copy the route's files (map, centreline CSV) that lie in or below the protocol's folder
+    into ``folder`` at the same relative path, so a folder written with a copy of the protocol
+    (simulated or synthetic logs) can be analyzed on its own. Returns the copies.
+
+    A file elsewhere (``"../maps/town.xodr"``) is not copied: the copied protocol then names a
+    file that a later run reports as missing.
+    """
+    if protocol.path is None:
+        return []
+    base = protocol.path.parent.resolve()
+    copies = []
+    for src in protocol.route.input_files:
+        try:
+            rel = src.resolve().relative_to(base)
+        except ValueError:
+            continue
+        dst = Path(folder) / rel
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        dst.write_bytes(src.read_bytes())
+        copies.append(dst)
+    return copies
+
+
 def bundled_protocol_path() -> Path:
     """The study's protocol shipped inside the package (a copy of ``protocols/eptgc.toml``)."""
     return Path(__file__).parent / "data" / "eptgc.toml"

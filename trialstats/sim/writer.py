@@ -18,7 +18,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from trialstats._atomic import atomic_write_bytes, atomic_write_text
-from trialstats.protocol import Protocol
+from trialstats.protocol import Protocol, copy_route_files
 
 if TYPE_CHECKING:
     from trialstats.sim.runner import TrialResult
@@ -85,3 +85,4 @@ def write_trial(folder: Path, result: TrialResult) -> None:
 def write_protocol(folder: Path, protocol: Protocol) -> None:
     """``protocol.toml``: a verbatim copy of the protocol the logs were simulated with."""
     atomic_write_text(Path(folder) / "protocol.toml", protocol.source_text)
+    copy_route_files(protocol, folder)  # the map or centreline CSV the copy names

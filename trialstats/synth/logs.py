@@ -31,7 +31,7 @@ import numpy as np
 import pandas as pd
 
 from trialstats._atomic import atomic_dir
-from trialstats.protocol import Protocol
+from trialstats.protocol import Protocol, copy_route_files
 from trialstats.route import Route
 
 RATE_HZ = 20.0
@@ -122,6 +122,7 @@ def write_trial_logs(table: pd.DataFrame, protocol: Protocol, folder: str | Path
     files, tcts = [], []
     with atomic_dir(folder) as work:
         (work / "protocol.toml").write_text(protocol.source_text, encoding="utf-8")
+        copy_route_files(protocol, work)  # the map or centreline the copy names
         for r in table.to_dict("records"):
             values = {k: r[k] for k in keys}
             stem = "_".join(str(values[k]) for k in keys[:-1]) + f"_r{values[keys[-1]]}"
