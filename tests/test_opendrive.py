@@ -325,6 +325,41 @@ def test_bad_maps_are_one_line_usage_errors(text: str, message: str) -> None:
     assert "\n" not in str(info.value)
 
 
+def test_planview_must_cover_the_road() -> None:
+    r = X.RoadMaker(1, 0.0, 0.0, 0.0).line(10.0).line(10.0)
+    r.lanes_xml = X.section(0.0, "", X.lane(-1, X.width(0.0, 3.0)))
+    text = r.xml()
+    with pytest.raises(UsageError, match=r"m\.xodr: line \d+: <road>: road 1: its planView ends "
+                       r"at s = 20, short of the road's length 25"):
+        parse_xodr(X.document(text.replace('length="20.0"', 'length="25.0"', 1)), "m.xodr")
+    with pytest.raises(UsageError, match=r"<geometry>: road 1: starts at s = 12, but the "
+                       r"previous geometry's end is at s = 10"):
+        parse_xodr(X.document(text.replace('s="10.0"', 's="12.0"')), "m.xodr")
+
+
+def test_lane_beyond_the_curve_radius_is_refused() -> None:
+    r = X.RoadMaker(1, 0.0, 0.0, 0.0).arc(10.0, 0.5)  # radius 2 m, turning left
+    r.lanes_xml = X.section(0.0, X.lane(1, X.width(0.0, 3.5)), X.lane(-1, X.width(0.0, 3.5)))
+    odr = parse_xodr(X.document(r.xml()), "m.xodr")
+    assert lane_route(odr, [LanePathEntry("1", -1)]).width_m == pytest.approx(3.5)
+    # lane 1 lies inside the turn: 1.75 m from a 2 m radius is still a curve (radius 0.25 m),
+    # a 4.5 m lane's centre at 2.25 m is past the centre of the turn
+    assert lane_route(odr, [LanePathEntry("1", 1)]).xy.shape[0] > 2
+    r.lanes_xml = X.section(0.0, X.lane(1, X.width(0.0, 4.5)), "")
+    with pytest.raises(UsageError, match=r"m\.xodr: road 1: lane 1's centre lies 2.25 m from "
+                       r"the reference line at s = 0, beyond the curve's radius 2 m"):
+        lane_route(parse_xodr(X.document(r.xml()), "m.xodr"), [LanePathEntry("1", 1)])
+
+
+def test_docstring_examples_of_opendrive() -> None:
+    import doctest
+
+    import trialstats.opendrive
+
+    result = doctest.testmod(trialstats.opendrive, optionflags=doctest.NORMALIZE_WHITESPACE)
+    assert result.attempted > 0 and result.failed == 0
+
+
 def test_georeference_is_not_applied() -> None:
     # the header's geoReference (a PROJ string) relates the map frame to the globe; the route
     # stays in the map frame, which is the one simulators log in

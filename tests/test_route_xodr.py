@@ -92,7 +92,8 @@ def test_route_from_a_junction_map(tmp_path: Path) -> None:
     assert Route.from_protocol(load_protocol(path)).width_m == 8.0
 
 
-def test_route_error_names_the_map_and_stops_before_any_trial(tmp_path: Path) -> None:
+def test_route_error_names_the_map_and_stops_before_any_trial(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     path = write_protocol(tmp_path / "logs", 'xodr = "map.xodr"\npath = [ { road = 1, lane = -1 }'
                           ', { road = 2, lane = -1 } ]\n', X.junction_map())
     with pytest.raises(UsageError, match=rf"^{tmp_path}/logs/map\.xodr: route\.path\[1\]"):
@@ -100,6 +101,9 @@ def test_route_error_names_the_map_and_stops_before_any_trial(tmp_path: Path) ->
     # the CLI: one line, exit 2, no output folder
     assert main(["metrics", str(tmp_path / "logs"), "--out", str(tmp_path / "m.csv")]) == 2
     assert not (tmp_path / "m.csv").exists()
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "Traceback" not in err
+    assert "map.xodr: route.path[1] (road 2, lane -1) does not follow route.path[0]" in err
 
 
 LOOP_RADIUS, LOOP_STRAIGHT = 30.0, 60.0

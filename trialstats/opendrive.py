@@ -58,8 +58,11 @@ from trialstats.protocol import LanePathEntry
 DRIVABLE = frozenset({"driving", "entry", "exit", "onramp", "offramp", "connectingramp",
                       "bidirectional"})
 GEOMETRY_KINDS = ("line", "arc", "spiral", "poly3", "paramPoly3")
-#: consecutive roads of a path must meet within this distance (m) at their lane centres
+#: consecutive roads of a path must meet within this distance (m) at their lane centres, and
+#: a road's planView geometries must cover its s range within it
 JOIN_TOL_M = 0.01
+#: longest path sampled (m): 4 million points at 0.25 m; more is a broken or hostile map
+MAX_PATH_M = 1.0e6
 #: a spiral whose curvature is almost constant is summed numerically: the unit-clothoid form
 #: subtracts two Fresnel values far out on the spiral, which loses digits when
 #: |curvStart| / sqrt(pi |curvature rate|) is large
@@ -285,8 +288,21 @@ def _parse_road(rd: _Reader, road: ET.Element) -> Road:
     plan = road.find("planView")
     if plan is None or not plan.findall("geometry"):
         raise rd.error(road, f"road {rid} has no <planView> geometry")
+    if length <= 0:
+        raise rd.error(road, f"road {rid}: attribute 'length' = {length:g}: expected > 0")
     geometry = tuple(sorted((_parse_geometry(rd, g) for g in plan.findall("geometry")),
                             key=lambda g: g.s))
+    # the geometries must tile [0, length]: a gap would be extrapolated from the geometry
+    # before it, silently
+    ends = [0.0, *(g.s + g.length for g in geometry)]
+    for g, prev_end in zip(geometry, ends[:-1], strict=True):
+        if abs(g.s - prev_end) > JOIN_TOL_M:
+            where = "the road's start" if prev_end == 0.0 else "the previous geometry's end"
+            raise UsageError(f"{rd.where}: line {g.line}: <geometry>: road {rid}: starts at "
+                             f"s = {g.s:g}, but {where} is at s = {prev_end:g}")
+    if ends[-1] < length - JOIN_TOL_M:
+        raise rd.error(road, f"road {rid}: its planView ends at s = {ends[-1]:g}, short of the "
+                       f"road's length {length:g}")
     lanes = road.find("lanes")
     if lanes is None or not lanes.findall("laneSection"):
         raise rd.error(road, f"road {rid} has no <lanes> with a <laneSection>")
@@ -759,6 +775,16 @@ def _road_samples(road: Road, lane: int, s0: float, s1: float, max_step: float,
                for w in ln.widths]
     inner = sorted({b for b in breaks if s0 < b < s1})
     knots = np.array([s0, *inner, s1])
+    probe = np.linspace(s0, s1, max(2, math.ceil((s1 - s0) / max_step) + 1))
+    k, _ = reference_curvature(road, probe)
+    _, _, _, t_probe = lane_centre(road, lane, probe, where)
+    fold = np.flatnonzero(1.0 - k * t_probe <= 0.0)
+    if fold.size:
+        i = fold[0]
+        raise UsageError(f"{where}: road {road.id}: lane {lane}'s centre lies "
+                         f"{abs(t_probe[i]):.3g} m from the reference line at s = "
+                         f"{probe[i]:g}, beyond the curve's radius {1 / abs(k[i]):.3g} m "
+                         "(the lane folds over itself)")
     step = max_step
     for _ in range(6):
         pieces = [np.linspace(a, b, max(1, math.ceil((b - a) / step)) + 1)[:-1]
@@ -805,6 +831,10 @@ def lane_route(odr: OpenDriveMap, path: Sequence[LanePathEntry],
     if not path:
         raise UsageError(f"{odr.where}: route.path is empty")
     checked = [_check_entry(odr, i, e) for i, e in enumerate(path)]
+    total = sum(s1 - s0 for _, s0, s1 in checked)
+    if total > MAX_PATH_M:
+        raise UsageError(f"{odr.where}: route.path is {total:.4g} m of road, more than the "
+                         f"{MAX_PATH_M:g} m a route may have")
     for i in range(1, len(path)):
         why = _connected(odr, path[i - 1], path[i])
         if why is not None:
