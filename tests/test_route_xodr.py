@@ -205,3 +205,20 @@ def test_simulated_logs_carry_the_map_their_protocol_names(tmp_path: Path) -> No
     copied = load_protocol(tmp_path / "sim" / "protocol.toml")
     assert copied.route.xodr == tmp_path / "sim" / "map.xodr"
     assert (tmp_path / "sim" / "map.xodr").read_text() == X.loop_map()
+
+
+def test_a_lane_that_tapers_to_nothing_needs_width_m(tmp_path: Path) -> None:
+    # lane -2 narrows from 3.5 m to 0 over s = 50 ... 100 (3.5 - 3 * 3.5 ds^2 / 50^2 + ...)
+    r = X.RoadMaker(1, 0.0, 0.0, 0.0).line(100.0)
+    taper = X.width(0.0, 3.5) + X.width(50.0, 3.5, 0.0, -3 * 3.5 / 50 ** 2, 2 * 3.5 / 50 ** 3)
+    r.lanes_xml = X.section(0.0, "", X.lane(-1, X.width(0.0, 3.5)) + X.lane(-2, taper))
+    route = 'xodr = "map.xodr"\npath = [ { road = 1, lane = -2 } ]\n'
+    path = write_protocol(tmp_path, route, X.document(r.xml()))
+    with pytest.raises(UsageError, match=r"map\.xodr: route\.path\[0\] \(road 1, lane -2\) at "
+                       r"s = 100: the lane centre is 0.00 m from the edge of the drivable lanes, "
+                       r"so the road width for the off-road rule would be 0.00 m \(under 1 m\)"):
+        Route.from_protocol(load_protocol(path))
+    write_protocol(tmp_path, route + "width_m = 3.5\n")
+    assert Route.from_protocol(load_protocol(path)).width_m == 3.5
+    write_protocol(tmp_path, route.replace("-2 }", "-2, s = [0.0, 50.0] }"))
+    assert Route.from_protocol(load_protocol(path)).width_m == pytest.approx(3.5)

@@ -765,10 +765,10 @@ def _connected(odr: OpenDriveMap, a: LanePathEntry, b: LanePathEntry) -> str | N
 
 
 def _road_samples(road: Road, lane: int, s0: float, s1: float, max_step: float,
-                  where: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Lane-centre points, their curvature and the half width of the drivable band from s0 to
-    s1 in driving order, at most ``max_step`` apart along the lane centre (the starts of
-    geometries, lane sections and polynomial records are vertices)."""
+                  where: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Lane-centre points, their curvature, the half width of the drivable band and the road's
+    s from s0 to s1 in driving order, at most ``max_step`` apart along the lane centre (the
+    starts of geometries, lane sections and polynomial records are vertices)."""
     breaks = [g.s for g in road.geometry] + [sec.s for sec in road.sections]
     breaks += [o.start for o in road.lane_offsets]
     breaks += [sec.s + w.start for sec in road.sections for ln in sec.lanes.values()
@@ -800,11 +800,11 @@ def _road_samples(road: Road, lane: int, s0: float, s1: float, max_step: float,
     half = np.minimum(t - right, left - t)
     xy = np.column_stack([x, y])
     if lane < 0:
-        return xy, lane_curvature(road, lane, s, where), half
+        return xy, lane_curvature(road, lane, s, where), half, s
     # driven against s: reversed, turning the other way; a vertex's curvature is that of the
     # stretch after it in driving order, i.e. just below its s
     kappa = -lane_curvature(road, lane, np.maximum(np.nextafter(s, -np.inf), 0.0), where)
-    return xy[::-1], kappa[::-1], half[::-1]
+    return xy[::-1], kappa[::-1], half[::-1], s[::-1]
 
 
 @dataclass(frozen=True)
@@ -817,6 +817,9 @@ class LaneRoute:
     #: curvature of the lane centre at each point (1/m, left of the driving direction
     #: positive), of the stretch that follows the point
     curvature: np.ndarray
+    #: where the drivable band is narrowest ("route.path[i] (road r, lane l) at s = ..."),
+    #: for an error when ``width_m`` is not positive and the protocol gives none
+    narrowest: str = ""
 
 
 def lane_route(odr: OpenDriveMap, path: Sequence[LanePathEntry],
@@ -850,8 +853,12 @@ def lane_route(odr: OpenDriveMap, path: Sequence[LanePathEntry],
     pts: list[np.ndarray] = []
     halves: list[np.ndarray] = []
     kappas: list[np.ndarray] = []
+    narrowest = (math.inf, "")
     for i, (e, (road, s0, s1)) in enumerate(zip(path, checked, strict=True)):
-        xy, kappa, half = _road_samples(road, e.lane, s0, s1, max_step, odr.where)
+        xy, kappa, half, s = _road_samples(road, e.lane, s0, s1, max_step, odr.where)
+        j = int(np.argmin(half))
+        if half[j] < narrowest[0]:
+            narrowest = (float(half[j]), f"{_describe(i, e)} at s = {s[j]:.6g}")
         if pts:
             gap = float(np.hypot(*(xy[0] - pts[-1][-1])))
             if gap > JOIN_TOL_M:
@@ -867,7 +874,4 @@ def lane_route(odr: OpenDriveMap, path: Sequence[LanePathEntry],
         halves.append(half)
         kappas.append(kappa)
     width = 2.0 * float(np.concatenate(halves).min())
-    if not width > 0:
-        raise UsageError(f"{odr.where}: the lanes of route.path have no positive width "
-                         "somewhere along the path; give route.width_m")
-    return LaneRoute(np.vstack(pts), width, np.concatenate(kappas))
+    return LaneRoute(np.vstack(pts), width, np.concatenate(kappas), narrowest[1])

@@ -28,6 +28,8 @@ from trialstats.protocol import Protocol, RouteSpec
 MAX_STEP_M = 0.25
 #: a route given by segments is a closed loop when it ends this close to its start (m)
 CLOSE_TOL_M = 0.01
+#: narrowest road width (m) taken from an OpenDRIVE map's lanes without a width_m
+MIN_LANE_WIDTH_M = 1.0
 #: the tracking window: a sample may lie at most this far behind the previous sample's s ...
 WINDOW_BACK_M = 10.0
 #: ... or this far plus twice the distance travelled since it ahead (s runs faster than the
@@ -206,6 +208,14 @@ class Route:
         lanes = opendrive.lane_route(opendrive.read_xodr(spec.xodr), spec.lane_path, max_step)
         xy, kappa = lanes.xy, lanes.curvature
         width = spec.width_m if spec.width_m is not None else lanes.width_m
+        if spec.width_m is None and not lanes.width_m >= MIN_LANE_WIDTH_M:
+            # e.g. a lane that tapers to nothing where it merges: its centre is its edge, and
+            # every trial would be off the road
+            raise UsageError(f"{where}: {lanes.narrowest}: the lane centre is "
+                             f"{max(lanes.width_m, 0.0) / 2:.2f} m from the edge of the drivable "
+                             f"lanes, so the road width for the off-road rule would be "
+                             f"{max(lanes.width_m, 0.0):.2f} m (under {MIN_LANE_WIDTH_M:g} m); "
+                             "cut the path before it (s = [from, to]) or give route.width_m")
         gap = float(np.hypot(*(xy[-1] - xy[0])))
         closed = spec.closed
         if closed is None:
