@@ -21,9 +21,13 @@ The map is read in its own plane frame (the planView's ``x, y``). ``<geoReferenc
 header's ``<offset>`` only relate that frame to geographic coordinates and are not applied (the
 logs must be in the map frame); elevation, superelevation and lateral shape are 3-D and ignored.
 
-Written here rather than taken from a library: the maintained Python OpenDRIVE packages either
-need a native build (CARLA's map, libOpenDRIVE bindings) or do not expose lane centres with the
-lane-width semantics above; the geometry itself uses ``scipy.special.fresnel`` for clothoids.
+Written here rather than taken from a library (the clothoids do use ``scipy.special.fresnel``):
+``pyopendrive`` needs Python 3.12; ``pyxodr`` (and its fork ``pyxodr-omega-prime``) returns lane
+lines only as points at a fixed resolution, built point by point (within 6 mm of the exact lane
+centre on the junction map of ``tests/test_opendrive.py``), with lxml, shapely and matplotlib
+as dependencies and no element or line in its errors; CARLA's reader (``carla.Map``) is a 34 MB
+simulator client computing in float32. The checks here need the geometry evaluated exactly at
+any ``s`` (1e-9 m) and errors that name the element and its line.
 
 >>> text = '''<OpenDRIVE><header/>
 ... <road id="1" length="100" junction="-1"><planView>
