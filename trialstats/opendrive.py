@@ -430,19 +430,38 @@ def _spiral_local(ds: np.ndarray, k0: float, k1: float,
 def _param_at_arc_length(ds: np.ndarray, speed: Callable[[np.ndarray], np.ndarray],
                          p_per_m: float) -> np.ndarray:
     """The curve parameter ``p`` at which the arc length from ``p = 0`` is ``ds``, for a curve
-    whose ``|dP/dp|`` is ``speed(p)``: Newton's method on the arc length summed by composite
-    Gauss-Legendre (32 panels of 16 nodes; the integrand is smooth, so this is exact to
-    rounding). ``p_per_m`` is the first guess's scale."""
-    def arc(p: np.ndarray) -> np.ndarray:
-        edges = p[:, None] * np.arange(33)[None, :] / 32.0
-        nodes = edges[:, :-1, None] + (edges[:, 1:, None] - edges[:, :-1, None]) * _GL_X
-        return ((edges[:, 1:, None] - edges[:, :-1, None]) * _GL_W * speed(nodes)).sum((1, 2))
+    whose ``|dP/dp|`` is ``speed(p)`` (> 0).
 
-    p = ds * p_per_m
-    for _ in range(50):
-        step = (arc(p) - ds) / speed(p)
+    A table of the arc length at panel edges about 1 m of curve apart (16-point Gauss-Legendre
+    per panel: the integrand is smooth, so each panel is exact to rounding), then Newton's
+    method inside each sample's panel, integrating only from the panel's start. ``p_per_m``
+    (the parameter per metre, roughly) sizes the panels.
+    """
+    ds = np.asarray(ds, dtype=float)
+    if ds.size == 0:
+        return ds.copy()
+    target = float(ds.max())
+
+    def panels(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        nodes = a[..., None] + (b - a)[..., None] * _GL_X
+        return (b - a) * (speed(nodes) * _GL_W).sum(axis=-1)
+
+    p_end = max(target * p_per_m, 1e-12)
+    while True:  # grow the table until it reaches the farthest sample
+        edges = np.linspace(0.0, p_end, max(8, math.ceil(target) + 1) + 1)
+        cum = np.concatenate([[0.0], np.cumsum(panels(edges[:-1], edges[1:]))])
+        if cum[-1] >= target:
+            break
+        p_end *= 1.5 * target / max(cum[-1], 1e-12)
+    i = np.clip(np.searchsorted(cum, ds, side="right") - 1, 0, len(edges) - 2)
+    a = edges[i]
+    rest = ds - cum[i]
+    # start from the linear interpolation inside the panel
+    p = a + (edges[i + 1] - a) * rest / (cum[i + 1] - cum[i])
+    for _ in range(30):
+        step = (panels(a, p) - rest) / speed(p)
         p = p - step
-        if np.all(np.abs(step) < 1e-13 * np.maximum(1.0, np.abs(p))):
+        if np.all(np.abs(step) <= 1e-14 * np.maximum(1.0, np.abs(p))):
             break
     return p
 
