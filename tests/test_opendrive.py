@@ -432,3 +432,49 @@ def test_junction_map_reference_lines_by_ode_integration() -> None:
     ex = sol.y[0][on1] - t * np.sin(sol.y[2][on1])
     ey = sol.y[1][on1] + t * np.cos(sol.y[2][on1])
     assert np.hypot(cx - ex, cy - ey).max() < 1e-7
+
+
+def test_a_lane_renumbered_between_sections_is_followed_by_its_links() -> None:
+    # from s = 40 a turn pocket opens next to the centre on each side (0 -> 3 m over 20 m):
+    # the through lane (3.5 m) is -1 before it and -2 after it; lane 1 (4 m) becomes lane 2
+    def pocket() -> str:
+        return X.width(0.0, 0.0, 0.0, 3 * 3.0 / 20 ** 2, -2 * 3.0 / 20 ** 3) + X.width(20.0, 3.0)
+
+    r = X.RoadMaker(1, 0.0, 0.0, 0.0).line(100.0)
+    r.lanes_xml = (
+        X.section(0.0, X.lane(1, X.width(0.0, 4.0), succ=2),
+                  X.lane(-1, X.width(0.0, 3.5), succ=-2))
+        + X.section(40.0, X.lane(1, pocket()) + X.lane(2, X.width(0.0, 4.0), pred=1),
+                    X.lane(-1, pocket()) + X.lane(-2, X.width(0.0, 3.5), pred=-1)))
+    odr = parse_xodr(X.document(r.xml()), "m.xodr")
+    def pocket_width(s: np.ndarray) -> np.ndarray:
+        d = np.clip(s - 40.0, 0.0, 20.0)
+        return 3 * 3.0 / 20 ** 2 * d ** 2 - 2 * 3.0 / 20 ** 3 * d ** 3
+
+    # the road runs along +x from the origin, so a vertex's x is its s and its y is t: by
+    # hand, -3.5 / 2 before the pocket and -(pocket width) - 3.5 / 2 from s = 40 on
+    right = lane_route(odr, [LanePathEntry("1", -1)]).xy
+    assert right[:, 1] == pytest.approx(-pocket_width(right[:, 0]) - 1.75, abs=1e-12)
+    assert right[0] == pytest.approx([0.0, -1.75]) and right[-1] == pytest.approx([100, -4.75])
+    assert pocket_width(np.array([50.0]))[0] == 1.5  # (3 * 3 * 0.25 - 2 * 3 * 0.125)
+    # the left lane is given by its id where it enters the road (at s = 100): lane 2, then
+    # lane 1 before s = 40: pocket width + 4 / 2
+    left = lane_route(odr, [LanePathEntry("1", 2)]).xy
+    assert left[:, 1] == pytest.approx(pocket_width(left[:, 0]) + 2.0, abs=1e-12)
+    assert left[0] == pytest.approx([100.0, 5.0]) and left[-1] == pytest.approx([0.0, 2.0])
+    # a through lane whose link names a lane the next section does not have
+    bad = X.RoadMaker(1, 0.0, 0.0, 0.0).line(100.0)
+    bad.lanes_xml = r.lanes_xml.replace('<successor id="-2"/>', '<successor id="-3"/>')
+    with pytest.raises(UsageError, match=r"lane -3 does not exist in road 1's laneSection at "
+                       r"s = 40, where lane -1 of the laneSection at s = 0 leads"):
+        lane_route(parse_xodr(X.document(bad.xml()), "m.xodr"), [LanePathEntry("1", -1)])
+    # a lane the map links nowhere while it links the others on: it ends there
+    bad.lanes_xml = r.lanes_xml.replace('<successor id="-2"/>', '')
+    with pytest.raises(UsageError, match=r"route\.path\[0\] \(road 1, lane -1\): lane -1 of "
+                       r"road 1 ends at s = 40 \(no successor in its lane section"):
+        lane_route(parse_xodr(X.document(bad.xml()), "m.xodr"), [LanePathEntry("1", -1)])
+    # the pocket at full width from its start: the through lane's centre jumps 3 m
+    bad.lanes_xml = r.lanes_xml.replace(pocket(), X.width(0.0, 3.0))
+    with pytest.raises(UsageError, match=r"road 1: the centre of lane -1, continued by lane "
+                       r"-2, jumps 3 m at s = 40: a lane section or width record starts there"):
+        lane_route(parse_xodr(X.document(bad.xml()), "m.xodr"), [LanePathEntry("1", -1)])

@@ -715,7 +715,8 @@ def _describe(i: int, e: LanePathEntry) -> str:
     return f"route.path[{i}] (road {e.road}, lane {e.lane})"
 
 
-def _check_entry(odr: OpenDriveMap, i: int, e: LanePathEntry) -> tuple[Road, float, float]:
+def _check_entry(odr: OpenDriveMap, i: int,
+                 e: LanePathEntry) -> tuple[Road, float, float, dict[int, int]]:
     road = odr.roads.get(e.road)
     if road is None:
         known = ", ".join(sorted(odr.roads, key=lambda r: (len(r), r))[:20])
@@ -728,13 +729,73 @@ def _check_entry(odr: OpenDriveMap, i: int, e: LanePathEntry) -> tuple[Road, flo
     if not (0.0 <= s0 < s1 <= road.length + 1e-9):
         raise UsageError(f"{odr.where}: {_describe(i, e)}: s = [{s0:g}, {s1:g}] is not a range "
                          f"0 <= from < to <= {road.length:g} (the road's length)")
-    for sec, nxt in zip(road.sections, (*road.sections[1:], None), strict=True):
-        end = nxt.s if nxt is not None else math.inf
-        if sec.s < s1 and end > s0 and e.lane not in sec.lanes:
-            raise UsageError(f"{odr.where}: line {sec.line}: {_describe(i, e)}: lane {e.lane} "
-                             f"does not exist in road {e.road}'s laneSection at s = {sec.s:g} "
-                             f"(lanes: {sorted(k for k in sec.lanes if k)})")
-    return road, s0, min(s1, road.length)
+    s1 = min(s1, road.length)
+    return road, s0, s1, _lane_ids(odr, i, e, road, s0, s1)
+
+
+def _lane_ids(odr: OpenDriveMap, i: int, e: LanePathEntry, road: Road, s0: float,
+              s1: float) -> dict[int, int]:
+    """The driven lane's id in each lane section the entry covers (section index -> id).
+
+    ``e.lane`` is its id where the entry starts in driving order (the first section for a
+    right lane, the last for a left one); from section to section the lane's link (successor
+    along s, predecessor against it) gives the next id, or the same id when there is no link.
+    """
+    starts = np.array([sec.s for sec in road.sections])
+    first = int(np.clip(np.searchsorted(starts, s0, side="right") - 1, 0, len(starts) - 1))
+    last = int(np.clip(np.searchsorted(starts, s1, side="left") - 1, 0, len(starts) - 1))
+    last = max(last, first)
+    order = list(range(first, last + 1) if e.lane < 0 else range(last, first - 1, -1))
+    ids: dict[int, int] = {}
+    lane, prev, prev_k = e.lane, None, 0
+    for n, k in enumerate(order):
+        sec = road.sections[k]
+        if lane not in sec.lanes:
+            how = ("" if prev is None else f", where lane {prev} of the laneSection at s = "
+                   f"{road.sections[prev_k].s:g} leads")
+            raise UsageError(f"{odr.where}: line {sec.line}: {_describe(i, e)}: lane {lane} "
+                             f"does not exist in road {e.road}'s laneSection at s = {sec.s:g}"
+                             f"{how} (lanes: {sorted(j for j in sec.lanes if j)})")
+        ids[k] = lane
+        if n == len(order) - 1:
+            break  # the last section's link names a lane of the next road
+        found = sec.lanes[lane]
+        link = found.successor if e.lane < 0 else found.predecessor
+        if link is not None and (link > 0) != (lane > 0):
+            raise UsageError(f"{odr.where}: line {found.line}: {_describe(i, e)}: lane {lane} "
+                             f"of road {e.road} links to lane {link} on the other side of the "
+                             "reference line (not supported: the direction of travel would "
+                             "change within the road)")
+        if link is None and any((ln.successor if e.lane < 0 else ln.predecessor) is not None
+                                for ln in sec.lanes.values()):
+            # the section links its lanes onwards but not this one: it ends here
+            end = road.sections[k + 1].s if e.lane < 0 else sec.s
+            raise UsageError(f"{odr.where}: line {found.line}: {_describe(i, e)}: lane {lane} "
+                             f"of road {e.road} ends at s = {end:g} (no "
+                             f"{'successor' if e.lane < 0 else 'predecessor'} in its lane "
+                             "section, which links its other lanes on); choose a lane that "
+                             "continues or cut the path with s")
+        prev, prev_k = lane, k
+        lane = link if link is not None else lane
+    return ids
+
+
+def _by_section(road: Road, ids: dict[int, int], s: np.ndarray,
+                fn: Callable[..., tuple[np.ndarray, ...]]) -> tuple[np.ndarray, ...]:
+    """``fn(road, lane_id, s)`` evaluated with the lane's id in each sample's lane section."""
+    which = _section_index(road, s)
+    # samples just outside the entry's sections (the probe of a curvature) take the nearest
+    which = np.clip(which, min(ids), max(ids))
+    out: list[np.ndarray] | None = None
+    for k in np.unique(which):
+        sel = which == k
+        res = fn(road, ids[int(k)], s[sel])
+        if out is None:
+            out = [np.empty(len(s)) for _ in res]
+        for o, r in zip(out, res, strict=True):
+            o[sel] = r
+    assert out is not None
+    return tuple(out)
 
 
 def _exit_lane_link(road: Road, lane: int, at_end: bool) -> int | None:
@@ -746,7 +807,8 @@ def _exit_lane_link(road: Road, lane: int, at_end: bool) -> int | None:
 
 
 def _connected(odr: OpenDriveMap, a: LanePathEntry, b: LanePathEntry) -> str | None:
-    """None when lane ``b`` follows lane ``a`` in the map, else why not."""
+    """None when lane ``b`` follows lane ``a`` in the map, else why not (``a.lane`` here is
+    the id in the lane section it leaves the road from)."""
     ra, rb = odr.roads[a.road], odr.roads[b.road]
     a_exits_end = a.lane < 0  # right lanes run along s and leave the road at its end
     b_enters_start = b.lane < 0
@@ -787,7 +849,7 @@ def _connected(odr: OpenDriveMap, a: LanePathEntry, b: LanePathEntry) -> str | N
             f"{'none' if lane_fwd is None else f'lane {lane_fwd}'}, not lane {b.lane}")
 
 
-def _road_samples(road: Road, lane: int, s0: float, s1: float, max_step: float,
+def _road_samples(road: Road, ids: dict[int, int], s0: float, s1: float, max_step: float,
                   where: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Lane-centre points, their curvature, the half width of the drivable band and the road's
     s from s0 to s1 in driving order, at most ``max_step`` apart along the lane centre (the
@@ -798,35 +860,66 @@ def _road_samples(road: Road, lane: int, s0: float, s1: float, max_step: float,
                for w in ln.widths]
     inner = sorted({b for b in breaks if s0 < b < s1})
     knots = np.array([s0, *inner, s1])
+    right_lane = next(iter(ids.values())) < 0
+
+    def centre(s: np.ndarray) -> tuple[np.ndarray, ...]:
+        return _by_section(road, ids, s, lambda r, ln, u: lane_centre(r, ln, u, where))
+
     probe = np.linspace(s0, s1, max(2, math.ceil((s1 - s0) / max_step) + 1))
     k, _ = reference_curvature(road, probe)
-    _, _, _, t_probe = lane_centre(road, lane, probe, where)
+    _, _, _, t_probe = centre(probe)
     fold = np.flatnonzero(1.0 - k * t_probe <= 0.0)
     if fold.size:
         i = fold[0]
+        lane = ids[int(_section_index(road, probe[i:i + 1])[0])]
         raise UsageError(f"{where}: road {road.id}: lane {lane}'s centre lies "
                          f"{abs(t_probe[i]):.3g} m from the reference line at s = "
                          f"{probe[i]:g}, beyond the curve's radius {1 / abs(k[i]):.3g} m "
                          "(the lane folds over itself)")
+    # where a lane section or width record starts, the lane centre must not jump (a lane
+    # inserted inside the driven one at full width, or records that do not meet)
+    inner_knots = knots[1:-1]
+    jump = 0.0
+    if inner_knots.size:
+        after = np.column_stack(centre(inner_knots)[:2])
+        before = np.column_stack(centre(np.nextafter(inner_knots, -np.inf))[:2])
+        gaps = np.hypot(*(after - before).T)
+        worst = int(np.argmax(gaps))
+        if gaps[worst] > JOIN_TOL_M:
+            at = inner_knots[worst:worst + 1]
+            lane = ids[int(np.clip(_section_index(road, at)[0], min(ids), max(ids)))]
+            was = ids[int(np.clip(_section_index(road, np.nextafter(at, -np.inf))[0],
+                                  min(ids), max(ids)))]
+            which = f"lane {lane}" if lane == was else f"lane {was}, continued by lane {lane},"
+            raise UsageError(f"{where}: road {road.id}: the centre of {which} jumps "
+                             f"{gaps[worst]:.3g} m at s = {inner_knots[worst]:g}: a lane "
+                             "section or width record starts there whose widths do not continue "
+                             "the ones before it (or a lane that ends merges into its "
+                             "neighbour); choose another lane or cut the path with s")
+        jump = float(gaps.max())
     step = max_step
-    for _ in range(6):
+    for _ in range(8):
         pieces = [np.linspace(a, b, max(1, math.ceil((b - a) / step)) + 1)[:-1]
                   for a, b in itertools.pairwise(knots)]
         s = np.concatenate([*pieces, [s1]])
-        x, y, _, t = lane_centre(road, lane, s, where)
+        x, y, _, t = centre(s)
         chord = float(np.hypot(np.diff(x), np.diff(y)).max()) if len(s) > 1 else 0.0
-        if chord <= max_step * (1 + 1e-9):
+        if chord <= max_step * (1 + 1e-9) + jump:
             break
         # the lane centre runs faster than s outside a curve (by 1 + |t| * curvature)
-        step *= 0.98 * max_step / chord
-    right, left = road_edges(road, lane, s, where)
+        step *= max(0.5, 0.98 * max_step / chord)
+    right, left = _by_section(road, ids, s, lambda r, ln, u: road_edges(r, ln, u, where))
     half = np.minimum(t - right, left - t)
     xy = np.column_stack([x, y])
-    if lane < 0:
-        return xy, lane_curvature(road, lane, s, where), half, s
+
+    def curvature(s: np.ndarray) -> np.ndarray:
+        return _by_section(road, ids, s, lambda r, ln, u: (lane_curvature(r, ln, u, where),))[0]
+
+    if right_lane:
+        return xy, curvature(s), half, s
     # driven against s: reversed, turning the other way; a vertex's curvature is that of the
     # stretch after it in driving order, i.e. just below its s
-    kappa = -lane_curvature(road, lane, np.maximum(np.nextafter(s, -np.inf), 0.0), where)
+    kappa = -curvature(np.maximum(np.nextafter(s, -np.inf), 0.0))
     return xy[::-1], kappa[::-1], half[::-1], s[::-1]
 
 
@@ -857,16 +950,19 @@ def lane_route(odr: OpenDriveMap, path: Sequence[LanePathEntry],
     if not path:
         raise UsageError(f"{odr.where}: route.path is empty")
     checked = [_check_entry(odr, i, e) for i, e in enumerate(path)]
-    total = sum(s1 - s0 for _, s0, s1 in checked)
+    total = sum(s1 - s0 for _, s0, s1, _ in checked)
     if total > MAX_PATH_M:
         raise UsageError(f"{odr.where}: route.path is {total:.4g} m of road, more than the "
                          f"{MAX_PATH_M:g} m a route may have")
     for i in range(1, len(path)):
-        why = _connected(odr, path[i - 1], path[i])
+        ids = checked[i - 1][3]
+        exit_lane = ids[max(ids) if path[i - 1].lane < 0 else min(ids)]
+        leaving = LanePathEntry(path[i - 1].road, exit_lane, path[i - 1].s_range)
+        why = _connected(odr, leaving, path[i])
         if why is not None:
             raise UsageError(f"{odr.where}: {_describe(i, path[i])} does not follow "
                              f"{_describe(i - 1, path[i - 1])}: {why}")
-    for i, (e, (road, s0, s1)) in enumerate(zip(path, checked, strict=True)):
+    for i, (e, (road, s0, s1, _)) in enumerate(zip(path, checked, strict=True)):
         start_cut = (s0 > 1e-9) if e.lane < 0 else (s1 < road.length - 1e-9)
         end_cut = (s1 < road.length - 1e-9) if e.lane < 0 else (s0 > 1e-9)
         if (start_cut and i > 0) or (end_cut and i < len(path) - 1):
@@ -877,8 +973,8 @@ def lane_route(odr: OpenDriveMap, path: Sequence[LanePathEntry],
     halves: list[np.ndarray] = []
     kappas: list[np.ndarray] = []
     narrowest = (math.inf, "")
-    for i, (e, (road, s0, s1)) in enumerate(zip(path, checked, strict=True)):
-        xy, kappa, half, s = _road_samples(road, e.lane, s0, s1, max_step, odr.where)
+    for i, (e, (road, s0, s1, ids)) in enumerate(zip(path, checked, strict=True)):
+        xy, kappa, half, s = _road_samples(road, ids, s0, s1, max_step, odr.where)
         j = int(np.argmin(half))
         if half[j] < narrowest[0]:
             narrowest = (float(half[j]), f"{_describe(i, e)} at s = {s[j]:.6g}")
