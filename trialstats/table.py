@@ -123,6 +123,10 @@ def _row_chunks(logs_dir: Path, protocol: Protocol, compute: Compute,
     """Every row of the table but the duplicate marks, sorted by ``file``, chunk by chunk as
     the trials are analyzed (never all of them in memory)."""
     trials, unmatched = scan_folder(logs_dir)
+    # the route's own files (map, centreline CSV) may sit beside the protocol in the folder
+    route_files = {p.resolve() for p in protocol.route.input_files}
+    trials = [p for p in trials if p.resolve() not in route_files]
+    unmatched = [(p, why) for p, why in unmatched if p.resolve() not in route_files]
     trials, shared = _split_shared_stems(trials)
 
     def rel(path: Path) -> str:
