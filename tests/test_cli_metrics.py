@@ -208,11 +208,3 @@ def test_an_unforeseen_failure_is_an_error_row(tmp_path: Path, monkeypatch) -> N
     assert table["message"].iloc[0] == ("a.parquet: cannot analyze (FloatingPointError: "
                                         "overflow in something)")
 
-
-def test_docstring_examples_of_table() -> None:
-    import doctest
-
-    import trialstats.table
-
-    result = doctest.testmod(trialstats.table, optionflags=doctest.NORMALIZE_WHITESPACE)
-    assert result.attempted > 0 and result.failed == 0

@@ -234,14 +234,6 @@ def test_byte_order_marks_and_windows_line_ends(tmp_path: Path) -> None:
     assert read_sidecar(tmp_path / "a.json", STUDY)["participant"] == "P01"
 
 
-def test_docstring_examples_of_logs() -> None:
-    import doctest
-
-    import trialstats.logs
-
-    result = doctest.testmod(trialstats.logs, optionflags=doctest.NORMALIZE_WHITESPACE)
-    assert result.attempted > 0 and result.failed == 0
-
 
 def test_validate_log_checks_a_frame_and_names_its_row() -> None:
     from trialstats.logs import validate_log

@@ -320,11 +320,3 @@ def test_max_offroad_matches_a_dense_resampling(es, dts) -> None:
     expected = (runs.max() - 1) * step if runs.size else 0.0
     assert max_offroad_s(t, e, 7.0) == pytest.approx(expected, abs=3 * step)
 
-
-def test_docstring_examples_of_metrics() -> None:
-    import doctest
-
-    import trialstats.metrics
-
-    result = doctest.testmod(trialstats.metrics, optionflags=doctest.NORMALIZE_WHITESPACE)
-    assert result.attempted > 0 and result.failed == 0

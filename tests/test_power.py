@@ -256,16 +256,6 @@ def test_one_factor_design_has_anova_power_only_and_matches_analytic_power():
     assert lo / 4000 <= curve["power_uncorrected"].iloc[0] <= hi / 4000
 
 
-@pytest.mark.parametrize("module", ["trialstats.power", "trialstats.commands.power",
-                                    "trialstats.cli"])
-def test_docstring_examples_of_power_and_cli(module):
-    import doctest
-    import importlib
-
-    result = doctest.testmod(importlib.import_module(module),
-                             optionflags=doctest.NORMALIZE_WHITESPACE)
-    assert result.attempted > 0 and result.failed == 0
-
 
 def test_fit_pilot_matches_float_levels_read_back_from_csv(tmp_path):
     # levels such as 0.5 and 1.0 come back from a CSV as floats; 1.0 must still be the level

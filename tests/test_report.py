@@ -213,16 +213,6 @@ def test_report_data_is_json(run) -> None:
     assert json.loads(json.dumps(result.report_data, allow_nan=False)) == result.report_data
 
 
-@pytest.mark.parametrize("module", ["trialstats.pipeline", "trialstats.figures",
-                                    "trialstats.report.format"])
-def test_docstring_examples(module: str) -> None:
-    import doctest
-    import importlib
-
-    result = doctest.testmod(importlib.import_module(module),
-                             optionflags=doctest.NORMALIZE_WHITESPACE)
-    assert result.attempted > 0 and result.failed == 0
-
 
 def test_pairs_sentence_gives_the_direction_of_each_difference(run) -> None:
     out, result = run

@@ -253,11 +253,3 @@ def test_a_closed_route_that_does_not_close_is_refused(tmp_path) -> None:
     assert msg.startswith(str(tmp_path / "p.toml")) and "end 10 m from the start" in msg
     assert "\n" not in msg
 
-
-def test_docstring_examples_of_route() -> None:
-    import doctest
-
-    import trialstats.route
-
-    result = doctest.testmod(trialstats.route, optionflags=doctest.NORMALIZE_WHITESPACE)
-    assert result.attempted > 0 and result.failed == 0

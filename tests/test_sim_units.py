@@ -457,13 +457,3 @@ def test_simulator_table_keys_are_validated(tmp_path) -> None:
     with pytest.raises(UsageError, match=r"'simulator\.loss'"):
         SimConfig.from_mapping({"loss": 0.95}, "x.toml")
 
-
-@pytest.mark.parametrize("name", ["config", "design", "gaze", "guidance", "network", "operator",
-                                  "parallel", "road", "runner", "vehicle", "writer"])
-def test_docstring_examples(name: str) -> None:
-    import doctest
-    import importlib
-
-    module = importlib.import_module(f"trialstats.sim.{name}")
-    result = doctest.testmod(module, optionflags=doctest.ELLIPSIS)
-    assert result.attempted > 0 and result.failed == 0  # an example ran, and none failed

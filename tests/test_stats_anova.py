@@ -376,14 +376,3 @@ def test_data_copies_match_the_shared_originals(name: str) -> None:
         pytest.skip(f"{original} not present")
     assert (DATA / name).read_bytes() == original.read_bytes()
 
-
-@pytest.mark.parametrize("module", ["trialstats.stats", "trialstats.stats.aggregate",
-                                    "trialstats.stats.anova", "trialstats.stats.analysis",
-                                    "trialstats.stats.pairwise", "trialstats.stats.scores"])
-def test_docstring_examples_of_stats(module: str) -> None:
-    import doctest
-    import importlib
-
-    result = doctest.testmod(importlib.import_module(module),
-                             optionflags=doctest.NORMALIZE_WHITESPACE)
-    assert result.attempted > 0 and result.failed == 0

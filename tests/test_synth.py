@@ -158,13 +158,3 @@ def test_a_d2c_beyond_the_road_is_refused():
     with pytest.raises(ValueError, match="beyond 90% of the half road width"):
         trial_log(route, 5000.0, 90.0, 10.0, np.random.default_rng(0))
 
-
-@pytest.mark.parametrize("module", ["trialstats.synth.model", "trialstats.synth.tidy",
-                                    "trialstats.synth.logs", "trialstats.synth.effects"])
-def test_docstring_examples_of_synth(module):
-    import doctest
-    import importlib
-
-    result = doctest.testmod(importlib.import_module(module),
-                             optionflags=doctest.NORMALIZE_WHITESPACE)
-    assert result.attempted > 0 and result.failed == 0

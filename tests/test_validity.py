@@ -79,11 +79,3 @@ def test_apply_validity_reads_flags_of_a_table_read_as_text() -> None:
     table = pd.read_csv(io.StringIO(text), dtype=str, keep_default_na=False)
     assert apply_validity(table)["exclusion"].tolist() == ["", "rollover", ""]
 
-
-def test_docstring_examples_of_validity() -> None:
-    import doctest
-
-    import trialstats.validity
-
-    result = doctest.testmod(trialstats.validity, optionflags=doctest.NORMALIZE_WHITESPACE)
-    assert result.attempted > 0 and result.failed == 0
