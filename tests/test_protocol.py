@@ -79,8 +79,8 @@ def test_rollover_roll_threshold() -> None:
     (MINIMAL + "[metrics]\nRMS = { transform = 'log' }\n", r"unknown key 'metrics.RMS'"),
     (MINIMAL + "[analysis]\nalpha = 1.5\n", r"'analysis.alpha'"),
     (MINIMAL + "[analysis]\np_adjust = 'tukey'\n", r"'analysis.p_adjust'"),
-    (MINIMAL + "[analysis]\nhomogeneity = 'bartlett'\n", r"'analysis.homogeneity': expected "
-                                                         r"one of \['brown_forsythe', 'levene'\]"),
+    (MINIMAL + "[analysis]\nhomogeneity = 'bartlett'\n",
+     r"'analysis.homogeneity': expected one of 'brown_forsythe', 'levene'; got 'bartlett'"),
     (MINIMAL + "[validity]\nmax_offroad_s = -1\n", r"'validity.max_offroad_s': expected a "
                                                    r"number > 0"),
     (MINIMAL + "[validity]\nrollover = 'yes'\n", r"'validity.rollover': expected true or false"),
@@ -126,14 +126,6 @@ def test_missing_protocol_file(tmp_path: Path) -> None:
     with pytest.raises(UsageError, match="no such protocol file"):
         load_protocol(tmp_path / "none.toml")
 
-
-def test_docstring_examples_of_protocol() -> None:
-    import doctest
-
-    import trialstats.protocol
-
-    result = doctest.testmod(trialstats.protocol, optionflags=doctest.NORMALIZE_WHITESPACE)
-    assert result.attempted > 0 and result.failed == 0
 
 
 def test_every_public_name_resolves_and_the_subpackages_are_exported() -> None:

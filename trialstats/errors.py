@@ -1,4 +1,12 @@
-"""Errors a user can cause, kept apart from bugs so the CLI can print them as one line."""
+"""Errors a user can cause, kept apart from bugs so the CLI can print them as one line.
+
+One hierarchy: :class:`TrialstatsError` is the base; :class:`UsageError` (a wrong argument,
+option or protocol; also a ``ValueError``) and :class:`InputError` (a bad data file) derive
+from it. Every check of an argument of the public API raises ``UsageError``.
+
+>>> issubclass(UsageError, ValueError) and issubclass(UsageError, TrialstatsError)
+True
+"""
 
 from __future__ import annotations
 
@@ -7,8 +15,12 @@ class TrialstatsError(Exception):
     """Base class of every error caused by the user's input, not by a bug."""
 
 
-class UsageError(TrialstatsError):
-    """Bad command line or protocol: the command cannot start. The CLI exits with 2."""
+class UsageError(TrialstatsError, ValueError):
+    """Bad command line, protocol or argument value: the command cannot start. The CLI exits 2.
+
+    Also a :class:`ValueError`, so that code calling the Python API with a wrong argument can
+    catch it the way it would catch numpy's or pandas' (``except ValueError``).
+    """
 
 
 class InputError(TrialstatsError):

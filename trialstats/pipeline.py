@@ -30,13 +30,11 @@ import pandas as pd
 
 from trialstats._atomic import atomic_dir, atomic_write_text
 from trialstats.errors import InputError, UsageError
+from trialstats.options import EXCLUSION_REASONS
 from trialstats.protocol import Protocol, all_numeric, load_protocol
 
 #: what summary.json says made it; an existing --out folder is replaced only if it says so
 GENERATOR = "trialstats analyze"
-#: reasons a trial can be excluded for, in the order the accounting lists them
-#: (``missing``: a metrics CSV row without a value of some metric and without a ``valid`` column)
-EXCLUSION_REASONS = ("offroad", "rollover", "slow", "unfinished", "missing", "error")
 
 
 @dataclass(frozen=True)

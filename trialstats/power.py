@@ -25,6 +25,8 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
+from trialstats.errors import UsageError
+from trialstats.options import P_ADJUST, check_option
 from trialstats.synth.model import Level, WithinDesign, simulate_batch
 from trialstats.synth.tidy import MetricTruth
 
@@ -96,6 +98,7 @@ def adjust_batch(p: np.ndarray, method: str = "holm") -> np.ndarray:
     """Adjusted p values along the last axis for ``holm``, ``bonferroni``, ``sidak``,
     ``fdr_bh`` or ``none`` -- statsmodels' multipletests formulas, vectorized over families
     (one call per simulated study would dominate the run time)."""
+    check_option("p_adjust", method, P_ADJUST)
     p = np.asarray(p, dtype=float)
     m = p.shape[-1]
     if method == "none":
@@ -105,9 +108,6 @@ def adjust_batch(p: np.ndarray, method: str = "holm") -> np.ndarray:
     if method == "sidak":
         with np.errstate(divide="ignore"):  # p = 1 gives log1p(-1) = -inf, hence 1
             return -np.expm1(m * np.log1p(-p))  # 1 - (1 - p)^m without cancellation
-    if method not in ("holm", "fdr_bh"):
-        raise ValueError(f"p_adjust: expected holm, bonferroni, sidak, fdr_bh or none, "
-                         f"not {method!r}")
     order = np.argsort(p, axis=-1, kind="stable")
     sorted_p = np.take_along_axis(p, order, axis=-1)
     rank = np.arange(1, m + 1)
@@ -166,7 +166,7 @@ def pairwise_adjusted_pvalues(Y: np.ndarray, design: WithinDesign,
     if not families:
         return []
     if len(design.names) != 2:
-        raise ValueError("pairwise comparisons need a two-factor design")
+        raise UsageError("pairwise comparisons need a two-factor design")
     out = []
     for fam in families:
         diffs = np.stack([Y[(slice(None), slice(None), *_cell_index(design, c, c.a))]

@@ -14,18 +14,24 @@ from pathlib import Path
 from typing import Any
 
 from trialstats.errors import UsageError
+from trialstats.options import (  # re-exported: protocol.P_ADJUST etc. were their old home
+    AGGREGATES,
+    DEFAULT_VALIDITY,
+    DIRECTIONS,
+    HOMOGENEITY_TESTS,
+    P_ADJUST,
+    TRANSFORMS,
+    Aggregate,
+    Direction,
+    HomogeneityTest,
+    PAdjust,
+    Transform,
+    check_option,
+)
 
 Level = str | int | float
 
-#: Defaults of the optional tables; the study's values (paper Section IV-B).
-DEFAULT_VALIDITY = {"max_offroad_s": 5.0, "min_avg_speed_kmh": 18.0, "rollover": True}
 METRIC_NAMES = ("D2C", "TCT", "SE")
-TRANSFORMS = ("none", "log", "auto")
-P_ADJUST = ("holm", "bonferroni", "sidak", "fdr_bh", "none")
-#: the homogeneity-of-variance tests that can decide a metric's ``auto`` transform; the first is
-#: the default: median-centred, because the metrics are skewed (D2C most), where the
-#: mean-centred test rejects equal variances too often (docs/statistics.md)
-HOMOGENEITY_TESTS = ("brown_forsythe", "levene")
 
 
 def level_text(value: object) -> str:
@@ -100,9 +106,9 @@ class RouteSpec:
 
 @dataclass(frozen=True)
 class Validity:
-    max_offroad_s: float = 5.0
-    min_avg_speed_kmh: float = 18.0
-    rollover: bool = True
+    max_offroad_s: float = float(DEFAULT_VALIDITY["max_offroad_s"])
+    min_avg_speed_kmh: float = float(DEFAULT_VALIDITY["min_avg_speed_kmh"])
+    rollover: bool = bool(DEFAULT_VALIDITY["rollover"])
     #: |roll| above this (deg) counts as a rollover when the log has a ``roll`` column
     rollover_roll_deg: float | None = None
 
@@ -110,23 +116,23 @@ class Validity:
 @dataclass(frozen=True)
 class MetricSpec:
     name: str
-    transform: str = "none"  # none | log | auto
-    direction: str = "lower"  # lower | higher: which way is better
+    transform: Transform = "none"
+    direction: Direction = "lower"  # which way is better
     weight: float = 1.0 / 3.0  # sigma in Eq. 10
 
 
 @dataclass(frozen=True)
 class Analysis:
     alpha: float = 0.05
-    p_adjust: str = "holm"
-    aggregate: str = "mean"
+    p_adjust: PAdjust = "holm"
+    aggregate: Aggregate = "mean"
     #: the factor whose levels are compared with its reference (e.g. method)
     method_factor: str | None = None
     #: the other factor of the normalized scores (e.g. delay)
     delay_factor: str | None = None
     #: the test that decides ``transform = "auto"``: Brown-Forsythe (median-centred, robust to
     #: skew) or Levene (mean-centred, what SPSS's GLM reports)
-    homogeneity: str = HOMOGENEITY_TESTS[0]
+    homogeneity: HomogeneityTest = HOMOGENEITY_TESTS[0]
 
 
 @dataclass(frozen=True)
@@ -285,9 +291,12 @@ def _parse_validity(raw: Any, where: str) -> Validity:
     if not isinstance(raw, dict):
         raise _err(where, "validity", "a table")
     _check_keys(raw, {*DEFAULT_VALIDITY, "rollover_roll_deg"}, where, "validity.")
-    off = _number(raw.get("max_offroad_s", 5.0), where, "validity.max_offroad_s", positive=True)
-    slow = _number(raw.get("min_avg_speed_kmh", 18.0), where, "validity.min_avg_speed_kmh")
-    roll = raw.get("rollover", True)
+    default = Validity()
+    off = _number(raw.get("max_offroad_s", default.max_offroad_s), where,
+                  "validity.max_offroad_s", positive=True)
+    slow = _number(raw.get("min_avg_speed_kmh", default.min_avg_speed_kmh), where,
+                   "validity.min_avg_speed_kmh")
+    roll = raw.get("rollover", default.rollover)
     if not isinstance(roll, bool):
         raise _err(where, "validity.rollover", "true or false")
     roll_deg = raw.get("rollover_roll_deg")
@@ -312,12 +321,10 @@ def _parse_metrics(raw: Any, where: str) -> dict[str, MetricSpec]:
         if not isinstance(spec, dict):
             raise _err(where, key, "a table such as { transform = \"log\" }")
         _check_keys(spec, {"transform", "direction", "weight"}, where, f"{key}.")
-        transform = spec.get("transform", "none")
-        if transform not in TRANSFORMS:
-            raise _err(where, f"{key}.transform", f"one of {list(TRANSFORMS)}")
-        direction = spec.get("direction", "lower")
-        if direction not in ("lower", "higher"):
-            raise _err(where, f"{key}.direction", "'lower' or 'higher' (which way is better)")
+        transform = check_option(f"{key}.transform", spec.get("transform", "none"), TRANSFORMS,
+                                 where=where)
+        direction = check_option(f"{key}.direction", spec.get("direction", "lower"),
+                                 DIRECTIONS, where=where)
         weight = _number(spec.get("weight", default_weight), where, f"{key}.weight")
         if weight < 0:
             raise _err(where, f"{key}.weight", "a number >= 0")
@@ -334,15 +341,14 @@ def _parse_analysis(raw: Any, where: str, design: Design) -> Analysis:
     alpha = _number(raw.get("alpha", 0.05), where, "analysis.alpha")
     if not 0 < alpha < 1:
         raise _err(where, "analysis.alpha", "a number between 0 and 1")
-    p_adjust = raw.get("p_adjust", "holm")
-    if p_adjust not in P_ADJUST:
-        raise _err(where, "analysis.p_adjust", f"one of {list(P_ADJUST)}")
-    aggregate = raw.get("aggregate", "mean")
-    if aggregate not in ("mean", "median"):
-        raise _err(where, "analysis.aggregate", "'mean' or 'median'")
-    homogeneity = raw.get("homogeneity", HOMOGENEITY_TESTS[0])
-    if homogeneity not in HOMOGENEITY_TESTS:
-        raise _err(where, "analysis.homogeneity", f"one of {list(HOMOGENEITY_TESTS)}")
+    default = Analysis()
+    p_adjust = check_option("analysis.p_adjust", raw.get("p_adjust", default.p_adjust),
+                            P_ADJUST, where=where)
+    aggregate = check_option("analysis.aggregate", raw.get("aggregate", default.aggregate),
+                             AGGREGATES, where=where)
+    homogeneity = check_option("analysis.homogeneity",
+                               raw.get("homogeneity", default.homogeneity), HOMOGENEITY_TESTS,
+                               where=where)
     names = design.factor_names
     method = raw.get("method_factor")
     if method is None:

@@ -12,13 +12,15 @@ import math
 from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any
 
+from trialstats.options import EXCLUSION_REASONS
 from trialstats.protocol import Validity
 
 if TYPE_CHECKING:
     import pandas as pd
 
-#: every reason, in the order they are listed
-REASONS = ("offroad", "rollover", "slow", "unfinished", "error")
+#: every reason a trial's metrics can give, in the order they are listed (``missing`` is the
+#: metrics-CSV reader's)
+REASONS = tuple(r for r in EXCLUSION_REASONS if r != "missing")
 
 
 def _number(value: Any) -> float:

@@ -11,7 +11,7 @@ import argparse
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from trialstats.protocol import HOMOGENEITY_TESTS, P_ADJUST, TRANSFORMS
+from trialstats.options import AGGREGATES, HOMOGENEITY_TESTS, P_ADJUST, TRANSFORMS
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -38,7 +38,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     p.add_argument("--homogeneity", choices=HOMOGENEITY_TESTS, default=HOMOGENEITY_TESTS[0],
                    help="the test that decides --transform auto: brown_forsythe "
                    "(median-centred) or levene (mean-centred, as SPSS) (default: brown_forsythe)")
-    p.add_argument("--aggregate", choices=("mean", "median"), default="mean",
+    p.add_argument("--aggregate", choices=AGGREGATES, default="mean",
                    help="how repetitions per subject x cell are combined (default: mean)")
     p.add_argument("--alpha", type=float, default=0.05,
                    help="significance level of the auto transform and the pairwise tests "

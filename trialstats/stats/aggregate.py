@@ -15,8 +15,7 @@ import numpy as np
 import pandas as pd
 
 from trialstats.errors import InputError, UsageError
-
-AGGREGATES = ("mean", "median")
+from trialstats.options import AGGREGATES, check_option
 
 
 @dataclass(frozen=True)
@@ -133,8 +132,7 @@ def aggregate_cells(
     ([[2.0, 5.0], [2.0, 4.0]], [{'subject': 3, 'reason': 'y: missing 1 of 2 cells: f=b'}])
     """
     within = list(within)
-    if aggregate not in AGGREGATES:
-        raise UsageError(f"aggregate: expected one of {list(AGGREGATES)}, got {aggregate!r}")
+    check_option("aggregate", aggregate, AGGREGATES)
     if not within:
         raise UsageError("within: expected at least one factor")
     if len(set(within)) != len(within) or subject in within or dv in within or dv == subject:

@@ -17,18 +17,17 @@ import pandas as pd
 from scipy import stats
 
 from trialstats.errors import UsageError
+from trialstats.options import AGGREGATES, HOMOGENEITY_TESTS, P_ADJUST, check_option
 from trialstats.protocol import Factor, MetricSpec
-from trialstats.stats.aggregate import AGGREGATES, aggregate_cells, check_columns, describe_cell
+from trialstats.stats.aggregate import aggregate_cells, check_columns, describe_cell
 from trialstats.stats.anova import STATISTICS, anova_frame
 from trialstats.stats.assumptions import (
     AUTO_TEST,
-    HOMOGENEITY_TESTS,
     apply_transform,
     assumption_checks,
     choose_transform,
 )
 from trialstats.stats.pairwise import (
-    P_ADJUST,
     PAIRWISE_COLUMNS,
     SIMPLE_COLUMNS,
     pairwise_tests,
@@ -116,10 +115,8 @@ def _validate(table, subject, within, metrics, baseline, method, delay, alpha, p
         raise UsageError("metrics: expected at least one metric")
     if not 0 < alpha < 1:
         raise UsageError(f"alpha: expected a number between 0 and 1, got {alpha}")
-    if p_adjust not in P_ADJUST:
-        raise UsageError(f"p_adjust: expected one of {list(P_ADJUST)}, got {p_adjust!r}")
-    if aggregate not in AGGREGATES:
-        raise UsageError(f"aggregate: expected one of {list(AGGREGATES)}, got {aggregate!r}")
+    check_option("p_adjust", p_adjust, P_ADJUST)
+    check_option("aggregate", aggregate, AGGREGATES)
     if baseline is not None and set(baseline) != set(within):
         raise UsageError(f"baseline: expected a level for each factor {within}, got {baseline}")
     for name, f in (("method", method), ("delay", delay)):
@@ -195,9 +192,7 @@ def run_analysis(
     method, delay = _factor_name(method), _factor_name(delay)
     _validate(table, subject, within, metrics, baseline, method, delay, alpha, p_adjust,
               aggregate)
-    if homogeneity not in HOMOGENEITY_TESTS:
-        raise UsageError(f"homogeneity: expected one of {list(HOMOGENEITY_TESTS)}, "
-                         f"got {homogeneity!r}")
+    check_option("homogeneity", homogeneity, HOMOGENEITY_TESTS)
     want_scores = method is not None and delay is not None and baseline is not None
     if want_scores:
         if sorted(within) != sorted([method, delay]):

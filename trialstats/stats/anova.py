@@ -20,7 +20,7 @@ import pandas as pd
 from scipy import stats
 
 from trialstats.errors import UsageError
-from trialstats.protocol import HOMOGENEITY_TESTS
+from trialstats.options import HOMOGENEITY_TESTS
 
 #: the statistics of every effect, in output order
 STATISTICS = ("SS", "df1", "df2", "MS", "F", "p", "eps_gg", "p_gg", "eps_hf", "p_hf",
@@ -116,17 +116,17 @@ def rm_anova_batch(Y: np.ndarray, factors: Sequence[str]) -> dict[str, dict[str,
     Y = np.asarray(Y, dtype=float)
     factors = list(factors)
     if Y.ndim != 2 + len(factors) or len(factors) == 0:
-        raise ValueError(f"Y must have shape (B, n, k1, ..., k{len(factors)}) for factors "
+        raise UsageError(f"Y must have shape (B, n, k1, ..., k{len(factors)}) for factors "
                          f"{factors}, got {Y.shape}")
     if len(set(factors)) != len(factors):
-        raise ValueError(f"factor names must be distinct, got {factors}")
+        raise UsageError(f"factor names must be distinct, got {factors}")
     B, n, *levels = Y.shape
     if n < 2:
-        raise ValueError(f"need at least two subjects, got {n}")
+        raise UsageError(f"need at least two subjects, got {n}")
     if min(levels) < 2:
-        raise ValueError(f"every factor needs at least two levels, got {levels}")
+        raise UsageError(f"every factor needs at least two levels, got {levels}")
     if not np.all(np.isfinite(Y)):
-        raise ValueError("Y contains NaN or infinite values")
+        raise UsageError("Y contains NaN or infinite values")
     K = int(np.prod(levels))
     flat = Y.reshape(B, n, K)
     # Centre on the grand mean of each dataset: no effect changes, and sums of squares are not

@@ -17,11 +17,9 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
-from trialstats.errors import InputError, UsageError
-from trialstats.protocol import HOMOGENEITY_TESTS
+from trialstats.errors import InputError
+from trialstats.options import HOMOGENEITY_TESTS, TRANSFORMS, check_option
 from trialstats.stats.aggregate import describe_cell
-
-TRANSFORMS = ("none", "log", "auto")
 
 #: which homogeneity test decides ``auto`` unless told otherwise (the protocol's default)
 AUTO_TEST = HOMOGENEITY_TESTS[0]
@@ -43,7 +41,8 @@ def apply_transform(values: np.ndarray, transform: str) -> np.ndarray:
         return np.asarray(values, dtype=float)
     if transform == "log":
         return np.log(np.asarray(values, dtype=float))
-    raise UsageError(f"transform: expected 'none' or 'log', got {transform!r}")
+    check_option("transform", transform, ("none", "log"))  # auto is decided before this
+    raise AssertionError("unreachable")  # pragma: no cover
 
 
 def homogeneity(Y: np.ndarray) -> dict[str, tuple[float, float]]:
@@ -72,12 +71,8 @@ def choose_transform(
     (checked for positivity when a log is asked for); ``test`` decides ``auto``
     (``brown_forsythe`` or ``levene``).
     """
-    if requested not in TRANSFORMS:
-        raise UsageError(f"{metric}: transform: expected one of {list(TRANSFORMS)}, "
-                         f"got {requested!r}")
-    if test not in HOMOGENEITY_TESTS:
-        raise UsageError(f"homogeneity: expected one of {list(HOMOGENEITY_TESTS)}, "
-                         f"got {test!r}")
+    check_option(f"{metric}: transform", requested, TRANSFORMS)
+    check_option("homogeneity", test, HOMOGENEITY_TESTS)
     row: dict[str, Any] = {"metric": metric, "requested": requested, "chosen": requested,
                            "test": None, "statistic": np.nan, "p": np.nan, "reason": ""}
     if requested == "none":

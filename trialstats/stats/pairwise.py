@@ -18,11 +18,9 @@ import pandas as pd
 from scipy import stats
 from statsmodels.stats.multitest import multipletests
 
-from trialstats.errors import UsageError
+from trialstats.options import P_ADJUST, check_option
 from trialstats.stats.aggregate import describe_cell
 from trialstats.stats.anova import STATISTICS, rm_anova_batch
-
-P_ADJUST = ("holm", "bonferroni", "sidak", "fdr_bh", "none")
 
 PAIRWISE_COLUMNS = ["family", "fixed_factor", "fixed_level", "factor", "A", "B", "n", "mean_A",
                     "mean_B", "mean_diff", "ci_low", "ci_high", "t", "df", "p", "p_adj",
@@ -36,8 +34,7 @@ def adjust_p(p: np.ndarray, method: str) -> np.ndarray:
     >>> adjust_p(np.array([0.01, 0.04, 0.03]), "holm").round(2).tolist()
     [0.03, 0.06, 0.06]
     """
-    if method not in P_ADJUST:
-        raise UsageError(f"p_adjust: expected one of {list(P_ADJUST)}, got {method!r}")
+    check_option("p_adjust", method, P_ADJUST)
     p = np.asarray(p, dtype=float)
     if method == "none" or p.size == 0:
         return p.copy()

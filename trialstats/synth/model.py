@@ -27,6 +27,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from trialstats.errors import UsageError
 from trialstats.protocol import all_numeric
 
 if TYPE_CHECKING:
@@ -48,7 +49,7 @@ class WithinDesign:
         names = tuple(factors)
         levels = tuple(tuple(v) for v in factors.values())
         if not names or any(len(lv) < 2 for lv in levels):
-            raise ValueError("a within design needs at least one factor with >= 2 levels each")
+            raise UsageError("a within design needs at least one factor with >= 2 levels each")
         return cls(names, levels)
 
     @classmethod
@@ -130,13 +131,13 @@ def cell_means(design: WithinDesign, grand_mean: float,
         axis = design.names.index(name)
         dev = np.asarray(dev, dtype=float)
         if dev.shape != (design.shape[axis],):
-            raise ValueError(f"main effect {name!r}: expected {design.shape[axis]} values")
+            raise UsageError(f"main effect {name!r}: expected {design.shape[axis]} values")
         mu = mu + dev.reshape([-1 if i == axis else 1 for i in range(len(design.shape))])
     for source, arr in (interaction or {}).items():
         axes = [design.names.index(f) for f in source.split(":")]
         arr = np.asarray(arr, dtype=float)
         if arr.shape != tuple(design.shape[a] for a in axes):
-            raise ValueError(f"interaction {source!r}: expected shape "
+            raise UsageError(f"interaction {source!r}: expected shape "
                              f"{tuple(design.shape[a] for a in axes)}")
         full = [design.shape[i] if i in axes else 1 for i in range(len(design.shape))]
         mu = mu + arr.reshape(full)
@@ -201,7 +202,7 @@ def covariance_root(cov: np.ndarray) -> np.ndarray:
     cov = np.asarray(cov, dtype=float)
     w, v = np.linalg.eigh(0.5 * (cov + cov.T))
     if w.min() < -1e-8 * max(1.0, abs(w.max())):
-        raise ValueError("covariance is not positive semi-definite")
+        raise UsageError("covariance is not positive semi-definite")
     return v * np.sqrt(np.clip(w, 0.0, None))
 
 
@@ -216,7 +217,7 @@ def simulate_batch(means: np.ndarray, cov: np.ndarray, n: int, batch: int,
     k = means.size
     cov = np.asarray(cov, dtype=float)
     if cov.shape != (k, k):
-        raise ValueError(f"covariance must be {k} x {k} for {means.shape} cells")
+        raise UsageError(f"covariance must be {k} x {k} for {means.shape} cells")
     root = covariance_root(cov)
     z = rng.standard_normal((batch, n, k))
     y = z @ root.T + means.ravel()
