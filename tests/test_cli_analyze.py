@@ -64,6 +64,7 @@ def test_bad_table_exits_1_naming_file_line_and_column(tmp_path, capsys) -> None
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.slow  # an end-to-end run of seconds: python -m pytest -m slow
 def test_run_writes_the_report_summary_on_stdout_progress_on_stderr(tmp_path) -> None:
     make_metrics_csv(tmp_path / "m.csv", n_subjects=4, repetitions=2)
     proto = write_protocol(tmp_path / "p")

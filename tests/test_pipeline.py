@@ -210,6 +210,7 @@ def test_summary_lists_inputs_with_sha256_and_counts(csv_run) -> None:
     assert str(root) not in text, "no absolute paths in the outputs"
 
 
+@pytest.mark.slow  # an end-to-end run of seconds: python -m pytest -m slow
 def test_same_inputs_give_byte_identical_outputs(csv_run, tmp_path) -> None:
     root, _, _ = csv_run
     analyze(root / "metrics_in.csv", protocol=root / "proto" / "protocol.toml",
@@ -222,6 +223,7 @@ def test_same_inputs_give_byte_identical_outputs(csv_run, tmp_path) -> None:
         assert (root / "out" / rel).read_bytes() == (tmp_path / "again" / rel).read_bytes(), rel
 
 
+@pytest.mark.slow  # an end-to-end run of seconds: python -m pytest -m slow
 def test_logs_input_accounts_for_every_file(logs_run) -> None:
     root, logs, result = logs_run
     metrics = pd.read_csv(root / "out" / "metrics.csv")
@@ -246,6 +248,7 @@ def test_logs_input_accounts_for_every_file(logs_run) -> None:
     assert (root / "out" / "report.pdf").is_file()
 
 
+@pytest.mark.slow  # an end-to-end run of seconds: python -m pytest -m slow
 def test_logs_input_draws_route_and_steering_of_one_participant(logs_run) -> None:
     root, _logs, result = logs_run
     stems = {p.stem for p in (root / "out" / "figures").iterdir()}
@@ -257,6 +260,7 @@ def test_logs_input_draws_route_and_steering_of_one_participant(logs_run) -> Non
     assert "P01_ePTGC_1000.csv" in text
 
 
+@pytest.mark.slow  # an end-to-end run of seconds: python -m pytest -m slow
 def test_metrics_csv_is_what_trialstats_metrics_writes(logs_run, tmp_path) -> None:
     from trialstats.table import metrics_table, table_to_csv
 
@@ -325,6 +329,7 @@ def test_out_folder_that_is_not_a_report_is_refused(tmp_path) -> None:
         analyze(tmp_path / "p", out=tmp_path / "p" / "report")
 
 
+@pytest.mark.slow  # an end-to-end run of seconds: python -m pytest -m slow
 def test_failed_run_leaves_the_previous_report_untouched(tmp_path, monkeypatch) -> None:
     import trialstats.report as report
 
@@ -366,6 +371,7 @@ def test_data_too_thin_for_statistics_still_gives_the_accounting(tmp_path) -> No
     assert "No statistics" in text and "Data accounting" in text
 
 
+@pytest.mark.slow  # an end-to-end run of seconds: python -m pytest -m slow
 def test_metrics_csv_of_a_logs_run_gives_the_same_statistics(logs_run, tmp_path) -> None:
     # the written metrics.csv (error rows without keys included) is a valid input itself
     root, logs, _ = logs_run
@@ -378,6 +384,7 @@ def test_metrics_csv_of_a_logs_run_gives_the_same_statistics(logs_run, tmp_path)
         (root / "out" / "metrics.csv").read_text()
 
 
+@pytest.mark.slow  # an end-to-end run of seconds: python -m pytest -m slow
 def test_logs_input_gives_byte_identical_outputs(logs_run, tmp_path) -> None:
     root, logs, _ = logs_run
     analyze(logs, out=tmp_path / "again")

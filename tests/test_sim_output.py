@@ -95,6 +95,7 @@ def test_a_trial_does_not_depend_on_its_batch(quick_protocol) -> None:
     np.testing.assert_array_equal(together[5].gaze["gaze_x"], alone.gaze["gaze_x"])
 
 
+@pytest.mark.slow  # an end-to-end run of seconds: python -m pytest -m slow
 def test_intention_classifier_errs_but_informs(intention) -> None:
     # ePTGC's classifier reads the gaze, not the route: against the truth (the heading change
     # over the next 2 s of the *delayed* view it looks at; benchmarks/bench_sim_intention.py)
@@ -179,6 +180,7 @@ def _rolly(tmp_path, roll_deg: float) -> tuple:
     return proto, schedule(proto, 1, 1, seed=3)
 
 
+@pytest.mark.slow  # an end-to-end run of seconds: python -m pytest -m slow
 def test_a_trial_does_not_depend_on_its_batch_when_the_batch_is_compacted(tmp_path) -> None:
     # early rollovers end some trials, so the runner cuts the batch down to the running rows
     # (runner._take); the survivors must still match their runs alone, row for row

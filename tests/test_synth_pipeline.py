@@ -23,6 +23,9 @@ from trialstats.synth import (
     write_trial_logs,
 )
 
+#: each fixture writes and analyzes a whole study's logs (seconds): python -m pytest -m slow
+pytestmark = pytest.mark.slow
+
 PROTOCOL = load_protocol(bundled_protocol_path())
 STUDY = WithinDesign.from_protocol(PROTOCOL)
 BASELINE = {"method": "DC", "delay_ms": 0}
