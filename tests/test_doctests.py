@@ -13,7 +13,8 @@ import pytest
 WITH_EXAMPLES = [
     "trialstats.cli", "trialstats.commands.power", "trialstats.figures", "trialstats.logs",
     "trialstats.metrics", "trialstats.pipeline", "trialstats.power", "trialstats.protocol",
-    "trialstats.report.format", "trialstats.route", "trialstats.stats",
+    "trialstats.report.accounting", "trialstats.report.format", "trialstats.options",
+    "trialstats.errors", "trialstats.route", "trialstats.stats",
     "trialstats.stats.aggregate", "trialstats.stats.analysis", "trialstats.stats.anova",
     "trialstats.stats.pairwise", "trialstats.stats.scores", "trialstats.synth.effects",
     "trialstats.synth.logs", "trialstats.synth.model", "trialstats.synth.tidy",

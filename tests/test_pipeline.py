@@ -16,8 +16,10 @@ import pingouin as pg
 import pytest
 
 from trialstats.errors import InputError, UsageError
-from trialstats.pipeline import accounting, analyze, large_delay, read_metrics_csv
+from trialstats.metrics_csv import read_metrics_csv
+from trialstats.pipeline import analyze
 from trialstats.protocol import load_protocol
+from trialstats.report.accounting import accounting, large_delay
 from trialstats.route import Route
 
 METHODS = ["DC", "PTGC", "ePTGC"]

@@ -79,7 +79,7 @@ _EXPORTS = {
     "smallest_n": "trialstats.power",
     "power_figure": "trialstats.power",
     "analyze": "trialstats.pipeline",
-    "read_metrics_csv": "trialstats.pipeline",
+    "read_metrics_csv": "trialstats.metrics_csv",
 }
 
 __all__ = ["__version__", *_EXPORTS]
