@@ -30,14 +30,16 @@ from trialstats._atomic import atomic_dir, atomic_write_text
 from trialstats.errors import InputError, UsageError
 from trialstats.metrics_csv import read_metrics_csv
 from trialstats.protocol import Protocol, load_protocol
+from trialstats.report import build_report_data, make_figures, render_pdf
 from trialstats.report.accounting import Samples, accounting, sample_trials
+from trialstats.report.outputs import GENERATOR, build_summary, dumps, write_tables
+from trialstats.stats import run_analysis
+from trialstats.table import metrics_table
 
 __all__ = ["GENERATOR", "AnalyzeResult", "Samples", "Source", "accounting", "analyze",
            "check_out", "protocol_analysis", "read_metrics_csv", "resolve_input",
            "sample_trials"]
 
-#: what summary.json says made it; an existing --out folder is replaced only if it says so
-GENERATOR = "trialstats analyze"
 
 
 @dataclass(frozen=True)
@@ -134,16 +136,11 @@ def analyze(input_path: str | Path, protocol: str | Path | None = None,
     data accounting are still written and ``error`` of the result says why. Same inputs give
     byte-identical outputs.
     """
-    from trialstats.report import build_report_data, make_figures, render_pdf
-    from trialstats.report.outputs import build_summary, dumps, write_tables
-
     source = resolve_input(input_path, protocol)
     out = Path(out)
     check_out(out, source)
     proto = load_protocol(source.protocol_path)
     if source.kind == "logs":
-        from trialstats.table import metrics_table
-
         _say(show_progress, f"reading the trial logs in {source.path}")
         table = metrics_table(source.path, proto, jobs=jobs, show_progress=show_progress)
         if table.empty:
@@ -154,7 +151,7 @@ def analyze(input_path: str | Path, protocol: str | Path | None = None,
     counts = accounting(table, proto)
     _say(show_progress, f"{counts['files']} files, {counts['valid']} valid; statistics")
     analysis, error = _statistics(table, proto, counts)
-    samples = sample_trials(table, proto, source) if source.kind == "logs" else None
+    samples = sample_trials(table, proto, source.path) if source.kind == "logs" else None
     with atomic_dir(out) as work:
         _say(show_progress, "figures")
         figures = make_figures(analysis, proto, samples, work / "figures")
@@ -175,8 +172,6 @@ def protocol_analysis(valid: pd.DataFrame, protocol: Protocol) -> Any:
     """``run_analysis`` of valid trials with every setting the protocol makes (the analysis
     ``trialstats analyze`` runs): its factors and their levels, baseline, metrics, alpha, p
     adjustment, aggregate and homogeneity test. Returns the ``AnalysisResult``."""
-    from trialstats.stats import run_analysis
-
     design, an = protocol.design, protocol.analysis
     reference = design.factor(an.method_factor).reference if an.method_factor else None
     return run_analysis(

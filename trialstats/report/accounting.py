@@ -8,16 +8,14 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
 
 from trialstats.options import EXCLUSION_REASONS
 from trialstats.protocol import Protocol, all_numeric
-
-if TYPE_CHECKING:
-    from trialstats.pipeline import Source
 
 
 # -- data accounting --------------------------------------------------------------------------
@@ -132,8 +130,9 @@ def large_delay(levels: Sequence[Any]) -> Any:
     return ordered[round(0.75 * (len(ordered) - 1))]
 
 
-def sample_trials(table: pd.DataFrame, protocol: Protocol, source: Source) -> Samples | None:
-    """One participant's valid trials of every method at a large delay (Figs. 4 and 8).
+def sample_trials(table: pd.DataFrame, protocol: Protocol, logs_dir: Path) -> Samples | None:
+    """One participant's valid trials of every method at a large delay (Figs. 4 and 8), read
+    from ``logs_dir`` (the folder the table's ``file`` paths are relative to).
 
     The delay is :func:`large_delay` (then the others, largest first, if no participant has a
     valid trial of every method there); the participant is the first, in sorted order, with a
@@ -167,7 +166,7 @@ def sample_trials(table: pd.DataFrame, protocol: Protocol, source: Source) -> Sa
             route = Route.from_protocol(protocol)
             trials = []
             for m, rel in picked:
-                log = read_log(source.path / rel)
+                log = read_log(Path(logs_dir) / rel)
                 x, y = log["x"].to_numpy(float), log["y"].to_numpy(float)
                 s, _ = route.project_path(x, y)
                 keep = s <= route.length  # up to the finish

@@ -26,6 +26,9 @@ if TYPE_CHECKING:
     from trialstats.pipeline import Source
     from trialstats.protocol import Protocol
 
+#: what summary.json says made it; ``analyze`` replaces an existing --out folder only if it says so
+GENERATOR = "trialstats analyze"
+
 SOFTWARE = ("numpy", "pandas", "scipy", "statsmodels", "pingouin", "matplotlib", "typst")
 
 
@@ -143,8 +146,6 @@ def build_summary(source: Source, protocol: Protocol, table: pd.DataFrame, analy
                   counts: Mapping[str, Any], figures: Sequence[Mapping[str, Any]],
                   error: str | None = None) -> dict[str, Any]:
     """summary.json: inputs with SHA-256, protocol, software, decisions, removals, counts."""
-    from trialstats.pipeline import GENERATOR
-
     return {
         "generator": GENERATOR,
         "analysis_error": error,
