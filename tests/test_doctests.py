@@ -11,7 +11,7 @@ import pytest
 
 #: modules whose docstrings carry runnable examples
 WITH_EXAMPLES = [
-    "trialstats.cli", "trialstats.commands.power", "trialstats.figures", "trialstats.logs",
+    "trialstats.cli", "trialstats.commands.power", "trialstats.figures.draw", "trialstats.logs",
     "trialstats.metrics", "trialstats.pipeline", "trialstats.power", "trialstats.protocol",
     "trialstats.report.accounting", "trialstats.report.format", "trialstats.options",
     "trialstats.errors", "trialstats.route", "trialstats.stats",

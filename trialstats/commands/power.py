@@ -83,8 +83,8 @@ def run(args: argparse.Namespace) -> int:
     import pandas as pd
 
     from trialstats.cli import check_output, write_output
-    from trialstats.figures import save_figure
-    from trialstats.power import power_curve, power_figure, smallest_n
+    from trialstats.figures import power_figure, save_figure
+    from trialstats.power import power_curve, smallest_n
     from trialstats.protocol import load_protocol
     from trialstats.synth.effects import fit_pilot, load_effects
     from trialstats.synth.model import WithinDesign

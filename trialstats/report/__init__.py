@@ -13,6 +13,7 @@ from typing import Any
 
 import pandas as pd
 
+from trialstats.figures.report import UNITS, make_figures
 from trialstats.report.content import (
     accounting_section,
     anova_table,
@@ -33,7 +34,6 @@ from trialstats.report.content import (
     table_iv,
     table_v,
 )
-from trialstats.report.plots import UNITS, make_figures
 from trialstats.report.render import render_pdf, render_pngs
 
 __all__ = ["build_report_data", "make_figures", "render_pdf", "render_pngs"]

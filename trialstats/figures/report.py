@@ -2,7 +2,7 @@
 
 :func:`make_figures` writes every figure (PDF + PNG) into a folder and returns one record per
 figure (``stem``, ``kind``, ``metric``, ``caption``) for the report. The drawing itself is in
-:mod:`trialstats.figures`.
+:mod:`trialstats.figures.draw`.
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from typing import Any
 
 import pandas as pd
 
-from trialstats import figures as F
+from trialstats.figures import draw as F
 from trialstats.protocol import level_text
 
 #: units of the study's metrics (docs/log-format.md)

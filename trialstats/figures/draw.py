@@ -1,4 +1,4 @@
-"""The report's figures, built with matplotlib's object API (no pyplot, no global state).
+"""The figure builders, with matplotlib's object API (no pyplot, no global state).
 
 Each builder takes plain DataFrames or arrays and returns a :class:`matplotlib.figure.Figure`
 sized for an A4 page (6.3 in wide, 9 pt text), so it is legible when printed at 100 %.
@@ -26,12 +26,11 @@ from pathlib import Path
 import matplotlib
 import numpy as np
 import pandas as pd
+from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from trialstats._atomic import atomic_write_bytes
 from trialstats.protocol import all_numeric, level_text
-
-matplotlib.use("Agg")  # never a window; safe in worker processes and on servers
 
 #: one text size for every figure: 9 pt at 100 % print size
 STYLE = {
@@ -72,9 +71,14 @@ def stars(p: float) -> str:
     return "***" if p < 0.001 else "**" if p < 0.01 else "*" if p < 0.05 else ""
 
 
-def _new_figure(height_in: float, width_in: float = WIDTH_IN) -> Figure:
+def new_figure(height_in: float, width_in: float = WIDTH_IN) -> Figure:
+    """A Figure in the figures' style with its own Agg canvas: it never opens a window and
+    never touches the user's backend (no ``matplotlib.use``, no pyplot), so it is safe in
+    worker processes, on servers and inside a user's Jupyter session alike."""
     with matplotlib.rc_context(STYLE):
-        return Figure(figsize=(width_in, height_in), layout="constrained")
+        fig = Figure(figsize=(width_in, height_in), layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig
 
 
 def save_figure(fig: Figure, folder: str | Path, stem: str) -> list[Path]:
@@ -111,7 +115,7 @@ def comparison_figure(cells: pd.DataFrame, pairs: pd.DataFrame, *, method: str, 
     ``ci_low``, ``ci_high``. ``pairs``: the significant pairs to mark, columns ``at`` (delay
     level), ``a``, ``b`` (method levels) and ``p_adj``; a bracket with stars joins them.
     """
-    fig = _new_figure(2.75)
+    fig = new_figure(2.75)
     with matplotlib.rc_context(STYLE):
         ax = fig.add_subplot()
         k = len(method_levels)
@@ -206,7 +210,7 @@ def interaction_figure(cells: pd.DataFrame, *, method: str, delay: str,
     The x axis is numeric when every delay level is a number (so 0 ms sits where it belongs),
     else categorical. ``cells`` has the columns of :func:`comparison_figure`.
     """
-    fig = _new_figure(2.55)
+    fig = new_figure(2.55)
     numeric = all_numeric(delay_levels)
     pos = ({d: float(d) for d in delay_levels} if numeric
            else {d: float(i) for i, d in enumerate(delay_levels)})
@@ -271,7 +275,7 @@ def overall_score_figure(scores: pd.DataFrame, *, method: str, delay: str,
     labelled with their value; the colours continue the method palette from ``first_color``
     (the reference method, which has no score, keeps colour 0).
     """
-    fig = _new_figure(2.7)
+    fig = new_figure(2.7)
     with matplotlib.rc_context(STYLE):
         ax = fig.add_subplot()
         k = max(len(method_levels), 1)
@@ -317,7 +321,7 @@ def route_figure(route: object, trajectories: Sequence[tuple[str, np.ndarray, np
     span = np.ptp(xy, axis=0)
     width = ROUTE_WIDTH_IN
     height = float(np.clip(width * span[1] / max(span[0], 1e-9), 2.5, ROUTE_WIDTH_IN))
-    fig = _new_figure(height, width)
+    fig = new_figure(height, width)
     with matplotlib.rc_context(STYLE):
         ax = fig.add_subplot()
         half = route.width_m / 2
@@ -374,7 +378,7 @@ def steering_figure(route: object, traces: Sequence[tuple[str, np.ndarray, np.nd
     degrees. Green lines mark curve entries, blue lines curve exits (as in the study's Fig. 8).
     """
     n = max(len(traces), 1)
-    fig = _new_figure(0.8 + 1.05 * n)
+    fig = new_figure(0.8 + 1.05 * n)
     with matplotlib.rc_context(STYLE):
         axes = fig.subplots(n, 1, sharex=True, sharey=True, squeeze=False)[:, 0]
         for i, (ax, (label, s, steer)) in enumerate(zip(axes, traces, strict=False)):
