@@ -49,7 +49,7 @@ def main() -> None:
     times = []
     for _ in range(args.repeat):
         t0 = time.perf_counter()
-        res = rm_anova_batch(Y, FACTORS)
+        res = rm_anova_batch(Y, within=FACTORS)
         times.append(time.perf_counter() - t0)
     t_batch = min(times)
 

@@ -67,16 +67,16 @@ def main() -> None:
     design = WithinDesign.from_protocol(protocol)
     truths = load_effects(ROOT / "protocols" / "eptgc_effects.toml", protocol)
     participants = list(range(6, 25))
-    kw = dict(alpha=0.05, method="method", reference="DC", other="delay_ms")
+    kw = dict(alpha=0.05, method="method", reference="DC", delay="delay_ms")
 
     rows = []
     t0 = time.perf_counter()
-    curve = power_curve(design, {"TCT": truths["TCT"]}, participants, sims=args.sims, seed=1,
-                        **kw)
+    curve = power_curve(design, {"TCT": truths["TCT"]}, n_subjects=participants,
+                        sims=args.sims, seed=1, **kw)
     t_one = time.perf_counter() - t0
     rows.append(("trialstats, TCT only", len(participants) * args.sims, t_one))
     t0 = time.perf_counter()
-    power_curve(design, truths, participants, sims=args.sims, seed=1, **kw)
+    power_curve(design, truths, n_subjects=participants, sims=args.sims, seed=1, **kw)
     t_all = time.perf_counter() - t0
     rows.append(("trialstats, D2C+TCT+SE", 3 * len(participants) * args.sims, t_all))
 

@@ -121,7 +121,7 @@ def main() -> None:
         write_protocol(folder, proto)
         for res in results:
             write_trial(folder, res)
-        table = metrics_table(folder, proto)
+        table = metrics_table(folder, protocol=proto)
         rates = steering_rates(folder)
     cells = table.groupby(["method", "delay_ms"])[["D2C", "TCT", "SE", "valid"]].mean()
     cells = cells.join(rates.groupby(["method", "delay_ms"])["steer_rate"].mean())

@@ -60,7 +60,7 @@ def protocol_with(overrides: list[str], parser: argparse.ArgumentParser) -> Prot
 def study(proto: Protocol, seed: int, folder: Path) -> tuple[pd.DataFrame, AnalysisResult]:
     """Simulate one study into ``folder`` and analyze it: (metrics table, AnalysisResult)."""
     simulate_to_dir(proto, folder, participants=9, repetitions=3, seed=seed)
-    table = metrics_table(folder, proto)
+    table = metrics_table(folder, protocol=proto)
     # the analysis trialstats analyze runs, with every setting of the protocol
     res = protocol_analysis(table[table["valid"]].reset_index(drop=True), proto)
     return table, res

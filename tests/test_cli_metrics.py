@@ -139,7 +139,7 @@ def test_output_is_reproducible_and_independent_of_workers(tmp_path: Path, monke
 
 def test_metrics_table_dtypes(tmp_path: Path) -> None:
     logs = make_folder(tmp_path / "logs")
-    table = metrics_table(logs, STUDY)
+    table = metrics_table(logs, protocol=STUDY)
     assert list(table.columns) == COLUMNS
     assert str(table["delay_ms"].dtype) == "Int64"
     assert table["valid"].dtype == bool
@@ -153,7 +153,7 @@ def test_extra_sidecar_keys_become_sorted_columns(tmp_path: Path) -> None:
     good = lap_log(ROUTE)
     write_trial(tmp_path, "a", good, sidecar(weather="wet", order=3))
     write_trial(tmp_path, "b", good, sidecar(participant="P02", order=1))
-    table = metrics_table(tmp_path, STUDY)
+    table = metrics_table(tmp_path, protocol=STUDY)
     assert list(table.columns[:7]) == ["file", "participant", "method", "delay_ms",
                                        "repetition", "order", "weather"]
     assert table["weather"].isna().iloc[1]
@@ -166,7 +166,7 @@ def test_gzip_csv_and_parquet_give_the_same_metrics(tmp_path: Path) -> None:
     with gzip.open(tmp_path / "c.csv.gz", "wt") as fh:
         log.to_csv(fh, index=False)
     (tmp_path / "c.json").write_text((tmp_path / "a.json").read_text())
-    table = metrics_table(tmp_path, STUDY)
+    table = metrics_table(tmp_path, protocol=STUDY)
     for col in ("D2C", "TCT", "SE", "avg_speed_kmh"):
         assert table[col].iloc[0] == pytest.approx(table[col].iloc[1], rel=1e-12)
         assert table[col].iloc[0] == pytest.approx(table[col].iloc[2], rel=1e-12)
@@ -179,7 +179,7 @@ def test_files_sharing_a_sidecar_and_duplicate_trials(tmp_path: Path) -> None:
     write_trial(tmp_path, "b", good, sidecar("P02", "DC", 400, 2), "parquet")
     write_trial(tmp_path, "b_copy", good, sidecar("P02", "DC", "400", 2), "parquet")
     write_trial(tmp_path, "c", good, sidecar("P02", "DC", 400, 3), "parquet")
-    table = metrics_table(tmp_path, STUDY).set_index("file")
+    table = metrics_table(tmp_path, protocol=STUDY).set_index("file")
     assert list(table["exclusion"]) == ["error", "error", "error", "error", ""]
     assert "several trial logs share the sidecar a.json (a.csv, a.parquet)" in \
         table.loc["a.csv", "message"]
@@ -190,7 +190,7 @@ def test_files_sharing_a_sidecar_and_duplicate_trials(tmp_path: Path) -> None:
 
 def test_sidecar_keys_named_like_table_columns_are_kept(tmp_path: Path) -> None:
     write_trial(tmp_path, "a", lap_log(ROUTE), sidecar(valid="yes", D2C=3))
-    table = metrics_table(tmp_path, STUDY)
+    table = metrics_table(tmp_path, protocol=STUDY)
     assert table["sidecar_valid"].iloc[0] == "yes" and table["sidecar_D2C"].iloc[0] == 3
     assert bool(table["valid"].iloc[0])
 
@@ -203,7 +203,7 @@ def test_an_unforeseen_failure_is_an_error_row(tmp_path: Path, monkeypatch) -> N
         raise FloatingPointError("overflow in something")
 
     monkeypatch.setattr(trialstats.table, "metrics_from_projection", boom)
-    table = metrics_table(tmp_path, STUDY)
+    table = metrics_table(tmp_path, protocol=STUDY)
     assert list(table["exclusion"]) == ["error", "error"]
     assert table["message"].iloc[0] == ("a.parquet: cannot analyze (FloatingPointError: "
                                         "overflow in something)")

@@ -39,7 +39,7 @@ def test_comparison_draws_means_cis_and_one_bracket_per_pair(log_y: bool) -> Non
     cells = _cells()
     pairs = pd.DataFrame({"at": [200, 600, 600], "a": ["DC", "DC", "PTGC"],
                           "b": ["ePTGC", "PTGC", "ePTGC"], "p_adj": [0.0005, 0.02, 0.004]})
-    fig = F.comparison_figure(cells, pairs, method="method", delay="delay_ms",
+    fig = F.comparison_figure(cells, pairs=pairs, method="method", delay="delay_ms",
                               method_levels=METHODS, delay_levels=DELAYS, ylabel="y",
                               log_y=log_y)
     ax = fig.axes[0]
@@ -65,7 +65,7 @@ def test_comparison_draws_means_cis_and_one_bracket_per_pair(log_y: bool) -> Non
 
 def test_comparison_without_pairs_has_no_brackets() -> None:
     empty = pd.DataFrame(columns=["at", "a", "b", "p_adj"])
-    fig = F.comparison_figure(_cells(), empty, method="method", delay="delay_ms",
+    fig = F.comparison_figure(_cells(), pairs=empty, method="method", delay="delay_ms",
                               method_levels=METHODS, delay_levels=DELAYS, ylabel="y")
     assert _bracket_lines(fig.axes[0]) == [] and len(fig.axes[0].texts) == 0
 
@@ -122,7 +122,7 @@ def test_steering_marks_every_curve_entry_and_exit(route: Route) -> None:
 def test_save_figure_is_byte_identical(tmp_path) -> None:
     outs = []
     for run in ("a", "b"):
-        fig = F.comparison_figure(_cells(), pd.DataFrame(columns=["at", "a", "b", "p_adj"]),
+        fig = F.comparison_figure(_cells(), pairs=pd.DataFrame(columns=["at", "a", "b", "p_adj"]),
                                   method="method", delay="delay_ms", method_levels=METHODS,
                                   delay_levels=DELAYS, ylabel="y")
         paths = F.save_figure(fig, tmp_path / run, "cmp")

@@ -37,7 +37,7 @@ def binomial_interval(count: int, p: float = ALPHA, level: float = 0.99) -> tupl
 
 def null_rates(design: WithinDesign, cov: np.ndarray, n: int, seed: int, column: str):
     y = simulate_batch(np.zeros(design.shape), cov, n, B, np.random.default_rng(seed))
-    res = rm_anova_batch(y, factors=list(design.names))
+    res = rm_anova_batch(y, within=list(design.names))
     return {src: float(np.mean(res[src][column] < ALPHA)) for src in design.sources}
 
 
@@ -90,7 +90,7 @@ def test_empirical_power_matches_noncentral_f(n):
                                  / 2})
     cov = compound_symmetry(15, subject_sd=1.5, residual_sd=1.0)
     y = simulate_batch(mu, cov, n, B, np.random.default_rng(100 + n))
-    res = rm_anova_batch(y, factors=list(STUDY.names))
+    res = rm_anova_batch(y, within=list(STUDY.names))
     for source in STUDY.sources:
         expected = analytic_power(STUDY, mu, cov, n, source, ALPHA)
         observed = float(np.mean(res[source]["p"] < ALPHA))

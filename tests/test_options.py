@@ -72,7 +72,29 @@ def test_rm_anova_and_rm_anova_batch_raise_the_same_error_class() -> None:
     from trialstats.stats import rm_anova, rm_anova_batch
 
     with pytest.raises(UsageError):
-        rm_anova_batch(np.zeros((1, 1, 2)), ["f"])  # one subject
+        rm_anova_batch(np.zeros((1, 1, 2)), within=["f"])  # one subject
     df = pd.DataFrame({"s": [1, 2], "f": ["a", "a"], "y": [1.0, 2.0]})
     with pytest.raises(UsageError):
         rm_anova(df, dv="y", subject="s", within=["f", "f", "f", "f"])
+
+
+def test_public_api_speaks_pingouins_vocabulary_keyword_only_after_the_data() -> None:
+    import inspect
+
+    import trialstats
+
+    # the data (and, for the Monte Carlo, the design and truths) positional; the rest by name
+    positional = {"rm_anova": ["data"], "aggregate_cells": ["data"], "run_analysis": ["data"],
+                  "rm_anova_batch": ["Y"], "pairwise_tests": ["Y"],
+                  "metrics_table": ["logs_dir"], "comparison_figure": ["data"],
+                  "interaction_figure": ["data"], "overall_score_figure": ["data"],
+                  "power_curve": ["design", "truths"],
+                  "simulate_trials": ["design", "truths"]}
+    for name, expected in positional.items():
+        params = inspect.signature(getattr(trialstats, name)).parameters.values()
+        first = [p.name for p in params if p.kind is not inspect.Parameter.KEYWORD_ONLY]
+        assert first == expected, name
+    # one name per notion: no table/factors/test/other/participants
+    banned = {"table", "factors", "test", "other", "participants"}
+    for name in positional:
+        assert not banned & set(inspect.signature(getattr(trialstats, name)).parameters), name

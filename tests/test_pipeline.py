@@ -267,7 +267,7 @@ def test_metrics_csv_is_what_trialstats_metrics_writes(logs_run, tmp_path) -> No
     from trialstats.table import metrics_table, table_to_csv
 
     root, logs, _ = logs_run
-    direct = table_to_csv(metrics_table(logs, load_protocol(logs / "protocol.toml")))
+    direct = table_to_csv(metrics_table(logs, protocol=load_protocol(logs / "protocol.toml")))
     assert (root / "out" / "metrics.csv").read_text() == direct
 
 

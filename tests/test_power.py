@@ -83,8 +83,8 @@ def test_two_level_power_equals_noncentral_t_power():
 
 def test_power_curve_under_the_null_is_alpha_and_seeded():
     truth = {"TCT": MetricTruth(np.zeros(STUDY.shape), compound_symmetry(15, 1.0, 1.0))}
-    kw = dict(participants=[6, 9], sims=3000, seed=4, method="method", reference="DC",
-              other="delay_ms")
+    kw = dict(n_subjects=[6, 9], sims=3000, seed=4, method="method", reference="DC",
+              delay="delay_ms")
     a = power_curve(STUDY, truth, **kw)
     assert a.equals(power_curve(STUDY, truth, **kw))
     lo, hi = stats.binom.interval(0.99, 3000, 0.05)
@@ -137,8 +137,8 @@ def test_bad_effects_files_name_the_file_and_key(tmp_path, text, message):
 def _pilot_table(n_subjects: int, seed: int) -> pd.DataFrame:
     mu = cell_means(STUDY, 80.0, main={"method": [4.0, 0.0, -4.0]})
     truth = MetricTruth(mu, compound_symmetry(15, 6.0, 2.0), trial_sd=3.0, baseline_mean=70.0)
-    df = simulate_trials(STUDY, {"TCT": truth}, n_subjects, repetitions=3, invalid_rate=0.05,
-                         seed=seed, baseline={"method": "DC", "delay_ms": 0})
+    df = simulate_trials(STUDY, {"TCT": truth}, n_subjects=n_subjects, repetitions=3,
+                         invalid_rate=0.05, seed=seed, baseline={"method": "DC", "delay_ms": 0})
     df.insert(0, "file", [f"trial_{i:04d}.csv" for i in range(len(df))])
     return df
 
@@ -172,7 +172,7 @@ def test_fit_pilot_auto_logs_a_heteroscedastic_metric():
     # on the raw scale the SD grows with the mean: the protocol's homogeneity test (Levene for
     # the study) rejects, so auto logs it
     truth = MetricTruth(mu, compound_symmetry(15, 0.3, 0.2), trial_sd=0.2, scale="lognormal")
-    table = simulate_trials(STUDY, {"D2C": truth}, 12, repetitions=2, seed=3)
+    table = simulate_trials(STUDY, {"D2C": truth}, n_subjects=12, repetitions=2, seed=3)
     _, info = fit_pilot(table, PROTOCOL, metrics=["D2C"])
     assert info["D2C"]["transform"] == "log"
 
@@ -248,8 +248,8 @@ def test_missing_pilot_column_is_a_one_line_error(tmp_path, capsys):
 def test_one_factor_design_has_anova_power_only_and_matches_analytic_power():
     d = WithinDesign.from_levels({"delay_ms": [200, 600, 1000]})
     mu, cov = np.array([0.0, 0.4, 0.8]), compound_symmetry(3, 1.0, 1.0)
-    curve = power_curve(d, {"y": MetricTruth(mu, cov)}, [10], sims=4000, seed=2,
-                        method="delay_ms", other=None)
+    curve = power_curve(d, {"y": MetricTruth(mu, cov)}, n_subjects=[10], sims=4000, seed=2,
+                        method="delay_ms", delay=None)
     assert curve["kind"].tolist() == ["anova"]
     expected = analytic_power(d, mu, cov, 10, "delay_ms")
     lo, hi = stats.binom.interval(0.99, 4000, expected)

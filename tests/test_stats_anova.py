@@ -41,7 +41,7 @@ def _random(rng: np.random.Generator, n: int, levels: tuple[int, ...]) -> np.nda
 def test_one_way_matches_pingouin(seed: int, n: int, k: int) -> None:
     rng = np.random.default_rng(seed)
     Y = _random(rng, n, (k,))
-    res = rm_anova_batch(Y[None], factors=["A"])["A"]
+    res = rm_anova_batch(Y[None], within=["A"])["A"]
     df = _long(Y, ["A"])
     aov = pg.rm_anova(df, dv="y", within="A", subject="subject", detailed=True, effsize="np2",
                       correction=True)
@@ -69,7 +69,7 @@ def test_one_way_matches_pingouin(seed: int, n: int, k: int) -> None:
 def test_two_way_matches_pingouin(seed: int, n: int, levels: tuple[int, int]) -> None:
     rng = np.random.default_rng(100 + seed)
     Y = _random(rng, n, levels)
-    res = rm_anova_batch(Y[None], factors=["A", "B"])
+    res = rm_anova_batch(Y[None], within=["A", "B"])
     df = _long(Y, ["A", "B"])
     aov = pg.rm_anova(df, dv="y", within=["A", "B"], subject="subject", effsize="ng2")
     aov_p = pg.rm_anova(df, dv="y", within=["A", "B"], subject="subject", effsize="np2")
@@ -103,7 +103,7 @@ def test_three_way_matches_statsmodels(seed: int) -> None:
     rng = np.random.default_rng(200 + seed)
     Y = _random(rng, 8, (2, 3, 4))
     names = ["F1", "F2", "F3"]  # statsmodels refuses a factor named "C" (patsy)
-    res = rm_anova_batch(Y[None], factors=names)
+    res = rm_anova_batch(Y[None], within=names)
     table = AnovaRM(_long(Y, names), "y", "subject", within=names).fit().anova_table
     for source in ["F1", "F2", "F3", "F1:F2", "F1:F3", "F2:F3", "F1:F2:F3"]:
         row = table.loc[source]
@@ -116,9 +116,9 @@ def test_three_way_matches_statsmodels(seed: int) -> None:
 def test_batch_equals_one_at_a_time() -> None:
     rng = np.random.default_rng(7)
     Y = rng.normal(size=(5, 9, 3, 5))
-    whole = rm_anova_batch(Y, ["A", "B"])
+    whole = rm_anova_batch(Y, within=["A", "B"])
     for b in range(5):
-        one = rm_anova_batch(Y[b:b + 1], ["A", "B"])
+        one = rm_anova_batch(Y[b:b + 1], within=["A", "B"])
         for source, stat in one.items():
             for key, v in stat.items():
                 np.testing.assert_allclose(whole[source][key][b], v[0], rtol=1e-12, atol=1e-14)
@@ -127,18 +127,18 @@ def test_batch_equals_one_at_a_time() -> None:
 def test_mauchly_undefined_when_too_few_subjects() -> None:
     # 3 subjects, 5 levels: d = 4 > n - 1 = 2, the covariance is singular -> NaN, GG still defined
     Y = np.random.default_rng(1).normal(size=(1, 3, 5))
-    r = rm_anova_batch(Y, ["A"])["A"]
+    r = rm_anova_batch(Y, within=["A"])["A"]
     assert np.isnan(r["W_mauchly"][0]) and np.isnan(r["p_mauchly"][0])
     assert 0.25 <= r["eps_gg"][0] <= 1 and r["eps_hf"][0] <= 1
 
 
 def test_bad_shapes_are_rejected() -> None:
     with pytest.raises(ValueError, match="shape"):
-        rm_anova_batch(np.zeros((2, 5, 3)), ["A", "B"])
+        rm_anova_batch(np.zeros((2, 5, 3)), within=["A", "B"])
     with pytest.raises(ValueError, match="two levels"):
-        rm_anova_batch(np.zeros((2, 5, 1)), ["A"])
+        rm_anova_batch(np.zeros((2, 5, 1)), within=["A"])
     with pytest.raises(ValueError, match="NaN"):
-        rm_anova_batch(np.full((1, 5, 3), np.nan), ["A"])
+        rm_anova_batch(np.full((1, 5, 3), np.nan), within=["A"])
 
 
 # --- published values and documented examples ---------------------------------------------
@@ -356,7 +356,7 @@ def test_sums_of_squares_add_up_to_the_total(n: int, k1: int, k2: int, seed: int
     # the balanced two-way within design partitions the total SS exactly:
     # SS_total = SS_subjects + sum over effects of (SS_effect + SS_error of the effect)
     Y = np.random.default_rng(seed).normal(size=(1, n, k1, k2)) * 3 + 5
-    res = rm_anova_batch(Y, ["A", "B"])
+    res = rm_anova_batch(Y, within=["A", "B"])
     total = np.sum((Y - Y.mean()) ** 2)
     subj = k1 * k2 * np.sum((Y.mean(axis=(2, 3)) - Y.mean()) ** 2)
     parts = subj + sum(r["SS"][0] + r["SS"][0] * r["df2"][0] / (r["F"][0] * r["df1"][0])

@@ -75,15 +75,15 @@ def test_auto_follows_the_homogeneity_test_asked_for() -> None:
     # skewed cells of one distribution: the mean-centred Levene test rejects, the
     # median-centred Brown-Forsythe test does not (scipy is the oracle for both p values)
     Y = np.exp(0.8 * np.random.default_rng(8).normal(size=(12, 4)))
-    lev = choose_transform(Y, "auto", 0.05, "D2C", Y.ravel(), test="levene")
-    bf = choose_transform(Y, "auto", 0.05, "D2C", Y.ravel(), test="brown_forsythe")
+    lev = choose_transform(Y, "auto", 0.05, "D2C", Y.ravel(), homogeneity="levene")
+    bf = choose_transform(Y, "auto", 0.05, "D2C", Y.ravel(), homogeneity="brown_forsythe")
     assert lev["p"] == pytest.approx(stats.levene(*Y.T, center="mean").pvalue, rel=1e-12)
     assert bf["p"] == pytest.approx(stats.levene(*Y.T, center="median").pvalue, rel=1e-12)
     assert (lev["test"], lev["chosen"]) == ("levene", "log")
     assert (bf["test"], bf["chosen"]) == ("brown_forsythe", "none")
     assert choose_transform(Y, "auto", 0.05, "D2C", Y.ravel())["test"] == "brown_forsythe"
     with pytest.raises(UsageError, match="homogeneity: expected one of"):
-        choose_transform(Y, "auto", 0.05, "D2C", Y.ravel(), test="bartlett")
+        choose_transform(Y, "auto", 0.05, "D2C", Y.ravel(), homogeneity="bartlett")
 
 
 def test_auto_does_not_log_non_positive_values_and_log_refuses_them() -> None:
@@ -105,6 +105,7 @@ def test_rm_anova_auto_records_the_decision() -> None:
 
 
 def test_rm_anova_and_run_analysis_take_the_homogeneity_test() -> None:
+    from trialstats.options import AnalysisOptions
     from trialstats.protocol import MetricSpec
     from trialstats.stats import run_analysis
 
@@ -113,9 +114,16 @@ def test_rm_anova_and_run_analysis_take_the_homogeneity_test() -> None:
                    homogeneity="levene")
     bf = rm_anova(_long(Y), dv="y", subject="subject", within="cell", transform="auto")
     assert (lev.attrs["transform"]["chosen"], bf.attrs["transform"]["chosen"]) == ("log", "none")
+    levene = run_analysis(_long(Y), subject="subject", within=["cell"],
+                          metrics={"y": MetricSpec("y", transform="auto")},
+                          options=AnalysisOptions(homogeneity="levene"))
+    assert levene.transforms["chosen"].tolist() == ["log"]
     with pytest.raises(UsageError, match="homogeneity: expected one of"):
+        AnalysisOptions(homogeneity="welch")
+    with pytest.raises(UsageError, match="options: expected an AnalysisOptions"):
         run_analysis(_long(Y), subject="subject", within=["cell"],
-                     metrics={"y": MetricSpec("y", transform="auto")}, homogeneity="welch")
+                     metrics={"y": MetricSpec("y", transform="auto")},
+                     options={"homogeneity": "welch"})
 
 
 def test_on_skewed_cells_levene_rejects_too_often_and_brown_forsythe_does_not() -> None:

@@ -28,7 +28,7 @@ def _long(Y: np.ndarray) -> pd.DataFrame:
 
 
 def test_families_and_their_sizes() -> None:
-    out = pairwise_tests(_data(0), ["method", "delay"], LEVELS)
+    out = pairwise_tests(_data(0), within=["method", "delay"], levels=LEVELS)
     fam = out.groupby("family").size()
     assert fam["method | delay=400"] == 3 and fam["delay | method=PTGC"] == 10
     assert len(fam) == 5 + 3 and len(out) == 5 * 3 + 3 * 10
@@ -40,7 +40,7 @@ def test_families_and_their_sizes() -> None:
 def test_matches_pingouin_pairwise_tests_per_family(method: str, seed: int) -> None:
     Y = _data(seed)
     df = _long(Y)
-    ours = pairwise_tests(Y, ["method", "delay"], LEVELS, p_adjust=method)
+    ours = pairwise_tests(Y, within=["method", "delay"], levels=LEVELS, p_adjust=method)
     pg_method = {"bonferroni": "bonf", "fdr_bh": "fdr_bh"}.get(method, method)
     for delay in LEVELS["delay"]:
         ref = pg.pairwise_tests(df[df["delay"] == delay], dv="y", within="method",
@@ -61,7 +61,7 @@ def test_matches_pingouin_pairwise_tests_per_family(method: str, seed: int) -> N
 
 def test_effect_size_ci_and_significance_closed_form() -> None:
     Y = _data(4)
-    out = pairwise_tests(Y, ["method", "delay"], LEVELS, alpha=0.05)
+    out = pairwise_tests(Y, within=["method", "delay"], levels=LEVELS, alpha=0.05)
     n = Y.shape[0]
     np.testing.assert_allclose(out["dz"], out["t"] / np.sqrt(n), **TOL)
     r = out.iloc[7]
@@ -86,7 +86,7 @@ def test_adjust_none_and_holm_by_hand() -> None:
 
 def test_one_factor_design_has_one_family() -> None:
     Y = _data(1)[:, :, 0]
-    out = pairwise_tests(Y, ["method"], {"method": LEVELS["method"]})
+    out = pairwise_tests(Y, within=["method"], levels={"method": LEVELS["method"]})
     assert out["family"].unique().tolist() == ["method"] and len(out) == 3
     assert out["fixed_factor"].isna().all()
     assert simple_effects(Y, ["method"], {"method": LEVELS["method"]}).empty

@@ -7,6 +7,7 @@ import pandas as pd
 import pytest
 
 from trialstats.errors import InputError, UsageError
+from trialstats.options import AnalysisOptions
 from trialstats.protocol import Factor, MetricSpec
 from trialstats.stats import normalized_scores, overall, run_analysis, score
 
@@ -180,7 +181,7 @@ def test_run_analysis_without_baseline_has_no_scores_and_checks_arguments() -> N
                      method="method", delay="delay_ms")
     with pytest.raises(UsageError, match="p_adjust"):
         run_analysis(table, subject="subject", within=["method", "delay_ms"],
-                     metrics={"TCT": METRICS["TCT"]}, p_adjust="tukey")
+                     metrics={"TCT": METRICS["TCT"]}, options=AnalysisOptions(p_adjust="tukey"))
 
 
 def test_protocol_factors_fix_the_levels_so_a_level_without_rows_is_not_dropped() -> None:

@@ -52,8 +52,8 @@ def _truths(scale: float) -> dict[str, MetricTruth]:
 def _run(tmp_path_factory, name: str, scale: float, seed: int):
     """Generate, write and analyze one study; the results and the generated table."""
     base = tmp_path_factory.mktemp(name)
-    table = simulate_trials(STUDY, _truths(scale), N_SUBJECTS, REPS, invalid_rate=0.05,
-                            seed=seed, baseline=BASELINE)
+    table = simulate_trials(STUDY, _truths(scale), n_subjects=N_SUBJECTS, repetitions=REPS,
+                            invalid_rate=0.05, seed=seed, baseline=BASELINE)
     written = write_trial_logs(table, PROTOCOL, base / "logs", seed=seed)
     assert main(["analyze", str(base / "logs"), "--out", str(base / "out")]) == 0
     out = {f: pd.read_csv(base / "out" / f"{f}.csv")

@@ -52,6 +52,8 @@ _EXPORTS = {
     "rm_anova": "trialstats.stats",
     "run_analysis": "trialstats.stats",
     "AnalysisResult": "trialstats.stats",
+    "AnalysisOptions": "trialstats.options",
+    "check_option": "trialstats.options",
     "aggregate_cells": "trialstats.stats",
     "pairwise_tests": "trialstats.stats",
     "normalized_scores": "trialstats.stats",

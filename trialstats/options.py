@@ -22,6 +22,7 @@ trialstats.errors.UsageError: study.toml: key 'analysis.aggregate': expected one
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Literal, TypeVar, get_args
 
 from trialstats.errors import UsageError
@@ -74,3 +75,36 @@ def check_option(key: str, value: object, allowed: Sequence[T], *,
     listed = ", ".join(repr(v) for v in allowed)
     prefix = f"{where}: key '{key}'" if where is not None else key
     raise UsageError(f"{prefix}: expected one of {listed}; got {value!r}")
+
+
+@dataclass(frozen=True)
+class AnalysisOptions:
+    """The settings of :func:`trialstats.run_analysis`, checked when made.
+
+    The protocol's ``[analysis]`` table holds the same settings
+    (``Protocol.analysis.options``); the defaults are the protocol's.
+
+    >>> AnalysisOptions(alpha=0.01, p_adjust="bonferroni").aggregate
+    'mean'
+    >>> AnalysisOptions(homogeneity="bartlett")
+    Traceback (most recent call last):
+    ...
+    trialstats.errors.UsageError: homogeneity: expected one of 'brown_forsythe', 'levene'; ...
+    """
+
+    #: significance level of every test
+    alpha: float = 0.05
+    #: p-value adjustment of each family of pairwise comparisons
+    p_adjust: PAdjust = "holm"
+    #: how repetitions of one subject x cell are combined
+    aggregate: Aggregate = "mean"
+    #: the test that decides a metric's ``auto`` transform
+    homogeneity: HomogeneityTest = HOMOGENEITY_TESTS[0]
+
+    def __post_init__(self) -> None:
+        if isinstance(self.alpha, bool) or not isinstance(self.alpha, int | float) \
+                or not 0 < self.alpha < 1:
+            raise UsageError(f"alpha: expected a number between 0 and 1, got {self.alpha!r}")
+        check_option("p_adjust", self.p_adjust, P_ADJUST)
+        check_option("aggregate", self.aggregate, AGGREGATES)
+        check_option("homogeneity", self.homogeneity, HOMOGENEITY_TESTS)

@@ -142,7 +142,8 @@ def analyze(input_path: str | Path, protocol: str | Path | None = None,
     proto = load_protocol(source.protocol_path)
     if source.kind == "logs":
         _say(show_progress, f"reading the trial logs in {source.path}")
-        table = metrics_table(source.path, proto, jobs=jobs, show_progress=show_progress)
+        table = metrics_table(source.path, protocol=proto, jobs=jobs,
+                              show_progress=show_progress)
         if table.empty:
             raise InputError(f"{source.path}: no trial logs found (.csv, .csv.gz or .parquet "
                              "with a sidecar .json)")
@@ -179,8 +180,7 @@ def protocol_analysis(valid: pd.DataFrame, protocol: Protocol) -> Any:
         # missing cells instead of silently leaving the design
         _ordered(valid, protocol), subject=design.subject, within=list(design.factors),
         metrics=dict(protocol.metrics), baseline=design.baseline, method=an.method_factor,
-        delay=an.delay_factor, alpha=an.alpha, p_adjust=an.p_adjust, aggregate=an.aggregate,
-        reference=reference, homogeneity=an.homogeneity,
+        delay=an.delay_factor, reference=reference, options=an.options,
     )
 
 

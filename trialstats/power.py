@@ -177,16 +177,17 @@ def pairwise_adjusted_pvalues(Y: np.ndarray, design: WithinDesign,
 
 
 # -- simulation --------------------------------------------------------------------------------
-def power_curve(design: WithinDesign, truths: dict[str, MetricTruth],
-                participants: Sequence[int], sims: int = 2000, seed: int = 0,
+def power_curve(design: WithinDesign, truths: dict[str, MetricTruth], *,
+                n_subjects: Sequence[int], sims: int = 2000, seed: int = 0,
                 alpha: float = 0.05, method: str | None = None, reference: Level | None = None,
-                other: str | None = None, p_adjust: str = "holm") -> pd.DataFrame:
+                delay: str | None = None, p_adjust: str = "holm") -> pd.DataFrame:
     """Estimated power per metric, effect and number of participants.
 
     ANOVA effects: ``power`` is the share of simulated studies with Greenhouse-Geisser corrected
     p < alpha (the safe test when sphericity is unknown), ``power_uncorrected`` that of the
-    uncorrected F. Pairwise: with ``method``, ``reference`` and ``other`` given, the power of
-    each level of ``method`` vs ``reference`` at each level of ``other`` (paired t, adjusted
+    uncorrected F, for each number of subjects in ``n_subjects``. Pairwise: with ``method``,
+    ``reference`` and ``delay`` (the other factor) given, the power of each level of
+    ``method`` vs ``reference`` at each level of ``delay`` (paired t, adjusted
     by ``p_adjust`` over all method pairs at that level, the analysis' family). ``mc_se`` is
     the Monte Carlo standard error.
     Columns: ``metric, effect, kind, participants, sims, power, mc_se, power_uncorrected``.
@@ -196,11 +197,11 @@ def power_curve(design: WithinDesign, truths: dict[str, MetricTruth],
 
     families = []
     # the comparisons are simple effects of a two-factor design (as in trialstats.stats)
-    if method is not None and other is not None and len(design.names) == 2:
-        families = method_pairs(design, method, other)
+    if method is not None and delay is not None and len(design.names) == 2:
+        families = method_pairs(design, method, delay)
     rows = []
     jobs = [(mi, metric, truth, n) for mi, (metric, truth) in enumerate(truths.items())
-            for n in participants]
+            for n in n_subjects]
     for mi, metric, truth, n in progress(jobs, total=len(jobs), description="power"):
         rng = np.random.default_rng([seed, mi, n])
         hits = _rejections(design, truth, n, sims, rng, alpha, families, reference, p_adjust)
@@ -222,7 +223,7 @@ def _rejections(design: WithinDesign, truth: MetricTruth, n: int, sims: int,
     hits: dict[tuple[str, str], list[float]] = {}
     for start in range(0, sims, CHUNK):
         Y = simulate_batch(truth.means, truth.cov, n, min(CHUNK, sims - start), rng)
-        res = rm_anova_batch(Y, factors=list(design.names))
+        res = rm_anova_batch(Y, within=list(design.names))
         for source in design.sources:
             h = hits.setdefault(("anova", source), [0.0, 0.0])
             h[0] += float(np.sum(res[source]["p_gg"] < alpha))

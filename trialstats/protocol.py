@@ -22,6 +22,7 @@ from trialstats.options import (  # re-exported: protocol.P_ADJUST etc. were the
     P_ADJUST,
     TRANSFORMS,
     Aggregate,
+    AnalysisOptions,
     Direction,
     HomogeneityTest,
     PAdjust,
@@ -133,6 +134,11 @@ class Analysis:
     #: the test that decides ``transform = "auto"``: Brown-Forsythe (median-centred, robust to
     #: skew) or Levene (mean-centred, what SPSS's GLM reports)
     homogeneity: HomogeneityTest = HOMOGENEITY_TESTS[0]
+
+    @property
+    def options(self) -> AnalysisOptions:
+        """The settings :func:`trialstats.run_analysis` takes (``options=``)."""
+        return AnalysisOptions(self.alpha, self.p_adjust, self.aggregate, self.homogeneity)
 
 
 @dataclass(frozen=True)

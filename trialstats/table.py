@@ -161,7 +161,7 @@ def _rows(trials: list[Path], logs_dir: Path, protocol: Protocol, jobs: int | No
         yield from (progress(results, len(chunks), "metrics") if show_progress else results)
 
 
-def metrics_table(logs_dir: str | Path, protocol: Protocol, jobs: int | None = None,
+def metrics_table(logs_dir: str | Path, *, protocol: Protocol, jobs: int | None = None,
                   show_progress: bool = False) -> pd.DataFrame:
     """The metrics of every trial under ``logs_dir``, one row per file found.
 
@@ -170,7 +170,8 @@ def metrics_table(logs_dir: str | Path, protocol: Protocol, jobs: int | None = N
 
     >>> import tempfile
     >>> from trialstats.protocol import load_protocol, bundled_protocol_path
-    >>> metrics_table(tempfile.mkdtemp(), load_protocol(bundled_protocol_path())).columns[:4]
+    >>> proto = load_protocol(bundled_protocol_path())
+    >>> metrics_table(tempfile.mkdtemp(), protocol=proto).columns[:4]
     Index(['file', 'participant', 'method', 'delay_ms'], dtype='str')
     """
     logs_dir = Path(logs_dir)

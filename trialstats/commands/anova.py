@@ -11,7 +11,13 @@ import argparse
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from trialstats.options import AGGREGATES, HOMOGENEITY_TESTS, P_ADJUST, TRANSFORMS
+from trialstats.options import (
+    AGGREGATES,
+    HOMOGENEITY_TESTS,
+    P_ADJUST,
+    TRANSFORMS,
+    AnalysisOptions,
+)
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -95,9 +101,10 @@ def run(args: argparse.Namespace) -> int:
     table = read_csv_table(args.table)
     metrics = {dv: MetricSpec(dv, transform=args.transform) for dv in args.dv}
     try:
+        options = AnalysisOptions(alpha=args.alpha, p_adjust=args.p_adjust,
+                                  aggregate=args.aggregate, homogeneity=args.homogeneity)
         result = run_analysis(table, subject=args.subject, within=args.within, metrics=metrics,
-                              alpha=args.alpha, p_adjust=args.p_adjust,
-                              aggregate=args.aggregate, homogeneity=args.homogeneity)
+                              options=options)
     except UsageError as exc:  # name the file: the message says "table: ..."
         raise UsageError(_in_file(str(exc), args.table)) from None
     except InputError as exc:

@@ -53,7 +53,7 @@ def run(args: argparse.Namespace) -> int:
     if args.protocol is None and not proto_path.is_file():
         raise UsageError(f"{proto_path}: no such protocol file (give one with --protocol FILE)")
     protocol = load_protocol(proto_path)
-    table = metrics_table(logs_dir, protocol, jobs=args.jobs, show_progress=True)
+    table = metrics_table(logs_dir, protocol=protocol, jobs=args.jobs, show_progress=True)
     write_output(args.output, table_to_csv(table))
     n_err = int((table["exclusion"] == "error").sum()) if len(table) else 0
     n_valid = int(table["valid"].sum()) if len(table) else 0

@@ -119,11 +119,11 @@ def run(args: argparse.Namespace) -> int:
             + f", transform {v['transform']}"
             for m, v in info.items()) + ")"
     analysis = protocol.analysis
-    method, other = analysis.method_factor, analysis.delay_factor
+    method, delay = analysis.method_factor, analysis.delay_factor
     reference = design_reference(protocol, method)
-    curve = power_curve(design, truths, participants, sims=args.sims, seed=args.seed,
-                        alpha=analysis.alpha, method=method, reference=reference, other=other,
-                        p_adjust=analysis.p_adjust)
+    curve = power_curve(design, truths, n_subjects=participants, sims=args.sims,
+                        seed=args.seed, alpha=analysis.alpha, method=method,
+                        reference=reference, delay=delay, p_adjust=analysis.p_adjust)
     write_output(args.output, curve.to_csv(index=False, lineterminator="\n"))
     fig = power_figure(curve, args.target)
     try:

@@ -10,7 +10,7 @@ gives byte-identical files.
 ...                       "mean": [1.0, 2.0, 1.5, 3.0], "ci_low": [0.8, 1.7, 1.2, 2.6],
 ...                       "ci_high": [1.2, 2.3, 1.8, 3.4]})
 >>> pairs = pd.DataFrame({"at": [2], "a": ["A"], "b": ["B"], "p_adj": [0.003]})
->>> fig = comparison_figure(cells, pairs, method="method", delay="delay",
+>>> fig = comparison_figure(cells, pairs=pairs, method="method", delay="delay",
 ...                         method_levels=["A", "B"], delay_levels=[1, 2], ylabel="y")
 >>> len(fig.axes)
 1
@@ -105,13 +105,13 @@ def _cell(cells: pd.DataFrame, method: str, delay: str, m: object, d: object) ->
 
 
 # -- Figs. 5-7: means with 95 % CIs per method at each delay, significant pairs starred -------
-def comparison_figure(cells: pd.DataFrame, pairs: pd.DataFrame, *, method: str, delay: str,
+def comparison_figure(data: pd.DataFrame, *, pairs: pd.DataFrame, method: str, delay: str,
                       method_levels: Sequence[object], delay_levels: Sequence[object],
                       ylabel: str, log_y: bool = False, title: str | None = None,
                       delay_unit: str = "") -> Figure:
     """Means with 95 % CIs of every method at every delay, with significant pairs marked.
 
-    ``cells``: one row per cell with columns ``method``, ``delay`` (as named), ``mean``,
+    ``data``: one row per cell with columns ``method``, ``delay`` (as named), ``mean``,
     ``ci_low``, ``ci_high``. ``pairs``: the significant pairs to mark, columns ``at`` (delay
     level), ``a``, ``b`` (method levels) and ``p_adj``; a bracket with stars joins them.
     """
@@ -126,7 +126,7 @@ def comparison_figure(cells: pd.DataFrame, pairs: pd.DataFrame, *, method: str, 
         for i, m in enumerate(method_levels):
             xs, ys, lo, hi = [], [], [], []
             for j, d in enumerate(delay_levels):
-                c = _cell(cells, method, delay, m, d)
+                c = _cell(data, method, delay, m, d)
                 if c is None or not np.isfinite(c["mean"]):
                     continue
                 xs.append(j + offset[m])
@@ -201,14 +201,14 @@ class BaselinePoint:
     ci_high: float
 
 
-def interaction_figure(cells: pd.DataFrame, *, method: str, delay: str,
+def interaction_figure(data: pd.DataFrame, *, method: str, delay: str,
                        method_levels: Sequence[object], delay_levels: Sequence[object],
                        ylabel: str, baseline: BaselinePoint | None = None,
                        log_y: bool = False, title: str | None = None) -> Figure:
     """Mean (95 % CI) against delay, one line per method, the baseline as a reference line.
 
     The x axis is numeric when every delay level is a number (so 0 ms sits where it belongs),
-    else categorical. ``cells`` has the columns of :func:`comparison_figure`.
+    else categorical. ``data`` has the columns of :func:`comparison_figure`.
     """
     fig = new_figure(2.55)
     numeric = all_numeric(delay_levels)
@@ -222,7 +222,7 @@ def interaction_figure(cells: pd.DataFrame, *, method: str, delay: str,
         for i, m in enumerate(method_levels):
             xs, ys, lo, hi = [], [], [], []
             for d in delay_levels:
-                c = _cell(cells, method, delay, m, d)
+                c = _cell(data, method, delay, m, d)
                 if c is None or not np.isfinite(c["mean"]):
                     continue
                 xs.append(pos[d] + (i - (k - 1) / 2) * jitter)
@@ -266,12 +266,12 @@ def interaction_figure(cells: pd.DataFrame, *, method: str, delay: str,
 
 
 # -- Fig. 11: overall normalized score -----------------------------------------------------------
-def overall_score_figure(scores: pd.DataFrame, *, method: str, delay: str,
+def overall_score_figure(data: pd.DataFrame, *, method: str, delay: str,
                          method_levels: Sequence[object], delay_levels: Sequence[object],
                          column: str = "P_overall", first_color: int = 1) -> Figure:
     """Grouped bars of the overall normalized score (in %) per method at each delay.
 
-    ``scores`` has one row per (method, delay) with the ``column`` (a fraction). Bars are
+    ``data`` has one row per (method, delay) with the ``column`` (a fraction). Bars are
     labelled with their value; the colours continue the method palette from ``first_color``
     (the reference method, which has no score, keeps colour 0).
     """
@@ -283,7 +283,7 @@ def overall_score_figure(scores: pd.DataFrame, *, method: str, delay: str,
         for i, m in enumerate(method_levels):
             xs, ys = [], []
             for j, d in enumerate(delay_levels):
-                hit = scores[(scores[method] == m) & (scores[delay] == d)]
+                hit = data[(data[method] == m) & (data[delay] == d)]
                 if hit.empty or not np.isfinite(hit[column].iloc[0]):
                     continue
                 xs.append(j + (i - (k - 1) / 2) * width)

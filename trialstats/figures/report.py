@@ -90,8 +90,8 @@ def make_figures(analysis: Any, protocol: Any, samples: Any, folder: Path) -> li
         cells = _cells(desc, metric, "analyzed")
         pairs = significant_pairs(analysis.pairwise, metric, method, delay)
         shown = f"log({metric})" if tr == "log" else metric
-        save(F.comparison_figure(cells, pairs, method=method, delay=delay, method_levels=methods,
-                                 delay_levels=delays, ylabel=label),
+        save(F.comparison_figure(cells, pairs=pairs, method=method, delay=delay,
+                                 method_levels=methods, delay_levels=delays, ylabel=label),
              f"{metric}_comparison", "comparison",
              f"Mean {shown} with 95% CI of each {method} at each {delay} (analyzed scale); "
              "brackets join pairs that differ significantly after adjustment: * p < .05, "

@@ -112,6 +112,7 @@ def _check_keys(data: pd.DataFrame, keys: Sequence[str], what: str) -> None:
 
 def aggregate_cells(
     data: pd.DataFrame,
+    *,
     dv: str,
     subject: str,
     within: Sequence[str],
@@ -127,7 +128,7 @@ def aggregate_cells(
 
     >>> df = pd.DataFrame({"s": [1, 1, 1, 2, 2, 3], "f": ["a", "a", "b", "a", "b", "a"],
     ...                    "y": [1.0, 3.0, 5.0, 2.0, 4.0, 9.0]})
-    >>> agg = aggregate_cells(df, "y", "s", ["f"])
+    >>> agg = aggregate_cells(df, dv="y", subject="s", within=["f"])
     >>> agg.Y.tolist(), agg.removed.to_dict("records")
     ([[2.0, 5.0], [2.0, 4.0]], [{'subject': 3, 'reason': 'y: missing 1 of 2 cells: f=b'}])
     """

@@ -99,22 +99,22 @@ def _mauchly(S: np.ndarray, n: int, d: int, n_cells: int) -> tuple[np.ndarray, .
     return W, chi2, p
 
 
-def rm_anova_batch(Y: np.ndarray, factors: Sequence[str]) -> dict[str, dict[str, np.ndarray]]:
+def rm_anova_batch(Y: np.ndarray, *, within: Sequence[str]) -> dict[str, dict[str, np.ndarray]]:
     """Repeated-measures ANOVA of B complete datasets at once.
 
     ``Y`` has shape (B, n, k1, k2, ...): B datasets, n subjects, one axis per within factor
-    (``factors`` names them in order). Returns ``{source: {statistic: array of length B}}`` for
+    (``within`` names them in order). Returns ``{source: {statistic: array of length B}}`` for
     the sources ``A``, ``B``, ``A:B``, ... and the statistics in :data:`STATISTICS`. Type III sums
     of squares (equal to types I and II: the design is balanced by construction). Statistics
     that are undefined are NaN: Mauchly's test for an effect with one df or with n - 1 < df.
 
     >>> rng = np.random.default_rng(0)
-    >>> out = rm_anova_batch(rng.normal(size=(4, 9, 3, 5)), factors=["method", "delay"])
+    >>> out = rm_anova_batch(rng.normal(size=(4, 9, 3, 5)), within=["method", "delay"])
     >>> sorted(out), float(out["method:delay"]["df1"][0]), float(out["method:delay"]["df2"][0])
     (['delay', 'method', 'method:delay'], 8.0, 64.0)
     """
     Y = np.asarray(Y, dtype=float)
-    factors = list(factors)
+    factors = list(within)
     if Y.ndim != 2 + len(factors) or len(factors) == 0:
         raise UsageError(f"Y must have shape (B, n, k1, ..., k{len(factors)}) for factors "
                          f"{factors}, got {Y.shape}")
@@ -188,7 +188,7 @@ def rm_anova_batch(Y: np.ndarray, factors: Sequence[str]) -> dict[str, dict[str,
 
 def anova_frame(Y: np.ndarray, within: Sequence[str]) -> pd.DataFrame:
     """The ANOVA table of one complete dataset Y (n, k1, ...): one row per source."""
-    res = rm_anova_batch(np.asarray(Y, dtype=float)[None], within)
+    res = rm_anova_batch(np.asarray(Y, dtype=float)[None], within=within)
     rows = [{"source": source, **{k: float(v[0]) for k, v in st.items()}}
             for source, st in res.items()]
     return pd.DataFrame(rows, columns=["source", *STATISTICS])
@@ -196,12 +196,12 @@ def anova_frame(Y: np.ndarray, within: Sequence[str]) -> pd.DataFrame:
 
 def rm_anova(
     data: pd.DataFrame,
+    *,
     dv: str,
     subject: str,
     within: str | Sequence[str],
     transform: str = "none",
     aggregate: str = "mean",
-    *,
     alpha: float = 0.05,
     homogeneity: str = HOMOGENEITY_TESTS[0],
 ) -> pd.DataFrame:
@@ -229,9 +229,9 @@ def rm_anova(
     within = [within] if isinstance(within, str) else list(within)
     if not 1 <= len(within) <= 3:
         raise UsageError(f"within: expected one to three factors, got {within}")
-    agg = aggregate_cells(data, dv, subject, within, aggregate=aggregate)
+    agg = aggregate_cells(data, dv=dv, subject=subject, within=within, aggregate=aggregate)
     raw_rows = pd.to_numeric(data[dv], errors="coerce").to_numpy(dtype=float)
-    decision = choose_transform(agg.Y, transform, alpha, dv, raw_rows, test=homogeneity)
+    decision = choose_transform(agg.Y, transform, alpha, dv, raw_rows, homogeneity=homogeneity)
     out = anova_frame(apply_transform(agg.Y, decision["chosen"]), within)
     out.attrs.update(transform=decision, removed=agg.removed, cell_counts=agg.cell_counts)
     return out

@@ -61,18 +61,23 @@ def homogeneity(Y: np.ndarray) -> dict[str, tuple[float, float]]:
     return out
 
 
+#: :func:`homogeneity` under a name that choose_transform's ``homogeneity=`` argument (the
+#: API's name for the test to use) does not shadow
+_homogeneity_tests = homogeneity
+
+
 def choose_transform(
     Y_raw: np.ndarray, requested: str, alpha: float, metric: str, raw_values: np.ndarray,
-    what: str = "table", test: str = AUTO_TEST,
+    what: str = "table", homogeneity: str = AUTO_TEST,
 ) -> dict[str, Any]:
     """Decide the transform of one metric; returns requested, chosen, test, statistic, p, reason.
 
     ``Y_raw`` are the subject x cell values on the raw scale, ``raw_values`` every row's value
-    (checked for positivity when a log is asked for); ``test`` decides ``auto``
-    (``brown_forsythe`` or ``levene``).
+    (checked for positivity when a log is asked for); ``homogeneity`` is the test that decides
+    ``auto`` (``brown_forsythe`` or ``levene``).
     """
     check_option(f"{metric}: transform", requested, TRANSFORMS)
-    check_option("homogeneity", test, HOMOGENEITY_TESTS)
+    test = check_option("homogeneity", homogeneity, HOMOGENEITY_TESTS)
     row: dict[str, Any] = {"metric": metric, "requested": requested, "chosen": requested,
                            "test": None, "statistic": np.nan, "p": np.nan, "reason": ""}
     if requested == "none":
@@ -82,7 +87,7 @@ def choose_transform(
         check_log_ok(raw_values, metric, what)
         row["reason"] = "as requested"
         return row
-    W, p = homogeneity(Y_raw)[test]
+    W, p = _homogeneity_tests(Y_raw)[test]
     row.update(test=test, statistic=W, p=p)
     by = "Levene" if test == "levene" else "Brown-Forsythe"
     if not p < alpha:

@@ -67,7 +67,7 @@ def _fixed_values(others: list[str], combo: tuple[Any, ...]) -> tuple[Any, Any, 
 
 
 def pairwise_tests(
-    Y: np.ndarray, within: Sequence[str], levels: dict[str, list[Any]],
+    Y: np.ndarray, *, within: Sequence[str], levels: dict[str, list[Any]],
     alpha: float = 0.05, p_adjust: str = "holm",
 ) -> pd.DataFrame:
     """Paired t-tests of every level pair of each factor at each combination of the others.
@@ -78,7 +78,7 @@ def pairwise_tests(
     ``p_adj < alpha``.
 
     >>> Y = np.array([[1.0, 2.0, 4.0], [2.0, 2.5, 5.0], [0.5, 2.0, 3.5], [1.5, 3.5, 4.0]])
-    >>> out = pairwise_tests(Y, ["f"], {"f": ["a", "b", "c"]})
+    >>> out = pairwise_tests(Y, within=["f"], levels={"f": ["a", "b", "c"]})
     >>> out[["A", "B", "mean_diff"]].to_dict("list")
     {'A': ['a', 'a', 'b'], 'B': ['b', 'c', 'c'], 'mean_diff': [-1.25, -2.875, -1.625]}
     """
@@ -134,7 +134,7 @@ def simple_effects(
     for i, factor in enumerate(within):
         others, combos = _fixed_parts(within, levels, i)
         Z = np.moveaxis(_moved(Y, i), 1, 0)  # (n_combos, n, k_i): one dataset per combination
-        res = rm_anova_batch(Z, [factor])[factor]
+        res = rm_anova_batch(Z, within=[factor])[factor]
         for c, combo in enumerate(combos):
             fixed_factor, fixed_level, _ = _fixed_values(others, combo)
             rows.append({"factor": factor, "fixed_factor": fixed_factor,

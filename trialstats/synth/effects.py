@@ -213,13 +213,13 @@ def subject_cell_means(table: pd.DataFrame, protocol: Protocol, metric: str,
         df[name] = _match_levels(df[name], levels)
     df = df.dropna(subset=[design.subject, *wd.names])  # the baseline, non-factorial trials
     df[metric] = pd.to_numeric(df[metric], errors="coerce")
-    agg = aggregate_cells(df, metric, design.subject, wd.names,
+    agg = aggregate_cells(df, dv=metric, subject=design.subject, within=wd.names,
                           aggregate=protocol.analysis.aggregate,
                           levels=dict(zip(wd.names, map(list, wd.levels), strict=True)),
                           what=where)
     decision = choose_transform(agg.Y, protocol.metric(metric).transform,
                                 protocol.analysis.alpha, metric, df[metric].to_numpy(), where,
-                                test=protocol.analysis.homogeneity)
+                                homogeneity=protocol.analysis.homogeneity)
     transform = decision["chosen"]
     columns = (pd.MultiIndex.from_tuples(agg.cells) if len(wd.names) > 1
                else [c[0] for c in agg.cells])

@@ -51,7 +51,7 @@ class MetricTruth:
             raise ValueError(f"scale must be 'normal' or 'lognormal', not {self.scale!r}")
 
 
-def simulate_trials(design: WithinDesign, truths: Mapping[str, MetricTruth], n_subjects: int,
+def simulate_trials(design: WithinDesign, truths: Mapping[str, MetricTruth], *, n_subjects: int,
                     repetitions: int = 1, invalid_rate: float = 0.0, seed: int = 0,
                     subject: str = "participant", repetition: str = "repetition",
                     baseline: Mapping[str, Level] | None = None) -> pd.DataFrame:
