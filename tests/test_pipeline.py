@@ -333,7 +333,7 @@ def test_out_folder_that_is_not_a_report_is_refused(tmp_path) -> None:
 
 @pytest.mark.slow  # an end-to-end run of seconds: python -m pytest -m slow
 def test_failed_run_leaves_the_previous_report_untouched(tmp_path, monkeypatch) -> None:
-    import trialstats.report as report
+    import trialstats.pipeline as pipeline
 
     make_metrics_csv(tmp_path / "m.csv", n_subjects=3)
     proto = write_protocol(tmp_path / "p")
@@ -345,7 +345,7 @@ def test_failed_run_leaves_the_previous_report_untouched(tmp_path, monkeypatch) 
     def boom(*args, **kwargs):
         raise RuntimeError("typesetting failed")
 
-    monkeypatch.setattr(report, "render_pdf", boom)
+    monkeypatch.setattr(pipeline, "render_pdf", boom)  # where analyze looks it up
     with pytest.raises(RuntimeError):
         analyze(tmp_path / "m.csv", protocol=proto, out=tmp_path / "out")
     after = {p: p.read_bytes() for p in (tmp_path / "out").rglob("*") if p.is_file()}

@@ -12,6 +12,7 @@ import importlib
 import os
 import sys
 from collections.abc import Sequence
+from typing import NoReturn
 
 from trialstats.errors import TrialstatsError, UsageError
 
@@ -19,7 +20,7 @@ COMMANDS = ("simulate", "metrics", "anova", "analyze", "power")
 
 
 class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # one line, exit 2, as for every usage error
+    def error(self, message: str) -> NoReturn:  # one line, exit 2, as for every usage error
         sys.stderr.write(f"{self.prog}: error: {message}\n")
         raise SystemExit(2)
 

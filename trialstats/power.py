@@ -19,7 +19,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
@@ -167,11 +167,13 @@ def pairwise_adjusted_pvalues(Y: np.ndarray, design: WithinDesign,
         return []
     if len(design.names) != 2:
         raise UsageError("pairwise comparisons need a two-factor design")
+    def cell(c: Comparison, level: Level) -> np.ndarray:  # (B, n): every study, every subject
+        index: tuple[Any, ...] = (slice(None), slice(None), *_cell_index(design, c, level))
+        return Y[index]
+
     out = []
     for fam in families:
-        diffs = np.stack([Y[(slice(None), slice(None), *_cell_index(design, c, c.a))]
-                          - Y[(slice(None), slice(None), *_cell_index(design, c, c.b))]
-                          for c in fam], axis=1)  # (B, m, n)
+        diffs = np.stack([cell(c, c.a) - cell(c, c.b) for c in fam], axis=1)  # (B, m, n)
         out.append(adjust_batch(paired_t_pvalues(diffs), p_adjust))
     return out
 

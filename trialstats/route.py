@@ -200,7 +200,7 @@ class Route:
             raise UsageError(f"{protocol.path}: {exc}") from None
 
     # -- queries along s --------------------------------------------------------------------
-    def _wrap(self, s: np.ndarray) -> np.ndarray:
+    def _wrap(self, s: np.ndarray | float) -> np.ndarray:
         s = np.asarray(s, dtype=float)
         return np.mod(s, self.length) if self.closed else np.clip(s, 0.0, self.length)
 

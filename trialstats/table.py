@@ -81,17 +81,20 @@ def analyze_files(paths: Sequence[Path], logs_dir: Path, protocol: Protocol,
         logs.append(log if not errs else None)
     todo = [k for k, log in enumerate(logs) if log is not None]
     try:
-        projected = dict(zip(todo, route.project_paths([(logs[k]["x"], logs[k]["y"])
-                                                         for k in todo]), strict=True))
+        readable = [(log["x"], log["y"]) for log in logs if log is not None]
+        projected = dict(zip(todo, route.project_paths(readable), strict=True))
     except Exception:  # find the file that fails by projecting them one at a time
         projected = {}
         for k in todo:
+            log = logs[k]
+            assert log is not None
             try:
-                projected[k] = route.project_path(logs[k]["x"], logs[k]["y"])
+                projected[k] = route.project_path(log["x"], log["y"])
             except Exception as exc:
                 errors[k].append(_unforeseen(paths[k], exc))
     for k, (s, e) in projected.items():
         log = logs[k]
+        assert log is not None  # projected holds the readable logs only
         try:
             rows[k].update(metrics_from_projection(
                 log["t"], log["x"], log["y"], s, e, log["steer"], route, protocol.validity,

@@ -22,6 +22,7 @@ import io
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import matplotlib
 import numpy as np
@@ -30,10 +31,13 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from trialstats._atomic import atomic_write_bytes
+
+if TYPE_CHECKING:
+    from trialstats.route import Route
 from trialstats.protocol import all_numeric, level_text
 
 #: one text size for every figure: 9 pt at 100 % print size
-STYLE = {
+STYLE: dict[Any, Any] = {
     "font.size": 9.0,
     "axes.titlesize": 9.5,
     "axes.labelsize": 9.0,
@@ -91,7 +95,7 @@ def save_figure(fig: Figure, folder: str | Path, stem: str) -> list[Path]:
     with matplotlib.rc_context(STYLE):
         for ext, meta in (("pdf", {"CreationDate": None}), ("png", {"Software": None})):
             buf = io.BytesIO()
-            kw = {"dpi": PNG_DPI} if ext == "png" else {}
+            kw: dict[str, Any] = {"dpi": PNG_DPI} if ext == "png" else {}
             fig.savefig(buf, format=ext, metadata=meta, **kw)
             path = folder / f"{stem}.{ext}"
             atomic_write_bytes(path, buf.getvalue())
@@ -212,7 +216,7 @@ def interaction_figure(data: pd.DataFrame, *, method: str, delay: str,
     """
     fig = new_figure(2.55)
     numeric = all_numeric(delay_levels)
-    pos = ({d: float(d) for d in delay_levels} if numeric
+    pos = ({d: float(d) for d in delay_levels} if numeric  # type: ignore[arg-type]
            else {d: float(i) for i, d in enumerate(delay_levels)})
     spacing = (np.diff(sorted(pos.values())).min() if len(pos) > 1 else 1.0)
     jitter = spacing * 0.04
@@ -311,7 +315,7 @@ def _offset_line(xy: np.ndarray, dist: float) -> np.ndarray:
     return xy + dist * n
 
 
-def route_figure(route: object, trajectories: Sequence[tuple[str, np.ndarray, np.ndarray]] = (),
+def route_figure(route: Route, trajectories: Sequence[tuple[str, np.ndarray, np.ndarray]] = (),
                  *, colors: Sequence[str] | None = None) -> Figure:
     """The route (road edges, centreline, start, curve radii) with driven paths on top.
 
@@ -370,7 +374,7 @@ def route_figure(route: object, trajectories: Sequence[tuple[str, np.ndarray, np
 
 
 # -- Fig. 8: steering traces with curve entries and exits ----------------------------------------
-def steering_figure(route: object, traces: Sequence[tuple[str, np.ndarray, np.ndarray]],
+def steering_figure(route: Route, traces: Sequence[tuple[str, np.ndarray, np.ndarray]],
                     *, title: str | None = None, colors: Sequence[str] | None = None) -> Figure:
     """Steering angle against distance along the route, one panel per trace.
 

@@ -80,7 +80,8 @@ def accounting(table: pd.DataFrame, protocol: Protocol) -> dict[str, Any]:
                       for f in design.factors}
     # every reason in the documented order ('missing', only a metrics CSV's, when it occurs),
     # then any reason the list does not know
-    by_reason = {r: found.get(r, 0) for r in EXCLUSION_REASONS if r != "missing" or r in found}
+    by_reason: dict[str, int] = {r: found.get(r, 0) for r in EXCLUSION_REASONS
+                                 if r != "missing" or r in found}
     by_reason.update({r: n for r, n in found.items() if r not in by_reason})
     return {
         "missing_levels": {k: v for k, v in missing_levels.items() if v},

@@ -299,7 +299,8 @@ def table_v(scores: pd.DataFrame, metrics: Sequence[str], method: str,
     """Normalized scores in % (as Table V): gated P per metric (0 where the gate is closed)
     and the overall score, per method and delay."""
     delays = list(dict.fromkeys(scores[delay]))
-    rows, bold = [], []
+    rows: list[list[str]] = []
+    bold: list[int] = []
     for m in dict.fromkeys(scores[method]):
         sub = scores[scores[method] == m]
         for metric in [*metrics, "overall"]:

@@ -12,6 +12,8 @@ two decimals, effect sizes that cannot exceed 1 without a leading zero.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
+from typing import Any
 
 DASH = "–"  # shown for a value that is not defined (NaN)
 
@@ -67,13 +69,13 @@ def fmt_pct(x: object) -> str:
     return fmt_num(100.0 * float(x), 0)  # type: ignore[arg-type]
 
 
-def decimals_for(values: object) -> int:
+def decimals_for(values: Iterable[Any]) -> int:
     """Decimals that give about three significant figures at the typical size of ``values``.
 
     >>> decimals_for([1520.0, 2100.0]), decimals_for([85.2, 90.1]), decimals_for([0.31])
     (0, 1, 3)
     """
-    finite = [abs(float(v)) for v in values if _finite(v) and float(v) != 0]  # type: ignore[union-attr]
+    finite = [abs(float(v)) for v in values if _finite(v) and float(v) != 0]
     if not finite:
         return 2
     finite.sort()

@@ -29,7 +29,9 @@ if TYPE_CHECKING:
 #: what summary.json says made it; ``analyze`` replaces an existing --out folder only if it says so
 GENERATOR = "trialstats analyze"
 
-SOFTWARE = ("numpy", "pandas", "scipy", "statsmodels", "pingouin", "matplotlib", "typst")
+#: the run-time dependencies whose versions summary.json records (pingouin is only the tests'
+#: oracle, so it is not among them)
+SOFTWARE = ("numpy", "pandas", "scipy", "statsmodels", "matplotlib", "typst")
 
 
 def jsonable(value: Any) -> Any:

@@ -7,7 +7,7 @@ of the design is removed from that variable's analysis, and the result says who 
 from __future__ import annotations
 
 import itertools
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -117,7 +117,7 @@ def aggregate_cells(
     subject: str,
     within: Sequence[str],
     aggregate: str = "mean",
-    levels: dict[str, Sequence[Any]] | None = None,
+    levels: Mapping[str, Sequence[Any]] | None = None,
     what: str = "table",
 ) -> Aggregated:
     """Aggregate ``dv`` per subject x cell and keep the subjects that have every cell.

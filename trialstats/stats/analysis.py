@@ -217,13 +217,14 @@ def run_analysis(
     # protocol Factors fix the design's levels: a level without any row then shows up as
     # missing cells (subjects removed, or an error) instead of silently leaving the design
     design_levels = {f.name: list(f.levels) for f in within if isinstance(f, Factor)}
-    names = [_factor_name(f) for f in within]
+    names = [f.name if isinstance(f, Factor) else f for f in within]
     if isinstance(method, Factor) and reference is None:
         reference = method.reference
     method, delay = _factor_name(method), _factor_name(delay)
     _validate(data, subject, names, metrics, baseline, method, delay)
     want_scores = method is not None and delay is not None and baseline is not None
     if want_scores:
+        assert method is not None and delay is not None  # want_scores says so
         if sorted(names) != sorted([method, delay]):
             raise UsageError(f"scores need a two-factor design of {method} and {delay}, "
                              f"got the factors {names}")
@@ -239,7 +240,7 @@ def run_analysis(
                   for m, spec in metrics.items()}
     result = _stack(per_metric.values(), ctx)
     if want_scores:
-        assert method is not None and delay is not None  # want_scores says so
+        assert method is not None and delay is not None
         cell_means = [row for r in per_metric.values() for row in r.cell_means]
         baseline_means = {m: r.baseline_mean for m, r in per_metric.items()
                           if r.baseline_mean is not None}
