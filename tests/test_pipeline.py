@@ -206,8 +206,9 @@ def test_summary_lists_inputs_with_sha256_and_counts(csv_run) -> None:
     assert summary["counts"]["by_reason"]["slow"] == 2
     assert {t["metric"]: t["chosen"] for t in summary["transforms"]} == \
         {"D2C": "log", "TCT": "none", "SE": "none"}
-    assert {"numpy", "pandas", "scipy", "pingouin", "typst", "trialstats"} <= \
+    assert {"numpy", "pandas", "scipy", "statsmodels", "typst", "trialstats"} <= \
         set(summary["software"])
+    assert "pingouin" not in summary["software"]  # the tests' oracle, not a run-time dependency
     text = (root / "out" / "summary.json").read_text()
     assert str(root) not in text, "no absolute paths in the outputs"
 
