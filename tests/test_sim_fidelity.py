@@ -2,12 +2,13 @@
 
 The simulator talks to the toolkit only through its files: ``simulate_to_dir`` writes the 432
 trials, ``trialstats.table.metrics_table`` reads them back and ``trialstats.stats.run_analysis``
-runs the study's analysis. Each test is one claim of issue 4 about what the study found (paper
-Section IV, STUDY.md); the simulator's effects must come from its mechanisms (no parameter is
-per method or per delay), so a claim they do not produce is to be marked here as a strict
-expected failure rather than written in (none is, at present). Seed 0 is one of the seeds the
-calibration passes chose their parameters on (docs/simulator.md), so passing here is
-in-sample; ``tests/test_sim_fidelity_seeds.py`` checks seeds the calibration never saw.
+runs the study's analysis. Each test is one claim of issue 4 about what the study found
+(Section IV of Zhang et al., "A Delay Compensation Framework Based on Eye-Movement for
+Teleoperated Ground Vehicles"); the simulator's effects must come from its mechanisms
+(no parameter is per method or per delay), so a claim they do not produce is to be marked
+here as a strict expected failure rather than written in (none is, at present). Seed 0 is one
+of the seeds the calibration passes chose their parameters on (docs/simulator.md), so passing
+here is in-sample; ``tests/test_sim_fidelity_seeds.py`` checks seeds the calibration never saw.
 """
 
 from __future__ import annotations

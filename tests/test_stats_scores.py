@@ -13,7 +13,8 @@ from trialstats.stats import normalized_scores, overall, run_analysis, score
 
 METRICS = {m: MetricSpec(m) for m in ("D2C", "TCT", "SE")}
 
-#: Table V (percent) at 400, 600, 800, 1000 ms (STUDY.md); 0 = not significant, gated out
+#: Table V (percent) at 400, 600, 800, 1000 ms (Zhang et al., "A Delay Compensation Framework
+#: Based on Eye-Movement for Teleoperated Ground Vehicles"); 0 = not significant, gated out
 TABLE_V = {
     "PTGC": {"D2C": [41, 59, 60, 35], "TCT": [48, 49, 33, 21], "SE": [0, 38, 28, 23],
              "overall": [30, 49, 41, 27]},

@@ -1,8 +1,10 @@
-"""The report's content as data: headings, paragraphs, tables (cells as text) and figures.
+"""The report's blocks as data: headings, paragraphs, tables (cells as text) and figures.
 
-:func:`build_report_data` turns the results (the same DataFrames the CSV files are written from)
-into a JSON-ready dict that ``report.typ`` lays out; all formatting of numbers happens here, with
-the fixed rules of :mod:`trialstats.report.format`. Tables are ``{"kind": "table", "caption",
+Each function here builds the blocks of one part of the report from in-memory results (the
+same DataFrames the CSV files are written from, and the data accounting);
+:func:`trialstats.report.build_report_data` puts them in reading order into the JSON-ready dict
+that ``report.typ`` lays out. All formatting of numbers happens here, with the fixed rules of
+:mod:`trialstats.report.format`. Tables are ``{"kind": "table", "caption",
 "header", "align", "rows"}`` with every cell a string.
 """
 

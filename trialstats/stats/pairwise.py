@@ -46,7 +46,7 @@ def adjust_p(p: np.ndarray, method: str) -> np.ndarray:
 
 
 def _fixed_parts(within: Sequence[str], levels: dict[str, list[Any]], i: int):
-    """(names of the other factors, list of their level combinations, label of each)."""
+    """(names of the other factors, list of their level combinations) for factor ``i``."""
     others = [f for j, f in enumerate(within) if j != i]
     combos = list(itertools.product(*(levels[f] for f in others)))
     return others, combos

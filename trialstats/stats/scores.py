@@ -7,7 +7,9 @@ reference method at d, and of the baseline (zero-delay) condition:
 * ``signed = (r_d - r_c) / (r_d - r_0)``: the same with its sign, negative when c made it worse;
 * ``gate`` = the metric's weight when c differs significantly from the reference at d (after
   adjustment) AND in the better direction, else 0. Eq. 9's absolute value would otherwise let a
-  significantly *worse* method score as if it had improved (STUDY.md, "Things to know");
+  significantly *worse* method score as if it had improved (Eq. 9 of Zhang et al., "A Delay
+  Compensation Framework Based on Eye-Movement for Teleoperated Ground Vehicles", Section IV,
+  takes ``|r_c - r_d|`` and so cannot tell better from worse);
 * ``P_overall = sum over metrics of gate * P`` (Eq. 10).
 """
 
