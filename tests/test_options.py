@@ -89,7 +89,8 @@ def test_public_api_speaks_pingouins_vocabulary_keyword_only_after_the_data() ->
                   "metrics_table": ["logs_dir"], "comparison_figure": ["data"],
                   "interaction_figure": ["data"], "overall_score_figure": ["data"],
                   "power_curve": ["design", "truths"],
-                  "simulate_trials": ["design", "truths"]}
+                  "simulate_trials": ["design", "truths"], "fit_pilot": ["data"],
+                  "write_trial_logs": ["data"]}
     for name, expected in positional.items():
         params = inspect.signature(getattr(trialstats, name)).parameters.values()
         first = [p.name for p in params if p.kind is not inspect.Parameter.KEYWORD_ONLY]

@@ -145,7 +145,7 @@ def _pilot_table(n_subjects: int, seed: int) -> pd.DataFrame:
 
 def test_fit_pilot_gives_the_means_and_covariance_of_subject_cell_means():
     pilot = _pilot_table(9, seed=8)
-    truths, info = fit_pilot(pilot, PROTOCOL, metrics=["TCT"])
+    truths, info = fit_pilot(pilot, protocol=PROTOCOL, metrics=["TCT"])
     assert info["TCT"] == {"participants": 9, "transform": "none", "removed": []}
     valid = pilot[pilot["valid"] & (pilot["delay_ms"] != 0)]
     wide = valid.pivot_table(index="participant", columns=["method", "delay_ms"],
@@ -159,7 +159,7 @@ def test_fit_pilot_leaves_out_incomplete_participants():
     pilot = _pilot_table(5, seed=9)
     pilot.loc[(pilot["participant"] == "P02") & (pilot["method"] == "PTGC")
               & (pilot["delay_ms"] == 600), "valid"] = False
-    truths, info = fit_pilot(pilot, PROTOCOL, metrics=["TCT"])
+    truths, info = fit_pilot(pilot, protocol=PROTOCOL, metrics=["TCT"])
     assert info["TCT"]["participants"] == 4 and info["TCT"]["removed"] == ["P02"]
     kept = pilot[(pilot["participant"] != "P02") & pilot["valid"] & (pilot["delay_ms"] > 0)]
     assert truths["TCT"].means[0, 0] == pytest.approx(
@@ -173,7 +173,7 @@ def test_fit_pilot_auto_logs_a_heteroscedastic_metric():
     # the study) rejects, so auto logs it
     truth = MetricTruth(mu, compound_symmetry(15, 0.3, 0.2), trial_sd=0.2, scale="lognormal")
     table = simulate_trials(STUDY, {"D2C": truth}, n_subjects=12, repetitions=2, seed=3)
-    _, info = fit_pilot(table, PROTOCOL, metrics=["D2C"])
+    _, info = fit_pilot(table, protocol=PROTOCOL, metrics=["D2C"])
     assert info["D2C"]["transform"] == "log"
 
 
@@ -277,7 +277,7 @@ segments = [{ straight = 100.0 }]
     path = tmp_path / "pilot.csv"
     pd.DataFrame(rows).to_csv(path, index=False)
     table = pd.read_csv(path)
-    truths, info = fit_pilot(table, proto, metrics=["TCT"])
+    truths, info = fit_pilot(table, protocol=proto, metrics=["TCT"])
     assert info["TCT"]["participants"] == 5
     expected = table.groupby(["driver", "gain"])["TCT"].mean().unstack("gain")[[0.5, 1.0]]
     np.testing.assert_allclose(truths["TCT"].means, expected.mean().to_numpy())
@@ -315,7 +315,7 @@ def test_fit_pilot_and_analyze_decide_auto_by_the_protocols_test(homogeneity, ch
     from trialstats.pipeline import protocol_analysis
 
     table, proto = _skewed_one_factor(homogeneity)
-    _, info = fit_pilot(table, proto, metrics=["D2C"])
+    _, info = fit_pilot(table, protocol=proto, metrics=["D2C"])
     assert info["D2C"]["transform"] == chosen
     decision = protocol_analysis(table, proto).transforms.iloc[0]
     assert (decision["test"], decision["chosen"]) == (homogeneity, chosen)

@@ -123,8 +123,8 @@ def test_written_logs_have_the_chosen_metrics(tmp_path):
               "SE": MetricTruth(cell_means(DESIGN, 12.0), compound_symmetry(15, 2.0, 1.0))}
     table = simulate_trials(DESIGN, truths, n_subjects=1, repetitions=1, seed=3).iloc[:4].copy()
     table["valid"] = [True, True, True, False]
-    a = write_trial_logs(table, protocol, tmp_path / "a", seed=1, fmt="csv")
-    write_trial_logs(table, protocol, tmp_path / "b", seed=1, fmt="csv")
+    a = write_trial_logs(table, protocol=protocol, folder=tmp_path / "a", seed=1, fmt="csv")
+    write_trial_logs(table, protocol=protocol, folder=tmp_path / "b", seed=1, fmt="csv")
     names = sorted(p.name for p in (tmp_path / "a").iterdir())
     assert names == sorted(["protocol.toml", *a["file"],
                             *[f.replace(".csv", ".json") for f in a["file"]]])

@@ -54,7 +54,7 @@ def _run(tmp_path_factory, name: str, scale: float, seed: int):
     base = tmp_path_factory.mktemp(name)
     table = simulate_trials(STUDY, _truths(scale), n_subjects=N_SUBJECTS, repetitions=REPS,
                             invalid_rate=0.05, seed=seed, baseline=BASELINE)
-    written = write_trial_logs(table, PROTOCOL, base / "logs", seed=seed)
+    written = write_trial_logs(table, protocol=PROTOCOL, folder=base / "logs", seed=seed)
     assert main(["analyze", str(base / "logs"), "--out", str(base / "out")]) == 0
     out = {f: pd.read_csv(base / "out" / f"{f}.csv")
            for f in ("metrics", "anova", "pairwise", "descriptives", "scores")}

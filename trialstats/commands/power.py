@@ -111,7 +111,7 @@ def run(args: argparse.Namespace) -> int:
         if not args.pilot.is_file():
             raise UsageError(f"{args.pilot}: no such pilot metrics table")
         table = read_csv_table(args.pilot)  # unreadable: exit 1, as for 'trialstats anova'
-        truths, info = fit_pilot(table, protocol, where=str(args.pilot))
+        truths, info = fit_pilot(table, protocol=protocol, where=str(args.pilot))
         source = f"pilot {args.pilot} (" + ", ".join(
             f"{m}: {v['participants']} participants"
             + (f" ({', '.join(v['removed'])} left out: a cell without a valid trial)"

@@ -228,7 +228,7 @@ def subject_cell_means(table: pd.DataFrame, protocol: Protocol, metric: str,
     return wide, transform
 
 
-def fit_pilot(table: pd.DataFrame, protocol: Protocol, metrics: list[str] | None = None,
+def fit_pilot(data: pd.DataFrame, *, protocol: Protocol, metrics: list[str] | None = None,
               where: str = "<pilot>") -> tuple[dict[str, MetricTruth], dict[str, dict]]:
     """Cell means and subject x cell covariance of a pilot, per metric (parametric bootstrap).
 
@@ -240,12 +240,12 @@ def fit_pilot(table: pd.DataFrame, protocol: Protocol, metrics: list[str] | None
     """
     wd = WithinDesign.from_protocol(protocol)
     truths, info = {}, {}
-    for metric in metrics or [m for m in protocol.metrics if m in table.columns]:
-        wide, transform = subject_cell_means(table, protocol, metric, where)
+    for metric in metrics or [m for m in protocol.metrics if m in data.columns]:
+        wide, transform = subject_cell_means(data, protocol, metric, where)
         y = wide.to_numpy(dtype=float)
         truths[metric] = MetricTruth(y.mean(axis=0).reshape(wd.shape),
                                      np.cov(y, rowvar=False, ddof=1))
-        everyone = sorted(map(str, table[protocol.design.subject].dropna().unique()))
+        everyone = sorted(map(str, data[protocol.design.subject].dropna().unique()))
         removed = [p for p in everyone if p not in set(map(str, wide.index))]
         info[metric] = {"participants": len(wide), "transform": transform, "removed": removed}
     if not truths:

@@ -101,11 +101,11 @@ def trial_log(route: Route, d2c: float, tct: float, se: float,
     return pd.DataFrame({"t": t, "x": x, "y": y, "steer": steer, "speed": speed})
 
 
-def write_trial_logs(table: pd.DataFrame, protocol: Protocol, folder: str | Path,
+def write_trial_logs(data: pd.DataFrame, *, protocol: Protocol, folder: str | Path,
                      seed: int = 0, fmt: str = "parquet") -> pd.DataFrame:
-    """Write one log + sidecar per row of ``table`` and ``protocol.toml`` into ``folder``.
+    """Write one log + sidecar per row of ``data`` and ``protocol.toml`` into ``folder``.
 
-    ``table`` has the protocol's subject, factor and repetition columns, ``D2C``, ``TCT``,
+    ``data`` has the protocol's subject, factor and repetition columns, ``D2C``, ``TCT``,
     ``SE`` and ``valid`` (as :func:`~trialstats.synth.simulate_trials` makes it). The folder is
     built aside and moved into place (replacing an existing one). Returns the table with
     ``file`` (relative path) first and ``TCT`` as written (stretched for invalid trials).
@@ -118,11 +118,11 @@ def write_trial_logs(table: pd.DataFrame, protocol: Protocol, folder: str | Path
     keys = [design.subject, *design.factor_names, design.repetition]
     rng = np.random.default_rng(seed)
     slow_tct = route.length / (INVALID_SPEED_SHARE * protocol.validity.min_avg_speed_kmh / 3.6)
-    out = table.copy()
+    out = data.copy()
     files, tcts = [], []
     with atomic_dir(folder) as work:
         (work / "protocol.toml").write_text(protocol.source_text, encoding="utf-8")
-        for r in table.to_dict("records"):
+        for r in data.to_dict("records"):
             values = {k: r[k] for k in keys}
             stem = "_".join(str(values[k]) for k in keys[:-1]) + f"_r{values[keys[-1]]}"
             tct = float(r["TCT"]) if bool(r["valid"]) else max(float(r["TCT"]), slow_tct)
