@@ -136,6 +136,7 @@ def test_closed_loop_of_two_roads(tmp_path: Path) -> None:
         Route.from_protocol(load_protocol(path))
 
 
+@pytest.mark.slow  # an end-to-end run of seconds: python -m pytest -m slow
 def test_analyze_logs_driven_along_a_map_lane(tmp_path: Path) -> None:
     protocol = load_protocol(write_protocol(tmp_path / "proto", LOOP_ROUTE,
                                             X.loop_map(LOOP_RADIUS, LOOP_STRAIGHT)))
@@ -147,9 +148,9 @@ def test_analyze_logs_driven_along_a_map_lane(tmp_path: Path) -> None:
 
     truths = {"D2C": truth(90.0, 10.0, 5.0), "TCT": truth(40.0, 2.0, 1.0),
               "SE": truth(10.0, 1.0, 0.5)}
-    table = simulate_trials(design, truths, 6, 2, seed=3)
+    table = simulate_trials(design, truths, n_subjects=6, repetitions=2, seed=3)
     logs = tmp_path / "logs"
-    written = write_trial_logs(table, protocol, logs, seed=3)
+    written = write_trial_logs(table, protocol=protocol, folder=logs, seed=3)
     # the writer copies the map beside the protocol's copy, which names it relative to itself
     assert (logs / "map.xodr").read_text() == X.loop_map(LOOP_RADIUS, LOOP_STRAIGHT)
     assert main(["analyze", str(logs), "--out", str(tmp_path / "out")]) == 0
@@ -193,7 +194,7 @@ def test_a_centreline_csv_in_the_logs_folder_is_not_a_trial(tmp_path: Path) -> N
     (logs / "centre.csv").write_text("x,y\n0,0\n50,0\n100,0\n")
     path = logs / "protocol.toml"
     path.write_text(DESIGN + '[route]\nwidth_m = 4.0\ncenterline_csv = "centre.csv"\n')
-    table = metrics_table(logs, load_protocol(path), jobs=1)
+    table = metrics_table(logs, protocol=load_protocol(path), jobs=1)
     assert table.empty  # before, centre.csv was read as a trial log and excluded as an error
 
 
