@@ -75,7 +75,7 @@ def log_d2c(proto: Protocol) -> Protocol:
 def study(proto: Protocol, seed: int, folder: Path) -> tuple[pd.DataFrame, AnalysisResult]:
     """Simulate one study into ``folder`` and analyze it: (metrics table, AnalysisResult)."""
     simulate_to_dir(proto, folder, participants=9, repetitions=3, seed=seed, jobs=1)
-    table = metrics_table(folder, proto)
+    table = metrics_table(folder, protocol=proto)
     # the analysis trialstats analyze runs, with every setting of the protocol, log(D2C)
     res = protocol_analysis(table[table["valid"]].reset_index(drop=True), log_d2c(proto))
     return table, res

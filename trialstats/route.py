@@ -162,6 +162,7 @@ class Route:
                              f"start (at ({xy[-1, 0]:.3f}, {xy[-1, 1]:.3f}), start "
                              f"({xy[0, 0]:.3f}, {xy[0, 1]:.3f})); adjust the straights so the "
                              "loop closes")
+        assert spec.width_m is not None  # the parser requires it for segments
         return cls(xy, spec.width_m, closed, tuple(curves), np.concatenate(kappa))
 
     @classmethod
@@ -190,6 +191,7 @@ class Route:
         n = max(2, math.ceil(s[-1] / max_step) + 1)
         u = np.linspace(0.0, s[-1], n)
         xy = np.column_stack([np.interp(u, s, raw[:, 0]), np.interp(u, s, raw[:, 1])])
+        assert spec.width_m is not None  # the parser requires it for a centreline CSV
         route = cls(xy, spec.width_m, closed)
         return cls(xy, spec.width_m, closed, _curves_from_curvature(route), route.curvature)
 
@@ -245,7 +247,7 @@ class Route:
             raise UsageError(f"{protocol.path}: {exc}") from None
 
     # -- queries along s --------------------------------------------------------------------
-    def _wrap(self, s: np.ndarray) -> np.ndarray:
+    def _wrap(self, s: np.ndarray | float) -> np.ndarray:
         s = np.asarray(s, dtype=float)
         return np.mod(s, self.length) if self.closed else np.clip(s, 0.0, self.length)
 

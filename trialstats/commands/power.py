@@ -83,8 +83,8 @@ def run(args: argparse.Namespace) -> int:
     import pandas as pd
 
     from trialstats.cli import check_output, write_output
-    from trialstats.figures import save_figure
-    from trialstats.power import power_curve, power_figure, smallest_n
+    from trialstats.figures import power_figure, save_figure
+    from trialstats.power import power_curve, smallest_n
     from trialstats.protocol import load_protocol
     from trialstats.synth.effects import fit_pilot, load_effects
     from trialstats.synth.model import WithinDesign
@@ -111,7 +111,7 @@ def run(args: argparse.Namespace) -> int:
         if not args.pilot.is_file():
             raise UsageError(f"{args.pilot}: no such pilot metrics table")
         table = read_csv_table(args.pilot)  # unreadable: exit 1, as for 'trialstats anova'
-        truths, info = fit_pilot(table, protocol, where=str(args.pilot))
+        truths, info = fit_pilot(table, protocol=protocol, where=str(args.pilot))
         source = f"pilot {args.pilot} (" + ", ".join(
             f"{m}: {v['participants']} participants"
             + (f" ({', '.join(v['removed'])} left out: a cell without a valid trial)"
@@ -119,11 +119,11 @@ def run(args: argparse.Namespace) -> int:
             + f", transform {v['transform']}"
             for m, v in info.items()) + ")"
     analysis = protocol.analysis
-    method, other = analysis.method_factor, analysis.delay_factor
+    method, delay = analysis.method_factor, analysis.delay_factor
     reference = design_reference(protocol, method)
-    curve = power_curve(design, truths, participants, sims=args.sims, seed=args.seed,
-                        alpha=analysis.alpha, method=method, reference=reference, other=other,
-                        p_adjust=analysis.p_adjust)
+    curve = power_curve(design, truths, n_subjects=participants, sims=args.sims,
+                        seed=args.seed, alpha=analysis.alpha, method=method,
+                        reference=reference, delay=delay, p_adjust=analysis.p_adjust)
     write_output(args.output, curve.to_csv(index=False, lineterminator="\n"))
     fig = power_figure(curve, args.target)
     try:

@@ -26,7 +26,12 @@ if TYPE_CHECKING:
     from trialstats.pipeline import Source
     from trialstats.protocol import Protocol
 
-SOFTWARE = ("numpy", "pandas", "scipy", "statsmodels", "pingouin", "matplotlib", "typst")
+#: what summary.json says made it; ``analyze`` replaces an existing --out folder only if it says so
+GENERATOR = "trialstats analyze"
+
+#: the run-time dependencies whose versions summary.json records (pingouin is only the tests'
+#: oracle, so it is not among them)
+SOFTWARE = ("numpy", "pandas", "scipy", "statsmodels", "matplotlib", "typst")
 
 
 def jsonable(value: Any) -> Any:
@@ -143,8 +148,6 @@ def build_summary(source: Source, protocol: Protocol, table: pd.DataFrame, analy
                   counts: Mapping[str, Any], figures: Sequence[Mapping[str, Any]],
                   error: str | None = None) -> dict[str, Any]:
     """summary.json: inputs with SHA-256, protocol, software, decisions, removals, counts."""
-    from trialstats.pipeline import GENERATOR
-
     return {
         "generator": GENERATOR,
         "analysis_error": error,

@@ -7,7 +7,7 @@ of the design is removed from that variable's analysis, and the result says who 
 from __future__ import annotations
 
 import itertools
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -15,8 +15,7 @@ import numpy as np
 import pandas as pd
 
 from trialstats.errors import InputError, UsageError
-
-AGGREGATES = ("mean", "median")
+from trialstats.options import AGGREGATES, check_option
 
 
 @dataclass(frozen=True)
@@ -113,11 +112,12 @@ def _check_keys(data: pd.DataFrame, keys: Sequence[str], what: str) -> None:
 
 def aggregate_cells(
     data: pd.DataFrame,
+    *,
     dv: str,
     subject: str,
     within: Sequence[str],
     aggregate: str = "mean",
-    levels: dict[str, Sequence[Any]] | None = None,
+    levels: Mapping[str, Sequence[Any]] | None = None,
     what: str = "table",
 ) -> Aggregated:
     """Aggregate ``dv`` per subject x cell and keep the subjects that have every cell.
@@ -128,13 +128,12 @@ def aggregate_cells(
 
     >>> df = pd.DataFrame({"s": [1, 1, 1, 2, 2, 3], "f": ["a", "a", "b", "a", "b", "a"],
     ...                    "y": [1.0, 3.0, 5.0, 2.0, 4.0, 9.0]})
-    >>> agg = aggregate_cells(df, "y", "s", ["f"])
+    >>> agg = aggregate_cells(df, dv="y", subject="s", within=["f"])
     >>> agg.Y.tolist(), agg.removed.to_dict("records")
     ([[2.0, 5.0], [2.0, 4.0]], [{'subject': 3, 'reason': 'y: missing 1 of 2 cells: f=b'}])
     """
     within = list(within)
-    if aggregate not in AGGREGATES:
-        raise UsageError(f"aggregate: expected one of {list(AGGREGATES)}, got {aggregate!r}")
+    check_option("aggregate", aggregate, AGGREGATES)
     if not within:
         raise UsageError("within: expected at least one factor")
     if len(set(within)) != len(within) or subject in within or dv in within or dv == subject:

@@ -17,11 +17,9 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
-from trialstats.errors import InputError, UsageError
-from trialstats.protocol import HOMOGENEITY_TESTS
+from trialstats.errors import InputError
+from trialstats.options import HOMOGENEITY_TESTS, TRANSFORMS, check_option
 from trialstats.stats.aggregate import describe_cell
-
-TRANSFORMS = ("none", "log", "auto")
 
 #: which homogeneity test decides ``auto`` unless told otherwise (the protocol's default)
 AUTO_TEST = HOMOGENEITY_TESTS[0]
@@ -43,7 +41,8 @@ def apply_transform(values: np.ndarray, transform: str) -> np.ndarray:
         return np.asarray(values, dtype=float)
     if transform == "log":
         return np.log(np.asarray(values, dtype=float))
-    raise UsageError(f"transform: expected 'none' or 'log', got {transform!r}")
+    check_option("transform", transform, ("none", "log"))  # auto is decided before this
+    raise AssertionError("unreachable")  # pragma: no cover
 
 
 def homogeneity(Y: np.ndarray) -> dict[str, tuple[float, float]]:
@@ -62,22 +61,23 @@ def homogeneity(Y: np.ndarray) -> dict[str, tuple[float, float]]:
     return out
 
 
+#: :func:`homogeneity` under a name that choose_transform's ``homogeneity=`` argument (the
+#: API's name for the test to use) does not shadow
+_homogeneity_tests = homogeneity
+
+
 def choose_transform(
     Y_raw: np.ndarray, requested: str, alpha: float, metric: str, raw_values: np.ndarray,
-    what: str = "table", test: str = AUTO_TEST,
+    what: str = "table", homogeneity: str = AUTO_TEST,
 ) -> dict[str, Any]:
     """Decide the transform of one metric; returns requested, chosen, test, statistic, p, reason.
 
     ``Y_raw`` are the subject x cell values on the raw scale, ``raw_values`` every row's value
-    (checked for positivity when a log is asked for); ``test`` decides ``auto``
-    (``brown_forsythe`` or ``levene``).
+    (checked for positivity when a log is asked for); ``homogeneity`` is the test that decides
+    ``auto`` (``brown_forsythe`` or ``levene``).
     """
-    if requested not in TRANSFORMS:
-        raise UsageError(f"{metric}: transform: expected one of {list(TRANSFORMS)}, "
-                         f"got {requested!r}")
-    if test not in HOMOGENEITY_TESTS:
-        raise UsageError(f"homogeneity: expected one of {list(HOMOGENEITY_TESTS)}, "
-                         f"got {test!r}")
+    check_option(f"{metric}: transform", requested, TRANSFORMS)
+    test = check_option("homogeneity", homogeneity, HOMOGENEITY_TESTS)
     row: dict[str, Any] = {"metric": metric, "requested": requested, "chosen": requested,
                            "test": None, "statistic": np.nan, "p": np.nan, "reason": ""}
     if requested == "none":
@@ -87,7 +87,7 @@ def choose_transform(
         check_log_ok(raw_values, metric, what)
         row["reason"] = "as requested"
         return row
-    W, p = homogeneity(Y_raw)[test]
+    W, p = _homogeneity_tests(Y_raw)[test]
     row.update(test=test, statistic=W, p=p)
     by = "Levene" if test == "levene" else "Brown-Forsythe"
     if not p < alpha:

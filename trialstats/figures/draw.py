@@ -1,4 +1,4 @@
-"""The report's figures, built with matplotlib's object API (no pyplot, no global state).
+"""The figure builders, with matplotlib's object API (no pyplot, no global state).
 
 Each builder takes plain DataFrames or arrays and returns a :class:`matplotlib.figure.Figure`
 sized for an A4 page (6.3 in wide, 9 pt text), so it is legible when printed at 100 %.
@@ -10,7 +10,7 @@ gives byte-identical files.
 ...                       "mean": [1.0, 2.0, 1.5, 3.0], "ci_low": [0.8, 1.7, 1.2, 2.6],
 ...                       "ci_high": [1.2, 2.3, 1.8, 3.4]})
 >>> pairs = pd.DataFrame({"at": [2], "a": ["A"], "b": ["B"], "p_adj": [0.003]})
->>> fig = comparison_figure(cells, pairs, method="method", delay="delay",
+>>> fig = comparison_figure(cells, pairs=pairs, method="method", delay="delay",
 ...                         method_levels=["A", "B"], delay_levels=[1, 2], ylabel="y")
 >>> len(fig.axes)
 1
@@ -22,19 +22,22 @@ import io
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import matplotlib
 import numpy as np
 import pandas as pd
+from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from trialstats._atomic import atomic_write_bytes
+
+if TYPE_CHECKING:
+    from trialstats.route import Route
 from trialstats.protocol import all_numeric, level_text
 
-matplotlib.use("Agg")  # never a window; safe in worker processes and on servers
-
 #: one text size for every figure: 9 pt at 100 % print size
-STYLE = {
+STYLE: dict[Any, Any] = {
     "font.size": 9.0,
     "axes.titlesize": 9.5,
     "axes.labelsize": 9.0,
@@ -72,9 +75,14 @@ def stars(p: float) -> str:
     return "***" if p < 0.001 else "**" if p < 0.01 else "*" if p < 0.05 else ""
 
 
-def _new_figure(height_in: float, width_in: float = WIDTH_IN) -> Figure:
+def new_figure(height_in: float, width_in: float = WIDTH_IN) -> Figure:
+    """A Figure in the figures' style with its own Agg canvas: it never opens a window and
+    never touches the user's backend (no ``matplotlib.use``, no pyplot), so it is safe in
+    worker processes, on servers and inside a user's Jupyter session alike."""
     with matplotlib.rc_context(STYLE):
-        return Figure(figsize=(width_in, height_in), layout="constrained")
+        fig = Figure(figsize=(width_in, height_in), layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig
 
 
 def save_figure(fig: Figure, folder: str | Path, stem: str) -> list[Path]:
@@ -87,7 +95,7 @@ def save_figure(fig: Figure, folder: str | Path, stem: str) -> list[Path]:
     with matplotlib.rc_context(STYLE):
         for ext, meta in (("pdf", {"CreationDate": None}), ("png", {"Software": None})):
             buf = io.BytesIO()
-            kw = {"dpi": PNG_DPI} if ext == "png" else {}
+            kw: dict[str, Any] = {"dpi": PNG_DPI} if ext == "png" else {}
             fig.savefig(buf, format=ext, metadata=meta, **kw)
             path = folder / f"{stem}.{ext}"
             atomic_write_bytes(path, buf.getvalue())
@@ -101,17 +109,17 @@ def _cell(cells: pd.DataFrame, method: str, delay: str, m: object, d: object) ->
 
 
 # -- Figs. 5-7: means with 95 % CIs per method at each delay, significant pairs starred -------
-def comparison_figure(cells: pd.DataFrame, pairs: pd.DataFrame, *, method: str, delay: str,
+def comparison_figure(data: pd.DataFrame, *, pairs: pd.DataFrame, method: str, delay: str,
                       method_levels: Sequence[object], delay_levels: Sequence[object],
                       ylabel: str, log_y: bool = False, title: str | None = None,
                       delay_unit: str = "") -> Figure:
     """Means with 95 % CIs of every method at every delay, with significant pairs marked.
 
-    ``cells``: one row per cell with columns ``method``, ``delay`` (as named), ``mean``,
+    ``data``: one row per cell with columns ``method``, ``delay`` (as named), ``mean``,
     ``ci_low``, ``ci_high``. ``pairs``: the significant pairs to mark, columns ``at`` (delay
     level), ``a``, ``b`` (method levels) and ``p_adj``; a bracket with stars joins them.
     """
-    fig = _new_figure(2.75)
+    fig = new_figure(2.75)
     with matplotlib.rc_context(STYLE):
         ax = fig.add_subplot()
         k = len(method_levels)
@@ -122,7 +130,7 @@ def comparison_figure(cells: pd.DataFrame, pairs: pd.DataFrame, *, method: str, 
         for i, m in enumerate(method_levels):
             xs, ys, lo, hi = [], [], [], []
             for j, d in enumerate(delay_levels):
-                c = _cell(cells, method, delay, m, d)
+                c = _cell(data, method, delay, m, d)
                 if c is None or not np.isfinite(c["mean"]):
                     continue
                 xs.append(j + offset[m])
@@ -197,18 +205,18 @@ class BaselinePoint:
     ci_high: float
 
 
-def interaction_figure(cells: pd.DataFrame, *, method: str, delay: str,
+def interaction_figure(data: pd.DataFrame, *, method: str, delay: str,
                        method_levels: Sequence[object], delay_levels: Sequence[object],
                        ylabel: str, baseline: BaselinePoint | None = None,
                        log_y: bool = False, title: str | None = None) -> Figure:
     """Mean (95 % CI) against delay, one line per method, the baseline as a reference line.
 
     The x axis is numeric when every delay level is a number (so 0 ms sits where it belongs),
-    else categorical. ``cells`` has the columns of :func:`comparison_figure`.
+    else categorical. ``data`` has the columns of :func:`comparison_figure`.
     """
-    fig = _new_figure(2.55)
+    fig = new_figure(2.55)
     numeric = all_numeric(delay_levels)
-    pos = ({d: float(d) for d in delay_levels} if numeric
+    pos = ({d: float(d) for d in delay_levels} if numeric  # type: ignore[arg-type]
            else {d: float(i) for i, d in enumerate(delay_levels)})
     spacing = (np.diff(sorted(pos.values())).min() if len(pos) > 1 else 1.0)
     jitter = spacing * 0.04
@@ -218,7 +226,7 @@ def interaction_figure(cells: pd.DataFrame, *, method: str, delay: str,
         for i, m in enumerate(method_levels):
             xs, ys, lo, hi = [], [], [], []
             for d in delay_levels:
-                c = _cell(cells, method, delay, m, d)
+                c = _cell(data, method, delay, m, d)
                 if c is None or not np.isfinite(c["mean"]):
                     continue
                 xs.append(pos[d] + (i - (k - 1) / 2) * jitter)
@@ -262,16 +270,16 @@ def interaction_figure(cells: pd.DataFrame, *, method: str, delay: str,
 
 
 # -- Fig. 11: overall normalized score -----------------------------------------------------------
-def overall_score_figure(scores: pd.DataFrame, *, method: str, delay: str,
+def overall_score_figure(data: pd.DataFrame, *, method: str, delay: str,
                          method_levels: Sequence[object], delay_levels: Sequence[object],
                          column: str = "P_overall", first_color: int = 1) -> Figure:
     """Grouped bars of the overall normalized score (in %) per method at each delay.
 
-    ``scores`` has one row per (method, delay) with the ``column`` (a fraction). Bars are
+    ``data`` has one row per (method, delay) with the ``column`` (a fraction). Bars are
     labelled with their value; the colours continue the method palette from ``first_color``
     (the reference method, which has no score, keeps colour 0).
     """
-    fig = _new_figure(2.7)
+    fig = new_figure(2.7)
     with matplotlib.rc_context(STYLE):
         ax = fig.add_subplot()
         k = max(len(method_levels), 1)
@@ -279,7 +287,7 @@ def overall_score_figure(scores: pd.DataFrame, *, method: str, delay: str,
         for i, m in enumerate(method_levels):
             xs, ys = [], []
             for j, d in enumerate(delay_levels):
-                hit = scores[(scores[method] == m) & (scores[delay] == d)]
+                hit = data[(data[method] == m) & (data[delay] == d)]
                 if hit.empty or not np.isfinite(hit[column].iloc[0]):
                     continue
                 xs.append(j + (i - (k - 1) / 2) * width)
@@ -307,7 +315,7 @@ def _offset_line(xy: np.ndarray, dist: float) -> np.ndarray:
     return xy + dist * n
 
 
-def route_figure(route: object, trajectories: Sequence[tuple[str, np.ndarray, np.ndarray]] = (),
+def route_figure(route: Route, trajectories: Sequence[tuple[str, np.ndarray, np.ndarray]] = (),
                  *, colors: Sequence[str] | None = None) -> Figure:
     """The route (road edges, centreline, start, curve radii) with driven paths on top.
 
@@ -317,7 +325,7 @@ def route_figure(route: object, trajectories: Sequence[tuple[str, np.ndarray, np
     span = np.ptp(xy, axis=0)
     width = ROUTE_WIDTH_IN
     height = float(np.clip(width * span[1] / max(span[0], 1e-9), 2.5, ROUTE_WIDTH_IN))
-    fig = _new_figure(height, width)
+    fig = new_figure(height, width)
     with matplotlib.rc_context(STYLE):
         ax = fig.add_subplot()
         half = route.width_m / 2
@@ -366,7 +374,7 @@ def route_figure(route: object, trajectories: Sequence[tuple[str, np.ndarray, np
 
 
 # -- Fig. 8: steering traces with curve entries and exits ----------------------------------------
-def steering_figure(route: object, traces: Sequence[tuple[str, np.ndarray, np.ndarray]],
+def steering_figure(route: Route, traces: Sequence[tuple[str, np.ndarray, np.ndarray]],
                     *, title: str | None = None, colors: Sequence[str] | None = None) -> Figure:
     """Steering angle against distance along the route, one panel per trace.
 
@@ -374,7 +382,7 @@ def steering_figure(route: object, traces: Sequence[tuple[str, np.ndarray, np.nd
     degrees. Green lines mark curve entries, blue lines curve exits (as in the study's Fig. 8).
     """
     n = max(len(traces), 1)
-    fig = _new_figure(0.8 + 1.05 * n)
+    fig = new_figure(0.8 + 1.05 * n)
     with matplotlib.rc_context(STYLE):
         axes = fig.subplots(n, 1, sharex=True, sharey=True, squeeze=False)[:, 0]
         for i, (ax, (label, s, steer)) in enumerate(zip(axes, traces, strict=False)):

@@ -2,7 +2,7 @@
 
 :func:`make_figures` writes every figure (PDF + PNG) into a folder and returns one record per
 figure (``stem``, ``kind``, ``metric``, ``caption``) for the report. The drawing itself is in
-:mod:`trialstats.figures`.
+:mod:`trialstats.figures.draw`.
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from typing import Any
 
 import pandas as pd
 
-from trialstats import figures as F
+from trialstats.figures import draw as F
 from trialstats.protocol import level_text
 
 #: units of the study's metrics (docs/log-format.md)
@@ -90,8 +90,8 @@ def make_figures(analysis: Any, protocol: Any, samples: Any, folder: Path) -> li
         cells = _cells(desc, metric, "analyzed")
         pairs = significant_pairs(analysis.pairwise, metric, method, delay)
         shown = f"log({metric})" if tr == "log" else metric
-        save(F.comparison_figure(cells, pairs, method=method, delay=delay, method_levels=methods,
-                                 delay_levels=delays, ylabel=label),
+        save(F.comparison_figure(cells, pairs=pairs, method=method, delay=delay,
+                                 method_levels=methods, delay_levels=delays, ylabel=label),
              f"{metric}_comparison", "comparison",
              f"Mean {shown} with 95% CI of each {method} at each {delay} (analyzed scale); "
              "brackets join pairs that differ significantly after adjustment: * p < .05, "
