@@ -299,6 +299,10 @@ def overall_score_figure(scores: pd.DataFrame, *, method: str, delay: str,
 
 
 # -- Fig. 4: the route with sample trajectories --------------------------------------------------
+#: colours of the route regions on the route map (wide bands under the paths)
+REGION_COLORS = ("#e6a100", "#7b3fbf", "#1b9e77", "#d6336c")
+
+
 def _offset_line(xy: np.ndarray, dist: float) -> np.ndarray:
     """The polyline shifted ``dist`` to its left (vertex normals from central differences)."""
     d = np.gradient(xy, axis=0)
@@ -308,10 +312,14 @@ def _offset_line(xy: np.ndarray, dist: float) -> np.ndarray:
 
 
 def route_figure(route: object, trajectories: Sequence[tuple[str, np.ndarray, np.ndarray]] = (),
-                 *, colors: Sequence[str] | None = None) -> Figure:
+                 *, colors: Sequence[str] | None = None,
+                 regions: Sequence[tuple[str, np.ndarray]] = ()) -> Figure:
     """The route (road edges, centreline, start, curve radii) with driven paths on top.
 
-    ``route`` is a :class:`trialstats.route.Route`; ``trajectories`` are ``(label, x, y)``.
+    ``route`` is a :class:`trialstats.route.Route`; ``trajectories`` are ``(label, x, y)``;
+    ``regions`` are ``(label, intervals)`` of arc length (rows ``[lo, hi]``, see
+    :func:`trialstats.measures.regions.region_intervals`), drawn as wide translucent bands
+    along the centreline, each in its own colour.
     """
     xy = np.asarray(route.xy)
     span = np.ptp(xy, axis=0)
@@ -326,6 +334,15 @@ def route_figure(route: object, trajectories: Sequence[tuple[str, np.ndarray, np
             ax.plot(edge[:, 0], edge[:, 1], color="#999999", linewidth=0.8)
         ax.plot(xy[:, 0], xy[:, 1], color="#bbbbbb", linewidth=0.6, linestyle="--",
                 label="centreline")
+        for j, (label, intervals) in enumerate(regions):
+            band = REGION_COLORS[j % len(REGION_COLORS)]
+            for k, (lo, hi) in enumerate(np.asarray(intervals, dtype=float)):
+                lo, hi = max(lo, 0.0), min(hi, route.length)
+                if hi <= lo:
+                    continue
+                pts = route.point_at(np.linspace(lo, hi, max(2, int((hi - lo) / 0.5) + 1)))
+                ax.plot(pts[:, 0], pts[:, 1], color=band, linewidth=7 - 1.5 * min(j, 3),
+                        alpha=0.35, solid_capstyle="butt", label=label if k == 0 else None)
         for i, (label, x, y) in enumerate(trajectories):
             c = colors[i] if colors is not None else color_of(i)
             ax.plot(x, y, color=c, linewidth=1.0, label=label)
@@ -360,8 +377,9 @@ def route_figure(route: object, trajectories: Sequence[tuple[str, np.ndarray, np
                 ax.update_datalim(box)
             ax.autoscale_view()
         handles, labels = ax.get_legend_handles_labels()
-        fig.legend(handles, labels, frameon=False, loc="outside lower center", fontsize=8,
-                   ncols=min(len(labels), 3))
+        # region labels name their columns and run long: two columns of them
+        fig.legend(handles, labels, frameon=False, loc="outside lower center",
+                   fontsize=7 if regions else 8, ncols=2 if regions else min(len(labels), 3))
     return fig
 
 

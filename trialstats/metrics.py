@@ -5,13 +5,16 @@ projection ``s``, ``e`` (m) of the path onto the route (``Route.project_path``).
 Between samples every signal is taken as linear in time, so a metric does not depend on the
 sampling rate beyond that interpolation, and irregular sampling does not bias it.
 
-The *finish* is the moment ``s`` first reaches the route length ``L``, interpolated between the
-two samples around it. A trial that never gets there is unfinished: its D2C, TCT, SE and average
+The *finish* is the moment the trial crosses the finish line: on a closed loop where ``s`` first
+reaches the route length ``L``, interpolated between the two samples around it; on an open route
+where the path crosses the normal to the route at ``s = L`` (:func:`route_finish_time`). A trial that never gets there is unfinished: its D2C, TCT, SE and average
 speed are NaN (so is a trial whose first sample is already past the finish).
 """
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -246,22 +249,82 @@ def _column(log: pd.DataFrame, name: str) -> np.ndarray | None:
     return log[name].to_numpy(dtype=float) if name in log.columns else None
 
 
-def metrics_from_projection(t: np.ndarray, x: np.ndarray, y: np.ndarray, s: np.ndarray,
-                            e: np.ndarray, steer: np.ndarray, route: Route, validity: Validity,
-                            rollover: np.ndarray | None = None,
-                            roll: np.ndarray | None = None) -> dict[str, Any]:
-    """:func:`trial_metrics` on arrays, with the projection ``(s, e)`` already computed."""
+@dataclass(frozen=True)
+class CutTrial:
+    """A trial's arrays up to the finish (the whole log if unfinished), ``s[-1] = L`` exactly
+    at a finish; ``rollover`` and ``roll`` hold the samples before the finish."""
+
+    t: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    s: np.ndarray
+    e: np.ndarray
+    steer: np.ndarray
+    finished: bool
+    rollover: np.ndarray | None = None
+    roll: np.ndarray | None = None
+
+
+def route_finish_time(t: np.ndarray, x: np.ndarray, y: np.ndarray, s: np.ndarray,
+                      route: Route) -> float:
+    """When the trial crosses the route's finish line, or NaN (see :func:`finish_time`).
+
+    On a closed loop, :func:`finish_time` of the unwrapped ``s``. On an open route the finish
+    line is the normal to the route at ``s = L`` (through its end point, across the exact final
+    heading): the crossing is where the chord between the two samples around ``s = L`` meets
+    that line, so it does not depend on how the samples before it project onto a curve.
+
+    >>> from trialstats.protocol import RouteSpec
+    >>> route = Route.from_spec(RouteSpec(4.0, segments=({"straight": 10.0},)))
+    >>> x = np.array([0.0, 8.0, 12.0]); y = np.array([0.0, 1.0, 1.5])
+    >>> route_finish_time(np.array([0.0, 1.0, 2.0]), x, y, x, route)
+    1.5
+    """
     length = route.length
-    t_end = finish_time(t, s, length)
+    if route.closed:
+        return finish_time(t, s, length)
+    reached = np.flatnonzero(np.asarray(s) >= length)
+    if reached.size == 0 or reached[0] == 0:
+        return float("nan")
+    k = int(reached[0])
+    fx, fy = route.xy[-1]
+    ux, uy = math.cos(route.finish_heading), math.sin(route.finish_heading)
+    along0 = (x[k - 1] - fx) * ux + (y[k - 1] - fy) * uy
+    along1 = (x[k] - fx) * ux + (y[k] - fy) * uy
+    if along0 < 0 <= along1:
+        frac = -along0 / (along1 - along0)
+    else:  # the chord does not cross the line forwards (a sample far off the road): by s
+        frac = (length - s[k - 1]) / (s[k] - s[k - 1])
+    return float(t[k - 1] + frac * (t[k] - t[k - 1]))
+
+
+def cut_trial(t: np.ndarray, x: np.ndarray, y: np.ndarray, s: np.ndarray, e: np.ndarray,
+              steer: np.ndarray, route: Route, rollover: np.ndarray | None = None,
+              roll: np.ndarray | None = None) -> CutTrial:
+    """Every series of a trial cut once at the finish (:func:`route_finish_time`)."""
+    t_end = route_finish_time(t, x, y, s, route)
     finished = bool(np.isfinite(t_end))
-    # cut every series at the finish once (the pure functions above would each cut again)
     if finished:
         n_in = int(np.searchsorted(t, t_end, side="right"))
         rollover = None if rollover is None else rollover[:n_in]
         roll = None if roll is None else roll[:n_in]
         t, x, y, s, e, steer = cut_at(t, t_end, x, y, s, e, steer)
         s = s.copy()  # cut_at may return the caller's array
-        s[-1] = length
+        s[-1] = route.length
+    return CutTrial(t, x, y, s, e, steer, finished, rollover, roll)
+
+
+def metrics_from_projection(t: np.ndarray, x: np.ndarray, y: np.ndarray, s: np.ndarray,
+                            e: np.ndarray, steer: np.ndarray, route: Route, validity: Validity,
+                            rollover: np.ndarray | None = None,
+                            roll: np.ndarray | None = None) -> dict[str, Any]:
+    """:func:`trial_metrics` on arrays, with the projection ``(s, e)`` already computed."""
+    return base_metrics(cut_trial(t, x, y, s, e, steer, route, rollover, roll), route, validity)
+
+
+def base_metrics(cut: CutTrial, route: Route, validity: Validity) -> dict[str, Any]:
+    """The study's metrics and the validity of a trial cut at its finish (:func:`cut_trial`)."""
+    t, x, y, s, e, steer, finished = cut.t, cut.x, cut.y, cut.s, cut.e, cut.steer, cut.finished
     duration = float(t[-1] - t[0])
     nan = float("nan")
     result: dict[str, Any] = {
@@ -271,7 +334,7 @@ def metrics_from_projection(t: np.ndarray, x: np.ndarray, y: np.ndarray, s: np.n
         "avg_speed_kmh": (path_length(x, y) / duration * 3.6 if finished and duration > 0
                           else nan),
         "max_offroad_s": max_offroad_s(t, e, route.width_m),
-        "rollover": rolled_over(rollover, roll, validity.rollover_roll_deg),
+        "rollover": rolled_over(cut.rollover, cut.roll, validity.rollover_roll_deg),
     }
     reasons = exclusion_reasons(result, validity)
     result["valid"] = not reasons

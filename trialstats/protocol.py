@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import tomllib
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -109,10 +110,32 @@ class Validity:
 
 @dataclass(frozen=True)
 class MetricSpec:
+    """One ``[metrics]`` entry: the output column ``name``, the measure it computes and how the
+    statistics treat it (docs/protocol.md)."""
+
     name: str
     transform: str = "none"  # none | log | auto
-    direction: str = "lower"  # lower | higher: which way is better
+    direction: str | None = "lower"  # lower | higher: which way is better; None: no score
     weight: float = 1.0 / 3.0  # sigma in Eq. 10
+    #: the registered measure (``trialstats.measures.registry``); None: the same as ``name``
+    metric: str | None = None
+    #: the measure's parameters as given (defaults filled in by the measure plan)
+    params: Mapping[str, Any] = field(default_factory=dict)
+    #: the route region: a name of ``REGION_KINDS`` or ``(from_s, to_s)`` in metres
+    roi: str | tuple[float, float] = "all"
+    #: the length of a curve entry / exit window (m)
+    roi_length_m: float | None = None
+
+    @property
+    def kind(self) -> str:
+        return self.metric or self.name
+
+    def columns(self) -> list[str]:
+        """The table columns it writes: ``name``, then ``name_<what>`` per further result."""
+        from trialstats.measures.registry import MEASURES
+
+        m = MEASURES.get(self.kind)
+        return [self.name, *(f"{self.name}_{x}" for x in (m.extra if m else ()))]
 
 
 @dataclass(frozen=True)
@@ -296,33 +319,131 @@ def _parse_validity(raw: Any, where: str) -> Validity:
     return Validity(off, slow, roll, roll_deg)
 
 
-def _parse_metrics(raw: Any, where: str) -> dict[str, MetricSpec]:
-    specs = {name: MetricSpec(name) for name in METRIC_NAMES}
+#: table columns a [metrics] entry cannot write (besides the design's keys)
+FIXED_COLUMNS = ("file", "avg_speed_kmh", "max_offroad_s", "rollover", "valid", "exclusion",
+                 "message")
+
+
+def _parse_metrics(raw: Any, where: str, design: Design) -> dict[str, MetricSpec]:
+    """``[metrics]``: the key is the output column, ``metric`` the registered measure (default:
+    the key), the other keys its parameters, ``roi`` and the statistics' settings."""
+    from trialstats.measures.registry import COMMON_KEYS, MEASURES, known_kinds
+    from trialstats.measures.regions import REGION_KINDS
+
     if raw is None:
-        return specs
+        return {name: MetricSpec(name) for name in METRIC_NAMES}
     if not isinstance(raw, dict):
         raise _err(where, "metrics", "a table")
-    _check_keys(raw, set(METRIC_NAMES), where, "metrics.")
     if not raw:
-        raise _err(where, "metrics", f"at least one of {list(METRIC_NAMES)}")
-    # a [metrics] table selects the metrics to analyze; the default weights share 1 among them
-    default_weight = 1.0 / len(raw)
+        raise _err(where, "metrics", f"at least one measure, e.g. {list(METRIC_NAMES)}")
+    parsed: dict[str, tuple[dict[str, Any], Any]] = {}
     for name, spec in raw.items():
         key = f"metrics.{name}"
         if not isinstance(spec, dict):
             raise _err(where, key, "a table such as { transform = \"log\" }")
-        _check_keys(spec, {"transform", "direction", "weight"}, where, f"{key}.")
+        kind = spec.get("metric", name)
+        if not isinstance(kind, str) or kind not in MEASURES:
+            what = (f"key '{key}.metric': unknown measure {kind!r}" if "metric" in spec else
+                    f"'{key}': '{name}' is not a measure; name one with metric = \"<kind>\"")
+            raise UsageError(f"{where}: {what} (known: {known_kinds()})")
+        measure = MEASURES[kind]
+        _check_keys(spec, {*COMMON_KEYS, *(p.name for p in measure.params)}, where, f"{key}.")
+        parsed[name] = (spec, measure)
+    # the default weights share 1 among the metrics that have a direction (that are scored)
+    directions = {name: _direction(spec, measure, where, f"metrics.{name}")
+                  for name, (spec, measure) in parsed.items()}
+    n_scored = sum(d is not None for d in directions.values())
+    default_weight = 1.0 / max(n_scored, 1)
+    taken = {"file", design.subject, design.repetition, *design.factor_names, *FIXED_COLUMNS}
+    specs: dict[str, MetricSpec] = {}
+    for name, (spec, measure) in parsed.items():
+        key = f"metrics.{name}"
         transform = spec.get("transform", "none")
         if transform not in TRANSFORMS:
             raise _err(where, f"{key}.transform", f"one of {list(TRANSFORMS)}")
-        direction = spec.get("direction", "lower")
-        if direction not in ("lower", "higher"):
-            raise _err(where, f"{key}.direction", "'lower' or 'higher' (which way is better)")
         weight = _number(spec.get("weight", default_weight), where, f"{key}.weight")
         if weight < 0:
             raise _err(where, f"{key}.weight", "a number >= 0")
-        specs[name] = MetricSpec(name, transform, direction, weight)
-    return {name: specs[name] for name in METRIC_NAMES if name in raw}
+        roi = _roi(spec.get("roi", "all"), where, f"{key}.roi", REGION_KINDS)
+        roi_length = spec.get("roi_length_m")
+        if roi_length is not None:
+            if roi not in ("curve_entries", "curve_exits"):
+                raise _err(where, f"{key}.roi_length_m", "only with roi = \"curve_entries\" "
+                           "or \"curve_exits\"")
+            roi_length = _number(roi_length, where, f"{key}.roi_length_m", positive=True)
+        params = {p.name: _param(spec[p.name], p.kind, where, f"{key}.{p.name}", design)
+                  for p in measure.params if p.name in spec}
+        for p in measure.params:
+            if p.name not in params and p.default is None and p.kind == "rect":
+                raise UsageError(f"{where}: '{key}' needs '{p.name}' ({p.doc})")
+        if measure.needs == "baseline" and "baseline" not in params and design.baseline is None:
+            raise UsageError(f"{where}: '{key}' ({measure.kind}) needs a baseline condition: "
+                             "give design.baseline or 'baseline = {factor = level, ...}'")
+        out = MetricSpec(name, transform, directions[name], weight,
+                         None if measure.kind == name else measure.kind, params, roi,
+                         roi_length)
+        for col in out.columns():
+            if col in taken:
+                raise _err(where, key, f"a column name not already used ('{col}' is taken)")
+            taken.add(col)
+        specs[name] = out
+    # the study's metrics in their canonical order, then the others in the file's order
+    order = [n for n in METRIC_NAMES if n in specs] + [n for n in specs if n not in METRIC_NAMES]
+    return {n: specs[n] for n in order}
+
+
+def _direction(spec: dict[str, Any], measure: Any, where: str, key: str) -> str | None:
+    direction = spec.get("direction", measure.direction or "none")
+    if direction not in ("lower", "higher", "none"):
+        raise _err(where, f"{key}.direction", "'lower', 'higher' (which way is better) or "
+                   "'none' (no score)")
+    return None if direction == "none" else direction
+
+
+def _roi(value: Any, where: str, key: str, kinds: tuple[str, ...]) -> str | tuple[float, float]:
+    if isinstance(value, str):
+        if value not in kinds:
+            raise _err(where, key, f"one of {list(kinds)} or [from_s, to_s]")
+        return value
+    if isinstance(value, list) and len(value) == 2:
+        lo, hi = (_number(v, where, key) for v in value)
+        if not 0 <= lo < hi:
+            raise _err(where, key, "[from_s, to_s] with 0 <= from_s < to_s (m along the route)")
+        return (lo, hi)
+    raise _err(where, key, f"one of {list(kinds)} or [from_s, to_s]")
+
+
+def _param(value: Any, kind: str, where: str, key: str, design: Design) -> Any:
+    if kind == "positive":
+        return _number(value, where, key, positive=True)
+    if kind == "nonneg":
+        v = _number(value, where, key)
+        if v < 0:
+            raise _err(where, key, "a number >= 0")
+        return v
+    if kind == "point":
+        if not isinstance(value, list) or len(value) != 2:
+            raise _err(where, key, "[x, y] in screen units")
+        return tuple(_number(v, where, key) for v in value)
+    if kind == "rect":
+        if not isinstance(value, list) or len(value) != 4:
+            raise _err(where, key, "[x0, y0, x1, y1] in screen units")
+        x0, y0, x1, y1 = (_number(v, where, key) for v in value)
+        if not (x0 < x1 and y0 < y1):
+            raise _err(where, key, "[x0, y0, x1, y1] with x0 < x1 and y0 < y1")
+        return (x0, y0, x1, y1)
+    if kind == "levels":
+        names = design.factor_names
+        if not isinstance(value, dict) or set(value) != set(names):
+            raise _err(where, key, f"a table with exactly the keys {names}")
+        out = {}
+        for n in names:
+            level = _level(value[n], where, f"{key}.{n}")
+            if level not in design.allowed_levels(n):
+                raise _err(where, f"{key}.{n}", f"one of {list(design.allowed_levels(n))}")
+            out[n] = level
+        return out
+    raise AssertionError(kind)
 
 
 def _parse_analysis(raw: Any, where: str, design: Design) -> Analysis:
@@ -384,7 +505,7 @@ def parse_protocol(text: str, where: str = "<protocol>", base: Path | None = Non
         design=design,
         route=route,
         validity=_parse_validity(raw.get("validity"), where),
-        metrics=_parse_metrics(raw.get("metrics"), where),
+        metrics=_parse_metrics(raw.get("metrics"), where, design),
         analysis=_parse_analysis(raw.get("analysis"), where, design),
         simulator=simulator,
         description=description,

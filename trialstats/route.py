@@ -69,7 +69,8 @@ class Route:
     """
 
     def __init__(self, xy: np.ndarray, width_m: float, closed: bool,
-                 curves: tuple[Curve, ...] = (), curvature: np.ndarray | None = None) -> None:
+                 curves: tuple[Curve, ...] = (), curvature: np.ndarray | None = None,
+                 finish_heading: float | None = None) -> None:
         xy = np.asarray(xy, dtype=float)
         if xy.ndim != 2 or xy.shape[1] != 2 or len(xy) < 2:
             raise UsageError("route: need at least two centreline points (x, y)")
@@ -93,6 +94,10 @@ class Route:
         self.s = np.concatenate([[0.0], np.cumsum(self._seglen)])
         self.length = float(self.s[-1])
         self.heading = np.arctan2(d[:, 1], d[:, 0])  # per segment, rad
+        #: the direction of the route at s = L (rad): exact for a route of segments (the last
+        #: chord of an arc is off its tangent by half a step), else the last segment's
+        self.finish_heading = (float(self.heading[-1]) if finish_heading is None
+                               else float(finish_heading))
         if curvature is None:
             curvature = _polyline_curvature(xy, self.s)
         self.curvature = np.asarray(curvature, dtype=float)  # per vertex, 1/m, left positive
@@ -158,7 +163,7 @@ class Route:
                              f"start (at ({xy[-1, 0]:.3f}, {xy[-1, 1]:.3f}), start "
                              f"({xy[0, 0]:.3f}, {xy[0, 1]:.3f})); adjust the straights so the "
                              "loop closes")
-        return cls(xy, spec.width_m, closed, tuple(curves), np.concatenate(kappa))
+        return cls(xy, spec.width_m, closed, tuple(curves), np.concatenate(kappa), h)
 
     @classmethod
     def _from_csv(cls, spec: RouteSpec, max_step: float) -> Route:

@@ -23,13 +23,16 @@ from trialstats._progress import progress
 from trialstats.errors import InputError
 from trialstats.logs import (
     first_line,
+    gaze_path,
+    read_gaze,
     read_log_arrays,
     read_sidecar,
     scan_folder,
     sidecar_path,
     trial_stem,
 )
-from trialstats.metrics import METRIC_COLUMNS, metrics_from_projection
+from trialstats.measures.plan import PENDING, MeasurePlan, add_note
+from trialstats.metrics import METRIC_COLUMNS, base_metrics, cut_trial
 from trialstats.protocol import Protocol, all_numeric
 from trialstats.route import Route
 
@@ -37,6 +40,19 @@ if TYPE_CHECKING:
     import pandas as pd
 
 TAIL_COLUMNS = (*METRIC_COLUMNS, "valid", "exclusion", "message")
+#: the columns of the study's validity rules, after the protocol's measures
+RULE_COLUMNS = ("avg_speed_kmh", "max_offroad_s", "rollover")
+
+
+def tail_columns(protocol: Protocol) -> tuple[str, ...]:
+    """The metric and validity columns of the table: ``D2C, TCT, SE``, the protocol's other
+    measures' columns (protocol order), ``avg_speed_kmh, max_offroad_s, rollover, valid,
+    exclusion, message`` (the study's protocol: exactly ``TAIL_COLUMNS``)."""
+    study = [c for c in METRIC_COLUMNS if c not in RULE_COLUMNS]
+    extra = [c for spec in protocol.metrics.values() for c in spec.columns() if c not in study]
+    return (*study, *extra, *RULE_COLUMNS, "valid", "exclusion", "message")
+
+
 #: extra sidecar keys with these names are written as ``sidecar_<key>``
 RESERVED_COLUMNS = frozenset({"file", *TAIL_COLUMNS})
 #: below this many trial files the work is done in this process (a pool costs more than it saves)
@@ -60,13 +76,14 @@ def analyze_files(paths: Sequence[Path], logs_dir: Path, protocol: Protocol,
     rows: list[dict[str, Any]] = []
     errors: list[list[str]] = []
     logs: list[dict[str, np.ndarray] | None] = []
+    reserved = RESERVED_COLUMNS | set(tail_columns(protocol))
     for path in paths:
         row: dict[str, Any] = {"file": path.relative_to(logs_dir).as_posix()}
         errs: list[str] = []
         try:
             for key, value in read_sidecar(sidecar_path(path), protocol).items():
                 # an extra sidecar key named like a column of the table keeps its value
-                row[f"sidecar_{key}" if key in RESERVED_COLUMNS else key] = value
+                row[f"sidecar_{key}" if key in reserved else key] = value
         except InputError as exc:
             errs.append(str(exc))
         log = None
@@ -90,12 +107,20 @@ def analyze_files(paths: Sequence[Path], logs_dir: Path, protocol: Protocol,
                 projected[k] = route.project_path(logs[k]["x"], logs[k]["y"])
             except Exception as exc:
                 errors[k].append(_unforeseen(paths[k], exc))
+    plan = MeasurePlan.from_protocol(protocol, route)
     for k, (s, e) in projected.items():
         log = logs[k]
         try:
-            rows[k].update(metrics_from_projection(
-                log["t"], log["x"], log["y"], s, e, log["steer"], route, protocol.validity,
-                rollover=log.get("rollover"), roll=log.get("roll")))
+            cut = cut_trial(log["t"], log["x"], log["y"], s, e, log["steer"], route,
+                            rollover=log.get("rollover"), roll=log.get("roll"))
+            rows[k].update(base_metrics(cut, route, protocol.validity))
+            gaze, problem = _gaze(paths[k]) if plan.needs_gaze else (None, None)
+            values, notes, pending = plan.trial_values(cut, route, gaze, problem)
+            rows[k].update(values)
+            for note in notes:
+                add_note(rows[k], note)
+            if pending:
+                rows[k][PENDING] = pending
         except Exception as exc:
             errors[k].append(_unforeseen(paths[k], exc))
     for path, row, errs in zip(paths, rows, errors, strict=True):
@@ -103,6 +128,18 @@ def analyze_files(paths: Sequence[Path], logs_dir: Path, protocol: Protocol,
             row.update({"valid": False, "exclusion": "error",
                         "message": _relative_message("; ".join(errs), path, row["file"])})
     return rows
+
+
+def _gaze(path: Path) -> tuple[dict[str, np.ndarray] | None, str | None]:
+    """The trial's gaze companion as arrays, or None and why (a one-line note)."""
+    companion = gaze_path(path)
+    if companion is None:
+        return None, f"no gaze companion ({trial_stem(path)}.gaze.csv or .gaze.parquet)"
+    try:
+        gaze = read_gaze(companion)
+    except InputError as exc:
+        return None, str(exc).replace(str(companion), companion.name)
+    return {c: gaze[c].to_numpy(dtype=float) for c in ("t", "gaze_x", "gaze_y")}, None
 
 
 def _unforeseen(path: Path, exc: Exception) -> str:
@@ -134,8 +171,9 @@ def _default_jobs() -> int:
 def _rows(trials: list[Path], logs_dir: Path, protocol: Protocol, jobs: int | None,
           show_progress: bool) -> Iterator[list[dict[str, Any]]]:
     jobs = _default_jobs() if jobs is None else jobs
-    # built here, so a bad route is a usage error before any worker starts
+    # built here, so a bad route or region is a usage error before any worker starts
     route = Route.from_protocol(protocol)
+    MeasurePlan.from_protocol(protocol, route)
     if jobs <= 1 or len(trials) < PARALLEL_MIN_FILES:
         chunks = [trials[i:i + 16] for i in range(0, len(trials), 16)]
         items: Any = (analyze_files(c, logs_dir, protocol, route) for c in chunks)
@@ -179,6 +217,8 @@ def metrics_table(logs_dir: str | Path, protocol: Protocol, jobs: int | None = N
     rows: list[dict[str, Any]] = []
     for chunk in _rows(trials, logs_dir, protocol, jobs, show_progress):
         rows.extend(chunk)
+    # measures that need other trials (steering entropy's baseline alpha): a second pass
+    MeasurePlan.from_protocol(protocol, Route.from_protocol(protocol)).finish_rows(rows)
     for path, reason in [*unmatched, *shared]:
         rel = path.relative_to(logs_dir).as_posix()
         rows.append({"file": rel, "valid": False, "exclusion": "error",
@@ -241,12 +281,14 @@ def _to_frame(rows: list[dict[str, Any]], protocol: Protocol) -> pd.DataFrame:
 
     design = protocol.design
     keys = [design.subject, *design.factor_names, design.repetition]
-    extra = sorted({k for r in rows for k in r} - {"file", *keys, *TAIL_COLUMNS})
-    columns = ["file", *keys, *extra, *TAIL_COLUMNS]
+    tail = tail_columns(protocol)
+    extra = sorted({k for r in rows for k in r} - {"file", *keys, *tail})
+    columns = ["file", *keys, *extra, *tail]
+    numeric = {c for c in tail if c not in ("rollover", "valid", "exclusion", "message")}
     data: dict[str, Any] = {}
     for col in columns:
         values = [r.get(col) for r in rows]
-        if col in ("D2C", "TCT", "SE", "avg_speed_kmh", "max_offroad_s"):
+        if col in numeric:
             data[col] = pd.Series(np.array([np.nan if v is None else v for v in values],
                                            dtype=float))
         elif col == "rollover":

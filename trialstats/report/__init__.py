@@ -33,7 +33,7 @@ from trialstats.report.content import (
     table_iv,
     table_v,
 )
-from trialstats.report.plots import UNITS, make_figures
+from trialstats.report.plots import make_figures, unit_of
 from trialstats.report.render import render_pdf, render_pngs
 
 __all__ = ["build_report_data", "make_figures", "render_pdf", "render_pngs"]
@@ -88,7 +88,7 @@ def build_report_data(protocol: Any, table: pd.DataFrame, analysis: Any,
     results: list[str] = []
     for metric in protocol.metrics:
         label = labels[metric]
-        unit = f" ({UNITS[metric]})" if metric in UNITS else ""
+        unit = f" ({unit_of(protocol, metric)})" if unit_of(protocol, metric) else ""
         anova = analysis.anova[analysis.anova["metric"] == metric]
         blocks.append(heading(f"{metric}" + (f", analyzed as {label}" if label != metric
                                               else "")))
@@ -123,7 +123,7 @@ def build_report_data(protocol: Any, table: pd.DataFrame, analysis: Any,
     blocks.append(table_iv(analysis.anova, labels))
     scores = analysis.scores
     if scores is not None and len(scores) and method is not None and delay is not None:
-        metrics = list(protocol.metrics)
+        metrics = [m for m, spec in protocol.metrics.items() if spec.direction is not None]
         blocks.append(table_v(scores, metrics, method, delay))
         warning = large_scores_note(scores, metrics, method, delay)
         if warning:

@@ -112,6 +112,9 @@ def protocol_section(protocol: Any, summary: Mapping[str, Any]) -> list[dict[str
                         "of variance).",
                         ["metric", "transform", "direction", "score weight"], mrows,
                         align=["l", "l", "l", "r"]))
+    sentences = measure_sentences(protocol)
+    if sentences:
+        blocks.append(par(" ".join(sentences)))
     sw = summary["software"]
     blocks.append(note(
         f"Input: {summary['input']['kind']} '{summary['input']['name']}', "
@@ -119,6 +122,15 @@ def protocol_section(protocol: Any, summary: Mapping[str, Any]) -> list[dict[str
         f"'{summary['protocol']['file']}' (SHA-256 {summary['protocol']['sha256'][:16]}...). "
         "Software: " + ", ".join(f"{k} {v}" for k, v in sw.items()) + "."))
     return blocks
+
+
+def measure_sentences(protocol: Any) -> list[str]:
+    """One sentence per metric of the protocol: its definition, reference and options
+    (:meth:`trialstats.measures.plan.Planned.sentence`)."""
+    from trialstats.measures.plan import MeasurePlan
+    from trialstats.route import Route
+
+    return MeasurePlan.from_protocol(protocol, Route.from_protocol(protocol)).sentences()
 
 
 def accounting_section(protocol: Any, counts: Mapping[str, Any], removed: pd.DataFrame,
@@ -279,6 +291,10 @@ def pairs_table(pw: pd.DataFrame, method: str, delay: str, label: str,
                  rows, align=["l", "l", "r", "r", "r", "r", "r", "r", "c"])
 
 
+#: Table IV has a column per metric up to this many metrics, a row per metric beyond
+TABLE_IV_WIDE = 6
+
+
 def table_iv(anova: pd.DataFrame, labels: Mapping[str, str]) -> dict[str, Any]:
     """Greenhouse-Geisser corrected p of every effect (rows) for every metric (columns)."""
     metrics = list(dict.fromkeys(anova["metric"]))
@@ -290,8 +306,12 @@ def table_iv(anova: pd.DataFrame, labels: Mapping[str, str]) -> dict[str, Any]:
             hit = _sel(anova, metric=m, source=s)
             row.append(fmt_p(hit["p_gg"].iloc[0]) if len(hit) else DASH)
         rows.append(row)
-    return table("Summary of the ANOVAs (as the study's Table IV): Greenhouse-Geisser corrected "
-                 "p of each effect.", ["effect", *(labels[m] for m in metrics)], rows)
+    caption = ("Summary of the ANOVAs (as the study's Table IV): Greenhouse-Geisser corrected "
+               "p of each effect.")
+    if len(metrics) > TABLE_IV_WIDE:  # too many columns for a page: one row per metric
+        trows = [[labels[m], *(r[1 + j] for r in rows)] for j, m in enumerate(metrics)]
+        return table(caption, ["metric", *(s.replace(":", " x ") for s in sources)], trows)
+    return table(caption, ["effect", *(labels[m] for m in metrics)], rows)
 
 
 def table_v(scores: pd.DataFrame, metrics: Sequence[str], method: str,

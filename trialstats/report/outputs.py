@@ -105,9 +105,25 @@ def protocol_summary(protocol: Protocol, source: Source) -> dict[str, Any]:
                                 "reference": f.reference} for f in d.factors],
                    "baseline": d.baseline},
         "validity": dict(protocol.validity.__dict__),
-        "metrics": {k: dict(v.__dict__) for k, v in protocol.metrics.items()},
+        "metrics": {k: _metric_entry(v) for k, v in protocol.metrics.items()},
         "analysis": dict(protocol.analysis.__dict__),
     }
+
+
+def _metric_entry(spec: Any) -> dict[str, Any]:
+    """A metric as summary.json states it: name, transform, direction, weight, and the measure,
+    its parameters and region where they are not the defaults."""
+    out = {k: getattr(spec, k) for k in ("name", "transform", "direction", "weight")}
+    if spec.metric is not None:
+        out["metric"] = spec.metric
+    if spec.params:
+        out["params"] = {k: list(v) if isinstance(v, tuple) else v
+                         for k, v in spec.params.items()}
+    if spec.roi != "all":
+        out["roi"] = list(spec.roi) if isinstance(spec.roi, tuple) else spec.roi
+    if spec.roi_length_m is not None:
+        out["roi_length_m"] = spec.roi_length_m
+    return out
 
 
 #: the tables written as CSV, and the AnalysisResult field each comes from

@@ -19,9 +19,19 @@ from trialstats.protocol import level_text
 UNITS = {"D2C": "m²", "TCT": "s", "SE": "deg"}
 
 
-def axis_label(metric: str, transform: str) -> str:
+def unit_of(protocol: Any, metric: str) -> str:
+    """The unit of a protocol's metric column (its measure's, from the registry); "" if none."""
+    from trialstats.measures.registry import MEASURES
+
+    spec = protocol.metrics.get(metric) if protocol is not None else None
+    if spec is None or spec.kind not in MEASURES:
+        return UNITS.get(metric, "")
+    return MEASURES[spec.kind].unit
+
+
+def axis_label(metric: str, transform: str, unit: str | None = None) -> str:
     """``TCT (s)``, or ``log(D2C in m²)`` for a log-transformed metric."""
-    unit = UNITS.get(metric)
+    unit = UNITS.get(metric) if unit is None else unit
     if transform == "log":
         return f"log({metric} in {unit})" if unit else f"log({metric})"
     return f"{metric} ({unit})" if unit else metric
@@ -31,6 +41,24 @@ def _cells(desc: pd.DataFrame, metric: str, scale: str) -> pd.DataFrame:
     sel = desc[(desc["metric"] == metric) & (desc["scale"] == scale)
                & ~desc["baseline"].astype(bool)]
     return sel.reset_index(drop=True)
+
+
+def route_regions(protocol: Any, route: Any) -> list[tuple[str, Any]]:
+    """The distinct route regions of the protocol's measures (not ``all``), labelled with the
+    columns measured over each, for the route map."""
+    from trialstats.measures.plan import MeasurePlan
+
+    found: dict[Any, tuple[list[str], Any]] = {}
+    for it in MeasurePlan.from_protocol(protocol, route).items:
+        if it.spec.roi == "all":
+            continue
+        key = (it.spec.roi, it.spec.roi_length_m)
+        found.setdefault(key, ([], it.intervals))[0].append(it.spec.name)
+    out = []
+    for (roi, _), (names, intervals) in found.items():
+        what = roi if isinstance(roi, str) else f"s {roi[0]:g}-{roi[1]:g} m"
+        out.append((f"{what.replace('_', ' ')} ({', '.join(names)})", intervals))
+    return out
 
 
 def significant_pairs(pw: pd.DataFrame, metric: str, method: str, delay: str) -> pd.DataFrame:
@@ -58,6 +86,8 @@ def make_figures(analysis: Any, protocol: Any, samples: Any, folder: Path) -> li
     from trialstats.route import Route
 
     route = samples.route if samples is not None else Route.from_protocol(protocol)
+    regions = route_regions(protocol, route)
+    region_note = ("; bands: the regions the measures are computed over" if regions else "")
     n_curves = len(route.curves)
     curves = (f"curves C1-C{n_curves}" if n_curves > 1 else "curve C1" if n_curves else
               "no curves")
@@ -65,18 +95,20 @@ def make_figures(analysis: Any, protocol: Any, samples: Any, folder: Path) -> li
         colors = [F.color_of(i) for i in range(len(samples.trials))]
         traj = [(t.label, t.x, t.y) for t in samples.trials]
         where = f"participant {samples.subject} at {delay} = {level_text(samples.delay)}"
-        save(F.route_figure(samples.route, traj, colors=colors), "route", "route",
-             f"The route (road edges, dashed centreline, {curves} with their radii) and the "
-             f"paths driven by {where} with each {method} (as the study's Fig. 4).")
+        save(F.route_figure(samples.route, traj, colors=colors, regions=regions), "route",
+             "route", f"The route (road edges, dashed centreline, {curves} with their radii"
+             f"{region_note}) and the paths driven by {where} with each {method} (as the "
+             "study's Fig. 4).")
         traces = [(f"{t.label} ({t.file})", t.s, t.steer) for t in samples.trials]
         save(F.steering_figure(samples.route, traces, colors=colors), "steering", "steering",
              f"Steering angle of {where} along the route, one panel per {method}; green lines "
              "mark curve entries, dashed blue lines curve exits (as the study's Fig. 8). Files: "
              + ", ".join(t.file for t in samples.trials) + ".")
     else:
-        save(F.route_figure(route, []), "route", "route",
-             f"The route: road edges, dashed centreline, {curves} with their radii (as the "
-             "study's Fig. 4; no trajectories because no logs were read).")
+        save(F.route_figure(route, [], regions=regions), "route", "route",
+             f"The route: road edges, dashed centreline, {curves} with their radii"
+             f"{region_note} (as the study's Fig. 4; no trajectories because no logs were "
+             "read).")
 
     if analysis is None or method is None or delay is None or len(design.factors) != 2:
         return records  # the per-metric figures are drawn for a method x delay design
@@ -86,7 +118,7 @@ def make_figures(analysis: Any, protocol: Any, samples: Any, folder: Path) -> li
     for metric in protocol.metrics:
         tr_rows = analysis.transforms[analysis.transforms["metric"] == metric]
         tr = str(tr_rows["chosen"].iloc[0]) if len(tr_rows) else "none"
-        label = axis_label(metric, tr)
+        label = axis_label(metric, tr, unit_of(protocol, metric))
         cells = _cells(desc, metric, "analyzed")
         pairs = significant_pairs(analysis.pairwise, metric, method, delay)
         shown = f"log({metric})" if tr == "log" else metric

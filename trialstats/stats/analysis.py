@@ -295,7 +295,9 @@ def run_analysis(
         scores = normalized_scores(
             pd.DataFrame(cell_means), baseline_means,
             _comparisons_with_reference(pairwise, method, delay, reference),
-            method=method, delay=delay, reference=reference, metrics=metrics)
+            method=method, delay=delay, reference=reference,
+            # a measure without a better direction (e.g. mean lateral position) has no score
+            metrics={m: spec for m, spec in metrics.items() if spec.direction is not None})
     else:
         scores = pd.DataFrame()
     return AnalysisResult(
