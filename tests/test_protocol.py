@@ -76,7 +76,8 @@ def test_rollover_roll_threshold() -> None:
     (MINIMAL.replace('run"', 'run"\nblock = 2'), r"unknown key 'design.block'"),
     (MINIMAL + "[validity]\nmax_offroad = 5\n", r"unknown key 'validity.max_offroad'"),
     (MINIMAL + "[metrics]\nD2C = { transform = 'sqrt' }\n", r"'metrics.D2C.transform'"),
-    (MINIMAL + "[metrics]\nRMS = { transform = 'log' }\n", r"'metrics.RMS': 'RMS' is not a measure.*known: D2C, TCT, SE, MLP"),
+    (MINIMAL + "[metrics]\nRMS = { transform = 'log' }\n",
+     r"'metrics.RMS': 'RMS' is not a measure.*known: D2C, TCT, SE, MLP"),
     (MINIMAL + "[analysis]\nalpha = 1.5\n", r"'analysis.alpha'"),
     (MINIMAL + "[analysis]\np_adjust = 'tukey'\n", r"'analysis.p_adjust'"),
     (MINIMAL + "[analysis]\nhomogeneity = 'bartlett'\n", r"'analysis.homogeneity': expected "

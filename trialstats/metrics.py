@@ -7,8 +7,12 @@ sampling rate beyond that interpolation, and irregular sampling does not bias it
 
 The *finish* is the moment the trial crosses the finish line: on a closed loop where ``s`` first
 reaches the route length ``L``, interpolated between the two samples around it; on an open route
-where the path crosses the normal to the route at ``s = L`` (:func:`route_finish_time`). A trial that never gets there is unfinished: its D2C, TCT, SE and average
-speed are NaN (so is a trial whose first sample is already past the finish).
+where the path crosses the normal to the route at ``s = L`` (:func:`route_finish_time`). A trial
+that never gets there is unfinished: its D2C, TCT, SE and average speed are NaN (so is a trial
+whose first sample is already past the finish).
+
+The study's metrics are also registered measures (:mod:`trialstats.measures`), with the other
+driving-performance measures a protocol's ``[metrics]`` can name.
 """
 
 from __future__ import annotations

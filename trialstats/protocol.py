@@ -327,8 +327,8 @@ FIXED_COLUMNS = ("file", "avg_speed_kmh", "max_offroad_s", "rollover", "valid", 
 def _parse_metrics(raw: Any, where: str, design: Design) -> dict[str, MetricSpec]:
     """``[metrics]``: the key is the output column, ``metric`` the registered measure (default:
     the key), the other keys its parameters, ``roi`` and the statistics' settings."""
-    from trialstats.measures.registry import COMMON_KEYS, MEASURES, known_kinds
     from trialstats.measures.regions import REGION_KINDS
+    from trialstats.measures.registry import COMMON_KEYS, MEASURES, known_kinds
 
     if raw is None:
         return {name: MetricSpec(name) for name in METRIC_NAMES}

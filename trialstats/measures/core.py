@@ -193,7 +193,7 @@ def lane_departures(t: np.ndarray, e: np.ndarray, lane_width_m: float,
                            f"({lane_width_m:g} m)")
     _need_time(t, inside)
     start, end = edge_episodes(t, e, half, inside)
-    return int(len(start)), float(np.sum(end - start))
+    return len(start), float(np.sum(end - start))
 
 
 def offroad_time(t: np.ndarray, e: np.ndarray, road_width_m: float,
@@ -319,7 +319,7 @@ def upward_reversals(theta: np.ndarray, extrema: np.ndarray, gap_deg: float) -> 
 def uniform_grid(t: np.ndarray, step_s: float) -> np.ndarray:
     """Times ``t_0, t_0 + step, ...`` up to the last sample (from the trial's first sample)."""
     t = np.asarray(t, float)
-    n = int(math.floor((t[-1] - t[0]) / step_s + 1e-9)) + 1
+    n = math.floor((t[-1] - t[0]) / step_s + 1e-9) + 1
     return t[0] + step_s * np.arange(n)
 
 
