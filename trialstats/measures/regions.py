@@ -20,6 +20,8 @@ from collections.abc import Mapping
 import numpy as np
 
 REGION_KINDS = ("all", "curves", "straights", "curve_entries", "curve_exits")
+#: crossings of a boundary closer than this to a sample are that sample (s)
+SNAP_S = 1e-9
 #: the default length of a curve entry / exit window (m)
 DEFAULT_ROI_LENGTH_M = 20.0
 
@@ -89,6 +91,9 @@ def region_view(arrays: Mapping[str, np.ndarray], intervals: np.ndarray
             new_t.append(t[k] + (t[k + 1] - t[k]) * (b - s[k]) / (s[k + 1] - s[k]))
     if len(new_t) > 1:
         tt = np.unique(np.concatenate(new_t))
+        # a crossing within rounding of a sample would make an interval of ~0 s whose sample
+        # weights (measures.core.sample_weights) then jump: the sample is the boundary
+        tt = tt[np.concatenate([[True], np.diff(tt) > SNAP_S])]
         cut = {name: (tt if name == "t" else np.interp(tt, t, v)) for name, v in arrays.items()}
     else:
         cut = dict(arrays)
