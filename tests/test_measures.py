@@ -13,7 +13,7 @@ import pandas as pd
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from logmaker import lap_log, offset_points, sidecar, write_trial
+from logmaker import lap_log, sidecar, write_trial
 
 from trialstats.errors import UsageError
 from trialstats.measures import core
@@ -74,9 +74,9 @@ def test_lane_departures_of_a_square_wave_count_and_time_exactly() -> None:
     # 7 m lane at |e| = 3.5 - 0.9 = 2.6 m: each crossing at 2.6 / 4 of its interval
     dt, high, low = 0.1, 3.0, 2.0  # 3 s beyond the edge, 2 s inside
     t = np.arange(0, 5 * (high + low) + dt / 2, dt)
-    phase = np.round(t / dt).astype(int) % int(round((high + low) / dt))
-    up = int(round(high / dt))
-    sign = np.where((np.round(t / dt).astype(int) // int(round((high + low) / dt))) % 2, -1, 1)
+    phase = np.round(t / dt).astype(int) % round((high + low) / dt)
+    up = round(high / dt)
+    sign = np.where((np.round(t / dt).astype(int) // round((high + low) / dt)) % 2, -1, 1)
     e = np.where((phase >= 1) & (phase <= up), 4.0, 0.0) * sign
     count, time = core.lane_departures(t, e, 7.0, 1.8)
     frac = 2.6 / 4.0
