@@ -113,7 +113,7 @@ def test_srr_counts_the_reversals_above_the_gap() -> None:
 
 
 def test_the_srr_filter_against_scipy_and_its_closed_form_gain() -> None:
-    from scipy.signal import butter, sosfiltfilt
+    from scipy.signal import butter, filtfilt
 
     fs, fc = 50.0, 0.6
     t = np.arange(0, 200.0, 1 / fs)
@@ -122,12 +122,18 @@ def test_the_srr_filter_against_scipy_and_its_closed_form_gain() -> None:
     # forwards and backwards, the Butterworth gain at the cut-off is (1/sqrt 2)^2 = 1/2
     mid = slice(len(t) // 4, 3 * len(t) // 4)
     assert np.max(np.abs(y[mid])) == pytest.approx(0.5, abs=2e-3)
-    # the same filter through scipy's second-order sections (another implementation)
-    sos = butter(2, fc, fs=fs, output="sos")
+    # the oracle: scipy's design and zero-phase filter (the reference implementation's MATLAB
+    # butter + filtfilt), on a random walk, at the rates and cut-offs of both J2944 settings
     rng = np.random.default_rng(0)
-    noise = rng.normal(size=2000)
-    assert np.allclose(core.butterworth_lowpass(noise, fs, fc)[100:-100],
-                       sosfiltfilt(sos, noise)[100:-100], atol=1e-3)
+    for fs, fc in [(20.0, 0.6), (50.0, 2.0), (4.0, 0.6), (90.0, 0.6)]:
+        b, a = butter(2, fc, fs=fs)
+        b2, a2 = core.butterworth2(fc, fs)
+        assert np.allclose(b2, b, rtol=1e-12, atol=1e-15) and np.allclose(a2, a, rtol=1e-12)
+        walk = rng.normal(size=3000).cumsum()
+        assert np.allclose(core.butterworth_lowpass(walk, fs, fc), filtfilt(b, a, walk),
+                           rtol=0, atol=1e-9)
+    with pytest.raises(core.MeasureError, match="too low"):
+        core.butterworth_lowpass(walk, 1.0, 0.6)
 
 
 def test_tlc_of_a_straight_drift_at_constant_lateral_speed() -> None:

@@ -501,12 +501,18 @@ def read_gaze(path: str | Path) -> pd.DataFrame:
     0  0.000    0.51    0.48
     1  0.011     NaN     NaN
     """
+    import pandas as pd
+
+    return pd.DataFrame(read_gaze_arrays(path))
+
+
+def read_gaze_arrays(path: str | Path) -> dict[str, np.ndarray]:
+    """:func:`read_gaze` as float64 arrays ``t``, ``gaze_x``, ``gaze_y`` (no pandas: the
+    table's worker processes read every companion for the gaze measures)."""
     path = Path(path)
     if trial_suffix(path) is None:
         raise InputError(f"{path}: not a gaze file (expected .gaze.csv, .gaze.csv.gz or "
                          ".gaze.parquet)")
-    import pandas as pd
-
     raw = _read_columns(path)
     for col in GAZE_COLUMNS:
         if col not in raw:
@@ -523,4 +529,4 @@ def read_gaze(path: str | Path) -> pd.DataFrame:
         i = int(np.flatnonzero(back)[0]) + 1
         raise InputError(f"{path}: {_row_name(path, i)}: t goes back or repeats "
                          f"({t[i]:g} after {t[i - 1]:g}), expected strictly increasing time")
-    return pd.DataFrame(out)
+    return out

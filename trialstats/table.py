@@ -24,7 +24,7 @@ from trialstats.errors import InputError
 from trialstats.logs import (
     first_line,
     gaze_path,
-    read_gaze,
+    read_gaze_arrays,
     read_log_arrays,
     read_sidecar,
     scan_folder,
@@ -136,10 +136,9 @@ def _gaze(path: Path) -> tuple[dict[str, np.ndarray] | None, str | None]:
     if companion is None:
         return None, f"no gaze companion ({trial_stem(path)}.gaze.csv or .gaze.parquet)"
     try:
-        gaze = read_gaze(companion)
+        return read_gaze_arrays(companion), None
     except InputError as exc:
         return None, str(exc).replace(str(companion), companion.name)
-    return {c: gaze[c].to_numpy(dtype=float) for c in ("t", "gaze_x", "gaze_y")}, None
 
 
 def _unforeseen(path: Path, exc: Exception) -> str:

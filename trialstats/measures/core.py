@@ -15,6 +15,7 @@ options J2944 asks a report to state.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -32,18 +33,15 @@ def _inside(t: np.ndarray, inside: np.ndarray | None) -> np.ndarray:
     return np.ones(len(t) - 1, dtype=bool) if inside is None else np.asarray(inside, bool)
 
 
-def pieces(inside: np.ndarray) -> list[tuple[int, int]]:
-    """Runs of consecutive True intervals as sample ranges ``(i0, i1)`` (samples i0..i1).
+def pieces(inside: np.ndarray) -> np.ndarray:
+    """Runs of consecutive True intervals as sample ranges ``[i0, i1]`` (samples i0..i1), one
+    row per run.
 
-    >>> pieces(np.array([True, True, False, True]))
-    [(0, 2), (3, 4)]
+    >>> pieces(np.array([True, True, False, True])).tolist()
+    [[0, 2], [3, 4]]
     """
-    inside = np.asarray(inside, bool)
-    if not inside.any():
-        return []
-    d = np.diff(np.concatenate([[0], inside.astype(np.int8), [0]]))
-    starts, ends = np.flatnonzero(d == 1), np.flatnonzero(d == -1)
-    return [(int(a), int(b)) for a, b in zip(starts, ends, strict=True)]
+    d = np.diff(np.asarray(inside, bool).astype(np.int8), prepend=0, append=0)
+    return np.column_stack([np.flatnonzero(d == 1), np.flatnonzero(d == -1)])
 
 
 def duration(t: np.ndarray, inside: np.ndarray | None = None) -> float:
@@ -256,24 +254,76 @@ def steering_rate(t: np.ndarray, steer: np.ndarray, inside: np.ndarray | None = 
     return float(d[_inside(t, inside)].sum() / total)
 
 
-def butterworth_lowpass(signal: np.ndarray, fs_hz: float, cutoff_hz: float,
-                        order: int = 2) -> np.ndarray:
-    """``signal`` low-pass filtered forwards and backwards (zero phase) by a Butterworth filter.
+def butterworth2(cutoff_hz: float, fs_hz: float) -> tuple[np.ndarray, np.ndarray]:
+    """The second-order digital Butterworth low-pass ``(b, a)``: the bilinear transform of the
+    analog prototype with the cut-off pre-warped, ``K = tan(pi fc / fs)``, as
+    ``scipy.signal.butter(2, fc, fs=fs)`` designs it (the test compares the two).
 
-    ``scipy.signal.butter(order, cutoff_hz, fs=fs_hz)`` and ``scipy.signal.filtfilt`` with its
-    default padding, as Markkula & Engström's reference implementation (MATLAB ``butter`` +
-    ``filtfilt``). Raises :class:`MeasureError` if the cut-off is not below the Nyquist
+    >>> b, a = butterworth2(0.6, 20.0)
+    >>> round(float(b.sum() / a.sum()), 12)  # unit gain at 0 Hz
+    1.0
+    """
+    k = math.tan(math.pi * cutoff_hz / fs_hz)
+    norm = 1.0 / (1.0 + math.sqrt(2.0) * k + k * k)
+    b = np.array([k * k, 2 * k * k, k * k]) * norm
+    a = np.array([1.0, 2.0 * (k * k - 1.0) * norm, (1.0 - math.sqrt(2.0) * k + k * k) * norm])
+    return b, a
+
+
+def _lfilter2(b: np.ndarray, a: np.ndarray, x: np.ndarray, zi: np.ndarray) -> np.ndarray:
+    """A second-order IIR filter with initial state ``zi`` (direct form II transposed, as
+    ``scipy.signal.lfilter``), as one banded solve: ``y_n + a1 y_(n-1) + a2 y_(n-2) =
+    b0 x_n + b1 x_(n-1) + b2 x_(n-2)``, the state entering the first two equations. (A
+    block-wise split into the two complex poles with cumulative sums was no faster.)"""
+    from scipy.linalg import solve_banded  # imported with scipy.spatial already
+
+    rhs = np.convolve(x, b)[:len(x)]
+    rhs[0] += zi[0]
+    rhs[1] += zi[1]
+    ab = np.zeros((3, len(x)))
+    ab[0] = 1.0
+    ab[1, :-1] = a[1]
+    ab[2, :-2] = a[2]
+    return solve_banded((2, 0), ab, rhs, check_finite=False)
+
+
+def butterworth_lowpass(signal: np.ndarray, fs_hz: float, cutoff_hz: float) -> np.ndarray:
+    """``signal`` low-pass filtered forwards and backwards (zero phase) by the second-order
+    Butterworth filter :func:`butterworth2`.
+
+    What Markkula & Engström's reference implementation does with MATLAB's ``butter`` and
+    ``filtfilt``, and with scipy's defaults: the signal extended by odd reflection of 9 samples
+    at each end, the filter started in its steady state for the first value, run forwards, then
+    backwards. Written here, not with ``scipy.signal``, because importing that package costs
+    more CPU than filtering every trial of a study (benchmarks/bench_measures.py); the test
+    compares the two. Raises :class:`MeasureError` if the cut-off is not below the Nyquist
     frequency or the signal is too short for the padding.
     """
-    from scipy.signal import butter, filtfilt
-
     if not cutoff_hz < fs_hz / 2.0:
         raise MeasureError(f"sampling rate {fs_hz:.3g} Hz too low for the {cutoff_hz:g} Hz "
                            f"low-pass filter (needs more than {2 * cutoff_hz:g} Hz)")
-    b, a = butter(order, cutoff_hz, fs=fs_hz)
-    if len(signal) <= 3 * max(len(a), len(b)):
-        raise MeasureError(f"{len(signal)} samples, too few for the low-pass filter")
-    return filtfilt(b, a, np.asarray(signal, float))
+    x = np.asarray(signal, float)
+    pad = 9  # scipy's default: 3 * max(len(a), len(b))
+    if len(x) <= pad:
+        raise MeasureError(f"{len(x)} samples, too few for the low-pass filter")
+    b, a = _butter2(cutoff_hz, fs_hz)
+    zi = _steady_state(b, a)
+    ext = np.concatenate([2 * x[0] - x[pad:0:-1], x, 2 * x[-1] - x[-2:-pad - 2:-1]])
+    y = _lfilter2(b, a, ext, zi * ext[0])
+    y = _lfilter2(b, a, y[::-1], zi * y[-1])[::-1]
+    return y[pad:-pad]
+
+
+def _steady_state(b: np.ndarray, a: np.ndarray) -> np.ndarray:
+    """The state of the filter after a unit step forever (``scipy.signal.lfilter_zi``):
+    ``z0 = b1 + b2 - (a1 + a2) * y`` and ``z1 = b2 - a2 * y`` with ``y = sum b / sum a``."""
+    y = b.sum() / a.sum()
+    return np.array([b[1] + b[2] - (a[1] + a[2]) * y, b[2] - a[2] * y])
+
+
+@functools.lru_cache(maxsize=64)
+def _butter2(cutoff_hz: float, fs_hz: float) -> tuple[np.ndarray, np.ndarray]:
+    return butterworth2(cutoff_hz, fs_hz)
 
 
 def stationary_points(theta: np.ndarray) -> np.ndarray:
@@ -538,8 +588,9 @@ def fixations_ivt(t: np.ndarray, gx: np.ndarray, gy: np.ndarray, *,
     with np.errstate(invalid="ignore"):
         v = np.hypot(np.diff(gx), np.diff(gy)) / np.diff(t)
     slow = (v < velocity_threshold) & ok[:-1] & ok[1:]  # per interval
-    durations = [t[i1] - t[i0] for i0, i1 in pieces(slow)]
-    kept = [d for d in durations if d >= min_duration_s - 1e-12]
-    if not kept:
+    runs = pieces(slow)
+    durations = t[runs[:, 1]] - t[runs[:, 0]]
+    kept = durations[durations >= min_duration_s - 1e-12]
+    if not kept.size:
         return 0, float("nan")
-    return len(kept), float(np.mean(kept))
+    return int(kept.size), float(np.mean(kept))

@@ -45,10 +45,8 @@ class Planned:
     measure: Measure
     params: Mapping[str, Any]
     intervals: np.ndarray
-
-    @property
-    def columns(self) -> list[str]:
-        return self.spec.columns()
+    #: the table columns it writes (``spec.columns()``, kept: asked for every trial)
+    columns: tuple[str, ...] = ()
 
     def sentence(self) -> str:
         """The measure's one-sentence definition with this entry's options and region."""
@@ -106,7 +104,7 @@ class MeasurePlan:
                 params["lane_width_m"] = route.width_m
             if measure.needs == "baseline" and params.get("baseline") is None:
                 params["baseline"] = dict(protocol.design.baseline or {})
-            items.append(Planned(spec, measure, params, iv))
+            items.append(Planned(spec, measure, params, iv, tuple(spec.columns())))
         return cls(items, protocol)
 
     @property
@@ -122,6 +120,8 @@ class MeasurePlan:
         arrays = {"t": cut.t, "x": cut.x, "y": cut.y, "s": cut.s, "e": cut.e,
                   "steer": cut.steer}
         views: dict[Any, tuple[dict[str, np.ndarray], np.ndarray | None]] = {}
+        # results several measures of one region share (speed, the gaze samples in it)
+        memos: dict[Any, dict[str, Any]] = {}
         values: dict[str, Any] = {}
         notes: list[str] = []
         pending: dict[str, Any] = {}
@@ -130,9 +130,10 @@ class MeasurePlan:
             if key not in views:
                 views[key] = region_view(arrays, it.intervals)
             view, inside = views[key]
+            memo = memos.setdefault(key, {})
             cols = it.columns
             try:
-                out = _compute(it, view, inside, cut.finished, route, gaze, gaze_problem)
+                out = _compute(it, view, inside, cut.finished, route, gaze, gaze_problem, memo)
             except core.MeasureError as exc:
                 values.update({c: math.nan for c in cols})
                 notes.append(f"{it.spec.name}: {exc}")
@@ -203,9 +204,22 @@ def _gaze_in(gaze: Mapping[str, np.ndarray] | None, problem: str | None, t: np.n
     return gaze["t"][keep], gaze["gaze_x"][keep], gaze["gaze_y"][keep]
 
 
+def _memo(memo: dict[str, Any], name: str, fn: Any) -> Any:
+    """``fn()`` once per region and trial; a MeasureError is remembered and raised again."""
+    if name not in memo:
+        try:
+            memo[name] = (fn(), None)
+        except core.MeasureError as exc:
+            memo[name] = (None, exc)
+    value, exc = memo[name]
+    if exc is not None:
+        raise exc
+    return value
+
+
 def _compute(it: Planned, v: Mapping[str, np.ndarray], inside: np.ndarray | None,
              finished: bool, route: Route, gaze: Mapping[str, np.ndarray] | None,
-             gaze_problem: str | None) -> Any:
+             gaze_problem: str | None, memo: dict[str, Any]) -> Any:
     kind, p = it.measure.kind, it.params
     t, e = v["t"], v["e"]
     if kind in ("D2C", "TCT", "SE"):
@@ -247,9 +261,9 @@ def _compute(it: Planned, v: Mapping[str, np.ndarray], inside: np.ndarray | None
     if kind == "steering_rate":
         return core.steering_rate(t, v["steer"], inside)
     if kind in ("speed_mean", "speed_sd"):
-        mean, sd = core.speed_stats(t, v["x"], v["y"], inside)
+        mean, sd = _memo(memo, "speed", lambda: core.speed_stats(t, v["x"], v["y"], inside))
         return mean if kind == "speed_mean" else sd
-    gt, gx, gy = _gaze_in(gaze, gaze_problem, t, inside)
+    gt, gx, gy = _memo(memo, "gaze", lambda: _gaze_in(gaze, gaze_problem, t, inside))
     if kind == "gaze_valid":
         return core.gaze_valid_share(gx, gy)
     if kind == "gaze_sd_x":

@@ -83,20 +83,28 @@ def region_view(arrays: Mapping[str, np.ndarray], intervals: np.ndarray
     if np.isinf(intervals[0, 0]) and np.isinf(intervals[0, 1]):
         return dict(arrays), None
     t, s = arrays["t"], arrays["s"]
-    bounds = intervals[np.isfinite(intervals)]
-    new_t = [t]
-    for b in np.unique(bounds):
-        k = np.flatnonzero((s[:-1] - b) * (s[1:] - b) < 0)
-        if k.size:
-            new_t.append(t[k] + (t[k + 1] - t[k]) * (b - s[k]) / (s[k + 1] - s[k]))
-    if len(new_t) > 1:
-        tt = np.unique(np.concatenate(new_t))
+    bounds = np.unique(intervals[np.isfinite(intervals)])
+    # the intervals between two samples that hold a boundary strictly inside (few: visit only
+    # those, found by where each end falls among the sorted boundaries)
+    lo, hi = np.minimum(s[:-1], s[1:]), np.maximum(s[:-1], s[1:])
+    first = np.searchsorted(bounds, lo, side="right")
+    last = np.searchsorted(bounds, hi, side="left")
+    ks, fracs = [], []
+    for k in np.flatnonzero(last > first):
+        ks.append(np.full(last[k] - first[k], k))
+        # where along the interval each boundary lies, in time order
+        fracs.append(np.sort((bounds[first[k]:last[k]] - s[k]) / (s[k + 1] - s[k])))
+    cut = dict(arrays)
+    if ks:
+        k, f = np.concatenate(ks), np.concatenate(fracs)
+        dt = t[k + 1] - t[k]
         # a crossing within rounding of a sample would make an interval of ~0 s whose sample
         # weights (measures.core.sample_weights) then jump: the sample is the boundary
-        tt = tt[np.concatenate([[True], np.diff(tt) > SNAP_S])]
-        cut = {name: (tt if name == "t" else np.interp(tt, t, v)) for name, v in arrays.items()}
-    else:
-        cut = dict(arrays)
+        keep = (f * dt > SNAP_S) & ((1 - f) * dt > SNAP_S)
+        k, f = k[keep], f[keep]
+        # the crossings inserted into every signal, each linear between its two samples
+        cut = {name: np.insert(v, k + 1, v[k] + f * (v[k + 1] - v[k]))
+               for name, v in arrays.items()}
     mid = 0.5 * (cut["s"][:-1] + cut["s"][1:])
     inside = np.zeros(len(mid), dtype=bool)
     for lo, hi in intervals:
