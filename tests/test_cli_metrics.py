@@ -202,7 +202,7 @@ def test_an_unforeseen_failure_is_an_error_row(tmp_path: Path, monkeypatch) -> N
     def boom(*args, **kwargs):
         raise FloatingPointError("overflow in something")
 
-    monkeypatch.setattr(trialstats.table, "metrics_from_projection", boom)
+    monkeypatch.setattr(trialstats.table, "base_metrics", boom)
     table = metrics_table(tmp_path, STUDY)
     assert list(table["exclusion"]) == ["error", "error"]
     assert table["message"].iloc[0] == ("a.parquet: cannot analyze (FloatingPointError: "
