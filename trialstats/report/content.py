@@ -104,7 +104,8 @@ def protocol_section(protocol: Any, summary: Mapping[str, Any]) -> list[dict[str
         + f"Repetitions are combined per subject and cell by their {a.aggregate}; the "
           f"significance level is {a.alpha:g} and pairwise comparisons are adjusted with the "
           f"{a.p_adjust} method within each family."))
-    mrows = [[m, s.transform, f"{s.direction} is better", fmt_num(s.weight, 3)]
+    mrows = [[m, s.transform, f"{s.direction} is better" if s.direction else "none (no score)",
+              fmt_num(s.weight, 3) if s.direction else DASH]
              for m, s in protocol.metrics.items()]
     test = {"brown_forsythe": "the Brown-Forsythe test", "levene": "Levene's test"}
     blocks.append(table("Metrics as configured in the protocol (transform: none, log, or auto = "
