@@ -12,7 +12,7 @@ import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 from trialstats.errors import UsageError
 from trialstats.options import (  # re-exported: protocol.P_ADJUST etc. were their old home
@@ -478,10 +478,11 @@ def _parse_metrics(raw: Any, where: str, design: Design) -> dict[str, MetricSpec
     return {n: specs[n] for n in order}
 
 
-def _direction(spec: dict[str, Any], measure: Any, where: str, key: str) -> str | None:
+def _direction(spec: dict[str, Any], measure: Any, where: str, key: str) -> Direction | None:
+    allowed: tuple[str, ...] = (*DIRECTIONS, "none")  # none: no better direction, no score
     direction = check_option(f"{key}.direction", spec.get("direction", measure.direction or "none"),
-                             (*DIRECTIONS, "none"), where=where)
-    return None if direction == "none" else direction
+                             allowed, where=where)
+    return None if direction == "none" else cast(Direction, direction)
 
 
 def _roi(value: Any, where: str, key: str, kinds: tuple[str, ...]) -> str | tuple[float, float]:

@@ -395,6 +395,7 @@ def steering_reversal_rate(t: np.ndarray, steer: np.ndarray, *, cutoff_hz: float
     fs = float(resample_hz) if resample_hz else 1.0 / float(np.median(dt))
     grid = uniform_grid(t, 1.0 / fs)
     filtered = butterworth_lowpass(np.interp(grid, t, steer), fs, cutoff_hz)
+    keep_runs: list[tuple[int, int]] | np.ndarray
     if inside is None:
         keep_runs = [(0, len(grid) - 1)]
     else:

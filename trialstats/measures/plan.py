@@ -211,9 +211,9 @@ def _memo(memo: dict[str, Any], name: str, fn: Any) -> Any:
             memo[name] = (fn(), None)
         except core.MeasureError as exc:
             memo[name] = (None, exc)
-    value, exc = memo[name]
-    if exc is not None:
-        raise exc
+    value, error = memo[name]
+    if error is not None:
+        raise error
     return value
 
 

@@ -90,10 +90,10 @@ def region_view(arrays: Mapping[str, np.ndarray], intervals: np.ndarray
     first = np.searchsorted(bounds, lo, side="right")
     last = np.searchsorted(bounds, hi, side="left")
     ks, fracs = [], []
-    for k in np.flatnonzero(last > first):
-        ks.append(np.full(last[k] - first[k], k))
+    for i in np.flatnonzero(last > first):
+        ks.append(np.full(last[i] - first[i], i))
         # where along the interval each boundary lies, in time order
-        fracs.append(np.sort((bounds[first[k]:last[k]] - s[k]) / (s[k + 1] - s[k])))
+        fracs.append(np.sort((bounds[first[i]:last[i]] - s[i]) / (s[i + 1] - s[i])))
     cut = dict(arrays)
     if ks:
         k, f = np.concatenate(ks), np.concatenate(fracs)
