@@ -149,7 +149,7 @@ def test_the_streamed_table_is_the_table(tmp_path, monkeypatch, block) -> None:
     monkeypatch.setattr(trialstats.table, "WRITE_BLOCK", block)
     out = tmp_path / "m.csv"
     counts = write_metrics(logs, STUDY, out, compute=Compute("local", 1, chunk_size=3))
-    table = metrics_table(logs, STUDY, jobs=1)
+    table = metrics_table(logs, protocol=STUDY, jobs=1)
     assert out.read_bytes() == table_to_csv(table).encode()
     assert "duplicate" not in out.read_text() and "the same trial" in out.read_text()
     assert {"age", "score", "site"} <= set(table.columns)
@@ -162,7 +162,7 @@ def test_parquet_output_holds_the_same_table(tmp_path) -> None:
     assert main(["metrics", str(logs), "-o", str(tmp_path / "m.parquet")]) == 0
     back = pd.read_parquet(tmp_path / "m.parquet")
     # the same columns, types and values as the table in memory (pandas' own reader)
-    pd.testing.assert_frame_equal(back, metrics_table(logs, STUDY), check_exact=True)
+    pd.testing.assert_frame_equal(back, metrics_table(logs, protocol=STUDY), check_exact=True)
 
 
 def test_metrics_on_dask_is_byte_identical_to_local(tmp_path, cluster) -> None:
@@ -199,9 +199,10 @@ def test_power_on_dask_is_the_same_table(cluster) -> None:
 
     design = WithinDesign.from_protocol(PROTOCOL)
     truths = load_effects(EFFECTS, PROTOCOL)
-    kw = {"sims": 200, "seed": 3, "method": "method", "reference": "DC", "other": "delay_ms"}
-    local = power_curve(design, truths, [6, 9], **kw)
-    dask = power_curve(design, truths, [6, 9], compute=Compute(cluster), **kw)
+    kw = {"sims": 200, "seed": 3, "method": "method", "reference": "DC", "delay": "delay_ms",
+          "n_subjects": [6, 9]}
+    local = power_curve(design, truths, **kw)
+    dask = power_curve(design, truths, compute=Compute(cluster), **kw)
     assert table_to_csv(local) == table_to_csv(dask)
 
 
@@ -238,7 +239,7 @@ def test_a_sweep_study_is_what_simulate_and_analyze_give(tmp_path) -> None:
     names = sorted(p.name for p in logs.iterdir())
     assert names == sorted(p.name for p in kept.iterdir())
     assert all((logs / n).read_bytes() == (kept / n).read_bytes() for n in names)
-    metrics = metrics_table(logs, STUDY, jobs=1)
+    metrics = metrics_table(logs, protocol=STUDY, jobs=1)
     res = protocol_analysis(metrics[metrics["valid"]].reset_index(drop=True), STUDY)
     row = pd.read_csv(sweep_dir / "sweep.csv").iloc[0]
     assert row["trials"] == len(metrics) == 48

@@ -7,12 +7,14 @@ import pandas as pd
 import pytest
 
 from trialstats.errors import InputError, UsageError
+from trialstats.options import AnalysisOptions
 from trialstats.protocol import Factor, MetricSpec
 from trialstats.stats import normalized_scores, overall, run_analysis, score
 
 METRICS = {m: MetricSpec(m) for m in ("D2C", "TCT", "SE")}
 
-#: Table V (percent) at 400, 600, 800, 1000 ms (STUDY.md); 0 = not significant, gated out
+#: Table V (percent) at 400, 600, 800, 1000 ms (Zhang et al., "A Delay Compensation Framework
+#: Based on Eye-Movement for Teleoperated Ground Vehicles"); 0 = not significant, gated out
 TABLE_V = {
     "PTGC": {"D2C": [41, 59, 60, 35], "TCT": [48, 49, 33, 21], "SE": [0, 38, 28, 23],
              "overall": [30, 49, 41, 27]},
@@ -180,7 +182,7 @@ def test_run_analysis_without_baseline_has_no_scores_and_checks_arguments() -> N
                      method="method", delay="delay_ms")
     with pytest.raises(UsageError, match="p_adjust"):
         run_analysis(table, subject="subject", within=["method", "delay_ms"],
-                     metrics={"TCT": METRICS["TCT"]}, p_adjust="tukey")
+                     metrics={"TCT": METRICS["TCT"]}, options=AnalysisOptions(p_adjust="tukey"))
 
 
 def test_protocol_factors_fix_the_levels_so_a_level_without_rows_is_not_dropped() -> None:

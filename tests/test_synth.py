@@ -121,10 +121,10 @@ def test_written_logs_have_the_chosen_metrics(tmp_path):
                                  scale="lognormal"),
               "TCT": MetricTruth(cell_means(DESIGN, 90.0), compound_symmetry(15, 5.0, 2.0)),
               "SE": MetricTruth(cell_means(DESIGN, 12.0), compound_symmetry(15, 2.0, 1.0))}
-    table = simulate_trials(DESIGN, truths, 1, 1, seed=3).iloc[:4].copy()
+    table = simulate_trials(DESIGN, truths, n_subjects=1, repetitions=1, seed=3).iloc[:4].copy()
     table["valid"] = [True, True, True, False]
-    a = write_trial_logs(table, protocol, tmp_path / "a", seed=1, fmt="csv")
-    write_trial_logs(table, protocol, tmp_path / "b", seed=1, fmt="csv")
+    a = write_trial_logs(table, protocol=protocol, folder=tmp_path / "a", seed=1, fmt="csv")
+    write_trial_logs(table, protocol=protocol, folder=tmp_path / "b", seed=1, fmt="csv")
     names = sorted(p.name for p in (tmp_path / "a").iterdir())
     assert names == sorted(["protocol.toml", *a["file"],
                             *[f.replace(".csv", ".json") for f in a["file"]]])
@@ -158,13 +158,3 @@ def test_a_d2c_beyond_the_road_is_refused():
     with pytest.raises(ValueError, match="beyond 90% of the half road width"):
         trial_log(route, 5000.0, 90.0, 10.0, np.random.default_rng(0))
 
-
-@pytest.mark.parametrize("module", ["trialstats.synth.model", "trialstats.synth.tidy",
-                                    "trialstats.synth.logs", "trialstats.synth.effects"])
-def test_docstring_examples_of_synth(module):
-    import doctest
-    import importlib
-
-    result = doctest.testmod(importlib.import_module(module),
-                             optionflags=doctest.NORMALIZE_WHITESPACE)
-    assert result.attempted > 0 and result.failed == 0

@@ -89,7 +89,7 @@ def simulate_study(protocol: Protocol, seed: int, folder: str | Path, participan
     compute = Compute("local", jobs)
     simulate_to_dir(protocol, folder, participants=participants, repetitions=repetitions,
                     seed=seed, compute=compute, show_progress=False)
-    table = metrics_table(folder, protocol, compute=compute)
+    table = metrics_table(folder, protocol=protocol, compute=compute)
     valid = table[table["valid"].astype(bool)].reset_index(drop=True)
     if valid.empty:
         raise InputError(f"no valid trials among {len(table)}")
@@ -140,7 +140,7 @@ def _study(context: tuple[Protocol, int, int, Path | None],
         except InputError as exc:  # the data cannot support the analysis: say so in the row
             from trialstats.table import metrics_table
 
-            table, res, error = metrics_table(folder, proto, jobs=1), None, str(exc)
+            table, res, error = metrics_table(folder, protocol=proto, jobs=1), None, str(exc)
         if logs_root is not None:
             shutil.copytree(folder, logs_root / f"study_{index:05d}")
     return {**head, **summary_row(table, res, proto), "error": error}

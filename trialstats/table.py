@@ -21,13 +21,16 @@ from trialstats.compute import Compute, auto_chunk, chunked, default_cores, map_
 from trialstats.errors import InputError
 from trialstats.logs import (
     first_line,
+    gaze_path,
+    read_gaze_arrays,
     read_log_arrays,
     read_sidecar,
     scan_folder,
     sidecar_path,
     trial_stem,
 )
-from trialstats.metrics import METRIC_COLUMNS, metrics_from_projection
+from trialstats.measures.plan import PENDING, MeasurePlan, add_note
+from trialstats.metrics import METRIC_COLUMNS, base_metrics, cut_trial
 from trialstats.protocol import Protocol, all_numeric
 from trialstats.route import Route
 
@@ -35,6 +38,19 @@ if TYPE_CHECKING:
     import pandas as pd
 
 TAIL_COLUMNS = (*METRIC_COLUMNS, "valid", "exclusion", "message")
+#: the columns of the study's validity rules, after the protocol's measures
+RULE_COLUMNS = ("avg_speed_kmh", "max_offroad_s", "rollover")
+
+
+def tail_columns(protocol: Protocol) -> tuple[str, ...]:
+    """The metric and validity columns of the table: ``D2C, TCT, SE``, the protocol's other
+    measures' columns (protocol order), ``avg_speed_kmh, max_offroad_s, rollover, valid,
+    exclusion, message`` (the study's protocol: exactly ``TAIL_COLUMNS``)."""
+    study = [c for c in METRIC_COLUMNS if c not in RULE_COLUMNS]
+    extra = [c for spec in protocol.metrics.values() for c in spec.columns() if c not in study]
+    return (*study, *extra, *RULE_COLUMNS, "valid", "exclusion", "message")
+
+
 #: extra sidecar keys with these names are written as ``sidecar_<key>``
 RESERVED_COLUMNS = frozenset({"file", *TAIL_COLUMNS})
 #: below this many trial files the work is done in this process (a pool costs more than it saves)
@@ -58,13 +74,14 @@ def analyze_files(paths: Sequence[Path], logs_dir: Path, protocol: Protocol,
     rows: list[dict[str, Any]] = []
     errors: list[list[str]] = []
     logs: list[dict[str, np.ndarray] | None] = []
+    reserved = RESERVED_COLUMNS | set(tail_columns(protocol))
     for path in paths:
         row: dict[str, Any] = {"file": path.relative_to(logs_dir).as_posix()}
         errs: list[str] = []
         try:
             for key, value in read_sidecar(sidecar_path(path), protocol).items():
                 # an extra sidecar key named like a column of the table keeps its value
-                row[f"sidecar_{key}" if key in RESERVED_COLUMNS else key] = value
+                row[f"sidecar_{key}" if key in reserved else key] = value
         except InputError as exc:
             errs.append(str(exc))
         log = None
@@ -79,21 +96,32 @@ def analyze_files(paths: Sequence[Path], logs_dir: Path, protocol: Protocol,
         logs.append(log if not errs else None)
     todo = [k for k, log in enumerate(logs) if log is not None]
     try:
-        projected = dict(zip(todo, route.project_paths([(logs[k]["x"], logs[k]["y"])
-                                                         for k in todo]), strict=True))
+        readable = [(log["x"], log["y"]) for log in logs if log is not None]
+        projected = dict(zip(todo, route.project_paths(readable), strict=True))
     except Exception:  # find the file that fails by projecting them one at a time
         projected = {}
         for k in todo:
+            log = logs[k]
+            assert log is not None
             try:
-                projected[k] = route.project_path(logs[k]["x"], logs[k]["y"])
+                projected[k] = route.project_path(log["x"], log["y"])
             except Exception as exc:
                 errors[k].append(_unforeseen(paths[k], exc))
+    plan = MeasurePlan.from_protocol(protocol, route)
     for k, (s, e) in projected.items():
         log = logs[k]
+        assert log is not None  # projected holds the readable logs only
         try:
-            rows[k].update(metrics_from_projection(
-                log["t"], log["x"], log["y"], s, e, log["steer"], route, protocol.validity,
-                rollover=log.get("rollover"), roll=log.get("roll")))
+            cut = cut_trial(log["t"], log["x"], log["y"], s, e, log["steer"], route,
+                            rollover=log.get("rollover"), roll=log.get("roll"))
+            rows[k].update(base_metrics(cut, route, protocol.validity))
+            gaze, problem = _gaze(paths[k]) if plan.needs_gaze else (None, None)
+            values, notes, pending = plan.trial_values(cut, route, gaze, problem)
+            rows[k].update(values)
+            for note in notes:
+                add_note(rows[k], note)
+            if pending:
+                rows[k][PENDING] = pending
         except Exception as exc:
             errors[k].append(_unforeseen(paths[k], exc))
     for path, row, errs in zip(paths, rows, errors, strict=True):
@@ -101,6 +129,17 @@ def analyze_files(paths: Sequence[Path], logs_dir: Path, protocol: Protocol,
             row.update({"valid": False, "exclusion": "error",
                         "message": _relative_message("; ".join(errs), path, row["file"])})
     return rows
+
+
+def _gaze(path: Path) -> tuple[dict[str, np.ndarray] | None, str | None]:
+    """The trial's gaze companion as arrays, or None and why (a one-line note)."""
+    companion = gaze_path(path)
+    if companion is None:
+        return None, f"no gaze companion ({trial_stem(path)}.gaze.csv or .gaze.parquet)"
+    try:
+        return read_gaze_arrays(companion), None
+    except InputError as exc:
+        return None, str(exc).replace(str(companion), companion.name)
 
 
 def _unforeseen(path: Path, exc: Exception) -> str:
@@ -135,8 +174,9 @@ def _row_chunks(logs_dir: Path, protocol: Protocol, compute: Compute,
     # sorted up front, so the rows can be written as they come (the table is sorted by file)
     trials.sort(key=rel)
     errors = sorted(((rel(p), reason) for p, reason in [*unmatched, *shared]), reverse=True)
-    # built here, so a bad route is a usage error before any worker starts
+    # built here, so a bad route or region is a usage error before any worker starts
     route = Route.from_protocol(protocol)
+    MeasurePlan.from_protocol(protocol, route)
     if compute.is_local and len(trials) < PARALLEL_MIN_FILES:
         compute = Compute("local", 1, compute.chunk_size)  # a pool costs more than it saves
     workers = compute.workers or default_cores()
@@ -164,7 +204,7 @@ def _error_row(rel: str, reason: str) -> dict[str, Any]:
     return {"file": rel, "valid": False, "exclusion": "error", "message": f"{rel}: {reason}"}
 
 
-def metrics_table(logs_dir: str | Path, protocol: Protocol, jobs: int | None = None,
+def metrics_table(logs_dir: str | Path, *, protocol: Protocol, jobs: int | None = None,
                   show_progress: bool = False, compute: Compute | None = None) -> pd.DataFrame:
     """The metrics of every trial under ``logs_dir``, one row per file found.
 
@@ -175,7 +215,8 @@ def metrics_table(logs_dir: str | Path, protocol: Protocol, jobs: int | None = N
 
     >>> import tempfile
     >>> from trialstats.protocol import load_protocol, bundled_protocol_path
-    >>> metrics_table(tempfile.mkdtemp(), load_protocol(bundled_protocol_path())).columns[:4]
+    >>> proto = load_protocol(bundled_protocol_path())
+    >>> metrics_table(tempfile.mkdtemp(), protocol=proto).columns[:4]
     Index(['file', 'participant', 'method', 'delay_ms'], dtype='str')
     """
     logs_dir = Path(logs_dir)
@@ -183,6 +224,8 @@ def metrics_table(logs_dir: str | Path, protocol: Protocol, jobs: int | None = N
     for chunk in _row_chunks(logs_dir, protocol, _compute_of(protocol, compute, jobs),
                              show_progress):
         rows.extend(chunk)
+    # measures that need other trials (steering entropy's baseline alpha): a second pass
+    MeasurePlan.from_protocol(protocol, Route.from_protocol(protocol)).finish_rows(rows)
     _mark_duplicate_trials(rows, protocol)
     return _to_frame(rows, protocol)
 
@@ -210,9 +253,22 @@ def write_metrics(logs_dir: str | Path, protocol: Protocol, out: str | Path,
     from trialstats._atomic import atomic_file
 
     logs_dir, out = Path(logs_dir), Path(out)
+    plan = MeasurePlan.from_protocol(protocol, Route.from_protocol(protocol))
+    if any(it.measure.needs == "baseline" for it in plan.items):
+        # a measure that needs other trials' values (steering entropy's baseline alpha) needs
+        # every row before any is final: the table is built in memory, then written
+        table = metrics_table(logs_dir, protocol=protocol, jobs=jobs,
+                              show_progress=show_progress, compute=compute)
+        with atomic_file(out) as tmp:
+            writer = _TableWriter(tmp, out.suffix.lower() == ".parquet")
+            for i in range(0, max(1, len(table)), WRITE_BLOCK):
+                writer.write(table.iloc[i:i + WRITE_BLOCK].reset_index(drop=True))
+            writer.close()
+        return {"files": len(table), "valid": int(table["valid"].sum()),
+                "errors": int((table["exclusion"] == "error").sum())}
     design = protocol.design
     keys = [design.subject, *design.factor_names, design.repetition]
-    stats = _ColumnStats(keys)
+    stats = _ColumnStats(keys, tail_columns(protocol))
     seen: dict[tuple[Any, ...], list[tuple[int, str]]] = {}
     n = 0
     with tempfile.TemporaryFile(prefix="trialstats-rows-") as spool:
@@ -270,8 +326,8 @@ class _ColumnStats:
     for the int64 range, one value of every other type, whether one is missing), and whether
     each design key's values are all integers or all numbers."""
 
-    def __init__(self, keys: list[str]) -> None:
-        self.keys = keys
+    def __init__(self, keys: list[str], tail: tuple[str, ...]) -> None:
+        self.keys, self.tail = keys, set(tail)
         self.rows = 0
         self.design: dict[str, list[bool]] = {k: [False, True, True] for k in keys}
         self.extra: dict[str, dict[Any, Any]] = {}
@@ -288,7 +344,7 @@ class _ColumnStats:
             flags[1] = flags[1] and isinstance(v, int) and not isinstance(v, bool)
             flags[2] = flags[2] and all_numeric([v])
         for k, v in row.items():
-            if k in self.design or k == "file" or k in TAIL_COLUMNS:
+            if k in self.design or k == "file" or k in self.tail:
                 continue
             reps = self.extra.setdefault(k, {})
             self.extra_count[k] = self.extra_count.get(k, 0) + 1
@@ -410,13 +466,15 @@ def _to_frame(rows: list[dict[str, Any]], protocol: Protocol,
 
     design = protocol.design
     keys = [design.subject, *design.factor_names, design.repetition]
+    tail = tail_columns(protocol)
     extra = sorted(stats.extra if stats is not None else
-                   {k for r in rows for k in r} - {"file", *keys, *TAIL_COLUMNS})
-    columns = ["file", *keys, *extra, *TAIL_COLUMNS]
+                   {k for r in rows for k in r} - {"file", *keys, *tail})
+    columns = ["file", *keys, *extra, *tail]
+    numeric = {c for c in tail if c not in ("rollover", "valid", "exclusion", "message")}
     data: dict[str, Any] = {}
     for col in columns:
         values = [r.get(col) for r in rows]
-        if col in ("D2C", "TCT", "SE", "avg_speed_kmh", "max_offroad_s"):
+        if col in numeric:
             data[col] = pd.Series(np.array([np.nan if v is None else v for v in values],
                                            dtype=float))
         elif col == "rollover":

@@ -26,7 +26,12 @@ if TYPE_CHECKING:
     from trialstats.pipeline import Source
     from trialstats.protocol import Protocol
 
-SOFTWARE = ("numpy", "pandas", "scipy", "statsmodels", "pingouin", "matplotlib", "typst")
+#: what summary.json says made it; ``analyze`` replaces an existing --out folder only if it says so
+GENERATOR = "trialstats analyze"
+
+#: the run-time dependencies whose versions summary.json records (pingouin is only the tests'
+#: oracle, so it is not among them)
+SOFTWARE = ("numpy", "pandas", "scipy", "statsmodels", "matplotlib", "typst")
 
 
 def jsonable(value: Any) -> Any:
@@ -105,9 +110,25 @@ def protocol_summary(protocol: Protocol, source: Source) -> dict[str, Any]:
                                 "reference": f.reference} for f in d.factors],
                    "baseline": d.baseline},
         "validity": dict(protocol.validity.__dict__),
-        "metrics": {k: dict(v.__dict__) for k, v in protocol.metrics.items()},
+        "metrics": {k: _metric_entry(v) for k, v in protocol.metrics.items()},
         "analysis": dict(protocol.analysis.__dict__),
     }
+
+
+def _metric_entry(spec: Any) -> dict[str, Any]:
+    """A metric as summary.json states it: name, transform, direction, weight, and the measure,
+    its parameters and region where they are not the defaults."""
+    out = {k: getattr(spec, k) for k in ("name", "transform", "direction", "weight")}
+    if spec.metric is not None:
+        out["metric"] = spec.metric
+    if spec.params:
+        out["params"] = {k: list(v) if isinstance(v, tuple) else v
+                         for k, v in spec.params.items()}
+    if spec.roi != "all":
+        out["roi"] = list(spec.roi) if isinstance(spec.roi, tuple) else spec.roi
+    if spec.roi_length_m is not None:
+        out["roi_length_m"] = spec.roi_length_m
+    return out
 
 
 #: the tables written as CSV, and the AnalysisResult field each comes from
@@ -143,8 +164,6 @@ def build_summary(source: Source, protocol: Protocol, table: pd.DataFrame, analy
                   counts: Mapping[str, Any], figures: Sequence[Mapping[str, Any]],
                   error: str | None = None) -> dict[str, Any]:
     """summary.json: inputs with SHA-256, protocol, software, decisions, removals, counts."""
-    from trialstats.pipeline import GENERATOR
-
     return {
         "generator": GENERATOR,
         "analysis_error": error,
