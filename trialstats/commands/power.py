@@ -126,7 +126,8 @@ def run(args: argparse.Namespace) -> int:
     reference = design_reference(protocol, method)
     curve = power_curve(design, truths, n_subjects=participants, sims=args.sims,
                         seed=args.seed, alpha=analysis.alpha, method=method,
-                        reference=reference, delay=delay, p_adjust=analysis.p_adjust, compute=compute)
+                        reference=reference, delay=delay, p_adjust=analysis.p_adjust,
+                        compute=compute)
     write_output(args.output, curve.to_csv(index=False, lineterminator="\n"))
     fig = power_figure(curve, args.target)
     try:
