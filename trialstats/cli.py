@@ -15,7 +15,7 @@ from collections.abc import Sequence
 
 from trialstats.errors import TrialstatsError, UsageError
 
-COMMANDS = ("simulate", "metrics", "anova", "analyze", "power")
+COMMANDS = ("simulate", "metrics", "anova", "lmm", "analyze", "power")
 
 
 class _Parser(argparse.ArgumentParser):

@@ -313,3 +313,19 @@ def lmm(
         variances=_variances(fit), formula=_formula(terms, within), requested=requested,
         notes=notes, n_trials=n, n_subjects=len(subjects), deviance=fit.deviance,
         theta=[float(t) for t in fit.theta], sigma=fit.sigma)
+
+
+def lmm_frames(results: dict[tuple[str, str], LMMResult]) -> dict[str, pd.DataFrame]:
+    """The tables of several fits, keyed (metric, transform): ``lmm`` (metric, transform, ddf,
+    source, F, df1, df2, p), ``lmm_emmeans`` and ``lmm_pairwise`` (metric, transform first).
+    """
+    parts: dict[str, list[pd.DataFrame]] = {"lmm": [], "lmm_emmeans": [], "lmm_pairwise": []}
+    for (metric, tr), res in results.items():
+        for key, frame in (("lmm", res.anova), ("lmm_emmeans", res.emmeans),
+                           ("lmm_pairwise", res.pairwise)):
+            f = frame.copy()
+            f.insert(0, "transform", tr)
+            f.insert(0, "metric", metric)
+            parts[key].append(f)
+    return {k: (pd.concat(v, ignore_index=True) if v else pd.DataFrame(columns=LMM_COLUMNS))
+            for k, v in parts.items()}

@@ -182,10 +182,10 @@ class Satterthwaite:
         self.A = 2.0 * np.linalg.inv(H)  # vcov of (theta, sigma), lmerTest's vcov_varpar
         self.jac = jacobian(model.vcov_varpar, varpar)
 
-    def df1(self, l: np.ndarray) -> float:
-        """df of the single contrast l'beta (contest1D)."""
-        v = float(l @ self.vcov @ l)
-        g = np.array([float(l @ J @ l) for J in self.jac])
+    def df1(self, k: np.ndarray) -> float:
+        """df of the single contrast k'beta (contest1D)."""
+        v = float(k @ self.vcov @ k)
+        g = np.array([float(k @ J @ k) for J in self.jac])
         return 2.0 * v**2 / float(g @ self.A @ g)
 
     def ftest(self, L: np.ndarray, eps: float = np.sqrt(np.finfo(float).eps)
@@ -229,7 +229,7 @@ class KenwardRoger:
         b = model.b
         c, _ = cov_params(fit.theta, fit.terms)
         s2 = fit.sigma**2
-        V = b.eye + (np.tensordot(c, b.Gstack, axes=1) if len(c) else 0.0)
+        V = b.eye + (np.einsum("r,rsij->sij", c, b.Gstack) if len(c) else 0.0)
         Sinv = np.linalg.inv(s2 * V)
         Gs = [*b.G, b.eye * b.mask[:, :, None]]  # the residual variance's G is I (real rows)
         Phi = fit.vcov
@@ -237,7 +237,7 @@ class KenwardRoger:
         HH = [G @ Sinv for G in Gs]
         OO = [H @ b.X for H in HH]
         ng = len(Gs)
-        P = [-np.einsum("smi,smj->ij", O, TT) for O in OO]
+        P = [-np.einsum("smi,smj->ij", o, TT) for o in OO]
         P = [0.5 * (p + p.T) for p in P]  # forceSymmetric
         Q = {}
         for r in range(ng):
@@ -292,9 +292,9 @@ class KenwardRoger:
         df2 = 4 + (q + 2) / (q * rho - 1)
         return q, float(df2), float(A2)
 
-    def df1(self, l: np.ndarray) -> float:
+    def df1(self, k: np.ndarray) -> float:
         """Lb_ddf of one contrast."""
-        return self._aux(np.atleast_2d(l))[1]
+        return self._aux(np.atleast_2d(k))[1]
 
     def ftest(self, L: np.ndarray) -> tuple[float, int, float]:
         """(scaled F, q, df2) of L beta = 0 (pbkrtest's Ftest row)."""

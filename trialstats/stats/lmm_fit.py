@@ -150,7 +150,7 @@ class Model:
     # -- core: everything at one value of the relative covariance parameters c -------------
     def _parts(self, c: np.ndarray):
         b = self.b
-        V = b.eye + np.tensordot(c, b.Gstack, axes=1) if len(c) else b.eye.copy()
+        V = b.eye + np.einsum("r,rsij->sij", c, b.Gstack) if len(c) else b.eye.copy()
         # padded rows carry V = 1 and nothing else (G is 0 there): log 1 = 0, X and y are 0
         L = np.linalg.cholesky(V)
         logdetV = 2.0 * np.sum(np.log(np.diagonal(L, axis1=1, axis2=2)))
@@ -245,7 +245,7 @@ def fit_reml(model: Model, theta0: np.ndarray | None = None, *, newton_steps: in
         dev, g = model.profiled_grad(theta)
         free = ~((model.lower == 0) & (theta <= 1e-8) & (g > 0))
         gf = g[free]
-        if np.max(np.abs(gf), initial=0.0) < 1e-9:
+        if not gf.size:
             break
         H = np.zeros((nth, nth))
         for k in range(nth):
@@ -263,10 +263,14 @@ def fit_reml(model: Model, theta0: np.ndarray | None = None, *, newton_steps: in
         new = theta.copy()
         new[free] -= step
         new = np.where(model.lower == 0, np.maximum(new, 0.0), new)
-        if model.profiled(new) > dev + 1e-10:  # a Newton step that does not help: stop
+        # a step that makes things worse beyond rounding: the quadratic model failed, stop
+        if model.profiled(new) > dev + 1e-11 * max(1.0, abs(dev)):
             break
         theta = new
         n_iter += 1
+        # the criterion is flat near the optimum: stop on the step, not on the gradient
+        if np.max(np.abs(step)) < 1e-11 * max(1.0, float(np.max(np.abs(theta)))):
+            break
     dev, g = model.profiled_grad(theta)
     free = ~((model.lower == 0) & (theta <= 1e-8) & (g > 0))
     gnorm = float(np.max(np.abs(g[free]), initial=0.0))

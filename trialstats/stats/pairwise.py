@@ -43,7 +43,16 @@ def adjust_p(p: np.ndarray, method: str) -> np.ndarray:
         return p.copy()
     out = np.full(p.shape, np.nan)
     ok = ~np.isnan(p)  # multipletests does not accept NaN; a NaN test stays NaN, out of family
-    if ok.any():
+    if ok.any() and method == "holm":
+        # Holm's step-down, as multipletests computes it; not called there because its holm
+        # branch runs gc.collect(), ~0.1 s per family in a process holding many objects
+        q = p[ok]
+        order = np.argsort(q, kind="stable")
+        adj = np.minimum(np.maximum.accumulate(q[order] * np.arange(len(q), 0, -1)), 1.0)
+        res = np.empty_like(q)
+        res[order] = adj
+        out[ok] = res
+    elif ok.any():
         out[ok] = multipletests(p[ok], method=method)[1]
     return out
 
