@@ -212,6 +212,8 @@ class AnalyzeResult:
     outputs: list[str] = field(default_factory=list)
     #: why the statistics could not run (the report then has the accounting only), or None
     error: str | None = None
+    #: the trial-level mixed models (``[analysis] model = "lmm"`` or ``"both"``), or None
+    lmm: Any = None
 
     def describe(self) -> str:
         c = self.summary["counts"]
@@ -283,21 +285,25 @@ def analyze(input_path: str | Path, protocol: str | Path | None = None,
     counts = accounting(table, proto)
     _say(show_progress, f"{counts['files']} files, {counts['valid']} valid; statistics")
     analysis, error = _statistics(table, proto, counts)
+    mixed = mixed_model(table, proto, analysis)
+    if mixed is not None and proto.analysis.scores_from == "lmm":
+        analysis = _scores_from_lmm(analysis, mixed, proto)
     samples = sample_trials(table, proto, source) if source.kind == "logs" else None
     with atomic_dir(out) as work:
         _say(show_progress, "figures")
-        figures = make_figures(analysis, proto, samples, work / "figures")
-        outputs = write_tables(work, table, analysis)
-        summary = build_summary(source, proto, table, analysis, counts, figures, error)
+        figures = make_figures(analysis, proto, samples, work / "figures", lmm=mixed)
+        outputs = write_tables(work, table, analysis, lmm=mixed)
+        summary = build_summary(source, proto, table, analysis, counts, figures, error,
+                                lmm=mixed)
         atomic_write_text(work / "summary.json", dumps(summary))
         _say(show_progress, "report")
         data = build_report_data(proto, table, analysis, counts, figures, samples, summary,
-                                 error=error)
+                                 error=error, lmm=mixed)
         (work / "report.pdf").write_bytes(render_pdf(data, work))
         outputs = sorted([*outputs, "summary.json", "report.pdf",
                           *[f"figures/{p.name}" for p in sorted((work / "figures").iterdir())]])
     return AnalyzeResult(out, table, analysis, summary, data, outputs,
-                         f"{source.path}: {error}" if error else None)
+                         f"{source.path}: {error}" if error else None, mixed)
 
 
 def protocol_analysis(valid: pd.DataFrame, protocol: Protocol) -> Any:
@@ -332,6 +338,35 @@ def _statistics(table: pd.DataFrame, protocol: Protocol,
     except InputError as exc:
         return None, f"cannot run the analysis: {exc} ({why})"
     return analysis, None
+
+
+def mixed_model(table: pd.DataFrame, protocol: Protocol, analysis: Any) -> Any:
+    """The trial-level mixed model of every metric on the valid trials (an ``LMMAnalysis``),
+    when the protocol asks for it and the RM-ANOVA ran (its transforms are used); else None."""
+    an = protocol.analysis
+    if analysis is None or an.model == "rm_anova":
+        return None
+    from trialstats.stats.lmm_analysis import run_lmm_analysis
+
+    valid = table[table["valid"].astype(bool)].reset_index(drop=True)
+    design = protocol.design
+    return run_lmm_analysis(
+        _ordered(valid, protocol), analysis, subject=design.subject,
+        within=list(design.factor_names), metrics=list(protocol.metrics),
+        baseline=design.baseline, levels={f.name: list(f.levels) for f in design.factors},
+        random=an.random, random_slopes=an.random_slopes, ddf=an.ddf, alpha=an.alpha,
+        p_adjust=an.p_adjust, method=an.method_factor)
+
+
+def _scores_from_lmm(analysis: Any, mixed: Any, protocol: Protocol) -> Any:
+    from trialstats.stats.lmm_analysis import scores_from_lmm
+
+    an = protocol.analysis
+    if an.method_factor is None or an.delay_factor is None or protocol.design.baseline is None:
+        return analysis
+    return scores_from_lmm(analysis, mixed, method=an.method_factor, delay=an.delay_factor,
+                           reference=protocol.design.factor(an.method_factor).reference,
+                           metrics=dict(protocol.metrics))
 
 
 # -- data accounting --------------------------------------------------------------------------

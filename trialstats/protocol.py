@@ -127,6 +127,16 @@ class Analysis:
     #: the test that decides ``transform = "auto"``: Brown-Forsythe (median-centred, robust to
     #: skew) or Levene (mean-centred, what SPSS's GLM reports)
     homogeneity: str = HOMOGENEITY_TESTS[0]
+    #: which analyses ``analyze`` runs: the RM-ANOVA of cell means, the trial-level mixed
+    #: model (``trialstats.stats.lmm``), or both side by side
+    model: str = "rm_anova"
+    #: the mixed model's random effects (intercept | rm_anova) and random slopes
+    random: str = "intercept"
+    random_slopes: tuple[str, ...] = ()
+    #: the df method the report shows for the mixed model (both are written to lmm.csv)
+    ddf: str = "satterthwaite"
+    #: which pairwise comparisons gate the normalized scores: paired t-tests or the LMM's
+    scores_from: str = "rm_anova"
 
 
 @dataclass(frozen=True)
@@ -329,7 +339,8 @@ def _parse_analysis(raw: Any, where: str, design: Design) -> Analysis:
     raw = {} if raw is None else raw
     if not isinstance(raw, dict):
         raise _err(where, "analysis", "a table")
-    allowed = {"alpha", "p_adjust", "aggregate", "method_factor", "delay_factor", "homogeneity"}
+    allowed = {"alpha", "p_adjust", "aggregate", "method_factor", "delay_factor", "homogeneity",
+               "model", "random", "random_slopes", "ddf", "scores_from"}
     _check_keys(raw, allowed, where, "analysis.")
     alpha = _number(raw.get("alpha", 0.05), where, "analysis.alpha")
     if not 0 < alpha < 1:
@@ -358,7 +369,27 @@ def _parse_analysis(raw: Any, where: str, design: Design) -> Analysis:
         raise _err(where, "analysis.delay_factor", f"a factor of {names} other than the method")
     if method is not None and design.factor(method).reference is None:
         raise _err(where, "analysis.method_factor", f"a factor with a 'reference' level ({method})")
-    return Analysis(alpha, p_adjust, aggregate, method, delay, homogeneity)
+    choices = {"model": ("rm_anova", "lmm", "both"), "random": ("intercept", "rm_anova"),
+               "ddf": ("satterthwaite", "kenward-roger"), "scores_from": ("rm_anova", "lmm")}
+    picked = {}
+    for key, allowed_values in choices.items():
+        value = raw.get(key, allowed_values[0])
+        if value not in allowed_values:
+            raise _err(where, f"analysis.{key}", f"one of {list(allowed_values)}")
+        picked[key] = value
+    slopes = raw.get("random_slopes", [])
+    if not isinstance(slopes, list) or any(x not in names for x in slopes):
+        raise _err(where, "analysis.random_slopes", f"a list of factors of {names}")
+    if slopes and picked["random"] != "intercept":
+        raise _err(where, "analysis.random_slopes", "empty with random = 'rm_anova' (the slope "
+                   "would duplicate (1 | subject:factor))")
+    if picked["scores_from"] == "lmm" and picked["model"] == "rm_anova":
+        raise _err(where, "analysis.scores_from", "'rm_anova' when model = 'rm_anova' (no "
+                   "mixed model is fitted)")
+    return Analysis(alpha, p_adjust, aggregate, method, delay, homogeneity,
+                    model=picked["model"], random=picked["random"],
+                    random_slopes=tuple(slopes), ddf=picked["ddf"],
+                    scores_from=picked["scores_from"])
 
 
 def parse_protocol(text: str, where: str = "<protocol>", base: Path | None = None) -> Protocol:

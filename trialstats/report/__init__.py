@@ -49,7 +49,7 @@ def _figure_blocks(figures: Sequence[Mapping[str, Any]], kind: str,
 def build_report_data(protocol: Any, table: pd.DataFrame, analysis: Any,
                       counts: Mapping[str, Any], figures: Sequence[Mapping[str, Any]],
                       samples: Any, summary: Mapping[str, Any],
-                      error: str | None = None) -> dict[str, Any]:
+                      error: str | None = None, lmm: Any = None) -> dict[str, Any]:
     """Everything the report shows, as text, in reading order.
 
     With ``analysis`` None (the statistics could not run, ``error`` says why) the report has
@@ -98,12 +98,21 @@ def build_report_data(protocol: Any, table: pd.DataFrame, analysis: Any,
         blocks += assumptions_blocks(
             analysis.assumptions[analysis.assumptions["metric"] == metric],
             transforms.get(metric), label, a.alpha)
-        blocks.append(anova_table(anova, label))
-        paragraph = apa_paragraph(anova, label, a.alpha)
-        blocks.append(par(paragraph))
-        results.append(paragraph)
+        show_anova = lmm is None or a.model != "lmm"
+        if show_anova:
+            blocks.append(anova_table(anova, label))
+            paragraph = apa_paragraph(anova, label, a.alpha)
+            blocks.append(par(paragraph))
+            results.append(paragraph)
         blocks += _figure_blocks(figures, "comparison", metric)
         blocks += _figure_blocks(figures, "interaction", metric)
+        if lmm is not None:
+            from trialstats.report.lmm_section import lmm_blocks
+
+            more, sentences = lmm_blocks(lmm, metric, label, a.alpha, compared=show_anova)
+            blocks += more
+            blocks += _figure_blocks(figures, "lmm", metric)
+            results += sentences
         pw = analysis.pairwise[analysis.pairwise["metric"] == metric]
         if method is not None and delay is not None:
             simple = simple_effects_table(

@@ -127,7 +127,12 @@ def frame_to_csv(df: pd.DataFrame) -> str:
     return table_to_csv(out)
 
 
-def write_tables(work: Path, table: pd.DataFrame, analysis: Any) -> list[str]:
+#: the mixed model's tables (``[analysis] model = "lmm"`` or ``"both"``), from LMMAnalysis
+LMM_OUTPUTS = {"lmm.csv": "anova", "lmm_emmeans.csv": "emmeans",
+               "lmm_pairwise.csv": "pairwise"}
+
+
+def write_tables(work: Path, table: pd.DataFrame, analysis: Any, lmm: Any = None) -> list[str]:
     """metrics.csv (as ``trialstats metrics`` writes it) and the analysis tables."""
     from trialstats.table import table_to_csv
 
@@ -136,12 +141,25 @@ def write_tables(work: Path, table: pd.DataFrame, analysis: Any) -> list[str]:
         return ["metrics.csv"]
     for name, attr in CSV_OUTPUTS.items():
         atomic_write_text(work / name, frame_to_csv(getattr(analysis, attr)))
-    return ["metrics.csv", *CSV_OUTPUTS]
+    if lmm is None:
+        return ["metrics.csv", *CSV_OUTPUTS]
+    for name, attr in LMM_OUTPUTS.items():
+        atomic_write_text(work / name, frame_to_csv(getattr(lmm, attr)))
+    return ["metrics.csv", *CSV_OUTPUTS, *LMM_OUTPUTS]
+
+
+def lmm_summary(lmm: Any) -> dict[str, Any] | None:
+    """summary.json's ``lmm``: the structure asked for and, per metric, what was fitted, the
+    random-effect variances, the notes (simplifications) or the error."""
+    if lmm is None:
+        return None
+    return {"random": lmm.random, "random_slopes": list(lmm.random_slopes), "ddf": lmm.ddf,
+            "fits": jsonable(lmm.fits), "agreement": records(lmm.agreement)}
 
 
 def build_summary(source: Source, protocol: Protocol, table: pd.DataFrame, analysis: Any,
                   counts: Mapping[str, Any], figures: Sequence[Mapping[str, Any]],
-                  error: str | None = None) -> dict[str, Any]:
+                  error: str | None = None, lmm: Any = None) -> dict[str, Any]:
     """summary.json: inputs with SHA-256, protocol, software, decisions, removals, counts."""
     from trialstats.pipeline import GENERATOR
 
@@ -156,6 +174,7 @@ def build_summary(source: Source, protocol: Protocol, table: pd.DataFrame, analy
         "excluded_files": counts["excluded_files"],
         "transforms": records(analysis.transforms) if analysis is not None else [],
         "removed": records(analysis.removed) if analysis is not None else [],
+        "lmm": lmm_summary(lmm),
         "figures": [{"stem": f["stem"], "files": [f"figures/{f['stem']}.pdf",
                                                    f"figures/{f['stem']}.png"],
                      "caption": f["caption"]} for f in figures],

@@ -41,7 +41,8 @@ def significant_pairs(pw: pd.DataFrame, metric: str, method: str, delay: str) ->
                          "b": sel["B"].to_numpy(), "p_adj": sel["p_adj"].to_numpy(float)})
 
 
-def make_figures(analysis: Any, protocol: Any, samples: Any, folder: Path) -> list[dict[str, Any]]:
+def make_figures(analysis: Any, protocol: Any, samples: Any, folder: Path,
+                 lmm: Any = None) -> list[dict[str, Any]]:
     """Write the figures into ``folder``; one record per figure, in report order."""
     folder.mkdir(parents=True, exist_ok=True)
     design = protocol.design
@@ -111,6 +112,21 @@ def make_figures(analysis: Any, protocol: Any, samples: Any, folder: Path) -> li
              f"Interaction plot of {shown}: mean (95% CI) against {delay}, one line per "
              f"{method}" + ("; the star and the dotted line are the baseline condition."
                             if base is not None else "."), metric)
+        emm = None if lmm is None else lmm.emmeans
+        if emm is not None and len(emm):
+            emm = emm[(emm["metric"] == metric) & (emm["ddf"] == lmm.ddf)]
+        if emm is not None and len(emm):
+            from trialstats.report.lmm_section import DDF_NAMES
+
+            # the interaction plot's drawing, on the model's marginal means
+            cells_lmm = emm.rename(columns={"emmean": "mean"})
+            save(F.interaction_figure(cells_lmm, method=method, delay=delay,
+                                      method_levels=methods, delay_levels=delays,
+                                      ylabel=label),
+                 f"{metric}_lmm_emmeans", "lmm",
+                 f"Estimated marginal means of {shown} from the linear mixed model "
+                 f"({lmm.fits[metric]['formula']}) with 95% CI ({DDF_NAMES[lmm.ddf]} df), against "
+                 f"{delay}, one line per {method}.", metric)
     scores = analysis.scores
     if scores is not None and len(scores):
         others = [m for m in methods if m != design.factor(method).reference]

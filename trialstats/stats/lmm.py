@@ -80,7 +80,8 @@ class LMMResult:
 
 
 def _terms_for(structure: str, slopes: Sequence[str], codes: np.ndarray, subj: np.ndarray,
-               within: list[str], levels: list[int], reps: bool) -> list[RandomTerm]:
+               within: list[str], levels: list[int], reps: bool,
+               sname: str = "subject") -> list[RandomTerm]:
     ones = np.ones((len(subj), 1))
     if slopes:
         cols, names = [ones], ["(Intercept)"]
@@ -89,8 +90,8 @@ def _terms_for(structure: str, slopes: Sequence[str], codes: np.ndarray, subj: n
             cols.append(_coding(levels[i], "sum")[codes[:, i]])
             names.extend(f"{f}{j + 1}" for j in range(levels[i] - 1))
         lhs = " + ".join(["1", *slopes])
-        return [RandomTerm(f"{lhs} | subject", subj, np.hstack(cols), names)]
-    terms = [RandomTerm("subject", subj, ones, ["(Intercept)"])]
+        return [RandomTerm(f"{lhs} | {sname}", subj, np.hstack(cols), names)]
+    terms = [RandomTerm(sname, subj, ones, ["(Intercept)"])]
     if structure == "rm_anova":
         effects = effect_sources(within)
         if not reps:  # one trial per cell: subject x the highest effect is the residual
@@ -98,14 +99,14 @@ def _terms_for(structure: str, slopes: Sequence[str], codes: np.ndarray, subj: n
         for source, idx in effects:
             key = np.column_stack([subj, codes[:, list(idx)]])
             _, group = np.unique(key, axis=0, return_inverse=True)
-            terms.append(RandomTerm(f"subject:{source}", group.ravel(), ones, ["(Intercept)"]))
+            terms.append(RandomTerm(f"{sname}:{source}", group.ravel(), ones, ["(Intercept)"]))
     return terms
 
 
-def _formula(terms: list[RandomTerm], within: list[str]) -> str:
+def _formula(terms: list[RandomTerm], within: list[str], dv: str = "y") -> str:
     fixed = " * ".join(within)
     parts = [f"(1 | {t.name})" if " | " not in t.name else f"({t.name})" for t in terms]
-    return f"y ~ {fixed}" + "".join(f" + {p}" for p in parts)
+    return f"{dv} ~ {fixed}" + "".join(f" + {p}" for p in parts)
 
 
 def _variances(fit: Fit) -> pd.DataFrame:
@@ -193,6 +194,10 @@ def lmm(
     order = {f: list((levels or {}).get(f) or level_order(frame[f])) for f in within}
     for f in within:
         present = set(frame[f])
+        gone = [v for v in order[f] if v not in present]
+        if gone and (levels or {}).get(f):
+            raise InputError(f"{what}: {dv}: level(s) {gone} of factor '{f}' have no trial "
+                             "with a value")
         order[f] = [v for v in order[f] if v in present]
         if len(order[f]) < 2:
             raise InputError(f"{what}: {dv}: factor '{f}' has {len(order[f])} level(s) "
@@ -223,10 +228,11 @@ def lmm(
         notes.append(f"subject(s) {', '.join(lone)} have a single trial: they inform the "
                      "fixed effects only through the subject variance")
     levels_n = [len(order[f]) for f in within]
+    shown = f"log({dv})" if transform == "log" else dv
     X, _ = fixed_design(codes, within, levels_n, "sum")
     reps = bool(np.any(np.bincount(subj * K + cell_id) > 1))
-    terms = _terms_for(random, slopes, codes, subj, within, levels_n, reps)
-    requested = _formula(terms, within)
+    terms = _terms_for(random, slopes, codes, subj, within, levels_n, reps, subject)
+    requested = _formula(terms, within, shown)
 
     fit, model = None, None
     for _ in range(len(terms) + 2):
@@ -235,20 +241,20 @@ def lmm(
             fit = fit_reml(model)
         except (RuntimeError, np.linalg.LinAlgError) as exc:
             if any(t.q > 1 for t in terms):
-                notes.append(f"{_formula(terms, within)} did not converge ({exc}); the "
+                notes.append(f"{_formula(terms, within, shown)} did not converge ({exc}); the "
                              "random slopes were dropped")
-                terms = _terms_for("intercept", [], codes, subj, within, levels_n, reps)
+                terms = _terms_for("intercept", [], codes, subj, within, levels_n, reps, subject)
                 continue
-            raise FitError(f"{what}: {dv}: {_formula(terms, within)}: {exc}") from None
+            raise FitError(f"{what}: {dv}: {_formula(terms, within, shown)}: {exc}") from None
         sing = singular_terms(fit)
         if not sing:
             break
         names = ", ".join(terms[k].name for k in sing)
         if any(terms[k].q > 1 for k in sing):
-            notes.append(f"singular fit of {_formula(terms, within)} (a variance of "
+            notes.append(f"singular fit of {_formula(terms, within, shown)} (a variance of "
                          f"({names}) estimated as 0 or perfectly correlated); the random "
                          "slopes were dropped")
-            terms = _terms_for("intercept", [], codes, subj, within, levels_n, reps)
+            terms = _terms_for("intercept", [], codes, subj, within, levels_n, reps, subject)
         else:
             notes.append(f"singular fit: the variance of ({names}) was estimated as 0; the "
                          "term was dropped")
@@ -310,7 +316,7 @@ def lmm(
         anova=anova,
         emmeans=pd.DataFrame(emm_rows, columns=["ddf", *within, *EMM_COLUMNS]),
         pairwise=pd.DataFrame(pair_rows, columns=["ddf", *PAIR_COLUMNS]),
-        variances=_variances(fit), formula=_formula(terms, within), requested=requested,
+        variances=_variances(fit), formula=_formula(terms, within, shown), requested=requested,
         notes=notes, n_trials=n, n_subjects=len(subjects), deviance=fit.deviance,
         theta=[float(t) for t in fit.theta], sigma=fit.sigma)
 
