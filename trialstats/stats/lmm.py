@@ -202,10 +202,14 @@ def lmm(
         if len(order[f]) < 2:
             raise InputError(f"{what}: {dv}: factor '{f}' has {len(order[f])} level(s) "
                              f"{order[f]} in the data; a factor needs at least two")
-    codes = np.column_stack([pd.Categorical(frame[f], categories=order[f]).codes
+    codes = np.column_stack([pd.Categorical(frame[f].astype(object), categories=order[f]).codes
                              for f in within]).astype(int)
+    if np.any(codes < 0):
+        i, j = np.argwhere(codes < 0)[0]
+        raise InputError(f"{what}: {dv}: factor '{within[j]}' has the level "
+                         f"{frame[within[j]].iloc[i]!r}, not one of {order[within[j]]}")
     subjects = level_order(frame[subject])
-    subj = pd.Categorical(frame[subject], categories=subjects).codes.astype(int)
+    subj = pd.Categorical(frame[subject].astype(object), categories=subjects).codes.astype(int)
     n = len(y)
     if len(subjects) < 2:
         raise InputError(f"{what}: {dv}: {len(subjects)} subject(s) with values; the mixed "
