@@ -93,6 +93,38 @@ class Blocks:
                     Gs[s, : len(r), : len(r)] = outer * same
                 self.G.append(Gs)
         self.Gstack = np.stack(self.G) if self.G else np.zeros((0, S, m, m))
+        # the random-effects columns of each subject (levels of each term x its columns) and
+        # the pattern of every theta entry in the subject's block of Lambda (lme4's factor)
+        cols_per = []
+        for r in rows:
+            cols = []
+            for k, t in enumerate(terms):
+                for g in np.unique(t.group[r]):
+                    cols.append((k, g))
+            cols_per.append(cols)
+        nq = [sum(terms[k].q for k, _ in cols) for cols in cols_per]
+        Q = max(nq, default=0)
+        self.Z = np.zeros((S, m, Q))
+        offsets = []
+        pos_theta = np.cumsum([0] + [len(t.tri()) for t in terms])
+        self.E = np.zeros((int(pos_theta[-1]), S, Q, Q))
+        for s, (r, cols) in enumerate(zip(rows, cols_per, strict=True)):
+            c0 = 0
+            for k, g in cols:
+                t = terms[k]
+                sel = t.group[r] == g
+                self.Z[s, : len(r), c0:c0 + t.q] = t.M[r] * sel[:, None]
+                for e, (i, j) in enumerate(t.tri()):
+                    self.E[pos_theta[k] + e, s, c0 + i, c0 + j] = 1.0
+                c0 += t.q
+            offsets.append(c0)
+        self.ZtZ = np.einsum("smi,smj->sij", self.Z, self.Z)
+        self.ZtX = np.einsum("smi,smj->sij", self.Z, self.X)
+        self.Zty = np.einsum("smi,sm->si", self.Z, self.y)
+        Xf = self.X.reshape(-1, p)
+        yf = self.y.reshape(-1)
+        self.XtX, self.Xty, self.yty = Xf.T @ Xf, Xf.T @ yf, float(yf @ yf)
+        self.eyeQ = np.broadcast_to(np.eye(Q), (S, Q, Q))
         eye = np.zeros((S, m, m))
         eye[:, np.arange(m), np.arange(m)] = 1.0
         self.eye = eye
@@ -166,10 +198,38 @@ class Model:
         logdetX = 2.0 * np.sum(np.log(np.diag(Lx)))
         return Vinv, VX, XVX, beta, r2, logdetV, logdetX
 
+    def _fast(self, theta: np.ndarray):
+        """(X'V^-1X, beta, r2, log|V|, log|X'V^-1X|) at theta through lme4's q x q system:
+        V_s = I + Z_s L L' Z_s', so log|V_s| = log|L'Z'ZL + I| and V^-1 by Woodbury. The
+        blocks are q x q (q = the subject's random effects, 1 to ~25 here) instead of n_s x n_s,
+        which is what makes the many deviance evaluations of the df methods cheap."""
+        b = self.b
+        if len(theta) == 0:
+            XVX, XVy, yVy, ldv = b.XtX, b.Xty, b.yty, 0.0
+        else:
+            Lam = np.einsum("k,ksij->sij", theta, b.E)
+            LamT = np.swapaxes(Lam, 1, 2)
+            M = LamT @ b.ZtZ @ Lam + b.eyeQ
+            Lm = np.linalg.cholesky(M)
+            ldv = 2.0 * float(np.sum(np.log(np.diagonal(Lm, axis1=1, axis2=2))))
+            BX = LamT @ b.ZtX
+            By = np.einsum("sji,sj->si", Lam, b.Zty)
+            W = np.linalg.solve(M, np.concatenate([BX, By[:, :, None]], axis=2))
+            XVX = b.XtX - np.einsum("sqi,sqj->ij", BX, W[:, :, :-1])
+            XVy = b.Xty - np.einsum("sqi,sq->i", BX, W[:, :, -1])
+            yVy = b.yty - float(np.einsum("sq,sq->", By, W[:, :, -1]))
+        Lx = np.linalg.cholesky(XVX)
+        beta = np.linalg.solve(XVX, XVy)
+        r2 = yVy - float(XVy @ beta)
+        ldx = 2.0 * float(np.sum(np.log(np.diag(Lx))))
+        return XVX, beta, r2, ldv, ldx
+
     def profiled(self, theta: np.ndarray) -> float:
         """lme4's REML criterion (sigma profiled out) at theta."""
-        c, _ = cov_params(theta, self.terms)
-        *_, r2, ldv, ldx = self._parts(c)
+        try:
+            *_, r2, ldv, ldx = self._fast(theta)
+        except np.linalg.LinAlgError:
+            return np.inf
         k = self.n - self.p
         if r2 <= 0:
             return np.inf
@@ -195,8 +255,7 @@ class Model:
 
     def at(self, theta: np.ndarray) -> tuple[np.ndarray, float, np.ndarray, float]:
         """(beta, sigma, vcov(beta), REML criterion) at theta."""
-        c, _ = cov_params(theta, self.terms)
-        _, _, XVX, beta, r2, ldv, ldx = self._parts(c)
+        XVX, beta, r2, ldv, ldx = self._fast(theta)
         k = self.n - self.p
         sigma2 = r2 / k
         dev = ldv + ldx + k * (1.0 + np.log(2.0 * np.pi * sigma2))
@@ -206,17 +265,14 @@ class Model:
     def deviance_varpar(self, varpar: np.ndarray) -> float:
         """REML deviance, not profiled, at (theta, sigma), as lmerTest's ``devfun_vp``."""
         theta, sigma = varpar[:-1], varpar[-1]
-        c, _ = cov_params(theta, self.terms)
-        *_, r2, ldv, ldx = self._parts(c)
+        _, _, r2, ldv, ldx = self._fast(theta)
         s2 = sigma**2
         return ldv + ldx + r2 / s2 + (self.n - self.p) * np.log(2.0 * np.pi * s2)
 
     def vcov_varpar(self, varpar: np.ndarray) -> np.ndarray:
         """vcov(beta) at (theta, sigma): sigma^2 (X' V_theta^-1 X)^-1, lmerTest's get_covbeta."""
         theta, sigma = varpar[:-1], varpar[-1]
-        c, _ = cov_params(theta, self.terms)
-        XVX = self._parts(c)[2]
-        return sigma**2 * np.linalg.inv(XVX)
+        return sigma**2 * np.linalg.inv(self._fast(theta)[0])
 
 
 def fit_reml(model: Model, theta0: np.ndarray | None = None, *, newton_steps: int = 20
@@ -236,24 +292,17 @@ def fit_reml(model: Model, theta0: np.ndarray | None = None, *, newton_steps: in
     if theta0 is None:
         theta0 = np.array([1.0 if lo == 0 else 0.0 for lo in model.lower])
     bounds = [(0.0 if lo == 0 else None, None) for lo in model.lower]
-    res = optimize.minimize(model.profiled_grad, theta0, jac=True, method="L-BFGS-B",
-                            bounds=bounds, options={"maxiter": 2000, "ftol": 1e-15,
-                                                    "gtol": 1e-10, "maxcor": 20})
+    res = optimize.minimize(model.profiled, theta0, method="L-BFGS-B", bounds=bounds,
+                            options={"maxiter": 2000, "ftol": 1e-10, "gtol": 1e-5})
     theta = np.asarray(res.x, dtype=float)
     n_iter = int(res.nit)
     for _ in range(newton_steps):
-        dev, g = model.profiled_grad(theta)
+        dev, g = model.profiled_grad(theta)  # the exact gradient fixes the optimum
         free = ~((model.lower == 0) & (theta <= 1e-8) & (g > 0))
         gf = g[free]
         if not gf.size:
             break
-        H = np.zeros((nth, nth))
-        for k in range(nth):
-            h = 1e-5 * max(1.0, abs(theta[k]))
-            tp, tm = theta.copy(), theta.copy()
-            tp[k] += h
-            tm[k] -= h
-            H[:, k] = (model.profiled_grad(tp)[1] - model.profiled_grad(tm)[1]) / (2 * h)
+        H = _fd_hessian(model.profiled, theta)  # only the step length depends on it
         H = 0.5 * (H + H.T)
         Hf = H[np.ix_(free, free)]
         try:
@@ -280,6 +329,24 @@ def fit_reml(model: Model, theta0: np.ndarray | None = None, *, newton_steps: in
     beta, sigma, vcov, dev = model.at(theta)
     return Fit(model.Xfull, model.yfull, model.terms, theta, sigma, beta, vcov, dev, n_iter,
                gnorm, model.b)
+
+
+def _fd_hessian(f, x: np.ndarray) -> np.ndarray:
+    """Central second differences of f at x (one step size; the Newton step length only)."""
+    n = len(x)
+    h = 1e-4 * np.maximum(1.0, np.abs(x))
+    f0 = f(x)
+    H = np.zeros((n, n))
+    for i in range(n):
+        ei = np.zeros(n)
+        ei[i] = h[i]
+        H[i, i] = (f(x + ei) - 2 * f0 + f(x - ei)) / h[i] ** 2
+        for j in range(i + 1, n):
+            ej = np.zeros(n)
+            ej[j] = h[j]
+            H[i, j] = H[j, i] = (f(x + ei + ej) - f(x + ei - ej) - f(x - ei + ej)
+                                 + f(x - ei - ej)) / (4 * h[i] * h[j])
+    return H
 
 
 def singular_terms(fit: Fit) -> list[int]:
