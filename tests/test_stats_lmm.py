@@ -96,13 +96,15 @@ def test_rm_anova_structure_equals_the_rm_anova_on_balanced_data() -> None:
     r_aov["source"] = r_aov["source"].str.replace("delay", "delay_ms")
     r_aov = r_aov.set_index("source")
     res = _fit("balanced", "rm_anova").anova
-    for ddf in ("satterthwaite", "kenward-roger"):
+    # Kenward-Roger's df are closed-form; Satterthwaite's come from numerical derivatives of
+    # the deviance, as in lmerTest (whose own df here is 15.999996 for 16)
+    for ddf, tol in (("satterthwaite", 1e-5), ("kenward-roger", 1e-6)):
         got = res[res["ddf"] == ddf].set_index("source")
         for src in aov.index:
             for col in ("F", "df1", "df2", "p"):
                 # trialstats' own RM-ANOVA and R's aov with error strata
-                assert got.loc[src, col] == pytest.approx(aov.loc[src, col], rel=1e-6)
-                assert got.loc[src, col] == pytest.approx(r_aov.loc[src, col], rel=1e-6)
+                assert got.loc[src, col] == pytest.approx(aov.loc[src, col], rel=tol)
+                assert got.loc[src, col] == pytest.approx(r_aov.loc[src, col], rel=tol)
 
 
 def test_intercept_only_pools_the_strata_and_differs_from_the_anova() -> None:
