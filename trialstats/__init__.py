@@ -50,6 +50,7 @@ _EXPORTS = {
     "table_to_csv": "trialstats.table",
     "rm_anova_batch": "trialstats.stats",
     "rm_anova": "trialstats.stats",
+    "lmm": "trialstats.stats",
     "run_analysis": "trialstats.stats",
     "AnalysisResult": "trialstats.stats",
     "aggregate_cells": "trialstats.stats",

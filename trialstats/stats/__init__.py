@@ -1,5 +1,6 @@
 """Statistics of within-subject experiments: aggregation, RM-ANOVA, assumptions, pairwise
-comparisons and normalized scores. See ``docs/statistics.md`` for what is computed and how.
+comparisons, normalized scores and the trial-level linear mixed model. See
+``docs/statistics.md`` for what is computed and how.
 
 >>> import pingouin as pg
 >>> from trialstats.stats import rm_anova
@@ -15,6 +16,7 @@ from trialstats.stats.aggregate import Aggregated, aggregate_cells
 from trialstats.stats.analysis import AnalysisResult, run_analysis
 from trialstats.stats.anova import STATISTICS, rm_anova, rm_anova_batch
 from trialstats.stats.assumptions import assumption_checks, choose_transform, homogeneity
+from trialstats.stats.lmm import LMMResult, lmm
 from trialstats.stats.pairwise import adjust_p, pairwise_tests, simple_effects
 from trialstats.stats.scores import normalized_scores, overall, score
 
@@ -22,11 +24,13 @@ __all__ = [
     "STATISTICS",
     "Aggregated",
     "AnalysisResult",
+    "LMMResult",
     "adjust_p",
     "aggregate_cells",
     "assumption_checks",
     "choose_transform",
     "homogeneity",
+    "lmm",
     "normalized_scores",
     "overall",
     "pairwise_tests",

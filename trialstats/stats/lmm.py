@@ -141,6 +141,7 @@ def lmm(
     compare: str | None = None,
     levels: dict[str, Sequence[Any]] | None = None,
     what: str = "table",
+    marginal: bool = True,
 ) -> LMMResult:
     """Fit a trial-level LMM by REML and test every fixed effect (type III, sum contrasts).
 
@@ -148,6 +149,7 @@ def lmm(
     ``transform``: ``log`` analyses log(dv) per trial. ``compare``: the factor whose level
     pairs are compared at each level of the other factors (default: the first within factor);
     ``p_adjust`` is applied within each such family (as ``pairs(emmeans(m, ~ A | B))``).
+    ``marginal=False`` skips the marginal means and contrasts (for Monte Carlo studies).
 
     >>> import pingouin as pg
     >>> df = pg.read_dataset("rm_anova2")
@@ -284,7 +286,7 @@ def lmm(
     emm_rows, pair_rows = [], []
     ci = compare and within.index(compare)
     others = [f for f in within if f != compare]
-    for d, eng in engines.items():
+    for d, eng in engines.items() if marginal else ():
         V = eng.vcov if d == "satterthwaite" else eng.PhiA
         for c, x in zip(cells, Xc, strict=True):
             est, se, df = float(x @ fit.beta), float(np.sqrt(x @ V @ x)), eng.df1(x)
