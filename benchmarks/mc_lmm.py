@@ -8,8 +8,8 @@ of its cells, as the validity filter does. Two truths, each fitted with its own 
 * ``rm_anova``: subject, subject x method and subject x delay variances; fitted with
   ``random = "rm_anova"`` (zero-variance terms dropped as singular, as lme4 users do).
 
-For each, the share of datasets with p < alpha for each effect with Satterthwaite df, and for
-the Wald z (chi-square) test, the same F with infinite denominator df (what statsmodels' MixedLM
+For each, the share of the fitted datasets with p < alpha for each effect with Satterthwaite df,
+and for the Wald z (chi-square) test, the same F with infinite denominator df (what statsmodels' MixedLM
 gives). Seeded. Prints a table; figures go in benchmarks/README.md.
 Run: python benchmarks/mc_lmm.py [--reps 1000]
 """
@@ -23,7 +23,7 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
-from trialstats.stats.lmm import lmm
+from trialstats.stats.lmm import FitError, lmm
 
 METHODS, DELAYS, REPS, N = ["DC", "PTGC", "ePTGC"], [200, 400, 600, 800, 1000], 3, 9
 
@@ -51,19 +51,26 @@ def main() -> None:
     ap.add_argument("--reps", type=int, default=1000)
     ap.add_argument("--alpha", type=float, default=0.05)
     ap.add_argument("--seed", type=int, default=2026)
+    ap.add_argument("--truth", nargs="+", default=["intercept", "rm_anova"],
+                    choices=["intercept", "rm_anova"])
     args = ap.parse_args()
     print(f"{args.reps} datasets per truth, alpha = {args.alpha}; MC standard error "
           f"{np.sqrt(args.alpha * (1 - args.alpha) / args.reps):.4f}")
     print()
-    print("| truth and fit | effect | median df2 | Satterthwaite F | Wald z | singular |")
-    print("|---|---|---:|---:|---:|---:|")
-    for truth in ("intercept", "rm_anova"):
+    print("| truth and fit | effect | median df2 | Satterthwaite F | Wald z | simplified | "
+          "failed |")
+    print("|---|---|---:|---:|---:|---:|---:|")
+    for truth in args.truth:
         rng = np.random.default_rng(args.seed)
         hits: dict[str, list] = {}
-        singular = 0
+        singular = failed = 0
         for _ in range(args.reps):
-            res = lmm(dataset(rng, truth), dv="y", within=["method", "delay"],
-                      subject="subject", random=truth, marginal=False)
+            try:
+                res = lmm(dataset(rng, truth), dv="y", within=["method", "delay"],
+                          subject="subject", random=truth, marginal=False)
+            except FitError:
+                failed += 1
+                continue
             singular += bool(res.notes)
             for r in res.anova.itertuples(index=False):
                 z_p = float(stats.chi2.sf(r.F * r.df1, r.df1))
@@ -72,7 +79,7 @@ def main() -> None:
         for source, h in hits.items():
             a = np.array(h, dtype=float)
             print(f"| {truth} | {source} | {np.median(a[:, 2]):.1f} | {a[:, 0].mean():.4f} | "
-                  f"{a[:, 1].mean():.4f} | {singular / args.reps:.3f} |")
+                  f"{a[:, 1].mean():.4f} | {singular / args.reps:.3f} | {failed} |")
 
 
 if __name__ == "__main__":

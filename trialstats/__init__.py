@@ -51,6 +51,7 @@ _EXPORTS = {
     "rm_anova_batch": "trialstats.stats",
     "rm_anova": "trialstats.stats",
     "lmm": "trialstats.stats",
+    "LMMResult": "trialstats.stats",
     "run_analysis": "trialstats.stats",
     "AnalysisResult": "trialstats.stats",
     "aggregate_cells": "trialstats.stats",

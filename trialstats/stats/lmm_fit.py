@@ -298,7 +298,9 @@ def fit_reml(model: Model, theta0: np.ndarray | None = None, *, newton_steps: in
     n_iter = int(res.nit)
     for _ in range(newton_steps):
         dev, g = model.profiled_grad(theta)  # the exact gradient fixes the optimum
-        free = ~((model.lower == 0) & (theta <= 1e-8) & (g > 0))
+        # a diagonal pushed to (near) 0 is at its bound: the fit is singular and the caller
+        # simplifies it; it takes no part in the Newton steps or the convergence test
+        free = ~((model.lower == 0) & (theta < SINGULAR_TOL) & (g > 0))
         gf = g[free]
         if not gf.size:
             break
@@ -321,7 +323,7 @@ def fit_reml(model: Model, theta0: np.ndarray | None = None, *, newton_steps: in
         if np.max(np.abs(step)) < 1e-11 * max(1.0, float(np.max(np.abs(theta)))):
             break
     dev, g = model.profiled_grad(theta)
-    free = ~((model.lower == 0) & (theta <= 1e-8) & (g > 0))
+    free = ~((model.lower == 0) & (theta < SINGULAR_TOL) & (g > 0))
     gnorm = float(np.max(np.abs(g[free]), initial=0.0))
     if not np.isfinite(dev) or gnorm > 1e-4:
         raise RuntimeError(f"the REML fit did not converge (largest gradient {gnorm:.2g})")
