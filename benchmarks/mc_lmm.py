@@ -9,8 +9,8 @@ of its cells, as the validity filter does. Two truths, each fitted with its own 
   ``random = "rm_anova"`` (zero-variance terms dropped as singular, as lme4 users do).
 
 For each, the share of the fitted datasets with p < alpha for each effect with Satterthwaite df,
-and for the Wald z (chi-square) test, the same F with infinite denominator df (what statsmodels' MixedLM
-gives). Seeded. Prints a table; figures go in benchmarks/README.md.
+and for the Wald z (chi-square) test, the same F with infinite denominator df (what
+statsmodels' MixedLM gives). Seeded. Prints a table; figures go in benchmarks/README.md.
 Run: python benchmarks/mc_lmm.py [--reps 1000]
 """
 
