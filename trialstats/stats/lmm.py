@@ -339,5 +339,7 @@ def lmm_frames(results: dict[tuple[str, str], LMMResult]) -> dict[str, pd.DataFr
             f.insert(0, "transform", tr)
             f.insert(0, "metric", metric)
             parts[key].append(f)
-    return {k: (pd.concat(v, ignore_index=True) if v else pd.DataFrame(columns=LMM_COLUMNS))
+    empty = {"lmm": LMM_COLUMNS, "lmm_emmeans": ["metric", "transform", "ddf", *EMM_COLUMNS],
+             "lmm_pairwise": ["metric", "transform", "ddf", *PAIR_COLUMNS]}
+    return {k: (pd.concat(v, ignore_index=True) if v else pd.DataFrame(columns=empty[k]))
             for k, v in parts.items()}
