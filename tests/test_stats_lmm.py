@@ -3,6 +3,7 @@ stored by tests/data/lmm_reference.R, from the tables of tests/data/make_lmm_dat
 
 from __future__ import annotations
 
+import importlib
 import itertools
 from pathlib import Path
 
@@ -182,3 +183,27 @@ def test_slopes_on_two_subjects_cannot_be_estimated_and_are_simplified() -> None
     two = data[data["subject"].isin(["s01", "s02"])]
     res = lmm(two, dv="y", within=WITHIN, subject="subject", random_slopes=["method"])
     assert "(1 + method | subject)" not in res.formula and res.notes
+
+
+def test_a_flat_start_still_reaches_the_optimum() -> None:
+    # a null dataset of benchmarks/mc_lmm.py (seed 2026, no. 128) on which L-BFGS-B with a
+    # finite-difference gradient stopped far from the optimum (theta_4 = 0.014)
+    data = pd.read_csv(DATA / "lmm_flat_start.csv")
+    res = lmm(data, dv="y", within=["method", "delay"], subject="subject", random="rm_anova")
+    assert res.notes == []
+    from scipy import optimize
+
+    from trialstats.stats.lmm_ddf import fixed_design
+    from trialstats.stats.lmm_fit import Model
+
+    codes = np.column_stack([pd.Categorical(data[f]).codes for f in ["method", "delay"]])
+    subj = pd.Categorical(data["subject"]).codes
+    X, _ = fixed_design(codes, ["method", "delay"], [3, 5])
+    lmm_module = importlib.import_module("trialstats.stats.lmm")  # the name is the function
+    terms = lmm_module._terms_for("rm_anova", [], codes, subj, ["method", "delay"], [3, 5], True)
+    model = Model(X, data["y"].to_numpy(), subj, terms)
+    # an independent optimiser (Nelder-Mead, no gradient) finds the same criterion
+    nm = optimize.minimize(model.profiled, np.ones(4), method="Nelder-Mead",
+                           options={"xatol": 1e-10, "fatol": 1e-12, "maxiter": 20000})
+    assert res.deviance == pytest.approx(nm.fun, rel=1e-11)
+    assert np.allclose(res.theta, np.abs(nm.x), rtol=1e-4)

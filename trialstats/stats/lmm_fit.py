@@ -292,10 +292,15 @@ def fit_reml(model: Model, theta0: np.ndarray | None = None, *, newton_steps: in
     if theta0 is None:
         theta0 = np.array([1.0 if lo == 0 else 0.0 for lo in model.lower])
     bounds = [(0.0 if lo == 0 else None, None) for lo in model.lower]
+    # cheap evaluations (finite-difference gradient) to get near, then the exact gradient:
+    # the first stage alone can stop on a flat stretch far from the optimum
     res = optimize.minimize(model.profiled, theta0, method="L-BFGS-B", bounds=bounds,
                             options={"maxiter": 2000, "ftol": 1e-10, "gtol": 1e-5})
-    theta = np.asarray(res.x, dtype=float)
-    n_iter = int(res.nit)
+    res2 = optimize.minimize(model.profiled_grad, res.x, jac=True, method="L-BFGS-B",
+                             bounds=bounds, options={"maxiter": 2000, "ftol": 1e-15,
+                                                     "gtol": 1e-9})
+    theta = np.asarray(res2.x if res2.fun <= res.fun else res.x, dtype=float)
+    n_iter = int(res.nit) + int(res2.nit)
     for _ in range(newton_steps):
         dev, g = model.profiled_grad(theta)  # the exact gradient fixes the optimum
         # a diagonal pushed to (near) 0 is at its bound: the fit is singular and the caller
