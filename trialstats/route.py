@@ -28,6 +28,8 @@ from trialstats.protocol import Protocol, RouteSpec
 MAX_STEP_M = 0.25
 #: a route given by segments is a closed loop when it ends this close to its start (m)
 CLOSE_TOL_M = 0.01
+#: narrowest road width (m) taken from an OpenDRIVE map's lanes without a width_m
+MIN_LANE_WIDTH_M = 1.0
 #: the tracking window: a sample may lie at most this far behind the previous sample's s ...
 WINDOW_BACK_M = 10.0
 #: ... or this far plus twice the distance travelled since it ahead (s runs faster than the
@@ -115,6 +117,8 @@ class Route:
         """Build the dense centreline of a protocol's ``[route]`` table."""
         if spec.centerline_csv is not None:
             return cls._from_csv(spec, max_step)
+        if spec.xodr is not None:
+            return cls._from_xodr(spec, max_step)
         x, y = spec.start
         h = math.radians(spec.heading_deg)
         pts = [np.array([[x, y]])]
@@ -190,12 +194,53 @@ class Route:
         return cls(xy, spec.width_m, closed, _curves_from_curvature(route), route.curvature)
 
     @classmethod
+    def _from_xodr(cls, spec: RouteSpec, max_step: float) -> Route:
+        """The centre of the lanes of ``spec.lane_path`` in an OpenDRIVE map.
+
+        The lane centre is sampled exactly on the map's geometry at most ``max_step`` apart
+        (``trialstats.opendrive.lane_route``), so unlike a centreline CSV it is not resampled,
+        and its curvature is the lane centre's own (not the polyline's turning).
+        """
+        from trialstats import opendrive
+
+        assert spec.xodr is not None
+        where = str(spec.xodr)
+        lanes = opendrive.lane_route(opendrive.read_xodr(spec.xodr), spec.lane_path, max_step)
+        xy, kappa = lanes.xy, lanes.curvature
+        width = spec.width_m if spec.width_m is not None else lanes.width_m
+        if spec.width_m is None and not lanes.width_m >= MIN_LANE_WIDTH_M:
+            # e.g. a lane that tapers to nothing where it merges: its centre is its edge, and
+            # every trial would be off the road
+            raise UsageError(f"{where}: {lanes.narrowest}: the lane centre is "
+                             f"{max(lanes.width_m, 0.0) / 2:.2f} m from the edge of the drivable "
+                             f"lanes, so the road width for the off-road rule would be "
+                             f"{max(lanes.width_m, 0.0):.2f} m (under {MIN_LANE_WIDTH_M:g} m); "
+                             "cut the path before it (s = [from, to]) or give route.width_m")
+        gap = float(np.hypot(*(xy[-1] - xy[0])))
+        closed = spec.closed
+        if closed is None:
+            closed = gap < CLOSE_TOL_M and len(xy) > 2
+        elif closed and gap >= CLOSE_TOL_M:
+            raise UsageError(f"{where}: route.closed = true, but the lane centre of route.path "
+                             f"ends {gap:.3g} m from its start (at ({xy[-1, 0]:.3f}, "
+                             f"{xy[-1, 1]:.3f}), start ({xy[0, 0]:.3f}, {xy[0, 1]:.3f}))")
+        if closed:
+            # the loop's last point is its first (a mm gap would be a kinked closing segment)
+            xy = np.vstack([xy[:-1], xy[:1]])
+            kappa = np.append(kappa[:-1], kappa[0])
+        route = cls(xy, width, closed, (), kappa)
+        return cls(xy, width, closed, _curves_from_curvature(route), route.curvature)
+
+    @classmethod
     def from_protocol(cls, protocol: Protocol) -> Route:
-        """The route of a protocol's ``[route]`` table; errors name the protocol file."""
+        """The route of a protocol's ``[route]`` table; errors name the protocol file (or the
+        centreline CSV or OpenDRIVE map they are about)."""
         try:
             return cls.from_spec(protocol.route)
         except UsageError as exc:
-            if protocol.path is None or str(exc).startswith(str(protocol.route.centerline_csv)):
+            own = [str(p) for p in (protocol.route.centerline_csv, protocol.route.xodr)
+                   if p is not None]
+            if protocol.path is None or any(str(exc).startswith(p) for p in own):
                 raise
             raise UsageError(f"{protocol.path}: {exc}") from None
 
