@@ -71,7 +71,8 @@ class Route:
     """
 
     def __init__(self, xy: np.ndarray, width_m: float, closed: bool,
-                 curves: tuple[Curve, ...] = (), curvature: np.ndarray | None = None) -> None:
+                 curves: tuple[Curve, ...] = (), curvature: np.ndarray | None = None,
+                 finish_heading: float | None = None) -> None:
         xy = np.asarray(xy, dtype=float)
         if xy.ndim != 2 or xy.shape[1] != 2 or len(xy) < 2:
             raise UsageError("route: need at least two centreline points (x, y)")
@@ -95,6 +96,10 @@ class Route:
         self.s = np.concatenate([[0.0], np.cumsum(self._seglen)])
         self.length = float(self.s[-1])
         self.heading = np.arctan2(d[:, 1], d[:, 0])  # per segment, rad
+        #: the direction of the route at s = L (rad): exact for a route of segments (the last
+        #: chord of an arc is off its tangent by half a step), else the last segment's
+        self.finish_heading = (float(self.heading[-1]) if finish_heading is None
+                               else float(finish_heading))
         if curvature is None:
             curvature = _polyline_curvature(xy, self.s)
         self.curvature = np.asarray(curvature, dtype=float)  # per vertex, 1/m, left positive
@@ -162,7 +167,8 @@ class Route:
                              f"start (at ({xy[-1, 0]:.3f}, {xy[-1, 1]:.3f}), start "
                              f"({xy[0, 0]:.3f}, {xy[0, 1]:.3f})); adjust the straights so the "
                              "loop closes")
-        return cls(xy, spec.width_m, closed, tuple(curves), np.concatenate(kappa))
+        assert spec.width_m is not None  # the parser requires it for segments
+        return cls(xy, spec.width_m, closed, tuple(curves), np.concatenate(kappa), h)
 
     @classmethod
     def _from_csv(cls, spec: RouteSpec, max_step: float) -> Route:
@@ -190,6 +196,7 @@ class Route:
         n = max(2, math.ceil(s[-1] / max_step) + 1)
         u = np.linspace(0.0, s[-1], n)
         xy = np.column_stack([np.interp(u, s, raw[:, 0]), np.interp(u, s, raw[:, 1])])
+        assert spec.width_m is not None  # the parser requires it for a centreline CSV
         route = cls(xy, spec.width_m, closed)
         return cls(xy, spec.width_m, closed, _curves_from_curvature(route), route.curvature)
 
@@ -245,7 +252,7 @@ class Route:
             raise UsageError(f"{protocol.path}: {exc}") from None
 
     # -- queries along s --------------------------------------------------------------------
-    def _wrap(self, s: np.ndarray) -> np.ndarray:
+    def _wrap(self, s: np.ndarray | float) -> np.ndarray:
         s = np.asarray(s, dtype=float)
         return np.mod(s, self.length) if self.closed else np.clip(s, 0.0, self.length)
 

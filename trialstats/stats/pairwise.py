@@ -18,11 +18,9 @@ import pandas as pd
 from scipy import stats
 from statsmodels.stats.multitest import multipletests
 
-from trialstats.errors import UsageError
+from trialstats.options import P_ADJUST, check_option
 from trialstats.stats.aggregate import describe_cell
 from trialstats.stats.anova import STATISTICS, rm_anova_batch
-
-P_ADJUST = ("holm", "bonferroni", "sidak", "fdr_bh", "none")
 
 PAIRWISE_COLUMNS = ["family", "fixed_factor", "fixed_level", "factor", "A", "B", "n", "mean_A",
                     "mean_B", "mean_diff", "ci_low", "ci_high", "t", "df", "p", "p_adj",
@@ -36,8 +34,7 @@ def adjust_p(p: np.ndarray, method: str) -> np.ndarray:
     >>> adjust_p(np.array([0.01, 0.04, 0.03]), "holm").round(2).tolist()
     [0.03, 0.06, 0.06]
     """
-    if method not in P_ADJUST:
-        raise UsageError(f"p_adjust: expected one of {list(P_ADJUST)}, got {method!r}")
+    check_option("p_adjust", method, P_ADJUST)
     p = np.asarray(p, dtype=float)
     if method == "none" or p.size == 0:
         return p.copy()
@@ -58,7 +55,7 @@ def adjust_p(p: np.ndarray, method: str) -> np.ndarray:
 
 
 def _fixed_parts(within: Sequence[str], levels: dict[str, list[Any]], i: int):
-    """(names of the other factors, list of their level combinations, label of each)."""
+    """(names of the other factors, list of their level combinations) for factor ``i``."""
     others = [f for j, f in enumerate(within) if j != i]
     combos = list(itertools.product(*(levels[f] for f in others)))
     return others, combos
@@ -79,7 +76,7 @@ def _fixed_values(others: list[str], combo: tuple[Any, ...]) -> tuple[Any, Any, 
 
 
 def pairwise_tests(
-    Y: np.ndarray, within: Sequence[str], levels: dict[str, list[Any]],
+    Y: np.ndarray, *, within: Sequence[str], levels: dict[str, list[Any]],
     alpha: float = 0.05, p_adjust: str = "holm",
 ) -> pd.DataFrame:
     """Paired t-tests of every level pair of each factor at each combination of the others.
@@ -90,7 +87,7 @@ def pairwise_tests(
     ``p_adj < alpha``.
 
     >>> Y = np.array([[1.0, 2.0, 4.0], [2.0, 2.5, 5.0], [0.5, 2.0, 3.5], [1.5, 3.5, 4.0]])
-    >>> out = pairwise_tests(Y, ["f"], {"f": ["a", "b", "c"]})
+    >>> out = pairwise_tests(Y, within=["f"], levels={"f": ["a", "b", "c"]})
     >>> out[["A", "B", "mean_diff"]].to_dict("list")
     {'A': ['a', 'a', 'b'], 'B': ['b', 'c', 'c'], 'mean_diff': [-1.25, -2.875, -1.625]}
     """
@@ -146,7 +143,7 @@ def simple_effects(
     for i, factor in enumerate(within):
         others, combos = _fixed_parts(within, levels, i)
         Z = np.moveaxis(_moved(Y, i), 1, 0)  # (n_combos, n, k_i): one dataset per combination
-        res = rm_anova_batch(Z, [factor])[factor]
+        res = rm_anova_batch(Z, within=[factor])[factor]
         for c, combo in enumerate(combos):
             fixed_factor, fixed_level, _ = _fixed_values(others, combo)
             rows.append({"factor": factor, "fixed_factor": fixed_factor,
