@@ -284,7 +284,7 @@ def lmm(
     cells = list(itertools.product(*(range(k) for k in levels_n)))
     Xc, _ = fixed_design(np.array(cells), within, levels_n, "sum")
     emm_rows, pair_rows = [], []
-    ci = compare and within.index(compare)
+    ci = within.index(compare)
     others = [f for f in within if f != compare]
     for d, eng in engines.items() if marginal else ():
         V = eng.vcov if d == "satterthwaite" else eng.PhiA

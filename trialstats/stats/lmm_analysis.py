@@ -47,9 +47,9 @@ class LMMAnalysis:
 def _fit_one(data: pd.DataFrame, metric: str, tr: str, *, subject: str, within: list[str],
              levels: dict[str, list[Any]], random: str, slopes: Sequence[str],
              p_adjust: str, alpha: float, compare: str | None) -> tuple[LMMResult | None, str]:
-    kw = dict(dv=metric, within=within, subject=subject, ddf=list(("satterthwaite",
-              "kenward-roger")), transform=tr, p_adjust=p_adjust, alpha=alpha, compare=compare,
-              levels=levels)
+    kw: dict[str, Any] = dict(dv=metric, within=within, subject=subject,
+                              ddf=["satterthwaite", "kenward-roger"], transform=tr,
+                              p_adjust=p_adjust, alpha=alpha, compare=compare, levels=levels)
     try:
         return lmm(data, random=random, random_slopes=slopes, **kw), ""
     except InputError as exc:

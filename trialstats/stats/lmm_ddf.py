@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import itertools
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 from scipy import stats
@@ -123,7 +124,7 @@ def _steps(x: np.ndarray, d: float, eps: float = 1e-4) -> np.ndarray:
     return np.abs(d * x) + eps * (np.abs(x) < zero_tol)
 
 
-def _richardson(values: list, r: int) -> object:
+def _richardson(values: list, r: int) -> Any:
     """Richardson extrapolation of estimates at h, h/2, h/4, ... with errors in h^2, h^4, ..."""
     a = list(values)
     for m in range(1, r):

@@ -142,7 +142,8 @@ def theta_layout(terms: list[RandomTerm]) -> tuple[np.ndarray, list[tuple[int, i
 
 def cov_params(theta: np.ndarray, terms: list[RandomTerm]) -> tuple[np.ndarray, np.ndarray]:
     """c = entries of T T' (lower triangle, column-major) and dc/dtheta."""
-    c, jac_blocks = [], []
+    c: list[float] = []
+    jac_blocks: list[np.ndarray] = []
     pos = 0
     for t in terms:
         tri = t.tri()
