@@ -16,7 +16,7 @@ from typing import NoReturn
 
 from trialstats.errors import TrialstatsError, UsageError
 
-COMMANDS = ("simulate", "simulate-sweep", "metrics", "anova", "analyze", "power")
+COMMANDS = ("simulate", "simulate-sweep", "metrics", "anova", "lmm", "analyze", "power")
 
 
 class _Parser(argparse.ArgumentParser):
