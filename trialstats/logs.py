@@ -24,6 +24,7 @@ import numpy as np
 
 from trialstats.errors import InputError
 from trialstats.protocol import Level, Protocol
+from trialstats.readers.spec import LogsSpec
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -33,6 +34,10 @@ if TYPE_CHECKING:
 
 #: suffixes of trial logs, longest first so ``.csv.gz`` wins over ``.gz``
 TRIAL_SUFFIXES = (".csv.gz", ".parquet", ".csv")
+#: every suffix some protocol reads as a trial or gaze file (mapped tables, ROS bags), which the
+#: stem of a file leaves out: ``a.bag`` and ``a.gaze.tsv`` both belong to the stem ``a``
+ANY_SUFFIXES = (".csv.gz", ".parquet", ".csv", ".tsv", ".txt", ".bag", ".mcap")
+GAZE_SUFFIXES = (".parquet", ".csv.gz", ".csv", ".tsv", ".txt")
 GAZE_TAG = ".gaze"
 PROTOCOL_NAME = "protocol.toml"
 
@@ -41,14 +46,14 @@ OPTIONAL_COLUMNS = ("speed", "throttle", "brake", "steer_applied", "roll", "roll
 GAZE_COLUMNS = ("t", "gaze_x", "gaze_y")
 
 
-def trial_suffix(path: str | Path) -> str | None:
+def trial_suffix(path: str | Path, suffixes: tuple[str, ...] = TRIAL_SUFFIXES) -> str | None:
     """The trial-log suffix of ``path`` (``'.csv.gz'``, ``'.parquet'``, ``'.csv'``) or None.
 
     >>> trial_suffix("p01_r1.csv.gz"), trial_suffix("p01_r1.json")
     ('.csv.gz', None)
     """
     name = Path(path).name
-    for suffix in TRIAL_SUFFIXES:
+    for suffix in suffixes:
         if name.endswith(suffix) and len(name) > len(suffix):
             return suffix
     return None
@@ -61,13 +66,14 @@ def trial_stem(path: str | Path) -> str:
     'p01_DC_200_r1'
     """
     name = Path(path).name
-    suffix = trial_suffix(name)
+    suffix = trial_suffix(name, ANY_SUFFIXES)
     return name[: -len(suffix)] if suffix else Path(name).stem
 
 
 def is_gaze_file(path: str | Path) -> bool:
-    """True for a gaze companion such as ``a.gaze.parquet`` (not a trial of its own)."""
-    suffix = trial_suffix(path)
+    """True for a gaze companion such as ``a.gaze.parquet`` or an export renamed to
+    ``a.gaze.tsv`` (not a trial of its own)."""
+    suffix = trial_suffix(path, GAZE_SUFFIXES)
     return suffix is not None and trial_stem(path).endswith(GAZE_TAG)
 
 
@@ -81,7 +87,7 @@ def gaze_path(trial: str | Path) -> Path | None:
     """The gaze companion beside ``trial`` if one exists (Parquet preferred), else None."""
     trial = Path(trial)
     stem = trial_stem(trial)
-    for suffix in (".parquet", ".csv.gz", ".csv"):
+    for suffix in GAZE_SUFFIXES:
         candidate = trial.with_name(f"{stem}{GAZE_TAG}{suffix}")
         if candidate.is_file():
             return candidate
@@ -107,14 +113,31 @@ def _visible_files(logs_dir: Path) -> list[Path]:
     return [path for _, path in found]
 
 
-def scan_folder(logs_dir: str | Path) -> tuple[list[Path], list[tuple[Path, str]]]:
-    """:func:`discover_trials` and :func:`unmatched_files` from a single walk of the folder."""
-    files = _visible_files(Path(logs_dir))
-    return _trials_of(files), _unmatched_of(Path(logs_dir), files)
+def scan_folder(logs_dir: str | Path, logs: LogsSpec | None = None,
+                ) -> tuple[list[Path], list[tuple[Path, str]]]:
+    """:func:`discover_trials` and :func:`unmatched_files` from a single walk of the folder.
+
+    ``logs`` (the protocol's ``[logs]``) says which files are trials: trialstats' own logs by
+    default, mapped tables (also ``.tsv``, ``.txt``) or ROS bags (``.bag``, ``.mcap`` and ROS 2
+    bag folders, each one trial). The files inside a bag folder and the manifest are no trials.
+    """
+    from trialstats.readers.bags import collapse_bag_folders
+
+    logs_dir = Path(logs_dir)
+    logs = logs or LogsSpec()
+    files = _visible_files(logs_dir)
+    if logs.manifest is not None:
+        files = [p for p in files
+                 if p.name != logs.manifest.name or p.resolve() != logs.manifest]
+    files, bags = collapse_bag_folders(files)
+    trials = _trials_of(files, logs.trial_suffixes, bags if logs.kind == "bag" else set())
+    return trials, _unmatched_of(logs_dir, files, trials, bags, logs)
 
 
-def _trials_of(files: list[Path]) -> list[Path]:
-    return [p for p in files if trial_suffix(p) is not None and not is_gaze_file(p)]
+def _trials_of(files: list[Path], suffixes: tuple[str, ...] = TRIAL_SUFFIXES,
+               bags: set[Path] | frozenset[Path] = frozenset()) -> list[Path]:
+    return [p for p in files if p in bags or (
+        trial_suffix(p, suffixes) is not None and not is_gaze_file(p))]
 
 
 def discover_trials(logs_dir: str | Path) -> list[Path]:
@@ -139,18 +162,23 @@ def unmatched_files(logs_dir: str | Path) -> list[tuple[Path, str]]:
     These are orphan sidecars and gaze companions (no trial beside them) and files of an unknown
     kind; ``protocol.toml`` at the top of the folder and hidden files are not listed.
     """
-    logs_dir = Path(logs_dir)
-    return _unmatched_of(logs_dir, _visible_files(logs_dir))
+    return scan_folder(logs_dir)[1]
 
 
-def _unmatched_of(logs_dir: Path, files: list[Path]) -> list[tuple[Path, str]]:
-    stems = {(p.parent, trial_stem(p)) for p in files
-             if trial_suffix(p) is not None and not is_gaze_file(p)}
+def _unmatched_of(logs_dir: Path, files: list[Path], trials: list[Path], bags: set[Path],
+                  logs: LogsSpec) -> list[tuple[Path, str]]:
+    stems = {(p.parent, p.name if p in bags else trial_stem(p)) for p in trials}
+    is_trial = set(trials)
+    suffixes = logs.trial_suffixes
     out = []
     for p in files:
-        if p == logs_dir / PROTOCOL_NAME or (trial_suffix(p) and not is_gaze_file(p)):
+        if p == logs_dir / PROTOCOL_NAME or p in is_trial:
             continue
-        expected = " or ".join(f"{{stem}}{s}" for s in TRIAL_SUFFIXES)
+        if p in bags:
+            out.append((p, "a ROS 2 bag folder, but the protocol reads no bags (expected "
+                           "[logs.topics] in the protocol)"))
+            continue
+        expected = " or ".join(f"{{stem}}{s}" for s in suffixes)
         if p.name.endswith(".json"):
             stem = p.name[: -len(".json")]
             if (p.parent, stem) not in stems:
@@ -161,9 +189,12 @@ def _unmatched_of(logs_dir: Path, files: list[Path]) -> list[tuple[Path, str]]:
             if (p.parent, stem) not in stems:
                 out.append((p, f"gaze file without a trial log (expected "
                                f"{expected.format(stem=stem)} beside it)"))
-        else:
+        elif suffixes == TRIAL_SUFFIXES:
             out.append((p, "not a trial log, sidecar or gaze file (expected .csv, .csv.gz or "
                            ".parquet with a .json sidecar)"))
+        else:
+            out.append((p, f"not a trial log, sidecar or gaze file (expected "
+                           f"{', '.join(suffixes)} as the protocol's [logs] says)"))
     return out
 
 
@@ -290,7 +321,7 @@ def read_log_arrays(path: str | Path, raw: RawColumns | None = None) -> dict[str
     """
     path = Path(path)
     if raw is None:
-        if trial_suffix(path) is None:
+        if trial_suffix(path) is None:  # trialstats' own format; other sources pass ``raw``
             raise InputError(f"{path}: not a trial log (expected .csv, .csv.gz or .parquet)")
         raw = _read_columns(path)
     missing = [c for c in REQUIRED_COLUMNS if c not in raw]

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from trialstats.errors import UsageError
+from trialstats.readers.spec import LogsSpec, parse_logs
 
 Level = str | int | float
 
@@ -140,6 +141,8 @@ class Protocol:
     #: the ``[simulator]`` table as written; validated by ``trialstats.sim``
     simulator: dict[str, Any] = field(default_factory=dict)
     description: str = ""
+    #: the ``[logs]`` table: manifest, foreign formats (trialstats/readers/spec.py)
+    logs: LogsSpec = field(default_factory=LogsSpec)
     #: where the protocol was read from (None when built in code)
     path: Path | None = None
     #: the file's text, so it can be copied verbatim next to simulated logs
@@ -368,7 +371,7 @@ def parse_protocol(text: str, where: str = "<protocol>", base: Path | None = Non
     except tomllib.TOMLDecodeError as exc:
         raise UsageError(f"{where}: not valid TOML: {exc}") from None
     allowed = {"name", "description", "design", "route", "validity", "metrics", "analysis",
-               "simulator"}
+               "simulator", "logs"}
     _check_keys(raw, allowed, where, "")
     name = _string(raw.get("name", Path(where).stem), where, "name")
     description = raw.get("description", "")
@@ -388,6 +391,7 @@ def parse_protocol(text: str, where: str = "<protocol>", base: Path | None = Non
         analysis=_parse_analysis(raw.get("analysis"), where, design),
         simulator=simulator,
         description=description,
+        logs=parse_logs(raw.get("logs"), where, base or Path.cwd()),
         path=None,
         source_text=text,
     )

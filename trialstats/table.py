@@ -23,7 +23,6 @@ from trialstats._progress import progress
 from trialstats.errors import InputError
 from trialstats.logs import (
     first_line,
-    read_log_arrays,
     read_sidecar,
     scan_folder,
     sidecar_path,
@@ -31,6 +30,8 @@ from trialstats.logs import (
 )
 from trialstats.metrics import METRIC_COLUMNS, metrics_from_projection
 from trialstats.protocol import Protocol, all_numeric
+from trialstats.readers import read_trial_arrays
+from trialstats.readers.manifest import load_manifest
 from trialstats.route import Route
 
 if TYPE_CHECKING:
@@ -60,18 +61,23 @@ def analyze_files(paths: Sequence[Path], logs_dir: Path, protocol: Protocol,
     rows: list[dict[str, Any]] = []
     errors: list[list[str]] = []
     logs: list[dict[str, np.ndarray] | None] = []
+    manifest = load_manifest(protocol)
     for path in paths:
         row: dict[str, Any] = {"file": path.relative_to(logs_dir).as_posix()}
         errs: list[str] = []
         try:
-            for key, value in read_sidecar(sidecar_path(path), protocol).items():
+            # identity from the protocol's manifest if it has one, else from the sidecar
+            ident = (manifest.identity(row["file"]) if manifest is not None
+                     else read_sidecar(sidecar_path(path), protocol))
+            for key, value in ident.items():
                 # an extra sidecar key named like a column of the table keeps its value
                 row[f"sidecar_{key}" if key in RESERVED_COLUMNS else key] = value
         except InputError as exc:
             errs.append(str(exc))
         log = None
         try:
-            log = read_log_arrays(path)  # numpy, not pandas: this runs for every trial
+            # numpy, not pandas: this runs for every trial
+            log = read_trial_arrays(path, protocol)
         except InputError as exc:
             errs.append(str(exc))
         except Exception as exc:  # a file no check foresaw must not stop a run of thousands
@@ -174,7 +180,12 @@ def metrics_table(logs_dir: str | Path, protocol: Protocol, jobs: int | None = N
     Index(['file', 'participant', 'method', 'delay_ms'], dtype='str')
     """
     logs_dir = Path(logs_dir)
-    trials, unmatched = scan_folder(logs_dir)
+    if protocol.logs.kind == "bag":
+        from trialstats.readers.bags import require_rosbags
+
+        require_rosbags()  # a usage error before any trial, not one error row per bag
+    manifest = load_manifest(protocol)  # read here, so forked workers share it
+    trials, unmatched = scan_folder(logs_dir, protocol.logs)
     trials, shared = _split_shared_stems(trials)
     rows: list[dict[str, Any]] = []
     for chunk in _rows(trials, logs_dir, protocol, jobs, show_progress):
@@ -183,6 +194,10 @@ def metrics_table(logs_dir: str | Path, protocol: Protocol, jobs: int | None = N
         rel = path.relative_to(logs_dir).as_posix()
         rows.append({"file": rel, "valid": False, "exclusion": "error",
                      "message": f"{rel}: {reason}"})
+    if manifest is not None:
+        found = {p.relative_to(logs_dir).as_posix() for p in trials}
+        for rel, message in manifest.problem_rows(found, logs_dir):
+            rows.append({"file": rel, "valid": False, "exclusion": "error", "message": message})
     _mark_duplicate_trials(rows, protocol)
     rows.sort(key=lambda r: r["file"])
     return _to_frame(rows, protocol)
