@@ -1,0 +1,325 @@
+"""Readers of foreign logs: ROS bags, mapped tables, manifests (trialstats.readers).
+
+Fixtures are written here: bags with rosbags' own writers (tests/bagmaker.py), tables with
+pandas. The reference for "the same metrics" is the same trial as a native Parquet log.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from bagmaker import FLAG, JOY, ODOM, write_bag
+
+from trialstats.errors import InputError, UsageError
+from trialstats.protocol import load_protocol, parse_protocol
+from trialstats.table import metrics_table
+
+pytest.importorskip("rosbags")
+
+BASE = """
+name = "readers"
+[design]
+subject = "participant"
+repetition = "repetition"
+factors = [{ name = "method", levels = ["DC", "EPTGC"], reference = "DC" },
+           { name = "delay_ms", levels = [200, 400] }]
+[route]
+width_m = 4.0
+segments = [{ straight = 60.0 }]
+"""
+TOPICS = f"""
+[logs.topics]
+x = {{ topic = "{ODOM}", field = "pose.pose.position.x" }}
+y = {{ topic = "{ODOM}", field = "pose.pose.position.y" }}
+steer = {{ topic = "{JOY}", field = "axes[0]", scale = 450.0 }}
+"""
+ROLL = f'roll = {{ topic = "{ODOM}", field = "pose.pose.orientation", angle = "roll" }}\n'
+META = {"participant": "P01", "method": "DC", "delay_ms": 200, "repetition": 1}
+RATE = 50.0
+
+
+def trial(n: int = 400, t0: float = 100.0) -> dict[str, np.ndarray]:
+    """A 60 m straight driven at 10 m/s with a weave; the wheel as float32 (as on the wire)."""
+    ns = np.round(t0 * 1e9).astype(np.int64) + np.arange(n, dtype=np.int64) * 20_000_000
+    t = ns * 1e-9
+    tau = t - t0
+    wheel = np.float32(0.2 * np.sin(1.3 * tau) + 0.05).astype(np.float64)
+    return {"t": t, "x": 10.0 * tau - 2.0, "y": 0.6 * np.sin(0.4 * tau), "wheel": wheel}
+
+
+def folder(tmp: Path, name: str, logs_toml: str) -> Path:
+    d = tmp / name
+    d.mkdir()
+    (d / "protocol.toml").write_text(BASE + logs_toml)
+    return d
+
+
+def sidecar(path: Path, **over) -> None:
+    path.write_text(json.dumps({**META, **over}))
+
+
+def table(d: Path) -> pd.DataFrame:
+    return metrics_table(d, load_protocol(d / "protocol.toml"), jobs=1)
+
+
+def rel_close(a: float, b: float, tol: float = 1e-9) -> bool:
+    return math.isfinite(a) and math.isfinite(b) and abs(a - b) <= tol * max(abs(a), abs(b))
+
+
+# -- the same trial from every source --------------------------------------------------------
+def test_same_trial_same_metrics_from_every_source(tmp_path):
+    tr = trial()
+    native = folder(tmp_path, "native", "")
+    pd.DataFrame({"t": tr["t"], "x": tr["x"], "y": tr["y"],
+                  "steer": tr["wheel"] * 450.0}).to_parquet(native / "a.parquet")
+    sidecar(native / "a.json")
+    rows = {"native": table(native).iloc[0]}
+    for kind in ("mcap", "sqlite3", "ros1"):
+        d = folder(tmp_path, kind, TOPICS)
+        name = "a.bag" if kind == "ros1" else "a"
+        write_bag(d / name, kind, tr["t"], tr["x"], tr["y"], tr["wheel"])
+        sidecar(d / "a.json")
+        rows[kind] = table(d).iloc[0]
+    # a bare .mcap file (no metadata.yaml) is a trial of its own too
+    bare = folder(tmp_path, "bare", TOPICS)
+    write_bag(tmp_path / "tmpbag", "mcap", tr["t"], tr["x"], tr["y"], tr["wheel"])
+    (tmp_path / "tmpbag" / "tmpbag.mcap").rename(bare / "a.mcap")
+    sidecar(bare / "a.json")
+    rows["bare mcap"] = table(bare).iloc[0]
+    # a mapped CSV as a CARLA client logs it: ms, left-handed y, normalised wheel
+    mapped = folder(tmp_path, "mapped", """
+[logs]
+frame = "unreal"
+[logs.columns]
+t = { column = "timestamp_ms", scale = 0.001 }
+x = { column = "PosX" }
+y = { column = "PosY" }
+steer = { column = "SteeringWheel", scale = 450.0 }
+""")
+    pd.DataFrame({"timestamp_ms": np.round(tr["t"] * 1000).astype(np.int64), "PosX": tr["x"],
+                  "PosY": -tr["y"], "SteeringWheel": tr["wheel"]}).to_csv(
+        mapped / "a.csv", index=False, float_format="%.17g")
+    sidecar(mapped / "a.json")
+    rows["mapped csv"] = table(mapped).iloc[0]
+    ref = rows["native"]
+    assert ref["exclusion"] == "" and np.isfinite(ref[["D2C", "TCT", "SE"]].astype(float)).all()
+    for source, row in rows.items():
+        assert row["exclusion"] != "error", (source, row["message"])
+        for metric in ("D2C", "TCT", "SE"):
+            assert rel_close(row[metric], ref[metric]), (source, metric, row[metric],
+                                                         ref[metric])
+
+
+def test_clock_header_or_receive(tmp_path):
+    from trialstats.readers.bags import read_bag_columns
+
+    tr = trial(50)
+    bag = write_bag(tmp_path / "a", "mcap", tr["t"], tr["x"], tr["y"], tr["wheel"],
+                    receive_delay=0.25)
+    header = parse_protocol(BASE + TOPICS).logs
+    receive = parse_protocol(BASE + TOPICS.replace("[logs.topics]",
+                                                   "[logs]\nclock = \"receive\"\n"
+                                                   "[logs.topics]")).logs
+    th = read_bag_columns(bag, header)["t"].to_numpy()
+    tr_ = read_bag_columns(bag, receive)["t"].to_numpy()
+    np.testing.assert_allclose(th, tr["t"], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(tr_ - th, 0.25, rtol=0, atol=1e-9)
+
+
+def test_resampled_onto_pose_stamps(tmp_path):
+    """The wheel at other times is interpolated linearly (exact for a linear signal), the trial
+    cut to the span both cover; a flag holds its last value."""
+    from trialstats.readers.bags import read_bag_columns
+
+    t = 10.0 + np.arange(100) * 0.02
+    wheel_t = 10.013 + np.arange(100) * 0.02  # 13 ms after each pose
+    wheel = np.float32(0.001 * np.arange(100)).astype(float)  # linear in time
+    flag_t, flag_v = np.array([10.5, 11.0]), np.array([0, 1])
+    bag = write_bag(tmp_path / "a", "mcap", t, t * 2, 0 * t, wheel, wheel_t=wheel_t,
+                    rollover=(flag_t, flag_v))
+    spec = parse_protocol(BASE + TOPICS + f"""rollover = {{ topic = "{FLAG}", field = "data" }}
+speed = {{ from = "path" }}
+""").logs
+    spec = type(spec)(**{**spec.__dict__, "clock": "receive"})
+    cols = {k: v.to_numpy() for k, v in read_bag_columns(bag, spec).items()}
+    # pose receive times t + 5 ms; wheel receive times wheel_t + 5 ms
+    assert cols["t"][0] == pytest.approx(t[1] + 0.005) and cols["t"][-1] == pytest.approx(
+        t[-1] + 0.005)
+    expect = np.interp(cols["t"], wheel_t + 0.005, wheel)
+    np.testing.assert_allclose(cols["steer"], expect * 450, rtol=0, atol=1e-9)
+    # a linear signal: the interpolation is exact between the float32 steps
+    np.testing.assert_allclose(np.diff(cols["steer"]), 0.001 * 450, atol=1e-4)
+    r = cols["rollover"]
+    tt = cols["t"]
+    assert np.isnan(r[tt < 10.5]).all() and (r[(tt >= 10.5) & (tt < 11.0)] == 0).all()
+    assert (r[tt >= 11.0] == 1).all()
+    np.testing.assert_allclose(cols["speed"], 2.0, atol=1e-9)  # x = 2 t
+
+
+def test_angles_from_quaternion_and_speed_from_twist(tmp_path):
+    from trialstats.readers.bags import read_bag_columns
+
+    n = 20
+    t = 1.0 + np.arange(n) * 0.1
+    yaw = np.linspace(-3.0, 3.0, n)  # rad, a rotation about z
+    roll = np.linspace(-0.5, 0.5, n)  # then about x: q = q_z(yaw) * q_x(roll)
+    cy, sy, cr, sr = np.cos(yaw / 2), np.sin(yaw / 2), np.cos(roll / 2), np.sin(roll / 2)
+    quat = np.column_stack([cy * sr, sy * sr, sy * cr, cy * cr]) * 3.0  # not unit: normalised
+    bag = write_bag(tmp_path / "a.bag", "ros1", t, t, t, np.zeros(n), quat=quat)
+    spec = parse_protocol(BASE + TOPICS + ROLL + f"""
+speed = {{ topic = "{ODOM}", field = "twist.twist.linear" }}
+steer_applied = {{ topic = "{ODOM}", field = "pose.pose.orientation", angle = "yaw" }}
+""").logs
+    cols = {k: v.to_numpy() for k, v in read_bag_columns(bag, spec).items()}
+    np.testing.assert_allclose(cols["roll"], np.degrees(roll), atol=1e-9)
+    np.testing.assert_allclose(cols["steer_applied"], np.degrees(yaw), atol=1e-9)
+    np.testing.assert_allclose(cols["speed"], 5.0, atol=1e-12)  # |(3, 4, 0)|
+
+
+# -- bad input: one error row each, nothing else lost ----------------------------------------
+def test_bad_bags_are_error_rows_and_the_rest_is_analyzed(tmp_path):
+    tr = trial(400)
+    d = folder(tmp_path, "bags", TOPICS + ROLL + """
+""")
+    ok = write_bag(d / "good", "mcap", tr["t"], tr["x"], tr["y"], tr["wheel"])
+    sidecar(d / "good.json")
+    # a corrupt bag: the header of a bag, then garbage
+    (d / "corrupt.bag").write_bytes(b"#ROSBAG V2.0\n" + bytes(range(256)) * 8)
+    sidecar(d / "corrupt.json", repetition=2)
+    write_bag(d / "notopic", "mcap", tr["t"], tr["x"], tr["y"], tr["wheel"], topics=(ODOM,))
+    sidecar(d / "notopic.json", repetition=3)
+    zero = np.tile([0.0, 0.0, 0.0, 1.0], (400, 1))
+    zero[7] = 0.0
+    write_bag(d / "zeroquat", "sqlite3", tr["t"], tr["x"], tr["y"], tr["wheel"], quat=zero)
+    sidecar(d / "zeroquat.json", repetition=4)
+    out = table(d).set_index("file")
+    assert sorted(out.index) == ["corrupt.bag", "good", "notopic", "zeroquat"]
+    assert out.loc["good", "exclusion"] == "" and np.isfinite(out.loc["good", "D2C"])
+    msg = out["message"]
+    assert (out.drop("good")["exclusion"] == "error").all()
+    assert msg["corrupt.bag"].startswith("corrupt.bag: not a readable ROS bag")
+    assert msg["notopic"] == (f"notopic: no topic '{JOY}' (logs.topics.steer); the bag has: "
+                              f"{ODOM}")
+    assert msg["zeroquat"].startswith(f"zeroquat: topic '{ODOM}': field "
+                                      "'pose.pose.orientation' (logs.topics.roll): message 7")
+    assert "quaternion of zero length" in msg["zeroquat"]
+    assert all("\n" not in m for m in msg)
+    assert ok.is_dir()
+
+
+def test_field_that_does_not_exist_names_the_fields_that_do(tmp_path):
+    tr = trial(50)
+    d = folder(tmp_path, "f", TOPICS.replace("pose.pose.position.y", "pose.pose.positon.y"))
+    write_bag(d / "a", "mcap", tr["t"], tr["x"], tr["y"], tr["wheel"])
+    sidecar(d / "a.json")
+    msg = table(d).iloc[0]["message"]
+    assert msg == (f"a: topic '{ODOM}': field 'pose.pose.positon.y' (logs.topics.y): no "
+                   "'positon' in pose.pose (it has: position, orientation)")
+
+
+def test_bag_folder_files_are_not_trials_and_bags_need_topics(tmp_path):
+    tr = trial(50)
+    d = folder(tmp_path, "native", "")
+    write_bag(d / "run1", "sqlite3", tr["t"], tr["x"], tr["y"], tr["wheel"])
+    out = table(d)
+    assert list(out["file"]) == ["run1"]  # not run1/metadata.yaml, run1/run1.db3
+    assert out.iloc[0]["message"].startswith("run1: a ROS 2 bag folder, but the protocol reads "
+                                             "no bags")
+
+
+# -- manifest ----------------------------------------------------------------------------------
+def test_manifest_identity_and_its_problems(tmp_path):
+    tr = trial(400)
+    d = folder(tmp_path, "m", TOPICS + '[logs]\nmanifest = "session/trials.csv"\n')
+    (tmp_path / "m" / "session").mkdir()
+    # paths in the protocol are relative to the protocol file
+    (d / "session" / "trials.csv").write_text(
+        "file,participant,method,delay_ms,repetition,note\n"
+        "P01/run1,P01,DC,200,1,wet\n"
+        "P01/run2.bag,P01,EPTGC,400,1,\n"
+        "P01/twice,P01,DC,400,1,\n"
+        "P01/twice/,P01,DC,400,2,\n"
+        "P01/missing.bag,P01,DC,200,2,\n"
+        ",P01,DC,200,3,\n"
+        "P01/badlevel,P01,DC,300,1,\n")
+    (d / "P01").mkdir()
+    write_bag(d / "P01" / "run1", "mcap", tr["t"], tr["x"], tr["y"], tr["wheel"])
+    write_bag(d / "P01" / "run2.bag", "ros1", tr["t"], tr["x"], tr["y"], tr["wheel"])
+    write_bag(d / "P01" / "twice", "mcap", tr["t"], tr["x"], tr["y"], tr["wheel"])
+    write_bag(d / "P01" / "badlevel", "mcap", tr["t"], tr["x"], tr["y"], tr["wheel"])
+    write_bag(d / "P01" / "unlisted", "mcap", tr["t"], tr["x"], tr["y"], tr["wheel"])
+    out = table(d).set_index("file")
+    assert set(out.index) == {"P01/run1", "P01/run2.bag", "P01/twice", "P01/missing.bag",
+                              "trials.csv line 7", "P01/badlevel", "P01/unlisted"}
+    assert out.loc["P01/run1", "exclusion"] == "" and out.loc["P01/run1", "note"] == "wet"
+    assert out.loc["P01/run2.bag", "method"] == "EPTGC"
+    assert out.loc["P01/run2.bag", "delay_ms"] == 400
+    msg = out["message"]
+    assert msg["P01/twice"] == ("P01/twice: listed 2 times in the manifest trials.csv "
+                                "(lines 4, 5); keep one")
+    assert msg["P01/missing.bag"] == ("P01/missing.bag: listed in the manifest trials.csv "
+                                      "(line 6) but there is no such file in the logs folder")
+    assert msg["trials.csv line 7"] == ("trials.csv: line 7: column 'file' is empty (expected "
+                                        "the trial's path relative to the logs folder)")
+    assert msg["P01/badlevel"].startswith("trials.csv: line 8: key 'delay_ms': level '300'")
+    assert msg["P01/unlisted"] == "P01/unlisted: not listed in the manifest trials.csv"
+    assert (out.drop(["P01/run1", "P01/run2.bag"])["exclusion"] == "error").all()
+
+
+def test_manifest_inside_the_logs_folder_is_not_a_trial(tmp_path):
+    d = folder(tmp_path, "m", '[logs]\nmanifest = "trials.csv"\n')
+    tr = trial(400)
+    pd.DataFrame({"t": tr["t"], "x": tr["x"], "y": tr["y"],
+                  "steer": tr["wheel"]}).to_csv(d / "a.csv", index=False)
+    (d / "trials.csv").write_text("file,participant,method,delay_ms,repetition\n"
+                                  "a.csv,P01,DC,200,1\n")
+    out = table(d)
+    assert list(out["file"]) == ["a.csv"] and out.iloc[0]["exclusion"] == ""
+
+
+def test_manifest_protocol_errors(tmp_path):
+    with pytest.raises(UsageError, match=r"key 'logs.manifest': expected an existing file"):
+        parse_protocol(BASE + '[logs]\nmanifest = "nope.csv"\n', "p.toml", tmp_path)
+    (tmp_path / "t.csv").write_text("file,participant\n")
+    proto = parse_protocol(BASE + '[logs]\nmanifest = "t.csv"\n', "p.toml", tmp_path)
+    with pytest.raises(UsageError, match=r"t.csv: manifest has no column 'method'"):
+        metrics_table(tmp_path, proto)
+
+
+# -- protocol keys ---------------------------------------------------------------------------
+@pytest.mark.parametrize(("toml", "match"), [
+    ('[logs]\nclok = "header"\n', r"unknown key 'logs.clok'"),
+    ('[logs]\nclock = "wall"\n', r"key 'logs.clock': expected one of \['header', 'receive'\]"),
+    ('[logs]\nframe = "unreal"\n[logs.columns]\nt = "a"\nx = "b"\nsteer = "c"\n',
+     r"\[logs.columns\] needs 'y'"),
+    ('[logs]\nframe = "unity"\n[logs.columns]\nt = "a"\nx = "b"\ny = "c"\nsteer = "d"\n',
+     r"\[logs.columns\] needs 'z'"),
+    ('[logs]\ndecimal = ","\n[logs.columns]\nt = "a"\nx = "b"\ny = "c"\nsteer = "d"\n',
+     r"key 'logs.delimiter': expected a delimiter other than ','"),
+    ('[logs.topics]\nx = { topic = "/a", field = "b" }\n', r"\[logs.topics\] needs 'y'"),
+    (TOPICS + 'roll = { topic = "/a", field = "q", angle = "heading" }\n',
+     r"key 'logs.topics.roll.angle': expected one of \['yaw', 'pitch', 'roll'\]"),
+    ('[logs]\npreset = "carla"\n', r"key 'logs.preset': expected one of"),
+    ('[logs]\npreset = "opends"\n' + TOPICS, r"both 'topics' \(ROS bags\) and"),
+])
+def test_bad_logs_keys(toml, match):
+    with pytest.raises(UsageError, match=match):
+        parse_protocol(BASE + toml, "p.toml")
+
+
+def test_bad_field_path_is_an_error_row(tmp_path):
+    from trialstats.readers.bags import read_bag_columns
+
+    tr = trial(20)
+    bag = write_bag(tmp_path / "a", "mcap", tr["t"], tr["x"], tr["y"], tr["wheel"])
+    spec = parse_protocol(BASE + TOPICS.replace("axes[0]", "axes[x]")).logs
+    with pytest.raises(InputError, match=r"field 'axes\[x\]' is not a field path"):
+        read_bag_columns(bag, spec)
+    spec = parse_protocol(BASE + TOPICS.replace("axes[0]", "axes[3]")).logs
+    with pytest.raises(InputError, match=r"no '3' in axes \(it has: a list of length 1\)"):
+        read_bag_columns(bag, spec)
