@@ -22,7 +22,8 @@ def write_bag(path: Path, kind: str, t: np.ndarray, x: np.ndarray, y: np.ndarray
               wheel: np.ndarray, *, wheel_t: np.ndarray | None = None,
               quat: np.ndarray | None = None, receive_delay: float = 0.005,
               rollover: tuple[np.ndarray, np.ndarray] | None = None,
-              topics: tuple[str, ...] = (ODOM, JOY)) -> Path:
+              topics: tuple[str, ...] = (ODOM, JOY), odom_topic: str = ODOM,
+              joy_topic: str = JOY) -> Path:
     """Write one trial; ``kind`` is ``'ros1'`` (``path`` a ``.bag``), ``'sqlite3'`` or ``'mcap'``
     (``path`` a bag folder). Stamps are whole nanoseconds of ``t``."""
     from rosbags.typesys import Stores, get_typestore
@@ -72,6 +73,9 @@ def write_bag(path: Path, kind: str, t: np.ndarray, x: np.ndarray, y: np.ndarray
         for ti, v in zip(*rollover, strict=True):
             msgs.append((_ns(ti), FLAG, T["std_msgs/msg/Bool"](data=bool(v)),
                          "std_msgs/msg/Bool"))
+    names = {ODOM: odom_topic, JOY: joy_topic}
+    topics = tuple(names.get(t, t) for t in topics)
+    msgs = [(s, names.get(tp, tp), m, mt) for s, tp, m, mt in msgs]
     msgs.sort(key=lambda m: m[0])
     types = {topic: mt for _, topic, _, mt in msgs}
     if ros1:

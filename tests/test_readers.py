@@ -323,3 +323,157 @@ def test_bad_field_path_is_an_error_row(tmp_path):
     spec = parse_protocol(BASE + TOPICS.replace("axes[0]", "axes[3]")).logs
     with pytest.raises(InputError, match=r"no '3' in axes \(it has: a list of length 1\)"):
         read_bag_columns(bag, spec)
+
+
+# -- the documented examples (docs/log-format.md), each with its sample --------------------
+DOCS = Path(__file__).resolve().parents[1] / "docs" / "log-format.md"
+
+
+def _blocks(kind: str) -> dict[str, str]:
+    import re
+
+    text = DOCS.read_text()
+    pat = re.compile(rf"<!-- {kind}: (\S+) -->\n```[a-z]*\n(.*?)```", re.S)
+    return {m.group(1): m.group(2) for m in pat.finditer(text)}
+
+
+EXAMPLES, SAMPLES = _blocks("example"), _blocks("sample")
+
+
+def _arrays(tmp_path: Path, name: str, suffix: str) -> dict[str, np.ndarray]:
+    from trialstats.readers import read_trial_arrays
+
+    path = tmp_path / f"a{suffix}"
+    path.write_text(SAMPLES[name])
+    return read_trial_arrays(path, parse_protocol(BASE + EXAMPLES[name], "p.toml", tmp_path))
+
+
+def test_documented_examples_are_all_tested():
+    assert set(EXAMPLES) == {"manifest", "ros_carla_bridge", "mapped_lab_csv", "opends",
+                             "beamng", "carla_client", "tobii", "pupil_surface"}
+
+
+@pytest.mark.parametrize(("name", "suffix", "expect"), [
+    # values worked out by hand from the samples in the docs
+    ("mapped_lab_csv", ".csv", {"t": [1.0, 1.05], "x": [0.0, 0.5], "y": [-0.5, -0.5],
+                                "steer": [45.0, -45.0], "speed": [10.0, 10.0]}),
+    ("opends", ".txt", {"t": [1714644900.0, 1714644900.05], "x": [10.5, 11.0],
+                        "y": [20.25, 20.75], "steer": [45.0, -45.0], "speed": [10.0, 10.0],
+                        "throttle": [0.5, 0.5], "brake": [0.0, 0.0]}),
+    ("beamng", ".csv", {"t": [0.0, 0.05], "x": [-10.0, -10.0], "y": [5.0, 5.5],
+                        "steer": [30.0, -30.0], "speed": [10.0, 10.0],
+                        "roll": [0.5729577951308232, -0.5729577951308232],
+                        "throttle": [0.4, 0.4]}),
+    ("carla_client", ".csv", {"t": [12.5, 12.55], "x": [100.0, 100.4], "y": [2.0, 2.1],
+                              "steer": [9.0, -9.0], "speed": [8.0, 8.0]}),
+])
+def test_documented_table_examples(tmp_path, name, suffix, expect):
+    cols = _arrays(tmp_path, name, suffix)
+    for col, values in expect.items():
+        np.testing.assert_allclose(cols[col], values, rtol=1e-12, atol=1e-12, err_msg=col)
+
+
+@pytest.mark.parametrize(("name", "expect"), [
+    ("tobii", {"t": [1.0, 1.0111, 1.0222], "gaze_x": [0.5, 0.25, np.nan],
+               "gaze_y": [0.5, 0.25, np.nan]}),
+    ("pupil_surface", {"t": [1714644900.0, 1714644900.005], "gaze_x": [0.25, np.nan],
+                       "gaze_y": [0.25, np.nan]}),
+])
+def test_documented_gaze_examples(tmp_path, name, expect):
+    from trialstats.logs import read_gaze
+
+    path = tmp_path / ("a.gaze.tsv" if name == "tobii" else "a.gaze.csv")
+    path.write_text(SAMPLES[name])
+    gaze = read_gaze(path, parse_protocol(BASE + EXAMPLES[name]))
+    for col, values in expect.items():
+        np.testing.assert_allclose(gaze[col], values, rtol=1e-12, err_msg=col)
+
+
+def test_documented_manifest_example(tmp_path):
+    d = folder(tmp_path, "m", EXAMPLES["manifest"])
+    (d / "trials.csv").write_text(SAMPLES["trials.csv"])
+    (d / "P01").mkdir()
+    tr = trial(400)
+    for stem in ("dc200_r1", "dc400_r1"):
+        pd.DataFrame({"t": tr["t"], "x": tr["x"], "y": tr["y"], "steer": tr["wheel"]}).to_csv(
+            d / "P01" / f"{stem}.csv", index=False)
+    out = table(d)
+    assert list(out["file"]) == ["P01/dc200_r1.csv", "P01/dc400_r1.csv"]
+    assert list(out["delay_ms"]) == [200, 400] and list(out["session"]) == ["am", "am"]
+    assert (out["exclusion"] == "").all()
+
+
+def test_documented_ros_example(tmp_path):
+    tr = trial(400)
+    d = folder(tmp_path, "ros", EXAMPLES["ros_carla_bridge"])
+    write_bag(d / "run1", "mcap", tr["t"], tr["x"], tr["y"], tr["wheel"],
+              odom_topic="/carla/ego_vehicle/odometry", joy_topic="/joy")
+    sidecar(d / "run1.json")
+    native = folder(tmp_path, "native", "")
+    pd.DataFrame({"t": tr["t"], "x": tr["x"], "y": tr["y"], "steer": tr["wheel"] * 450.0,
+                  "speed": 5.0}).to_parquet(native / "run1.parquet")
+    sidecar(native / "run1.json")
+    got, ref = table(d).iloc[0], table(native).iloc[0]
+    assert got["exclusion"] == ""
+    for metric in ("D2C", "TCT", "SE"):
+        assert rel_close(got[metric], ref[metric])
+
+
+def test_gaze_export_errors(tmp_path):
+    from trialstats.logs import read_gaze
+
+    p = tmp_path / "a.gaze.tsv"
+    p.write_text("Recording timestamp\tGaze X\n1\t2\n")
+    proto = parse_protocol(BASE + EXAMPLES["tobii"])
+    with pytest.raises(InputError, match=r"a.gaze.tsv: no column 'Gaze point X' "
+                                         r"\(logs.gaze.format = 'tobii'\)"):
+        read_gaze(p, proto)
+    with pytest.raises(UsageError, match=r"format 'tobii' needs 'logs.gaze.screen_px'"):
+        parse_protocol(BASE + '[logs.gaze]\nformat = "tobii"\n')
+    with pytest.raises(UsageError, match=r"key 'logs.gaze.origin'"):
+        parse_protocol(BASE + '[logs.gaze]\nformat = "pupil_surface"\n')
+
+
+def test_tobii_bare_timestamp_is_microseconds_and_companions_are_not_trials(tmp_path):
+    from trialstats.logs import read_gaze
+
+    d = folder(tmp_path, "g", '[logs.gaze]\nformat = "tobii"\nscreen_px = [100, 100]\n')
+    tr = trial(400)
+    pd.DataFrame({"t": tr["t"], "x": tr["x"], "y": tr["y"], "steer": tr["wheel"]}).to_csv(
+        d / "a.csv", index=False)
+    sidecar(d / "a.json")
+    (d / "a.gaze.tsv").write_text("Recording timestamp\tGaze point X\tGaze point Y\n"
+                                  "2500000\t50\t25\n2511000\t10\t90\n")
+    gaze = read_gaze(d / "a.gaze.tsv", load_protocol(d / "protocol.toml"))
+    np.testing.assert_allclose(gaze["t"], [2.5, 2.511])
+    np.testing.assert_allclose(gaze["gaze_x"], [0.5, 0.1])
+    assert list(table(d)["file"]) == ["a.csv"]
+
+
+def test_mapped_unity_frame_comment_and_missing_column(tmp_path):
+    from trialstats.readers import read_trial_arrays
+
+    proto = parse_protocol(BASE + """
+[logs]
+frame = "unity"
+comment = "#"
+[logs.columns]
+t = "time"
+x = "px"
+z = "pz"
+steer = { column = "wheel", offset = -1.0 }
+rollover = "flipped"
+""")
+    p = tmp_path / "a.tsv"
+    p.write_text("# unity export\ntime\tpx\tpy\tpz\twheel\tflipped\n"
+                 "0\t1\t9\t2\t1\tfalse\n0.1\t3\t9\t4\t2\ttrue\n")
+    cols = read_trial_arrays(p, proto)
+    np.testing.assert_allclose(cols["x"], [1, 3])
+    np.testing.assert_allclose(cols["y"], [2, 4])  # unity: the ground plane is x-z
+    np.testing.assert_allclose(cols["steer"], [0, 1])
+    np.testing.assert_allclose(cols["rollover"], [0, 1])
+    p.write_text("time\tpx\tpz\n0\t1\t2\n")
+    with pytest.raises(InputError, match=r"a.tsv: no column 'wheel' \(mapped to 'steer' by "
+                                         r"logs.columns.steer\); the file has 'time', 'px', "
+                                         r"'pz'"):
+        read_trial_arrays(p, proto)

@@ -518,11 +518,13 @@ def match_sidecar(raw: Mapping[str, Any], protocol: Protocol,
 
 
 # -- gaze --------------------------------------------------------------------------------------
-def read_gaze(path: str | Path) -> pd.DataFrame:
+def read_gaze(path: str | Path, protocol: Protocol | None = None) -> pd.DataFrame:
     """Read a gaze companion (``t``, ``gaze_x``, ``gaze_y``; normalized screen coordinates).
 
     ``t`` must be finite and strictly increasing; gaze coordinates may be missing (a blink or a
     lost track). Raises :class:`~trialstats.errors.InputError` naming the file and the problem.
+    With a ``protocol`` whose ``[logs.gaze] format`` names an export (Tobii Pro Lab, Pupil Labs),
+    the file is read as that export and converted (trialstats.readers.gaze_exports).
 
     >>> import tempfile, pathlib
     >>> p = pathlib.Path(tempfile.mkdtemp()) / "trial.gaze.csv"
@@ -533,12 +535,18 @@ def read_gaze(path: str | Path) -> pd.DataFrame:
     1  0.011     NaN     NaN
     """
     path = Path(path)
-    if trial_suffix(path) is None:
+    if protocol is not None and protocol.logs.gaze.format != "native":
+        from trialstats.readers.gaze_exports import read_gaze_export
+
+        gaze = read_gaze_export(path, protocol.logs.gaze)
+        raw = {c: gaze[c] for c in GAZE_COLUMNS}
+    elif trial_suffix(path) is None:
         raise InputError(f"{path}: not a gaze file (expected .gaze.csv, .gaze.csv.gz or "
                          ".gaze.parquet)")
+    else:
+        raw = _read_columns(path)
     import pandas as pd
 
-    raw = _read_columns(path)
     for col in GAZE_COLUMNS:
         if col not in raw:
             raise InputError(f"{path}: missing required column '{col}' (required: "
