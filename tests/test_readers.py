@@ -477,3 +477,38 @@ rollover = "flipped"
                                          r"logs.columns.steer\); the file has 'time', 'px', "
                                          r"'pz'"):
         read_trial_arrays(p, proto)
+
+
+@pytest.mark.parametrize("clock", ["header", "receive"])
+def test_fast_cdr_path_equals_rosbags_deserializer(tmp_path, monkeypatch, clock):
+    """trialstats.readers.cdr reads the same numbers as deserializing every message."""
+    import trialstats.readers.bags as bags
+
+    n = 60
+    t = 5.0 + np.arange(n) * 0.02
+    yaw = np.linspace(-2.0, 2.0, n)
+    quat = np.column_stack([0 * yaw, 0 * yaw, np.sin(yaw / 2), np.cos(yaw / 2)])
+    bag = write_bag(tmp_path / "a", "sqlite3", t, np.cos(t), np.sin(t),
+                    np.float32(np.linspace(-1, 1, n)).astype(float),
+                    wheel_t=t + 0.007, quat=quat, rollover=(t[::7], np.arange(len(t[::7])) % 2))
+    toml = BASE + TOPICS.replace("[logs.topics]", f'[logs]\nclock = "{clock}"\n[logs.topics]') \
+        + ROLL.replace('"roll"', '"yaw"').replace("roll =", "steer_applied =") + (
+        f'speed = {{ topic = "{ODOM}", field = "twist.twist.linear" }}\n'
+        f'throttle = {{ topic = "{JOY}", field = "header.stamp.nanosec", scale = 1e-9 }}\n')
+    if clock == "receive":  # a Bool has no header
+        toml += f'rollover = {{ topic = "{FLAG}", field = "data" }}\n'
+    else:
+        with pytest.raises(InputError, match=f"topic '{FLAG}' has no header"):
+            bags.read_bag_columns(bag, parse_protocol(
+                toml + f'rollover = {{ topic = "{FLAG}", field = "data" }}\n').logs)
+    spec = parse_protocol(toml).logs
+    calls = []
+    real = bags._fast
+    monkeypatch.setattr(bags, "_fast", lambda *a: calls.append(1) or real(*a))
+    fast = {k: v.to_numpy() for k, v in bags.read_bag_columns(bag, spec).items()}
+    assert calls and all(c == 1 for c in calls)
+    monkeypatch.setattr(bags, "_fast", lambda *a: None)
+    slow = {k: v.to_numpy() for k, v in bags.read_bag_columns(bag, spec).items()}
+    assert fast.keys() == slow.keys() and len(fast["t"]) > 50
+    for key in fast:
+        np.testing.assert_array_equal(fast[key], slow[key], err_msg=key)

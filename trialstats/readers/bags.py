@@ -123,6 +123,8 @@ class _Extract:
     def finish(self, stamps: np.ndarray) -> np.ndarray:
         if self.kind == "quat":
             q = np.asarray(self.values, dtype=float).reshape(-1, 4)
+            if q.shape[0] == 0:
+                return np.zeros(0)
             norm = np.linalg.norm(q, axis=1)
             bad = ~(norm > 0) | ~np.isfinite(norm)
             if bad.any():
@@ -178,7 +180,6 @@ def read_bag_columns(path: str | Path, spec: LogsSpec) -> dict[str, Any]:
     for column, tmap in spec.topics.items():
         if not tmap.from_path:
             by_topic.setdefault(tmap.topic, []).append(_Extract(column, tmap, path))
-    stamps: dict[str, list[int]] = {topic: [] for topic in by_topic}
     try:
         reader = _open(path)
         reader.open()
@@ -187,6 +188,7 @@ def read_bag_columns(path: str | Path, spec: LogsSpec) -> dict[str, Any]:
             raise
         raise InputError(f"{path}: not a readable ROS bag ({type(exc).__name__}: "
                          f"{_first_line(exc)})") from None
+    stamps: dict[str, np.ndarray] = {}
     try:
         have = sorted({c.topic for c in reader.connections})
         conns = [c for c in reader.connections if c.topic in by_topic]
@@ -195,27 +197,86 @@ def read_bag_columns(path: str | Path, spec: LogsSpec) -> dict[str, Any]:
                 raise InputError(f"{path}: no topic '{topic}' (logs.topics."
                                  f"{extracts[0].column}); the bag has: "
                                  f"{', '.join(have) or 'no topics'}")
-        header = spec.clock == "header"
-        deserialize = reader.deserialize
+        raws: dict[str, list[bytes]] = {topic: [] for topic in by_topic}
+        log_ns: dict[str, list[int]] = {topic: [] for topic in by_topic}
+        types: dict[str, str] = {}
         try:
-            for conn, log_ns, raw in reader.messages(connections=conns):
-                msg = deserialize(raw, conn.msgtype)
-                topic = conn.topic
-                stamps[topic].append(_stamp_ns(msg, topic, path) if header else log_ns)
-                for ex in by_topic[topic]:
-                    ex.take(msg)
+            for conn, t_ns, raw in reader.messages(connections=conns):
+                raws[conn.topic].append(raw)
+                log_ns[conn.topic].append(t_ns)
+                if types.setdefault(conn.topic, conn.msgtype) != conn.msgtype:
+                    raise InputError(f"{path}: topic '{conn.topic}' has two message types "
+                                     f"({types[conn.topic]}, {conn.msgtype})")
         except InputError:
             raise
-        except Exception as exc:  # a truncated chunk or a message that does not decode
+        except Exception as exc:  # a truncated chunk
             raise InputError(f"{path}: cannot read the bag's messages ({type(exc).__name__}: "
                              f"{_first_line(exc)})") from None
+        header = spec.clock == "header"
+        for topic, extracts in by_topic.items():
+            msgtype = types.get(topic, "")
+            # ROS 2 (CDR) messages: numpy over all of them at once; else, or where that
+            # cannot be sure of the layout, rosbags' deserializer message by message
+            stamp_ns = _fast(raws[topic], msgtype, reader.typestore, extracts, header) \
+                if reader.is2 else None
+            if stamp_ns is None:
+                stamp_ns = _slow(path, topic, raws[topic], msgtype, reader, extracts, header)
+            stamps[topic] = stamp_ns if header else np.asarray(log_ns[topic], dtype=np.int64)
     finally:
         reader.close()
     return _assemble(path, spec, by_topic, stamps, pa)
 
 
+def _fast(raws: list[bytes], msgtype: str, typestore: Any, extracts: list[_Extract],
+          header: bool) -> np.ndarray | None:
+    """Fill the extracts of one topic with trialstats.readers.cdr; returns the header stamps
+    (ns; empty unless ``header``), or None where the fast path does not apply."""
+    from trialstats.readers.cdr import Unsupported, leaf_kind, read_fields
+
+    if not raws:
+        return None
+    try:
+        leaves: dict[_Extract, tuple[str, list[tuple[str | int, ...]]]] = {
+            ex: leaf_kind(typestore, msgtype, ex.tokens) for ex in extracts}
+        want = [leaf for _, paths in leaves.values() for leaf in paths]
+        stamp_paths = [("header", "stamp", "sec"), ("header", "stamp", "nanosec")]
+        got = read_fields(raws, msgtype, typestore, want + (stamp_paths if header else []))
+    except Unsupported:
+        return None
+    for ex, (kind, paths) in leaves.items():
+        if (ex.tmap.angle is not None) != (kind == "quat"):
+            return None  # the slow path words the error
+        ex.kind = kind
+        ex.values = np.column_stack([got[p] for p in paths]) if kind != "number" \
+            else got[paths[0]]
+    if not header:
+        return np.zeros(0, dtype=np.int64)
+    return (got[stamp_paths[0]].astype(np.int64) * 1_000_000_000
+            + got[stamp_paths[1]].astype(np.int64))
+
+
+def _slow(path: Path, topic: str, raws: list[bytes], msgtype: str, reader: Any,
+          extracts: list[_Extract], header: bool) -> np.ndarray:
+    """Deserialize each message with rosbags and fill the extracts; the header stamps (ns)."""
+    out: list[int] = []
+    deserialize = reader.deserialize
+    for ex in extracts:
+        ex.kind, ex.values = None, []
+    for raw in raws:
+        try:
+            msg = deserialize(raw, msgtype)
+        except Exception as exc:  # a message that does not decode
+            raise InputError(f"{path}: topic '{topic}': a message does not decode "
+                             f"({type(exc).__name__}: {_first_line(exc)})") from None
+        if header:
+            out.append(_stamp_ns(msg, topic, path))
+        for ex in extracts:
+            ex.take(msg)
+    return np.asarray(out, dtype=np.int64)
+
+
 def _assemble(path: Path, spec: LogsSpec, by_topic: dict[str, list[_Extract]],
-              stamps: dict[str, list[int]], pa: Any) -> dict[str, Any]:
+              stamps: dict[str, np.ndarray], pa: Any) -> dict[str, Any]:
     series: dict[str, tuple[np.ndarray, np.ndarray]] = {}
     for topic, extracts in by_topic.items():
         ns = np.asarray(stamps[topic], dtype=np.int64)
