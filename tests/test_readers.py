@@ -6,6 +6,7 @@ pandas. The reference for "the same metrics" is the same trial as a native Parqu
 
 from __future__ import annotations
 
+import io
 import json
 import math
 from pathlib import Path
@@ -512,3 +513,35 @@ def test_fast_cdr_path_equals_rosbags_deserializer(tmp_path, monkeypatch, clock)
     assert fast.keys() == slow.keys() and len(fast["t"]) > 50
     for key in fast:
         np.testing.assert_array_equal(fast[key], slow[key], err_msg=key)
+
+
+def test_mapped_row_names_parquet_gzip_and_pupil_scene(tmp_path):
+    from trialstats.logs import read_gaze
+    from trialstats.readers import read_trial_arrays
+
+    proto = parse_protocol(BASE + EXAMPLES["opends"])
+    p = tmp_path / "a.txt"
+    lines = SAMPLES["opends"].splitlines()
+    # the second data row goes back in time: it is line 6 of the file
+    p.write_text("\n".join([*lines[:4], lines[5], lines[4]]) + "\n")
+    with pytest.raises(InputError, match=r"a.txt: line 6: t goes back"):
+        read_trial_arrays(p, proto)
+    # the same mapping reads a Parquet file and a gzipped CSV
+    table_proto = parse_protocol(BASE + EXAMPLES["carla_client"])
+    df = pd.read_csv(io.StringIO(SAMPLES["carla_client"]))
+    df.to_parquet(tmp_path / "b.parquet")
+    df.to_csv(tmp_path / "c.csv.gz", index=False, compression="gzip")
+    for name in ("b.parquet", "c.csv.gz"):
+        cols = read_trial_arrays(tmp_path / name, table_proto)
+        np.testing.assert_allclose(cols["y"], [2.0, 2.1])
+        np.testing.assert_allclose(cols["steer"], [9.0, -9.0])
+    # Pupil Cloud / Neon gaze.csv in scene-camera pixels
+    g = tmp_path / "a.gaze.csv"
+    g.write_text("section id,recording id,timestamp [ns],gaze x [px],gaze y [px],worn\n"
+                 "s,r,2000000000,800,300,1\ns,r,2004000000,400,900,0\n")
+    proto = parse_protocol(BASE + '[logs.gaze]\nformat = "pupil_scene"\n'
+                                  'screen_px = [1600, 1200]\n')
+    gaze = read_gaze(g, proto)
+    np.testing.assert_allclose(gaze["t"], [2.0, 2.004])
+    np.testing.assert_allclose(gaze["gaze_x"], [0.5, np.nan])
+    np.testing.assert_allclose(gaze["gaze_y"], [0.25, np.nan])

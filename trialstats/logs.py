@@ -78,8 +78,10 @@ def is_gaze_file(path: str | Path) -> bool:
 
 
 def sidecar_path(trial: str | Path) -> Path:
-    """``<stem>.json`` beside the trial log."""
+    """``<stem>.json`` beside the trial log (``<name>.json`` beside a ROS 2 bag folder)."""
     trial = Path(trial)
+    if trial_suffix(trial, ANY_SUFFIXES) is None and trial.is_dir():
+        return trial.with_name(trial.name + ".json")
     return trial.with_name(trial_stem(trial) + ".json")
 
 
@@ -262,15 +264,22 @@ def first_line(exc: BaseException) -> str:
     return text[0] if text else type(exc).__name__
 
 
-def _row_name(path: Path, i: int) -> str:
+def _row_name(path: Path, i: int, rows: int | str | None = None) -> str:
     # CSV rows are named by their line in the file (the header is line 1); Parquet files and
-    # in-memory frames (validate_log) by their 0-based index, as pandas shows them
+    # in-memory frames (validate_log) by their 0-based index, as pandas shows them. Other
+    # readers say where their first data row is (an int: its line) or "data row" (1-based rows
+    # of a text whose comment lines make line numbers unknown)
+    if isinstance(rows, int):
+        return f"line {rows + i}"
+    if rows == "data row":
+        return f"data row {i + 1}"
     if path.name.endswith((".csv", ".csv.gz")):
         return f"line {i + 2}"
     return f"row {i}"
 
 
-def _float_column(values: Any, col: str, path: Path, allow_missing: bool) -> np.ndarray:
+def _float_column(values: Any, col: str, path: Path, allow_missing: bool,
+                  rows: int | str | None = None) -> np.ndarray:
     num = None
     if _is_arrow(values):
         import pyarrow as pa
@@ -293,7 +302,7 @@ def _float_column(values: Any, col: str, path: Path, allow_missing: bool) -> np.
         bad_text = np.isnan(num) & values.notna().to_numpy()
         if bad_text.any():
             i = int(np.flatnonzero(bad_text)[0])
-            raise InputError(f"{path}: {_row_name(path, i)}: column '{col}': expected a "
+            raise InputError(f"{path}: {_row_name(path, i, rows)}: column '{col}': expected a "
                              f"number, got {values.iloc[i]!r}")
     if np.isfinite(num).all():
         return num
@@ -301,16 +310,18 @@ def _float_column(values: Any, col: str, path: Path, allow_missing: bool) -> np.
     if bad.any():
         i = int(np.flatnonzero(bad)[0])
         what = "missing" if np.isnan(num[i]) else "not finite"
-        raise InputError(f"{path}: {_row_name(path, i)}: column '{col}': value {what}, "
+        raise InputError(f"{path}: {_row_name(path, i, rows)}: column '{col}': value {what}, "
                          "expected a finite number")
     return num
 
 
-def read_log_arrays(path: str | Path, raw: RawColumns | None = None) -> dict[str, np.ndarray]:
+def read_log_arrays(path: str | Path, raw: RawColumns | None = None, *,
+                    rows: int | str | None = None) -> dict[str, np.ndarray]:
     """The known columns of a trial log, validated, as float64 arrays (see :func:`read_log`).
 
     Required ``t``, ``x``, ``y``, ``steer``: finite numbers, ``t`` strictly increasing, at
-    least two rows. Optional ``speed``, ``throttle``, ``brake``, ``steer_applied``, ``roll``,
+    least two rows (``rows``: how a reader of another format names them in errors, see
+    ``_row_name``). Optional ``speed``, ``throttle``, ``brake``, ``steer_applied``, ``roll``,
     ``rollover`` (0 or 1) may have missing values (NaN). Other columns are not returned.
 
     >>> import tempfile, pathlib
@@ -332,25 +343,25 @@ def read_log_arrays(path: str | Path, raw: RawColumns | None = None) -> dict[str
     n = len(raw["t"])
     if n < 2:
         raise InputError(f"{path}: {n} data rows, expected at least 2")
-    out = {col: _float_column(raw[col], col, path, allow_missing=False)
+    out = {col: _float_column(raw[col], col, path, allow_missing=False, rows=rows)
            for col in REQUIRED_COLUMNS}
     for col in OPTIONAL_COLUMNS:
         if col in raw:
-            out[col] = _float_column(raw[col], col, path, allow_missing=True)
+            out[col] = _float_column(raw[col], col, path, allow_missing=True, rows=rows)
     t = out["t"]
     back = t[1:] <= t[:-1]
     if back.any():
         i = int(np.flatnonzero(back)[0]) + 1
         how = "repeats" if t[i] == t[i - 1] else "goes back"
-        raise InputError(f"{path}: {_row_name(path, i)}: t {how} ({t[i]:g} after "
+        raise InputError(f"{path}: {_row_name(path, i, rows)}: t {how} ({t[i]:g} after "
                          f"{t[i - 1]:g}), expected strictly increasing time")
     if "rollover" in out:
         r = out["rollover"]
         bad = (r != 0) & (r != 1) & ~np.isnan(r)
         if bad.any():
             i = int(np.flatnonzero(bad)[0])
-            raise InputError(f"{path}: {_row_name(path, i)}: column 'rollover': expected 0 or "
-                             f"1, got {r[i]:g}")
+            raise InputError(f"{path}: {_row_name(path, i, rows)}: column 'rollover': "
+                             f"expected 0 or 1, got {r[i]:g}")
     return out
 
 

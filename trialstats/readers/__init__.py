@@ -32,7 +32,8 @@ def read_trial_arrays(path: str | Path, protocol: Protocol) -> dict[str, np.ndar
 
         return read_log_arrays(path, read_bag_columns(path, protocol.logs))
     if kind == "table":
-        from trialstats.readers.mapped import read_mapped_columns
+        from trialstats.readers.mapped import read_mapped_columns, row_names
 
-        return read_log_arrays(path, read_mapped_columns(path, protocol.logs))
+        return read_log_arrays(path, read_mapped_columns(path, protocol.logs),
+                               rows=row_names(path, protocol.logs))
     return read_log_arrays(path)

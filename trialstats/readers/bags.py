@@ -241,7 +241,7 @@ def _fast(raws: list[bytes], msgtype: str, typestore: Any, extracts: list[_Extra
         want = [leaf for _, paths in leaves.values() for leaf in paths]
         stamp_paths = [("header", "stamp", "sec"), ("header", "stamp", "nanosec")]
         got = read_fields(raws, msgtype, typestore, want + (stamp_paths if header else []))
-    except Unsupported:
+    except (Unsupported, KeyError):  # KeyError: a type the typestore does not define
         return None
     for ex, (kind, paths) in leaves.items():
         if (ex.tmap.angle is not None) != (kind == "quat"):

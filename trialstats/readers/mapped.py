@@ -96,6 +96,22 @@ def _numeric(df: Any, column: str, path: Path, what: str) -> np.ndarray:
     return num
 
 
+def row_names(path: Path, spec: LogsSpec) -> int | str | None:
+    """How errors name a mapped file's rows: the line of the first data row where it is known
+    (the header is line ``skip_lines + 1``), "data row" (1-based) where comment lines make it
+    unknown, None (0-based "row") for Parquet.
+
+    >>> from trialstats.readers.spec import LogsSpec
+    >>> row_names(Path("a.txt"), LogsSpec(skip_lines=4, header=False, names=("t",)))
+    5
+    """
+    if path.name.endswith(".parquet"):
+        return None
+    if spec.comment is not None:
+        return "data row"
+    return spec.skip_lines + (2 if spec.header else 1)
+
+
 def read_mapped_columns(path: str | Path, spec: LogsSpec) -> dict[str, Any]:
     """The trial columns of a mapped table as Arrow arrays, in trialstats' units and frame.
 
