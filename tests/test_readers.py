@@ -126,6 +126,9 @@ def test_clock_header_or_receive(tmp_path):
     receive = parse_protocol(BASE + TOPICS.replace("[logs.topics]",
                                                    "[logs]\nclock = \"receive\"\n"
                                                    "[logs.topics]")).logs
+    unreal = parse_protocol(BASE + TOPICS.replace("[logs.topics]", "[logs]\nframe = \"unreal\"\n"
+                                                  "[logs.topics]")).logs
+    np.testing.assert_array_equal(read_bag_columns(bag, unreal)["y"].to_numpy(), -tr["y"])
     th = read_bag_columns(bag, header)["t"].to_numpy()
     tr_ = read_bag_columns(bag, receive)["t"].to_numpy()
     np.testing.assert_allclose(th, tr["t"], rtol=0, atol=1e-12)
@@ -306,6 +309,7 @@ def test_manifest_protocol_errors(tmp_path):
     (TOPICS + 'roll = { topic = "/a", field = "q", angle = "heading" }\n',
      r"key 'logs.topics.roll.angle': expected one of \['yaw', 'pitch', 'roll'\]"),
     ('[logs]\npreset = "carla"\n', r"key 'logs.preset': expected one of"),
+    ('[logs]\nframe = "unity"\n' + TOPICS, r"key 'logs.frame': expected 'none' or 'unreal'"),
     ('[logs]\npreset = "opends"\n' + TOPICS, r"both 'topics' \(ROS bags\) and"),
 ])
 def test_bad_logs_keys(toml, match):
@@ -346,7 +350,8 @@ def _arrays(tmp_path: Path, name: str, suffix: str) -> dict[str, np.ndarray]:
 
     path = tmp_path / f"a{suffix}"
     path.write_text(SAMPLES[name])
-    return read_trial_arrays(path, parse_protocol(BASE + EXAMPLES[name], "p.toml", tmp_path))
+    proto = parse_protocol(BASE + EXAMPLES[name], "p.toml", tmp_path)
+    return read_trial_arrays(path, protocol=proto)
 
 
 def test_documented_examples_are_all_tested():
@@ -385,7 +390,7 @@ def test_documented_gaze_examples(tmp_path, name, expect):
 
     path = tmp_path / ("a.gaze.tsv" if name == "tobii" else "a.gaze.csv")
     path.write_text(SAMPLES[name])
-    gaze = read_gaze(path, parse_protocol(BASE + EXAMPLES[name]))
+    gaze = read_gaze(path, protocol=parse_protocol(BASE + EXAMPLES[name]))
     for col, values in expect.items():
         np.testing.assert_allclose(gaze[col], values, rtol=1e-12, err_msg=col)
 
@@ -428,7 +433,7 @@ def test_gaze_export_errors(tmp_path):
     proto = parse_protocol(BASE + EXAMPLES["tobii"])
     with pytest.raises(InputError, match=r"a.gaze.tsv: no column 'Gaze point X' "
                                          r"\(logs.gaze.format = 'tobii'\)"):
-        read_gaze(p, proto)
+        read_gaze(p, protocol=proto)
     with pytest.raises(UsageError, match=r"format 'tobii' needs 'logs.gaze.screen_px'"):
         parse_protocol(BASE + '[logs.gaze]\nformat = "tobii"\n')
     with pytest.raises(UsageError, match=r"key 'logs.gaze.origin'"):
@@ -445,7 +450,7 @@ def test_tobii_bare_timestamp_is_microseconds_and_companions_are_not_trials(tmp_
     sidecar(d / "a.json")
     (d / "a.gaze.tsv").write_text("Recording timestamp\tGaze point X\tGaze point Y\n"
                                   "2500000\t50\t25\n2511000\t10\t90\n")
-    gaze = read_gaze(d / "a.gaze.tsv", load_protocol(d / "protocol.toml"))
+    gaze = read_gaze(d / "a.gaze.tsv", protocol=load_protocol(d / "protocol.toml"))
     np.testing.assert_allclose(gaze["t"], [2.5, 2.511])
     np.testing.assert_allclose(gaze["gaze_x"], [0.5, 0.1])
     assert list(table(d)["file"]) == ["a.csv"]
@@ -468,7 +473,7 @@ rollover = "flipped"
     p = tmp_path / "a.tsv"
     p.write_text("# unity export\ntime\tpx\tpy\tpz\twheel\tflipped\n"
                  "0\t1\t9\t2\t1\tfalse\n0.1\t3\t9\t4\t2\ttrue\n")
-    cols = read_trial_arrays(p, proto)
+    cols = read_trial_arrays(p, protocol=proto)
     np.testing.assert_allclose(cols["x"], [1, 3])
     np.testing.assert_allclose(cols["y"], [2, 4])  # unity: the ground plane is x-z
     np.testing.assert_allclose(cols["steer"], [0, 1])
@@ -477,7 +482,7 @@ rollover = "flipped"
     with pytest.raises(InputError, match=r"a.tsv: no column 'wheel' \(mapped to 'steer' by "
                                          r"logs.columns.steer\); the file has 'time', 'px', "
                                          r"'pz'"):
-        read_trial_arrays(p, proto)
+        read_trial_arrays(p, protocol=proto)
 
 
 @pytest.mark.parametrize("clock", ["header", "receive"])
@@ -525,14 +530,14 @@ def test_mapped_row_names_parquet_gzip_and_pupil_scene(tmp_path):
     # the second data row goes back in time: it is line 6 of the file
     p.write_text("\n".join([*lines[:4], lines[5], lines[4]]) + "\n")
     with pytest.raises(InputError, match=r"a.txt: line 6: t goes back"):
-        read_trial_arrays(p, proto)
+        read_trial_arrays(p, protocol=proto)
     # the same mapping reads a Parquet file and a gzipped CSV
     table_proto = parse_protocol(BASE + EXAMPLES["carla_client"])
     df = pd.read_csv(io.StringIO(SAMPLES["carla_client"]))
     df.to_parquet(tmp_path / "b.parquet")
     df.to_csv(tmp_path / "c.csv.gz", index=False, compression="gzip")
     for name in ("b.parquet", "c.csv.gz"):
-        cols = read_trial_arrays(tmp_path / name, table_proto)
+        cols = read_trial_arrays(tmp_path / name, protocol=table_proto)
         np.testing.assert_allclose(cols["y"], [2.0, 2.1])
         np.testing.assert_allclose(cols["steer"], [9.0, -9.0])
     # Pupil Cloud / Neon gaze.csv in scene-camera pixels
@@ -541,7 +546,30 @@ def test_mapped_row_names_parquet_gzip_and_pupil_scene(tmp_path):
                  "s,r,2000000000,800,300,1\ns,r,2004000000,400,900,0\n")
     proto = parse_protocol(BASE + '[logs.gaze]\nformat = "pupil_scene"\n'
                                   'screen_px = [1600, 1200]\n')
-    gaze = read_gaze(g, proto)
+    gaze = read_gaze(g, protocol=proto)
     np.testing.assert_allclose(gaze["t"], [2.0, 2.004])
     np.testing.assert_allclose(gaze["gaze_x"], [0.5, np.nan])
     np.testing.assert_allclose(gaze["gaze_y"], [0.25, np.nan])
+
+
+def test_cli_metrics_on_bags_and_the_missing_extra(tmp_path, monkeypatch, capsys):
+    import sys
+
+    from trialstats.cli import main
+
+    tr = trial(400)
+    d = folder(tmp_path, "cli", TOPICS)
+    write_bag(d / "run1", "mcap", tr["t"], tr["x"], tr["y"], tr["wheel"])
+    sidecar(d / "run1.json")
+    out = tmp_path / "m.csv"
+    assert main(["metrics", str(d), "-o", str(out)]) == 0
+    got = pd.read_csv(out)
+    assert list(got["file"]) == ["run1"] and bool(got["valid"].iloc[0])
+    # without rosbags: one usage error saying how to install it, exit 2
+    monkeypatch.setitem(sys.modules, "rosbags.highlevel", None)
+    capsys.readouterr()
+    assert main(["metrics", str(d), "-o", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.endswith("reading ROS bags needs the optional dependency 'rosbags': "
+                        "pip install 'trialstats[ros]' (or pip install rosbags)")
+    assert "\n" not in err

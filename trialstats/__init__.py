@@ -37,6 +37,8 @@ _EXPORTS = {
     "read_log": "trialstats.logs",
     "read_sidecar": "trialstats.logs",
     "read_gaze": "trialstats.logs",
+    "read_trial_arrays": "trialstats.readers",
+    "LogsSpec": "trialstats.readers.spec",
     "trial_metrics": "trialstats.metrics",
     "d2c": "trialstats.metrics",
     "tct": "trialstats.metrics",

@@ -529,7 +529,7 @@ def match_sidecar(raw: Mapping[str, Any], protocol: Protocol,
 
 
 # -- gaze --------------------------------------------------------------------------------------
-def read_gaze(path: str | Path, protocol: Protocol | None = None) -> pd.DataFrame:
+def read_gaze(path: str | Path, *, protocol: Protocol | None = None) -> pd.DataFrame:
     """Read a gaze companion (``t``, ``gaze_x``, ``gaze_y``; normalized screen coordinates).
 
     ``t`` must be finite and strictly increasing; gaze coordinates may be missing (a blink or a

@@ -77,7 +77,7 @@ def analyze_files(paths: Sequence[Path], logs_dir: Path, protocol: Protocol,
         log = None
         try:
             # numpy, not pandas: this runs for every trial
-            log = read_trial_arrays(path, protocol)
+            log = read_trial_arrays(path, protocol=protocol)
         except InputError as exc:
             errs.append(str(exc))
         except Exception as exc:  # a file no check foresaw must not stop a run of thousands

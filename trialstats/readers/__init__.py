@@ -20,7 +20,7 @@ if TYPE_CHECKING:
     from trialstats.protocol import Protocol
 
 
-def read_trial_arrays(path: str | Path, protocol: Protocol) -> dict[str, np.ndarray]:
+def read_trial_arrays(path: str | Path, *, protocol: Protocol) -> dict[str, np.ndarray]:
     """The validated trial columns of ``path`` (``t, x, y, steer`` and the optional ones),
     read the way the protocol's ``[logs]`` says."""
     from trialstats.logs import read_log_arrays

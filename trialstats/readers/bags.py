@@ -307,6 +307,8 @@ def _assemble(path: Path, spec: LogsSpec, by_topic: dict[str, list[_Extract]],
             out[column] = np.where(idx >= 0, vs[np.maximum(idx, 0)], np.nan)
         else:
             out[column] = np.interp(t, ts, vs, left=np.nan, right=np.nan)
+    if spec.frame == "unreal":  # a bag of CARLA's own world coordinates (not the ROS bridge)
+        out["y"] = -out["y"]
     if "speed" in spec.topics and spec.topics["speed"].from_path:
         out["speed"] = _path_speed(t, out["x"], out["y"])
     return {k: pa.array(v, type=pa.float64()) for k, v in out.items()}

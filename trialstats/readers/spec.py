@@ -349,5 +349,8 @@ def parse_logs(raw: Any, where: str, base: Path) -> LogsSpec:
             raise _err(where, "logs.columns.y", f"nothing: frame '{frame}' takes the ground "
                        "plane from x and z (y is up)")
     topics = _topic_maps(raw["topics"], where) if "topics" in raw else {}
+    if topics and frame in ("unity", "opengl"):
+        raise _err(where, "logs.frame", "'none' or 'unreal' for ROS bags (the y-up frames need "
+                   "a z column, which bags do not map)")
     return LogsSpec(manifest, clock, delimiter, decimal, skip, comment, header, tuple(names),
                     frame, preset_name, columns, topics, _parse_gaze(raw.get("gaze"), where))

@@ -95,6 +95,14 @@ def protocol_summary(protocol: Protocol, source: Source) -> dict[str, Any]:
     except ValueError:
         shown = path.name  # outside the input: the name only (no absolute paths in outputs)
     d = protocol.design
+    logs = protocol.logs
+    extra: dict[str, Any] = {}
+    if logs.manifest is not None or logs.kind != "native":
+        # what identified and read the trials is an input too (the manifest by name and hash)
+        extra["logs"] = {
+            "kind": logs.kind, "preset": logs.preset, "frame": logs.frame, "clock": logs.clock,
+            "manifest": None if logs.manifest is None else {
+                "file": logs.manifest.name, "sha256": sha256_file(logs.manifest)}}
     return {
         "file": shown,
         "sha256": sha256_file(path),
@@ -107,6 +115,7 @@ def protocol_summary(protocol: Protocol, source: Source) -> dict[str, Any]:
         "validity": dict(protocol.validity.__dict__),
         "metrics": {k: dict(v.__dict__) for k, v in protocol.metrics.items()},
         "analysis": dict(protocol.analysis.__dict__),
+        **extra,
     }
 
 
