@@ -485,8 +485,9 @@ rollover = "flipped"
         read_trial_arrays(p, protocol=proto)
 
 
+@pytest.mark.parametrize("kind", ["sqlite3", "mcap", "ros1"])
 @pytest.mark.parametrize("clock", ["header", "receive"])
-def test_fast_cdr_path_equals_rosbags_deserializer(tmp_path, monkeypatch, clock):
+def test_fast_cdr_path_equals_rosbags_deserializer(tmp_path, monkeypatch, clock, kind):
     """trialstats.readers.cdr reads the same numbers as deserializing every message."""
     import trialstats.readers.bags as bags
 
@@ -494,7 +495,8 @@ def test_fast_cdr_path_equals_rosbags_deserializer(tmp_path, monkeypatch, clock)
     t = 5.0 + np.arange(n) * 0.02
     yaw = np.linspace(-2.0, 2.0, n)
     quat = np.column_stack([0 * yaw, 0 * yaw, np.sin(yaw / 2), np.cos(yaw / 2)])
-    bag = write_bag(tmp_path / "a", "sqlite3", t, np.cos(t), np.sin(t),
+    bag = write_bag(tmp_path / ("a.bag" if kind == "ros1" else "a"), kind, t, np.cos(t),
+                    np.sin(t),
                     np.float32(np.linspace(-1, 1, n)).astype(float),
                     wheel_t=t + 0.007, quat=quat, rollover=(t[::7], np.arange(len(t[::7])) % 2))
     toml = BASE + TOPICS.replace("[logs.topics]", f'[logs]\nclock = "{clock}"\n[logs.topics]') \
@@ -508,12 +510,13 @@ def test_fast_cdr_path_equals_rosbags_deserializer(tmp_path, monkeypatch, clock)
             bags.read_bag_columns(bag, parse_protocol(
                 toml + f'rollover = {{ topic = "{FLAG}", field = "data" }}\n').logs)
     spec = parse_protocol(toml).logs
-    calls = []
+    results = []
     real = bags._fast
-    monkeypatch.setattr(bags, "_fast", lambda *a: calls.append(1) or real(*a))
+    monkeypatch.setattr(bags, "_fast", lambda *a, **k: results.append(real(*a, **k))
+                        or results[-1])
     fast = {k: v.to_numpy() for k, v in bags.read_bag_columns(bag, spec).items()}
-    assert calls and all(c == 1 for c in calls)
-    monkeypatch.setattr(bags, "_fast", lambda *a: None)
+    assert len(results) >= 2 and all(r is not None for r in results)  # the fast path ran
+    monkeypatch.setattr(bags, "_fast", lambda *a, **k: None)
     slow = {k: v.to_numpy() for k, v in bags.read_bag_columns(bag, spec).items()}
     assert fast.keys() == slow.keys() and len(fast["t"]) > 50
     for key in fast:
@@ -573,3 +576,14 @@ def test_cli_metrics_on_bags_and_the_missing_extra(tmp_path, monkeypatch, capsys
     assert err.endswith("reading ROS bags needs the optional dependency 'rosbags': "
                         "pip install 'trialstats[ros]' (or pip install rosbags)")
     assert "\n" not in err
+
+
+@pytest.mark.parametrize("module", ["spec", "mapped", "bags", "cdr", "manifest",
+                                    "gaze_exports"])
+def test_doctests(module):
+    import doctest
+    import importlib
+
+    mod = importlib.import_module(f"trialstats.readers.{module}")
+    result = doctest.testmod(mod, optionflags=doctest.NORMALIZE_WHITESPACE)
+    assert result.failed == 0

@@ -215,10 +215,10 @@ def read_bag_columns(path: str | Path, spec: LogsSpec) -> dict[str, Any]:
         header = spec.clock == "header"
         for topic, extracts in by_topic.items():
             msgtype = types.get(topic, "")
-            # ROS 2 (CDR) messages: numpy over all of them at once; else, or where that
-            # cannot be sure of the layout, rosbags' deserializer message by message
-            stamp_ns = _fast(raws[topic], msgtype, reader.typestore, extracts, header) \
-                if reader.is2 else None
+            # numpy over all messages of the topic at once; where that cannot be sure of the
+            # layout, rosbags' deserializer message by message
+            stamp_ns = _fast(raws[topic], msgtype, reader.typestore, extracts, header,
+                             ros1=not reader.is2)
             if stamp_ns is None:
                 stamp_ns = _slow(path, topic, raws[topic], msgtype, reader, extracts, header)
             stamps[topic] = stamp_ns if header else np.asarray(log_ns[topic], dtype=np.int64)
@@ -228,7 +228,7 @@ def read_bag_columns(path: str | Path, spec: LogsSpec) -> dict[str, Any]:
 
 
 def _fast(raws: list[bytes], msgtype: str, typestore: Any, extracts: list[_Extract],
-          header: bool) -> np.ndarray | None:
+          header: bool, ros1: bool = False) -> np.ndarray | None:
     """Fill the extracts of one topic with trialstats.readers.cdr; returns the header stamps
     (ns; empty unless ``header``), or None where the fast path does not apply."""
     from trialstats.readers.cdr import Unsupported, leaf_kind, read_fields
@@ -240,7 +240,8 @@ def _fast(raws: list[bytes], msgtype: str, typestore: Any, extracts: list[_Extra
             ex: leaf_kind(typestore, msgtype, ex.tokens) for ex in extracts}
         want = [leaf for _, paths in leaves.values() for leaf in paths]
         stamp_paths = [("header", "stamp", "sec"), ("header", "stamp", "nanosec")]
-        got = read_fields(raws, msgtype, typestore, want + (stamp_paths if header else []))
+        got = read_fields(raws, msgtype, typestore, want + (stamp_paths if header else []),
+                          ros1=ros1)
     except (Unsupported, KeyError):  # KeyError: a type the typestore does not define
         return None
     for ex, (kind, paths) in leaves.items():

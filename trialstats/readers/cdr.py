@@ -1,4 +1,4 @@
-"""Numeric fields of many ROS 2 (CDR) messages at once, without deserializing each message.
+"""Numeric fields of many ROS messages at once, without deserializing each message.
 
 rosbags deserializes one message into nested Python objects at a time, which costs about three
 times as long as reading the bag (benchmarks/bench_bags.py); the trial needs only a few numbers
@@ -68,9 +68,13 @@ def leaf_kind(typestore: Any, msgtype: str, tokens: Path_) -> tuple[str, list[Pa
 
 
 def read_fields(raws: Sequence[bytes], msgtype: str, typestore: Any,
-                paths: Sequence[Path_]) -> dict[Path_, np.ndarray]:
+                paths: Sequence[Path_], ros1: bool = False) -> dict[Path_, np.ndarray]:
     """The primitive fields ``paths`` of every message in ``raws`` (CDR, little-endian), as
     float64 arrays. Raises :class:`Unsupported` where it cannot be sure of the layout.
+
+    ``ros1``: the messages are ROS 1 serialized instead (little-endian, packed: no
+    encapsulation header and no alignment; a string's length counts its bytes, as in CDR,
+    where it includes the final NUL).
 
     >>> from rosbags.typesys import Stores, get_typestore
     >>> ts = get_typestore(Stores.ROS2_HUMBLE)
@@ -92,15 +96,18 @@ def read_fields(raws: Sequence[bytes], msgtype: str, typestore: Any,
     np.cumsum(lengths[:-1], out=starts[1:])
     ends = starts + lengths
     buf = np.frombuffer(b"".join(raws), dtype=np.uint8)
-    if (lengths < 4).any() or not ((buf[starts] == 0) & (buf[starts + 1] == 1)).all():
+    if ros1:
+        origin = starts
+    elif (lengths < 4).any() or not ((buf[starts] == 0) & (buf[starts + 1] == 1)).all():
         raise Unsupported  # not CDR little-endian
-    origin = starts + 4  # CDR aligns relative to the end of the encapsulation header
+    else:
+        origin = starts + 4  # CDR aligns relative to the end of the encapsulation header
     wanted = set(paths)
     out: dict[Path_, np.ndarray] = {}
     pos = origin.copy()
 
     def align(p: np.ndarray, a: int) -> np.ndarray:
-        return p if a == 1 else origin + (p - origin + a - 1) // a * a
+        return p if a == 1 or ros1 else origin + (p - origin + a - 1) // a * a
 
     def gather(p: np.ndarray, dtype: str, size: int) -> np.ndarray:
         if (p + size > ends).any():
