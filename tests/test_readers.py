@@ -232,6 +232,8 @@ def test_bag_folder_files_are_not_trials_and_bags_need_topics(tmp_path):
     write_bag(d / "run1", "sqlite3", tr["t"], tr["x"], tr["y"], tr["wheel"])
     out = table(d)
     assert list(out["file"]) == ["run1"]  # not run1/metadata.yaml, run1/run1.db3
+    with pytest.raises(UsageError, match=r"run1: is itself a ROS 2 bag"):
+        metrics_table(d / "run1", load_protocol(d / "protocol.toml"))
     assert out.iloc[0]["message"].startswith("run1: a ROS 2 bag folder, but the protocol reads "
                                              "no bags")
 

@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from trialstats.errors import InputError
+from trialstats.errors import InputError, UsageError
 from trialstats.protocol import Level, Protocol
 from trialstats.readers.spec import LogsSpec
 
@@ -132,6 +132,9 @@ def scan_folder(logs_dir: str | Path, logs: LogsSpec | None = None,
         files = [p for p in files
                  if p.name != logs.manifest.name or p.resolve() != logs.manifest]
     files, bags = collapse_bag_folders(files)
+    if logs_dir in bags:
+        raise UsageError(f"{logs_dir}: is itself a ROS 2 bag (it has metadata.yaml); give the "
+                         "folder of the bags")
     trials = _trials_of(files, logs.trial_suffixes, bags if logs.kind == "bag" else set())
     return trials, _unmatched_of(logs_dir, files, trials, bags, logs)
 
