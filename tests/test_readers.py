@@ -589,3 +589,45 @@ def test_doctests(module):
     mod = importlib.import_module(f"trialstats.readers.{module}")
     result = doctest.testmod(mod, optionflags=doctest.NORMALIZE_WHITESPACE)
     assert result.failed == 0
+
+
+def test_analyze_mapped_logs_gives_the_statistics_of_native_logs(tmp_path):
+    """`analyze` end to end: the same trials as mapped CSVs (other names, ms, CARLA's y) give
+    the same ANOVA and pairwise tables, and the sample-trial figures read them too."""
+    from test_pipeline import MINI_PROTOCOL, make_logs
+
+    from trialstats.pipeline import analyze
+
+    native = make_logs(tmp_path / "native")
+    mapped = tmp_path / "mapped"
+    mapped.mkdir()
+    (mapped / "protocol.toml").write_text(MINI_PROTOCOL + """
+[logs]
+frame = "unreal"
+[logs.columns]
+t = { column = "timestamp_ms", scale = 0.001 }
+x = { column = "PosX" }
+y = { column = "PosY" }
+steer = { column = "Wheel", scale = 2.0 }
+""")
+    for p in sorted(native.iterdir()):
+        if p.suffix == ".json":
+            (mapped / p.name).write_bytes(p.read_bytes())
+        elif p.suffix == ".csv":
+            try:
+                df = pd.read_csv(p)
+                out = pd.DataFrame({"timestamp_ms": np.round(df["t"] * 1000).astype(int),
+                                    "PosX": df["x"], "PosY": -df["y"],
+                                    "Wheel": df["steer"] / 2.0})
+                out.to_csv(mapped / p.name, index=False, float_format="%.17g")
+            except KeyError:  # the broken log stays broken
+                (mapped / p.name).write_bytes(p.read_bytes())
+    a = analyze(native, out=tmp_path / "out_native")
+    b = analyze(mapped, out=tmp_path / "out_mapped")
+    assert a.report_data and b.report_data
+    for name in ("anova.csv", "pairwise.csv"):
+        ta = pd.read_csv(tmp_path / "out_native" / name)
+        tb = pd.read_csv(tmp_path / "out_mapped" / name)
+        pd.testing.assert_frame_equal(ta, tb, rtol=1e-9)
+    figs = {p.stem for p in (tmp_path / "out_mapped" / "figures").iterdir()}
+    assert {"route", "steering"} <= figs

@@ -454,7 +454,7 @@ def sample_trials(table: pd.DataFrame, protocol: Protocol, source: Source) -> Sa
     valid trial of every method at that delay; of several repetitions the first is taken. None
     when the protocol has no method and delay factors or no participant qualifies.
     """
-    from trialstats.logs import read_log
+    from trialstats.readers import read_trial_arrays
     from trialstats.route import Route
 
     method, delay = protocol.analysis.method_factor, protocol.analysis.delay_factor
@@ -481,12 +481,13 @@ def sample_trials(table: pd.DataFrame, protocol: Protocol, source: Source) -> Sa
             route = Route.from_protocol(protocol)
             trials = []
             for m, rel in picked:
-                log = read_log(source.path / rel)
-                x, y = log["x"].to_numpy(float), log["y"].to_numpy(float)
+                # read as the metrics were: the protocol's [logs] says how (bags, mapped tables)
+                log = read_trial_arrays(source.path / rel, protocol=protocol)
+                x, y = log["x"], log["y"]
                 s, _ = route.project_path(x, y)
                 keep = s <= route.length  # up to the finish
                 trials.append(SampleTrial(str(m), rel, x[keep], y[keep], s[keep],
-                                          log["steer"].to_numpy(float)[keep]))
+                                          log["steer"][keep]))
             return Samples(subject, d, trials, route)
     return None
 
