@@ -131,8 +131,8 @@ def main(argv: list[str] | None = None) -> int:
         proto = load_protocol(folder / "protocol.toml")
         iterate_raw(folder)  # warm the page cache
         base, count = best(lambda: iterate_raw(folder), args.repeat)
-        serial, table = best(lambda: metrics_table(folder, proto, jobs=1), args.repeat)
-        parallel, _ = best(lambda: metrics_table(folder, proto), args.repeat)
+        serial, table = best(lambda: metrics_table(folder, protocol=proto, jobs=1), args.repeat)
+        parallel, _ = best(lambda: metrics_table(folder, protocol=proto), args.repeat)
         errors = int((table["exclusion"] == "error").sum())
         from importlib.metadata import version
 

@@ -65,7 +65,7 @@ def sidecar(path: Path, **over) -> None:
 
 
 def table(d: Path) -> pd.DataFrame:
-    return metrics_table(d, load_protocol(d / "protocol.toml"), jobs=1)
+    return metrics_table(d, protocol=load_protocol(d / "protocol.toml"), jobs=1)
 
 
 def rel_close(a: float, b: float, tol: float = 1e-9) -> bool:
@@ -233,7 +233,7 @@ def test_bag_folder_files_are_not_trials_and_bags_need_topics(tmp_path):
     out = table(d)
     assert list(out["file"]) == ["run1"]  # not run1/metadata.yaml, run1/run1.db3
     with pytest.raises(UsageError, match=r"run1: is itself a ROS 2 bag"):
-        metrics_table(d / "run1", load_protocol(d / "protocol.toml"))
+        metrics_table(d / "run1", protocol=load_protocol(d / "protocol.toml"))
     assert out.iloc[0]["message"].startswith("run1: a ROS 2 bag folder, but the protocol reads "
                                              "no bags")
 
@@ -294,7 +294,7 @@ def test_manifest_protocol_errors(tmp_path):
     (tmp_path / "t.csv").write_text("file,participant\n")
     proto = parse_protocol(BASE + '[logs]\nmanifest = "t.csv"\n', "p.toml", tmp_path)
     with pytest.raises(UsageError, match=r"t.csv: manifest has no column 'method'"):
-        metrics_table(tmp_path, proto)
+        metrics_table(tmp_path, protocol=proto)
 
 
 # -- protocol keys ---------------------------------------------------------------------------

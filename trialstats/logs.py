@@ -548,6 +548,15 @@ def read_gaze(path: str | Path, *, protocol: Protocol | None = None) -> pd.DataF
     0  0.000    0.51    0.48
     1  0.011     NaN     NaN
     """
+    import pandas as pd
+
+    return pd.DataFrame(read_gaze_arrays(path, protocol=protocol))
+
+
+def read_gaze_arrays(path: str | Path, *, protocol: Protocol | None = None,
+                     ) -> dict[str, np.ndarray]:
+    """:func:`read_gaze` as float64 arrays ``t``, ``gaze_x``, ``gaze_y`` (no pandas: the
+    table's worker processes read every companion for the gaze measures)."""
     path = Path(path)
     if protocol is not None and protocol.logs.gaze.format != "native":
         from trialstats.readers.gaze_exports import read_gaze_export
@@ -559,8 +568,6 @@ def read_gaze(path: str | Path, *, protocol: Protocol | None = None) -> pd.DataF
                          ".gaze.parquet)")
     else:
         raw = _read_columns(path)
-    import pandas as pd
-
     for col in GAZE_COLUMNS:
         if col not in raw:
             raise InputError(f"{path}: missing required column '{col}' (required: "
@@ -576,4 +583,4 @@ def read_gaze(path: str | Path, *, protocol: Protocol | None = None) -> pd.DataF
         i = int(np.flatnonzero(back)[0]) + 1
         raise InputError(f"{path}: {_row_name(path, i)}: t goes back or repeats "
                          f"({t[i]:g} after {t[i - 1]:g}), expected strictly increasing time")
-    return pd.DataFrame(out)
+    return out
