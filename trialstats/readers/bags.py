@@ -81,7 +81,8 @@ class _Extract:
             raise InputError(f"{path}: logs.topics.{column}: field '{tmap.field}' is not a "
                              "field path (expected names and [index], e.g. "
                              "pose.pose.position.x or axes[0])") from None
-        self.values: list[Any] = []
+        #: the raw values: a list (message by message) or an array (the numpy reader)
+        self.values: Any = []
         self.kind: str | None = None
 
     def _fail(self, what: str) -> InputError:
@@ -239,7 +240,8 @@ def _fast(raws: list[bytes], msgtype: str, typestore: Any, extracts: list[_Extra
         leaves: dict[_Extract, tuple[str, list[tuple[str | int, ...]]]] = {
             ex: leaf_kind(typestore, msgtype, ex.tokens) for ex in extracts}
         want = [leaf for _, paths in leaves.values() for leaf in paths]
-        stamp_paths = [("header", "stamp", "sec"), ("header", "stamp", "nanosec")]
+        stamp_paths: list[tuple[str | int, ...]] = [("header", "stamp", "sec"),
+                                                    ("header", "stamp", "nanosec")]
         got = read_fields(raws, msgtype, typestore, want + (stamp_paths if header else []),
                           ros1=ros1)
     except (Unsupported, KeyError):  # KeyError: a type the typestore does not define
