@@ -74,6 +74,8 @@ _EXPORTS = {
     "table_to_csv": "trialstats.table",
     "rm_anova_batch": "trialstats.stats",
     "rm_anova": "trialstats.stats",
+    "lmm": "trialstats.stats",
+    "LMMResult": "trialstats.stats",
     "run_analysis": "trialstats.stats",
     "AnalysisResult": "trialstats.stats",
     "AnalysisOptions": "trialstats.options",
