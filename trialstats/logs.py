@@ -22,8 +22,9 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from trialstats.errors import InputError
+from trialstats.errors import InputError, UsageError
 from trialstats.protocol import Level, Protocol
+from trialstats.readers.spec import LogsSpec
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -33,6 +34,10 @@ if TYPE_CHECKING:
 
 #: suffixes of trial logs, longest first so ``.csv.gz`` wins over ``.gz``
 TRIAL_SUFFIXES = (".csv.gz", ".parquet", ".csv")
+#: every suffix some protocol reads as a trial or gaze file (mapped tables, ROS bags), which the
+#: stem of a file leaves out: ``a.bag`` and ``a.gaze.tsv`` both belong to the stem ``a``
+ANY_SUFFIXES = (".csv.gz", ".parquet", ".csv", ".tsv", ".txt", ".bag", ".mcap")
+GAZE_SUFFIXES = (".parquet", ".csv.gz", ".csv", ".tsv", ".txt")
 GAZE_TAG = ".gaze"
 PROTOCOL_NAME = "protocol.toml"
 
@@ -41,14 +46,14 @@ OPTIONAL_COLUMNS = ("speed", "throttle", "brake", "steer_applied", "roll", "roll
 GAZE_COLUMNS = ("t", "gaze_x", "gaze_y")
 
 
-def trial_suffix(path: str | Path) -> str | None:
+def trial_suffix(path: str | Path, suffixes: tuple[str, ...] = TRIAL_SUFFIXES) -> str | None:
     """The trial-log suffix of ``path`` (``'.csv.gz'``, ``'.parquet'``, ``'.csv'``) or None.
 
     >>> trial_suffix("p01_r1.csv.gz"), trial_suffix("p01_r1.json")
     ('.csv.gz', None)
     """
     name = Path(path).name
-    for suffix in TRIAL_SUFFIXES:
+    for suffix in suffixes:
         if name.endswith(suffix) and len(name) > len(suffix):
             return suffix
     return None
@@ -61,19 +66,22 @@ def trial_stem(path: str | Path) -> str:
     'p01_DC_200_r1'
     """
     name = Path(path).name
-    suffix = trial_suffix(name)
+    suffix = trial_suffix(name, ANY_SUFFIXES)
     return name[: -len(suffix)] if suffix else Path(name).stem
 
 
 def is_gaze_file(path: str | Path) -> bool:
-    """True for a gaze companion such as ``a.gaze.parquet`` (not a trial of its own)."""
-    suffix = trial_suffix(path)
+    """True for a gaze companion such as ``a.gaze.parquet`` or an export renamed to
+    ``a.gaze.tsv`` (not a trial of its own)."""
+    suffix = trial_suffix(path, GAZE_SUFFIXES)
     return suffix is not None and trial_stem(path).endswith(GAZE_TAG)
 
 
 def sidecar_path(trial: str | Path) -> Path:
-    """``<stem>.json`` beside the trial log."""
+    """``<stem>.json`` beside the trial log (``<name>.json`` beside a ROS 2 bag folder)."""
     trial = Path(trial)
+    if trial_suffix(trial, ANY_SUFFIXES) is None and trial.is_dir():
+        return trial.with_name(trial.name + ".json")
     return trial.with_name(trial_stem(trial) + ".json")
 
 
@@ -81,7 +89,7 @@ def gaze_path(trial: str | Path) -> Path | None:
     """The gaze companion beside ``trial`` if one exists (Parquet preferred), else None."""
     trial = Path(trial)
     stem = trial_stem(trial)
-    for suffix in (".parquet", ".csv.gz", ".csv"):
+    for suffix in GAZE_SUFFIXES:
         candidate = trial.with_name(f"{stem}{GAZE_TAG}{suffix}")
         if candidate.is_file():
             return candidate
@@ -107,14 +115,34 @@ def _visible_files(logs_dir: Path) -> list[Path]:
     return [path for _, path in found]
 
 
-def scan_folder(logs_dir: str | Path) -> tuple[list[Path], list[tuple[Path, str]]]:
-    """:func:`discover_trials` and :func:`unmatched_files` from a single walk of the folder."""
-    files = _visible_files(Path(logs_dir))
-    return _trials_of(files), _unmatched_of(Path(logs_dir), files)
+def scan_folder(logs_dir: str | Path, logs: LogsSpec | None = None,
+                ) -> tuple[list[Path], list[tuple[Path, str]]]:
+    """:func:`discover_trials` and :func:`unmatched_files` from a single walk of the folder.
+
+    ``logs`` (the protocol's ``[logs]``) says which files are trials: trialstats' own logs by
+    default, mapped tables (also ``.tsv``, ``.txt``) or ROS bags (``.bag``, ``.mcap`` and ROS 2
+    bag folders, each one trial). The files inside a bag folder and the manifest are no trials.
+    """
+    from trialstats.readers.bags import collapse_bag_folders
+
+    logs_dir = Path(logs_dir)
+    logs = logs or LogsSpec()
+    files = _visible_files(logs_dir)
+    if logs.manifest is not None:
+        files = [p for p in files
+                 if p.name != logs.manifest.name or p.resolve() != logs.manifest]
+    files, bags = collapse_bag_folders(files)
+    if logs_dir in bags:
+        raise UsageError(f"{logs_dir}: is itself a ROS 2 bag (it has metadata.yaml); give the "
+                         "folder of the bags")
+    trials = _trials_of(files, logs.trial_suffixes, bags if logs.kind == "bag" else set())
+    return trials, _unmatched_of(logs_dir, files, trials, bags, logs)
 
 
-def _trials_of(files: list[Path]) -> list[Path]:
-    return [p for p in files if trial_suffix(p) is not None and not is_gaze_file(p)]
+def _trials_of(files: list[Path], suffixes: tuple[str, ...] = TRIAL_SUFFIXES,
+               bags: set[Path] | frozenset[Path] = frozenset()) -> list[Path]:
+    return [p for p in files if p in bags or (
+        trial_suffix(p, suffixes) is not None and not is_gaze_file(p))]
 
 
 def discover_trials(logs_dir: str | Path) -> list[Path]:
@@ -139,18 +167,23 @@ def unmatched_files(logs_dir: str | Path) -> list[tuple[Path, str]]:
     These are orphan sidecars and gaze companions (no trial beside them) and files of an unknown
     kind; ``protocol.toml`` at the top of the folder and hidden files are not listed.
     """
-    logs_dir = Path(logs_dir)
-    return _unmatched_of(logs_dir, _visible_files(logs_dir))
+    return scan_folder(logs_dir)[1]
 
 
-def _unmatched_of(logs_dir: Path, files: list[Path]) -> list[tuple[Path, str]]:
-    stems = {(p.parent, trial_stem(p)) for p in files
-             if trial_suffix(p) is not None and not is_gaze_file(p)}
+def _unmatched_of(logs_dir: Path, files: list[Path], trials: list[Path], bags: set[Path],
+                  logs: LogsSpec) -> list[tuple[Path, str]]:
+    stems = {(p.parent, p.name if p in bags else trial_stem(p)) for p in trials}
+    is_trial = set(trials)
+    suffixes = logs.trial_suffixes
     out = []
     for p in files:
-        if p == logs_dir / PROTOCOL_NAME or (trial_suffix(p) and not is_gaze_file(p)):
+        if p == logs_dir / PROTOCOL_NAME or p in is_trial:
             continue
-        expected = " or ".join(f"{{stem}}{s}" for s in TRIAL_SUFFIXES)
+        if p in bags:
+            out.append((p, "a ROS 2 bag folder, but the protocol reads no bags (expected "
+                           "[logs.topics] in the protocol)"))
+            continue
+        expected = " or ".join(f"{{stem}}{s}" for s in suffixes)
         if p.name.endswith(".json"):
             stem = p.name[: -len(".json")]
             if (p.parent, stem) not in stems:
@@ -161,9 +194,12 @@ def _unmatched_of(logs_dir: Path, files: list[Path]) -> list[tuple[Path, str]]:
             if (p.parent, stem) not in stems:
                 out.append((p, f"gaze file without a trial log (expected "
                                f"{expected.format(stem=stem)} beside it)"))
-        else:
+        elif suffixes == TRIAL_SUFFIXES:
             out.append((p, "not a trial log, sidecar or gaze file (expected .csv, .csv.gz or "
                            ".parquet with a .json sidecar)"))
+        else:
+            out.append((p, f"not a trial log, sidecar or gaze file (expected "
+                           f"{', '.join(suffixes)} as the protocol's [logs] says)"))
     return out
 
 
@@ -231,15 +267,22 @@ def first_line(exc: BaseException) -> str:
     return text[0] if text else type(exc).__name__
 
 
-def _row_name(path: Path, i: int) -> str:
+def _row_name(path: Path, i: int, rows: int | str | None = None) -> str:
     # CSV rows are named by their line in the file (the header is line 1); Parquet files and
-    # in-memory frames (validate_log) by their 0-based index, as pandas shows them
+    # in-memory frames (validate_log) by their 0-based index, as pandas shows them. Other
+    # readers say where their first data row is (an int: its line) or "data row" (1-based rows
+    # of a text whose comment lines make line numbers unknown)
+    if isinstance(rows, int):
+        return f"line {rows + i}"
+    if rows == "data row":
+        return f"data row {i + 1}"
     if path.name.endswith((".csv", ".csv.gz")):
         return f"line {i + 2}"
     return f"row {i}"
 
 
-def _float_column(values: Any, col: str, path: Path, allow_missing: bool) -> np.ndarray:
+def _float_column(values: Any, col: str, path: Path, allow_missing: bool,
+                  rows: int | str | None = None) -> np.ndarray:
     num = None
     if _is_arrow(values):
         import pyarrow as pa
@@ -262,7 +305,7 @@ def _float_column(values: Any, col: str, path: Path, allow_missing: bool) -> np.
         bad_text = np.isnan(num) & values.notna().to_numpy()
         if bad_text.any():
             i = int(np.flatnonzero(bad_text)[0])
-            raise InputError(f"{path}: {_row_name(path, i)}: column '{col}': expected a "
+            raise InputError(f"{path}: {_row_name(path, i, rows)}: column '{col}': expected a "
                              f"number, got {values.iloc[i]!r}")
     if np.isfinite(num).all():
         return num
@@ -270,16 +313,18 @@ def _float_column(values: Any, col: str, path: Path, allow_missing: bool) -> np.
     if bad.any():
         i = int(np.flatnonzero(bad)[0])
         what = "missing" if np.isnan(num[i]) else "not finite"
-        raise InputError(f"{path}: {_row_name(path, i)}: column '{col}': value {what}, "
+        raise InputError(f"{path}: {_row_name(path, i, rows)}: column '{col}': value {what}, "
                          "expected a finite number")
     return num
 
 
-def read_log_arrays(path: str | Path, raw: RawColumns | None = None) -> dict[str, np.ndarray]:
+def read_log_arrays(path: str | Path, raw: RawColumns | None = None, *,
+                    rows: int | str | None = None) -> dict[str, np.ndarray]:
     """The known columns of a trial log, validated, as float64 arrays (see :func:`read_log`).
 
     Required ``t``, ``x``, ``y``, ``steer``: finite numbers, ``t`` strictly increasing, at
-    least two rows. Optional ``speed``, ``throttle``, ``brake``, ``steer_applied``, ``roll``,
+    least two rows (``rows``: how a reader of another format names them in errors, see
+    ``_row_name``). Optional ``speed``, ``throttle``, ``brake``, ``steer_applied``, ``roll``,
     ``rollover`` (0 or 1) may have missing values (NaN). Other columns are not returned.
 
     >>> import tempfile, pathlib
@@ -290,7 +335,7 @@ def read_log_arrays(path: str | Path, raw: RawColumns | None = None) -> dict[str
     """
     path = Path(path)
     if raw is None:
-        if trial_suffix(path) is None:
+        if trial_suffix(path) is None:  # trialstats' own format; other sources pass ``raw``
             raise InputError(f"{path}: not a trial log (expected .csv, .csv.gz or .parquet)")
         raw = _read_columns(path)
     missing = [c for c in REQUIRED_COLUMNS if c not in raw]
@@ -301,25 +346,25 @@ def read_log_arrays(path: str | Path, raw: RawColumns | None = None) -> dict[str
     n = len(raw["t"])
     if n < 2:
         raise InputError(f"{path}: {n} data rows, expected at least 2")
-    out = {col: _float_column(raw[col], col, path, allow_missing=False)
+    out = {col: _float_column(raw[col], col, path, allow_missing=False, rows=rows)
            for col in REQUIRED_COLUMNS}
     for col in OPTIONAL_COLUMNS:
         if col in raw:
-            out[col] = _float_column(raw[col], col, path, allow_missing=True)
+            out[col] = _float_column(raw[col], col, path, allow_missing=True, rows=rows)
     t = out["t"]
     back = t[1:] <= t[:-1]
     if back.any():
         i = int(np.flatnonzero(back)[0]) + 1
         how = "repeats" if t[i] == t[i - 1] else "goes back"
-        raise InputError(f"{path}: {_row_name(path, i)}: t {how} ({t[i]:g} after "
+        raise InputError(f"{path}: {_row_name(path, i, rows)}: t {how} ({t[i]:g} after "
                          f"{t[i - 1]:g}), expected strictly increasing time")
     if "rollover" in out:
         r = out["rollover"]
         bad = (r != 0) & (r != 1) & ~np.isnan(r)
         if bad.any():
             i = int(np.flatnonzero(bad)[0])
-            raise InputError(f"{path}: {_row_name(path, i)}: column 'rollover': expected 0 or "
-                             f"1, got {r[i]:g}")
+            raise InputError(f"{path}: {_row_name(path, i, rows)}: column 'rollover': "
+                             f"expected 0 or 1, got {r[i]:g}")
     return out
 
 
@@ -487,11 +532,13 @@ def match_sidecar(raw: Mapping[str, Any], protocol: Protocol,
 
 
 # -- gaze --------------------------------------------------------------------------------------
-def read_gaze(path: str | Path) -> pd.DataFrame:
+def read_gaze(path: str | Path, *, protocol: Protocol | None = None) -> pd.DataFrame:
     """Read a gaze companion (``t``, ``gaze_x``, ``gaze_y``; normalized screen coordinates).
 
     ``t`` must be finite and strictly increasing; gaze coordinates may be missing (a blink or a
     lost track). Raises :class:`~trialstats.errors.InputError` naming the file and the problem.
+    With a ``protocol`` whose ``[logs.gaze] format`` names an export (Tobii Pro Lab, Pupil Labs),
+    the file is read as that export and converted (trialstats.readers.gaze_exports).
 
     >>> import tempfile, pathlib
     >>> p = pathlib.Path(tempfile.mkdtemp()) / "trial.gaze.csv"
@@ -503,17 +550,24 @@ def read_gaze(path: str | Path) -> pd.DataFrame:
     """
     import pandas as pd
 
-    return pd.DataFrame(read_gaze_arrays(path))
+    return pd.DataFrame(read_gaze_arrays(path, protocol=protocol))
 
 
-def read_gaze_arrays(path: str | Path) -> dict[str, np.ndarray]:
+def read_gaze_arrays(path: str | Path, *, protocol: Protocol | None = None,
+                     ) -> dict[str, np.ndarray]:
     """:func:`read_gaze` as float64 arrays ``t``, ``gaze_x``, ``gaze_y`` (no pandas: the
     table's worker processes read every companion for the gaze measures)."""
     path = Path(path)
-    if trial_suffix(path) is None:
+    if protocol is not None and protocol.logs.gaze.format != "native":
+        from trialstats.readers.gaze_exports import read_gaze_export
+
+        gaze = read_gaze_export(path, protocol.logs.gaze)
+        raw = {c: gaze[c] for c in GAZE_COLUMNS}
+    elif trial_suffix(path) is None:
         raise InputError(f"{path}: not a gaze file (expected .gaze.csv, .gaze.csv.gz or "
                          ".gaze.parquet)")
-    raw = _read_columns(path)
+    else:
+        raw = _read_columns(path)
     for col in GAZE_COLUMNS:
         if col not in raw:
             raise InputError(f"{path}: missing required column '{col}' (required: "

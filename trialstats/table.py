@@ -23,7 +23,6 @@ from trialstats.logs import (
     first_line,
     gaze_path,
     read_gaze_arrays,
-    read_log_arrays,
     read_sidecar,
     scan_folder,
     sidecar_path,
@@ -32,6 +31,8 @@ from trialstats.logs import (
 from trialstats.measures.plan import PENDING, MeasurePlan, add_note
 from trialstats.metrics import METRIC_COLUMNS, base_metrics, cut_trial
 from trialstats.protocol import Protocol, all_numeric
+from trialstats.readers import read_trial_arrays
+from trialstats.readers.manifest import load_manifest
 from trialstats.route import Route
 
 if TYPE_CHECKING:
@@ -74,19 +75,24 @@ def analyze_files(paths: Sequence[Path], logs_dir: Path, protocol: Protocol,
     rows: list[dict[str, Any]] = []
     errors: list[list[str]] = []
     logs: list[dict[str, np.ndarray] | None] = []
+    manifest = load_manifest(protocol)
     reserved = RESERVED_COLUMNS | set(tail_columns(protocol))
     for path in paths:
         row: dict[str, Any] = {"file": path.relative_to(logs_dir).as_posix()}
         errs: list[str] = []
         try:
-            for key, value in read_sidecar(sidecar_path(path), protocol).items():
+            # identity from the protocol's manifest if it has one, else from the sidecar
+            ident = (manifest.identity(row["file"]) if manifest is not None
+                     else read_sidecar(sidecar_path(path), protocol))
+            for key, value in ident.items():
                 # an extra sidecar key named like a column of the table keeps its value
                 row[f"sidecar_{key}" if key in reserved else key] = value
         except InputError as exc:
             errs.append(str(exc))
         log = None
         try:
-            log = read_log_arrays(path)  # numpy, not pandas: this runs for every trial
+            # numpy, not pandas: this runs for every trial
+            log = read_trial_arrays(path, protocol=protocol)
         except InputError as exc:
             errs.append(str(exc))
         except Exception as exc:  # a file no check foresaw must not stop a run of thousands
@@ -115,7 +121,7 @@ def analyze_files(paths: Sequence[Path], logs_dir: Path, protocol: Protocol,
             cut = cut_trial(log["t"], log["x"], log["y"], s, e, log["steer"], route,
                             rollover=log.get("rollover"), roll=log.get("roll"))
             rows[k].update(base_metrics(cut, route, protocol.validity))
-            gaze, problem = _gaze(paths[k]) if plan.needs_gaze else (None, None)
+            gaze, problem = _gaze(paths[k], protocol) if plan.needs_gaze else (None, None)
             values, notes, pending = plan.trial_values(cut, route, gaze, problem)
             rows[k].update(values)
             for note in notes:
@@ -131,13 +137,13 @@ def analyze_files(paths: Sequence[Path], logs_dir: Path, protocol: Protocol,
     return rows
 
 
-def _gaze(path: Path) -> tuple[dict[str, np.ndarray] | None, str | None]:
+def _gaze(path: Path, protocol: Protocol) -> tuple[dict[str, np.ndarray] | None, str | None]:
     """The trial's gaze companion as arrays, or None and why (a one-line note)."""
     companion = gaze_path(path)
     if companion is None:
         return None, f"no gaze companion ({trial_stem(path)}.gaze.csv or .gaze.parquet)"
     try:
-        return read_gaze_arrays(companion), None
+        return read_gaze_arrays(companion, protocol=protocol), None
     except InputError as exc:
         return None, str(exc).replace(str(companion), companion.name)
 
@@ -161,7 +167,12 @@ def _row_chunks(logs_dir: Path, protocol: Protocol, compute: Compute,
                 show_progress: bool) -> Iterator[list[dict[str, Any]]]:
     """Every row of the table but the duplicate marks, sorted by ``file``, chunk by chunk as
     the trials are analyzed (never all of them in memory)."""
-    trials, unmatched = scan_folder(logs_dir)
+    if protocol.logs.kind == "bag":
+        from trialstats.readers.bags import require_rosbags
+
+        require_rosbags()  # a usage error before any trial, not one error row per bag
+    manifest = load_manifest(protocol)  # read here, so forked workers share it
+    trials, unmatched = scan_folder(logs_dir, protocol.logs)
     # the route's own files (map, centreline CSV) may sit beside the protocol in the folder
     route_files = {p.resolve() for p in protocol.route.input_files}
     trials = [p for p in trials if p.resolve() not in route_files]
@@ -173,7 +184,10 @@ def _row_chunks(logs_dir: Path, protocol: Protocol, compute: Compute,
 
     # sorted up front, so the rows can be written as they come (the table is sorted by file)
     trials.sort(key=rel)
-    errors = sorted(((rel(p), reason) for p, reason in [*unmatched, *shared]), reverse=True)
+    problems = [(rel(p), f"{rel(p)}: {reason}") for p, reason in [*unmatched, *shared]]
+    if manifest is not None:  # listed twice, listed but missing, found but not listed
+        problems += manifest.problem_rows({rel(p) for p in trials}, logs_dir)
+    errors = sorted(problems, reverse=True)
     # built here, so a bad route or region is a usage error before any worker starts
     route = Route.from_protocol(protocol)
     MeasurePlan.from_protocol(protocol, route)
@@ -200,8 +214,8 @@ def _row_chunks(logs_dir: Path, protocol: Protocol, compute: Compute,
         yield [_error_row(*e) for e in reversed(errors)]
 
 
-def _error_row(rel: str, reason: str) -> dict[str, Any]:
-    return {"file": rel, "valid": False, "exclusion": "error", "message": f"{rel}: {reason}"}
+def _error_row(rel: str, message: str) -> dict[str, Any]:
+    return {"file": rel, "valid": False, "exclusion": "error", "message": message}
 
 
 def metrics_table(logs_dir: str | Path, *, protocol: Protocol, jobs: int | None = None,
