@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import os
 import sys
 from collections.abc import Sequence
 
@@ -22,29 +21,6 @@ class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> None:  # one line, exit 2, as for every usage error
         sys.stderr.write(f"{self.prog}: error: {message}\n")
         raise SystemExit(2)
-
-
-def check_output(path: str | os.PathLike[str]) -> None:
-    """A usage error before any work is done when an output path names an existing folder.
-
-    >>> check_output(".")
-    Traceback (most recent call last):
-    trialstats.errors.UsageError: .: is a folder, expected the path of a file
-    """
-    if os.path.isdir(path):
-        raise UsageError(f"{os.fspath(path)}: is a folder, expected the path of a file")
-
-
-def write_output(path: str | os.PathLike[str], text: str) -> None:
-    """Write a command's output file atomically; a path that cannot be written (a folder, no
-    permission, a read-only disk) is a one-line usage error instead of a traceback."""
-    from trialstats._atomic import atomic_write_text
-
-    check_output(path)
-    try:
-        atomic_write_text(path, text)
-    except OSError as exc:
-        raise UsageError(f"{os.fspath(path)}: cannot write: {exc.strerror or exc}") from None
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -4,20 +4,12 @@ The stages are the library's: :func:`trialstats.table.metrics_table` (or a metri
 :func:`read_metrics_csv`), :func:`trialstats.stats.run_analysis` on the valid trials, the figures
 of :mod:`trialstats.figures` and the report of :mod:`trialstats.report`. The output folder is
 built beside its destination and moved into place only when everything succeeded
-(:func:`trialstats._atomic.atomic_dir`). The outputs and their columns: ``docs/report.md``.
-
->>> import tempfile, pathlib
->>> from trialstats.pipeline import resolve_input
->>> d = pathlib.Path(tempfile.mkdtemp())
->>> resolve_input(d, None)  # doctest: +ELLIPSIS
-Traceback (most recent call last):
-...
-trialstats.errors.UsageError: ... no such protocol file (give one with --protocol FILE)
+(:func:`trialstats._atomic.atomic_dir`); the input and the output folder are checked first
+(:mod:`trialstats.inputs`). The outputs and their columns: ``docs/report.md``.
 """
 
 from __future__ import annotations
 
-import json
 import math
 import sys
 from collections.abc import Mapping, Sequence
@@ -29,43 +21,13 @@ import numpy as np
 import pandas as pd
 
 from trialstats._atomic import atomic_dir, atomic_write_text
-from trialstats.errors import InputError, UsageError
+from trialstats.errors import InputError
+from trialstats.inputs import Source, check_out, resolve_input
 from trialstats.protocol import Protocol, all_numeric, load_protocol
 
-#: what summary.json says made it; an existing --out folder is replaced only if it says so
-GENERATOR = "trialstats analyze"
 #: reasons a trial can be excluded for, in the order the accounting lists them
 #: (``missing``: a metrics CSV row without a value of some metric and without a ``valid`` column)
 EXCLUSION_REASONS = ("offroad", "rollover", "slow", "unfinished", "missing", "error")
-
-
-@dataclass(frozen=True)
-class Source:
-    """Where the data come from: a logs folder or a metrics CSV, and the protocol file."""
-
-    kind: str  # "logs" | "table"
-    path: Path
-    protocol_path: Path
-
-
-def resolve_input(input_path: str | Path, protocol: str | Path | None) -> Source:
-    """Decide what ``INPUT`` is and which protocol applies; a usage error if that cannot work."""
-    path = Path(input_path)
-    if path.is_dir():
-        proto = Path(protocol) if protocol is not None else path / "protocol.toml"
-        if not proto.is_file():
-            hint = "" if protocol is not None else " (give one with --protocol FILE)"
-            raise UsageError(f"{proto}: no such protocol file{hint}")
-        return Source("logs", path, proto)
-    if path.is_file():
-        if path.suffix.lower() != ".csv":
-            raise UsageError(f"{path}: expected a logs folder or a metrics table (.csv)")
-        if protocol is None:
-            raise UsageError(f"{path}: a metrics table needs --protocol FILE (the study protocol)")
-        if not Path(protocol).is_file():
-            raise UsageError(f"{protocol}: no such protocol file")
-        return Source("table", path, Path(protocol))
-    raise UsageError(f"{path}: no such folder or file")
 
 
 # -- a metrics table given as CSV -------------------------------------------------------------
@@ -224,31 +186,6 @@ def _say(show: bool, text: str) -> None:
     if show:
         sys.stderr.write(f"trialstats analyze: {text}\n")
         sys.stderr.flush()
-
-
-def check_out(out: Path, source: Source) -> None:
-    """Refuse an output folder whose replacement would destroy something that is not a report."""
-    out_abs = out.resolve()
-    inp = source.path.resolve()
-    if out_abs == inp or out_abs in inp.parents:
-        raise UsageError(f"--out {out}: the output folder would replace the input {source.path}")
-    if source.kind == "logs" and inp in out_abs.parents:
-        raise UsageError(f"--out {out}: inside the logs folder {source.path}, where its files "
-                         "would be taken for trial logs next time; choose a folder outside it")
-    cwd = Path.cwd().resolve()
-    if out_abs == cwd or out_abs in cwd.parents:
-        raise UsageError(f"--out {out}: refusing to replace the current folder or a parent")
-    if out.exists() and not out.is_dir():
-        raise UsageError(f"--out {out}: exists and is not a folder")
-    if out.is_dir() and any(out.iterdir()):
-        summary = out / "summary.json"
-        try:
-            made_by = json.loads(summary.read_text(encoding="utf-8")).get("generator")
-        except (OSError, ValueError, AttributeError):
-            made_by = None
-        if made_by != GENERATOR:
-            raise UsageError(f"--out {out}: not empty and not a trialstats report (no "
-                             "summary.json from 'trialstats analyze'); choose another folder")
 
 
 def analyze(input_path: str | Path, protocol: str | Path | None = None,

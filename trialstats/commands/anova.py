@@ -72,8 +72,8 @@ def read_csv_table(path: str | Path) -> pd.DataFrame:
 def run(args: argparse.Namespace) -> int:
     import sys
 
-    from trialstats.cli import check_output, write_output
     from trialstats.errors import InputError, UsageError
+    from trialstats.inputs import check_output, write_output
     from trialstats.protocol import MetricSpec
     from trialstats.stats.analysis import run_analysis
 

@@ -39,7 +39,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 def run(args: argparse.Namespace) -> int:
     import sys
 
-    from trialstats.cli import check_output, write_output
+    from trialstats.inputs import check_output, write_output
     from trialstats.protocol import load_protocol
     from trialstats.table import metrics_table, table_to_csv
 

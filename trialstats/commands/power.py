@@ -82,8 +82,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     import pandas as pd
 
-    from trialstats.cli import check_output, write_output
     from trialstats.figures import save_figure
+    from trialstats.inputs import check_output, write_output
     from trialstats.power import power_curve, power_figure, smallest_n
     from trialstats.protocol import load_protocol
     from trialstats.synth.effects import fit_pilot, load_effects

@@ -23,7 +23,7 @@ import pandas as pd
 from trialstats._atomic import atomic_write_text
 
 if TYPE_CHECKING:
-    from trialstats.pipeline import Source
+    from trialstats.inputs import Source
     from trialstats.protocol import Protocol
 
 SOFTWARE = ("numpy", "pandas", "scipy", "statsmodels", "pingouin", "matplotlib", "typst")
@@ -143,7 +143,7 @@ def build_summary(source: Source, protocol: Protocol, table: pd.DataFrame, analy
                   counts: Mapping[str, Any], figures: Sequence[Mapping[str, Any]],
                   error: str | None = None) -> dict[str, Any]:
     """summary.json: inputs with SHA-256, protocol, software, decisions, removals, counts."""
-    from trialstats.pipeline import GENERATOR
+    from trialstats.inputs import GENERATOR
 
     return {
         "generator": GENERATOR,
