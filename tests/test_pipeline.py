@@ -305,8 +305,8 @@ def test_csv_without_valid_column_excludes_rows_lacking_a_metric(tmp_path) -> No
     assert got.loc[0, "file"] == "plain.csv:2"
     # 'missing' is listed in its place among the reasons, before 'error'
     counts = accounting(got, proto)
-    assert list(counts["by_reason"]) == ["offroad", "rollover", "slow", "unfinished", "missing",
-                                         "error"]
+    assert list(counts["by_reason"]) == ["offroad", "rollover", "slow", "unfinished",
+                                         "implausible", "missing", "error"]
     assert counts["by_reason"]["missing"] == 1 and counts["excluded"] == 1
 
 

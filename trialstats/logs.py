@@ -39,6 +39,12 @@ PROTOCOL_NAME = "protocol.toml"
 REQUIRED_COLUMNS = ("t", "x", "y", "steer")
 OPTIONAL_COLUMNS = ("speed", "throttle", "brake", "steer_applied", "roll", "rollover")
 GAZE_COLUMNS = ("t", "gaze_x", "gaze_y")
+#: at most this many characters of a file's content are quoted in a message
+EXCERPT_CHARS = 200
+#: the start of a CSV file looked at before parsing it: binary junk (a NUL byte) or no header
+#: line in it is an error before pandas reads (or a gzip stream inflates) the rest
+SNIFF_BYTES = 1 << 16
+INT64_MIN, INT64_MAX = -(2 ** 63), 2 ** 63 - 1
 
 
 def trial_suffix(path: str | Path) -> str | None:
@@ -88,29 +94,80 @@ def gaze_path(trial: str | Path) -> Path | None:
     return None
 
 
-def _visible_files(logs_dir: Path) -> list[Path]:
-    """Every file under ``logs_dir`` sorted by relative POSIX path, skipping hidden ones.
+def folder_files(logs_dir: str | Path) -> tuple[list[Path], list[tuple[Path, str]]]:
+    """Every file under ``logs_dir`` sorted by relative POSIX path, skipping hidden ones, and
+    every folder that was not read, with the reason.
 
     Hidden files and folders (.DS_Store, .ipynb_checkpoints, half-written .tmp files) are not
-    data. os.walk rather than Path.rglob: a third of the time on a folder of thousands of logs.
+    data. Symbolic links to folders are followed (a lab links in the sessions of another disk),
+    each real folder once: a link to a folder already walked (a cycle, or a second link) and a
+    folder that cannot be listed are returned as not read, so nothing goes missing silently.
+    os.walk rather than Path.rglob: a third of the time on a folder of thousands of logs.
     """
+    logs_dir = Path(logs_dir)
     found: list[tuple[str, Path]] = []
-    for root, dirs, files in os.walk(logs_dir):
-        dirs[:] = [d for d in dirs if not d.startswith(".")]
-        rel_root = os.path.relpath(root, logs_dir)
-        prefix = "" if rel_root == "." else rel_root.replace(os.sep, "/") + "/"
+    skipped: list[tuple[str, Path, str]] = []
+
+    def unreadable(exc: OSError) -> None:
+        where = Path(exc.filename) if exc.filename else logs_dir
+        if where != logs_dir:
+            skipped.append((_rel(where, logs_dir), where,
+                            f"folder not read: cannot list it ({exc.strerror or exc})"))
+
+    try:
+        seen = {_identity(logs_dir)}
+    except OSError:
+        seen = set()
+    for root, dirs, files in os.walk(logs_dir, onerror=unreadable, followlinks=True):
         base = Path(root)
+        keep = []
+        for d in sorted(dirs):
+            if d.startswith("."):
+                continue
+            sub = base / d
+            try:
+                key = _identity(sub)
+            except OSError as exc:
+                skipped.append((_rel(sub, logs_dir), sub,
+                                f"folder not read: {exc.strerror or exc}"))
+                continue
+            if key in seen:
+                skipped.append((_rel(sub, logs_dir), sub, "folder not read: a symbolic link to "
+                                "a folder already read (a cycle or a second link to it)"))
+                continue
+            seen.add(key)
+            keep.append(d)
+        dirs[:] = keep
+        prefix = _rel(base, logs_dir)
+        prefix = "" if prefix == "." else prefix + "/"
         for name in files:
             if not name.startswith("."):
                 found.append((prefix + name, base / name))
     found.sort(key=lambda item: item[0])
-    return [path for _, path in found]
+    skipped.sort(key=lambda item: item[0])
+    return [path for _, path in found], [(path, why) for _, path, why in skipped]
+
+
+def _identity(folder: Path) -> tuple[int, int]:
+    st = os.stat(folder)  # follows a symbolic link: the real folder
+    return st.st_dev, st.st_ino
+
+
+def _rel(path: Path, logs_dir: Path) -> str:
+    return os.path.relpath(path, logs_dir).replace(os.sep, "/")
+
+
+def _visible_files(logs_dir: Path) -> list[Path]:
+    return folder_files(logs_dir)[0]
 
 
 def scan_folder(logs_dir: str | Path) -> tuple[list[Path], list[tuple[Path, str]]]:
-    """:func:`discover_trials` and :func:`unmatched_files` from a single walk of the folder."""
-    files = _visible_files(Path(logs_dir))
-    return _trials_of(files), _unmatched_of(Path(logs_dir), files)
+    """:func:`discover_trials` and :func:`unmatched_files` from a single walk of the folder
+    (the unmatched include the folders not read, see :func:`folder_files`)."""
+    logs_dir = Path(logs_dir)
+    files, skipped = folder_files(logs_dir)
+    unmatched = _unmatched_of(logs_dir, files) + skipped
+    return _trials_of(files), sorted(unmatched, key=lambda item: _rel(item[0], logs_dir))
 
 
 def _trials_of(files: list[Path]) -> list[Path]:
@@ -136,11 +193,11 @@ def discover_trials(logs_dir: str | Path) -> list[Path]:
 def unmatched_files(logs_dir: str | Path) -> list[tuple[Path, str]]:
     """Files under ``logs_dir`` that are neither a trial nor belong to one, with the reason.
 
-    These are orphan sidecars and gaze companions (no trial beside them) and files of an unknown
-    kind; ``protocol.toml`` at the top of the folder and hidden files are not listed.
+    These are orphan sidecars and gaze companions (no trial beside them), files of an unknown
+    kind and folders not read (see :func:`folder_files`); ``protocol.toml`` at the top of the
+    folder and hidden files are not listed.
     """
-    logs_dir = Path(logs_dir)
-    return _unmatched_of(logs_dir, _visible_files(logs_dir))
+    return scan_folder(logs_dir)[1]
 
 
 def _unmatched_of(logs_dir: Path, files: list[Path]) -> list[tuple[Path, str]]:
@@ -161,6 +218,8 @@ def _unmatched_of(logs_dir: Path, files: list[Path]) -> list[tuple[Path, str]]:
             if (p.parent, stem) not in stems:
                 out.append((p, f"gaze file without a trial log (expected "
                                f"{expected.format(stem=stem)} beside it)"))
+        elif p.is_symlink() and not p.exists():
+            out.append((p, "a symbolic link whose target does not exist"))
         else:
             out.append((p, "not a trial log, sidecar or gaze file (expected .csv, .csv.gz or "
                            ".parquet with a .json sidecar)"))
@@ -199,17 +258,18 @@ def _read_columns(path: Path) -> RawColumns:
         return {str(name): table.column(i) for i, name in enumerate(table.column_names)}
     import pandas as pd
 
+    gz = suffix == ".csv.gz"
     try:
-        if suffix == ".csv.gz":
-            with gzip.open(path, "rb") as fh:
-                data = fh.read()
-            if not data.strip():
-                raise InputError(f"{path}: empty file (nothing inside the gzip stream)")
+        head, more = _read_head(path, gz)
+        if gz and not more and not head.strip():
+            raise InputError(f"{path}: empty file (nothing inside the gzip stream)")
+        _sniff(path, head, more)
+        if gz and not more:  # the common small log: inflate once, parse from memory
             import io
 
-            df = pd.read_csv(io.BytesIO(data), engine="c")
-        else:
-            df = pd.read_csv(path, engine="c")
+            df = pd.read_csv(io.BytesIO(head), engine="c")
+        else:  # pandas inflates a large gzip stream as it parses
+            df = pd.read_csv(path, engine="c", compression="gzip" if gz else None)
     except (gzip.BadGzipFile, EOFError, zlib.error) as exc:
         raise InputError(f"{path}: not a valid gzip file ({first_line(exc)})") from None
     except pd.errors.EmptyDataError:
@@ -225,17 +285,95 @@ def _is_arrow(values: Any) -> bool:
     return type(values).__module__.startswith("pyarrow")
 
 
+def excerpt(value: Any, limit: int = EXCERPT_CHARS) -> str:
+    """``value`` as Python would show it (``repr``), cut to ``limit`` characters: a message
+    quotes a short excerpt of a file's content, never all of it.
+
+    >>> excerpt("abc"), excerpt("x" * 300, limit=10)
+    ("'abc'", "'xxxxx... (300 characters)")
+    """
+    text = repr(value)
+    if len(text) <= limit:
+        return text
+    size = f" ({len(value)} characters)" if isinstance(value, str | bytes) else ""
+    return text[: max(1, limit - 4)] + "..." + size
+
+
 def first_line(exc: BaseException) -> str:
-    """The first line of an exception's message (messages in the table are one line)."""
+    """The first line of an exception's message (messages in the table are one line), at most
+    :data:`EXCERPT_CHARS` characters of it (a parser's message may quote the file)."""
     text = str(exc).strip().splitlines()
-    return text[0] if text else type(exc).__name__
+    line = text[0] if text else type(exc).__name__
+    line = "".join(c if c.isprintable() else repr(c)[1:-1] for c in line[: 2 * EXCERPT_CHARS])
+    return line if len(line) <= EXCERPT_CHARS else line[: EXCERPT_CHARS - 3] + "..."
 
 
-def _row_name(path: Path, i: int) -> str:
-    # CSV rows are named by their line in the file (the header is line 1); Parquet files and
-    # in-memory frames (validate_log) by their 0-based index, as pandas shows them
+def _sniff(path: Path, head: bytes, more: bool) -> None:
+    """Stop early on what cannot be CSV text: a NUL byte (what a crashed logger leaves), or no
+    line end in the first :data:`SNIFF_BYTES` bytes (no header line a CSV could have)."""
+    nul = head.find(b"\0")
+    if nul >= 0:
+        raise InputError(f"{path}: not a valid CSV file (binary data: a NUL byte at byte "
+                         f"{nul})")
+    if more and b"\n" not in head and b"\r" not in head:
+        raise InputError(f"{path}: not a valid CSV file (binary data or no header line: no "
+                         f"line end in the first {len(head)} bytes)")
+
+
+def _read_head(path: Path, gz: bool) -> tuple[bytes, bool]:
+    """The first :data:`SNIFF_BYTES` of the (decompressed) file and whether more follows."""
+    opener: Any = gzip.open if gz else open
+    with opener(path, "rb") as fh:
+        head = fh.read(SNIFF_BYTES)
+        more = bool(fh.read(1))
+    return head, more
+
+
+def csv_lines(path: str | Path, n: int | None = None) -> list[int]:
+    """The lines of a CSV file holding its first ``n`` data rows (all if None), as an editor
+    numbers them: pandas skips blank lines, so data row ``i`` is line ``i + 2`` only in a file
+    without any. Rows past the end (or a file that cannot be read again) get ``i + 2``.
+
+    >>> import tempfile, pathlib
+    >>> p = pathlib.Path(tempfile.mkdtemp()) / "t.csv"
+    >>> _ = p.write_text("t,x\\n0,1\\n\\n  \\n1,2\\n")
+    >>> csv_lines(p)
+    [2, 5]
+    """
+    path = Path(path)
+    opener: Any = gzip.open if path.name.endswith(".gz") else open
+    out: list[int] = []
+    try:
+        with opener(path, "rt", encoding="utf-8", errors="replace", newline="") as fh:
+            header = False
+            for number, line in enumerate(fh, 1):
+                if n is not None and len(out) >= n:
+                    break
+                if not line.strip(" \t\r\n"):
+                    continue
+                if header:
+                    out.append(number)
+                header = True
+    except (OSError, EOFError, zlib.error):
+        pass
+    if n is not None:
+        out.extend(range(len(out) + 2, n + 2))
+    return out
+
+
+def csv_line(path: str | Path, i: int) -> int:
+    """The line of data row ``i`` (0-based) of a CSV file (see :func:`csv_lines`); the file
+    is read again up to that row, only when a message needs it."""
+    return csv_lines(path, i + 1)[i]
+
+
+def row_name(path: str | Path, i: int) -> str:
+    """How a message names data row ``i`` of a file: ``"line N"`` of a CSV (the header is
+    line 1, blank lines count) or ``"row i"`` (0-based, as pandas shows it) of a Parquet file
+    or an in-memory frame."""
+    path = Path(path)
     if path.name.endswith((".csv", ".csv.gz")):
-        return f"line {i + 2}"
+        return f"line {csv_line(path, i)}"
     return f"row {i}"
 
 
@@ -251,8 +389,13 @@ def _float_column(values: Any, col: str, path: Path, allow_missing: bool) -> np.
             num = np.asarray(values.to_numpy(), dtype=np.float64)
         elif numeric or pa.types.is_boolean(t):
             num = values.cast(pa.float64()).to_numpy()  # nulls become NaN
-        else:
+        elif pa.types.is_string(t) or pa.types.is_large_string(t) or pa.types.is_null(t):
             values = values.to_pandas()
+        else:
+            # a timestamp or duration would become nanoseconds (or days for a date): never
+            # take a stored time type for a number of seconds
+            raise InputError(f"{path}: column '{col}': stored as {t}, expected a number"
+                             + (" (seconds)" if col == "t" else ""))
     if num is None:
         import pandas as pd
 
@@ -262,15 +405,15 @@ def _float_column(values: Any, col: str, path: Path, allow_missing: bool) -> np.
         bad_text = np.isnan(num) & values.notna().to_numpy()
         if bad_text.any():
             i = int(np.flatnonzero(bad_text)[0])
-            raise InputError(f"{path}: {_row_name(path, i)}: column '{col}': expected a "
-                             f"number, got {values.iloc[i]!r}")
+            raise InputError(f"{path}: {row_name(path, i)}: column '{col}': expected a "
+                             f"number, got {excerpt(values.iloc[i])}")
     if np.isfinite(num).all():
         return num
     bad = np.isinf(num) if allow_missing else ~np.isfinite(num)
     if bad.any():
         i = int(np.flatnonzero(bad)[0])
         what = "missing" if np.isnan(num[i]) else "not finite"
-        raise InputError(f"{path}: {_row_name(path, i)}: column '{col}': value {what}, "
+        raise InputError(f"{path}: {row_name(path, i)}: column '{col}': value {what}, "
                          "expected a finite number")
     return num
 
@@ -296,6 +439,9 @@ def read_log_arrays(path: str | Path, raw: RawColumns | None = None) -> dict[str
     missing = [c for c in REQUIRED_COLUMNS if c not in raw]
     if missing:
         have = ", ".join(raw) or "none"
+        if len(have) > EXCERPT_CHARS:
+            have = f"{have[:EXCERPT_CHARS]}... ({len(raw)} columns)"
+        have = "".join(c if c.isprintable() else repr(c)[1:-1] for c in have)
         raise InputError(f"{path}: missing required column '{missing[0]}' "
                          f"(required: {', '.join(REQUIRED_COLUMNS)}; found: {have})")
     n = len(raw["t"])
@@ -311,14 +457,14 @@ def read_log_arrays(path: str | Path, raw: RawColumns | None = None) -> dict[str
     if back.any():
         i = int(np.flatnonzero(back)[0]) + 1
         how = "repeats" if t[i] == t[i - 1] else "goes back"
-        raise InputError(f"{path}: {_row_name(path, i)}: t {how} ({t[i]:g} after "
+        raise InputError(f"{path}: {row_name(path, i)}: t {how} ({t[i]:g} after "
                          f"{t[i - 1]:g}), expected strictly increasing time")
     if "rollover" in out:
         r = out["rollover"]
         bad = (r != 0) & (r != 1) & ~np.isnan(r)
         if bad.any():
             i = int(np.flatnonzero(bad)[0])
-            raise InputError(f"{path}: {_row_name(path, i)}: column 'rollover': expected 0 or "
+            raise InputError(f"{path}: {row_name(path, i)}: column 'rollover': expected 0 or "
                              f"1, got {r[i]:g}")
     return out
 
@@ -418,6 +564,10 @@ def _as_int(value: Any) -> int | None:
 
 def _json_scalar(value: Any) -> Any:
     # extra sidecar keys become table cells: keep scalars, write anything nested as JSON text
+    # (and an integer no integer column holds as its digits)
+    if isinstance(value, int) and not isinstance(value, bool) and not (
+            INT64_MIN <= value <= INT64_MAX):
+        return str(value)
     if value is None or isinstance(value, str | int | float | bool):
         return value
     return json.dumps(value, sort_keys=True, separators=(",", ":"))
@@ -464,26 +614,53 @@ def match_sidecar(raw: Mapping[str, Any], protocol: Protocol,
     for key in (design.subject, *design.factor_names, design.repetition):
         if key not in raw:
             raise InputError(f"{path}: missing key '{key}'")
+        _check_key_value(raw[key], key, path)
     subject = raw[design.subject]
     if isinstance(subject, bool) or not isinstance(subject, str | int) or subject == "":
         raise InputError(f"{path}: key '{design.subject}': expected a non-empty string or an "
-                         f"integer, got {subject!r}")
+                         f"integer, got {excerpt(subject)}")
     out: dict[str, Any] = {design.subject: subject}
     for name in design.factor_names:
         levels = design.allowed_levels(name)
         level = match_level(raw[name], levels)
         if level is None:
-            raise InputError(f"{path}: key '{name}': level {raw[name]!r} is not in the "
+            raise InputError(f"{path}: key '{name}': level {excerpt(raw[name])} is not in the "
                              f"protocol (expected one of {list(levels)})")
         out[name] = level
     rep = raw[design.repetition]
     rep_int = _as_int(rep)
-    if rep_int is None:
-        raise InputError(f"{path}: key '{design.repetition}': expected an integer, got {rep!r}")
+    if rep_int is None or not INT64_MIN <= rep_int <= INT64_MAX:
+        raise InputError(f"{path}: key '{design.repetition}': expected an integer"
+                         f"{' of at most 64 bits' if rep_int is not None else ''}, got "
+                         f"{excerpt(rep)}")
     out[design.repetition] = rep_int
     for key in sorted(k for k in raw if k not in out):
         out[key] = _json_scalar(raw[key])
     return out
+
+
+def _check_key_value(value: Any, key: str, path: str | Path) -> None:
+    """A design key's value the table could not write as read: text with surrounding
+    whitespace (``"P01 "`` would be a second participant, or silently the first), or an
+    integer beyond 64 bits (no integer column holds it)."""
+    if isinstance(value, str) and value != value.strip():
+        raise InputError(f"{path}: key '{key}': {excerpt(value)} has leading or trailing "
+                         "whitespace; remove it")
+    if isinstance(value, int) and not isinstance(value, bool) and not (
+            INT64_MIN <= value <= INT64_MAX):
+        raise InputError(f"{path}: key '{key}': the integer {excerpt(value)} does not fit in "
+                         "64 bits (write it as a string)")
+
+
+def id_text(value: Any) -> str:
+    """A subject, level or repetition as the table writes it in a text column: the one
+    normalisation the duplicate check and the table share, so ``1`` and ``"1"`` are one
+    participant in both.
+
+    >>> id_text(1) == id_text("1"), id_text(200), id_text(0.5)
+    (True, '200', '0.5')
+    """
+    return str(value)
 
 
 # -- gaze --------------------------------------------------------------------------------------
@@ -521,6 +698,6 @@ def read_gaze(path: str | Path) -> pd.DataFrame:
     back = t[1:] <= t[:-1]
     if back.any():
         i = int(np.flatnonzero(back)[0]) + 1
-        raise InputError(f"{path}: {_row_name(path, i)}: t goes back or repeats "
+        raise InputError(f"{path}: {row_name(path, i)}: t goes back or repeats "
                          f"({t[i]:g} after {t[i - 1]:g}), expected strictly increasing time")
     return pd.DataFrame(out)

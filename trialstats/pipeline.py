@@ -23,16 +23,20 @@ import pandas as pd
 from trialstats._atomic import atomic_dir, atomic_write_text
 from trialstats.errors import InputError
 from trialstats.inputs import Source, check_out, resolve_input
+from trialstats.logs import excerpt
 from trialstats.protocol import Protocol, all_numeric, load_protocol
 
 #: reasons a trial can be excluded for, in the order the accounting lists them
 #: (``missing``: a metrics CSV row without a value of some metric and without a ``valid`` column)
-EXCLUSION_REASONS = ("offroad", "rollover", "slow", "unfinished", "missing", "error")
+EXCLUSION_REASONS = ("offroad", "rollover", "slow", "unfinished", "implausible", "missing",
+                     "error")
 
 
 # -- a metrics table given as CSV -------------------------------------------------------------
-def _line(i: int) -> int:
-    return i + 2  # CSV line of data row i: the header is line 1
+def _line(path: Path, i: int) -> int:
+    from trialstats.logs import csv_line
+
+    return csv_line(path, i)  # the header is line 1; blank lines count, as in an editor
 
 
 def read_metrics_csv(path: str | Path, protocol: Protocol) -> pd.DataFrame:
@@ -67,7 +71,10 @@ def read_metrics_csv(path: str | Path, protocol: Protocol) -> pd.DataFrame:
     if "file" in raw.columns:
         out["file"] = raw["file"].astype("str")
     else:
-        out["file"] = pd.Series([f"{path.name}:{_line(i)}" for i in range(n)], dtype="str")
+        from trialstats.logs import csv_lines
+
+        out["file"] = pd.Series([f"{path.name}:{line}" for line in csv_lines(path, n)],
+                                dtype="str")
     given_valid = _bool_column(raw["valid"], path, "valid") if "valid" in raw.columns else None
     # a row already marked invalid (e.g. an unreadable file, exclusion 'error') may lack keys
     may_lack = (~given_valid.fillna(False).to_numpy(bool) if given_valid is not None
@@ -77,7 +84,7 @@ def read_metrics_csv(path: str | Path, protocol: Protocol) -> pd.DataFrame:
         empty = (col == "").to_numpy()
         if (empty & ~may_lack).any():
             i = int(np.flatnonzero(empty & ~may_lack)[0])
-            raise InputError(f"{path}: line {_line(i)}, column '{key}': empty value")
+            raise InputError(f"{path}: line {_line(path, i)}, column '{key}': empty value")
         if key in design.factor_names:
             allowed = design.allowed_levels(key)
             values: list[Any] = []
@@ -87,8 +94,9 @@ def read_metrics_csv(path: str | Path, protocol: Protocol) -> pd.DataFrame:
                     continue
                 level = match_level(v, allowed)
                 if level is None:
-                    raise InputError(f"{path}: line {_line(i)}, column '{key}': '{v}' is not a "
-                                     f"level (expected one of {', '.join(map(str, allowed))})")
+                    raise InputError(f"{path}: line {_line(path, i)}, column '{key}': "
+                                     f"{excerpt(v)} is not a level (expected one of "
+                                     f"{', '.join(map(str, allowed))})")
                 values.append(level)
             present = [v for v in values if v is not None]
             dtype = ("Int64" if all(isinstance(v, int) for v in present) else
@@ -109,13 +117,22 @@ def read_metrics_csv(path: str | Path, protocol: Protocol) -> pd.DataFrame:
         bad = nums.isna() & (text != "") & ~text.str.lower().isin(["nan", "na"])
         if bad.any():
             i = int(np.flatnonzero(bad.to_numpy())[0])
-            raise InputError(f"{path}: line {_line(i)}, column '{name}': '{text.iloc[i]}' is "
-                             "not a number")
+            raise InputError(f"{path}: line {_line(path, i)}, column '{name}': "
+                             f"{excerpt(text.iloc[i])} is not a number")
         out[name] = nums.astype(float)
     if "rollover" in raw.columns:
         out["rollover"] = _bool_column(raw["rollover"], path, "rollover", allow_empty=True)
     table = pd.DataFrame(out)
     if given_valid is not None:
+        # a trial marked valid must have a finite value of every metric (the statistics
+        # would take NaN for a missing cell and fail on inf)
+        for name in metrics:
+            bad = given_valid.fillna(False).to_numpy(bool) & ~np.isfinite(table[name])
+            if bad.any():
+                i = int(np.flatnonzero(bad)[0])
+                raise InputError(f"{path}: line {_line(path, i)}, column '{name}': "
+                                 f"{excerpt(raw[name].iloc[i])} in a valid trial, expected a "
+                                 "finite number")
         table["valid"] = given_valid.astype(bool)
         excl = raw["exclusion"] if "exclusion" in raw.columns else pd.Series([""] * n)
         table["exclusion"] = excl.astype("str").to_numpy()
@@ -135,7 +152,8 @@ def _bool_column(col: pd.Series, path: Path, name: str, allow_empty: bool = Fals
         elif v in truth:
             values.append(truth[v])
         else:
-            raise InputError(f"{path}: line {_line(i)}, column '{name}': '{v}' is not true/false")
+            raise InputError(f"{path}: line {_line(path, i)}, column '{name}': {excerpt(v)} "
+                             "is not true/false")
     return pd.Series(values, dtype="boolean")
 
 
@@ -149,6 +167,15 @@ def _derive_validity(table: pd.DataFrame, protocol: Protocol, metrics: list[str]
         table["valid"] = True
         table["exclusion"] = ""
         table["message"] = ""
+    infinite = np.isinf(table[metrics].to_numpy(float)).any(axis=1) & table["valid"]
+    if infinite.any():
+        from trialstats.plausibility import mark_implausible, non_finite_metric
+
+        for i in np.flatnonzero(infinite.to_numpy()):
+            row = table.loc[i, ["valid", "exclusion", "message"]].to_dict()
+            mark_implausible(row, non_finite_metric(table.loc[i], metrics) or "")
+            table.loc[i, ["valid", "exclusion", "message"]] = [row["valid"], row["exclusion"],
+                                                               row["message"]]
     lacking = table[metrics].isna().any(axis=1) & table["valid"]
     if lacking.any():
         names = table.loc[lacking, metrics].isna()
@@ -240,11 +267,49 @@ def analyze(input_path: str | Path, protocol: str | Path | None = None,
 def protocol_analysis(valid: pd.DataFrame, protocol: Protocol) -> Any:
     """``run_analysis`` of valid trials with every setting the protocol makes (the analysis
     ``trialstats analyze`` runs): its factors and their levels, baseline, metrics, alpha, p
-    adjustment, aggregate and homogeneity test. Returns the ``AnalysisResult``."""
+    adjustment, aggregate and homogeneity test. Returns the ``AnalysisResult``. A metric
+    value that is not finite, and any other error in the data, is an InputError naming the
+    file."""
+    design, an = protocol.design, protocol.analysis
+    reference = design.factor(an.method_factor).reference if an.method_factor else None
+    _check_finite(valid, list(protocol.metrics))
+    try:
+        return _run(valid, protocol, reference)
+    except InputError as exc:  # name the file of "data row N", not only its position
+        raise InputError(_name_row(str(exc), valid)) from None
+
+
+def _check_finite(valid: pd.DataFrame, metrics: list[str]) -> None:
+    """The statistics take finite values only: a valid trial's NaN would silently become a
+    missing cell and an inf one change every mean; refuse them naming the file."""
+    for name in metrics:
+        if name not in valid.columns:
+            continue
+        values = pd.to_numeric(valid[name], errors="coerce").to_numpy(float)
+        bad = ~np.isfinite(values)
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            where = str(valid["file"].iloc[i]) if "file" in valid.columns else f"data row {i + 1}"
+            raise InputError(f"{where}: {name} = {values[i]:g} in a valid trial, expected a "
+                             "finite number")
+
+
+def _name_row(message: str, table: pd.DataFrame) -> str:
+    import re
+
+    match = re.search(r"data row (\d+)", message)
+    if match is None or "file" not in table.columns:
+        return message
+    i = int(match.group(1)) - 1
+    if not 0 <= i < len(table):
+        return message
+    return message.replace(match.group(0), f"{match.group(0)} (file {table['file'].iloc[i]})")
+
+
+def _run(valid: pd.DataFrame, protocol: Protocol, reference: Any) -> Any:
     from trialstats.stats import run_analysis
 
     design, an = protocol.design, protocol.analysis
-    reference = design.factor(an.method_factor).reference if an.method_factor else None
     return run_analysis(
         # the protocol's Factors: its levels, so a level without valid trials shows up as
         # missing cells instead of silently leaving the design
@@ -305,7 +370,8 @@ def accounting(table: pd.DataFrame, protocol: Protocol) -> dict[str, Any]:
     ...                   "exclusion": ["", "offroad;slow", "error"], "message": ["", "x", "y"]})
     >>> c = accounting(t, p)
     >>> c["files"], c["valid"], c["by_reason"]
-    (3, 1, {'offroad': 1, 'rollover': 0, 'slow': 1, 'unfinished': 0, 'error': 1})
+    (3, 1, {'offroad': 1, 'rollover': 0, 'slow': 1, 'unfinished': 0, 'implausible': 0,
+     'error': 1})
     """
     design = protocol.design
     valid = table["valid"].astype(bool).to_numpy()

@@ -105,6 +105,10 @@ class Validity:
     rollover: bool = True
     #: |roll| above this (deg) counts as a rollover when the log has a ``roll`` column
     rollover_roll_deg: float | None = None
+    #: a sample whose implied speed from the previous one exceeds this is ``implausible``
+    max_speed_kmh: float = 250.0
+    #: a sample farther than this from the route's centreline is ``implausible``
+    max_offset_m: float = 50.0
 
 
 @dataclass(frozen=True)
@@ -284,7 +288,8 @@ def _parse_validity(raw: Any, where: str) -> Validity:
         return Validity()
     if not isinstance(raw, dict):
         raise _err(where, "validity", "a table")
-    _check_keys(raw, {*DEFAULT_VALIDITY, "rollover_roll_deg"}, where, "validity.")
+    _check_keys(raw, {*DEFAULT_VALIDITY, "rollover_roll_deg", "max_speed_kmh", "max_offset_m"},
+                where, "validity.")
     off = _number(raw.get("max_offroad_s", 5.0), where, "validity.max_offroad_s", positive=True)
     slow = _number(raw.get("min_avg_speed_kmh", 18.0), where, "validity.min_avg_speed_kmh")
     roll = raw.get("rollover", True)
@@ -293,7 +298,11 @@ def _parse_validity(raw: Any, where: str) -> Validity:
     roll_deg = raw.get("rollover_roll_deg")
     if roll_deg is not None:
         roll_deg = _number(roll_deg, where, "validity.rollover_roll_deg", positive=True)
-    return Validity(off, slow, roll, roll_deg)
+    fast = _number(raw.get("max_speed_kmh", Validity.max_speed_kmh), where,
+                   "validity.max_speed_kmh", positive=True)
+    far = _number(raw.get("max_offset_m", Validity.max_offset_m), where,
+                  "validity.max_offset_m", positive=True)
+    return Validity(off, slow, roll, roll_deg, fast, far)
 
 
 def _parse_metrics(raw: Any, where: str) -> dict[str, MetricSpec]:

@@ -14,6 +14,7 @@ import math
 import os
 from collections.abc import Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor
+from functools import partial
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -23,13 +24,16 @@ from trialstats._progress import progress
 from trialstats.errors import InputError
 from trialstats.logs import (
     first_line,
+    id_text,
     read_log_arrays,
     read_sidecar,
+    row_name,
     scan_folder,
     sidecar_path,
     trial_stem,
 )
 from trialstats.metrics import METRIC_COLUMNS, metrics_from_projection
+from trialstats.plausibility import check_trial
 from trialstats.protocol import Protocol, all_numeric
 from trialstats.route import Route
 
@@ -80,22 +84,30 @@ def analyze_files(paths: Sequence[Path], logs_dir: Path, protocol: Protocol,
         errors.append(errs)
         logs.append(log if not errs else None)
     todo = [k for k, log in enumerate(logs) if log is not None]
-    try:
-        projected = dict(zip(todo, route.project_paths([(logs[k]["x"], logs[k]["y"])
-                                                         for k in todo]), strict=True))
-    except Exception:  # find the file that fails by projecting them one at a time
-        projected = {}
-        for k in todo:
-            try:
-                projected[k] = route.project_path(logs[k]["x"], logs[k]["y"])
-            except Exception as exc:
-                errors[k].append(_unforeseen(paths[k], exc))
+    # hostile values (coordinates near the float limit) overflow on the way: the plausibility
+    # stage turns what that gives into a reason, not a warning on stderr
+    with np.errstate(all="ignore"):
+        try:
+            projected = dict(zip(todo, route.project_paths([(logs[k]["x"], logs[k]["y"])
+                                                             for k in todo]), strict=True))
+        except Exception:  # find the file that fails by projecting them one at a time
+            projected = {}
+            for k in todo:
+                try:
+                    projected[k] = route.project_path(logs[k]["x"], logs[k]["y"])
+                except Exception as exc:
+                    errors[k].append(_unforeseen(paths[k], exc))
+    # every metric of a valid trial must be finite: the protocol's and the validity inputs
+    finite = list(dict.fromkeys([*protocol.metrics, "avg_speed_kmh", "max_offroad_s"]))
     for k, (s, e) in projected.items():
         log = logs[k]
         try:
-            rows[k].update(metrics_from_projection(
-                log["t"], log["x"], log["y"], s, e, log["steer"], route, protocol.validity,
-                rollover=log.get("rollover"), roll=log.get("roll")))
+            with np.errstate(all="ignore"):  # as above
+                rows[k].update(metrics_from_projection(
+                    log["t"], log["x"], log["y"], s, e, log["steer"], route, protocol.validity,
+                    rollover=log.get("rollover"), roll=log.get("roll")))
+            check_trial(rows[k], log["t"], log["x"], log["y"], e, protocol.validity, finite,
+                        partial(row_name, paths[k]))
         except Exception as exc:
             errors[k].append(_unforeseen(paths[k], exc))
     for path, row, errs in zip(paths, rows, errors, strict=True):
@@ -214,7 +226,8 @@ def _mark_duplicate_trials(rows: list[dict[str, Any]], protocol: Protocol) -> No
     seen: dict[tuple[Any, ...], list[dict[str, Any]]] = {}
     for row in rows:
         if row.get("exclusion") != "error":
-            seen.setdefault(tuple(row[k] for k in keys), []).append(row)
+            # compared as the table writes them: 1 and "1" are one participant
+            seen.setdefault(tuple(id_text(row[k]) for k in keys), []).append(row)
     for group in seen.values():
         if len(group) < 2:
             continue
@@ -258,7 +271,7 @@ def _to_frame(rows: list[dict[str, Any]], protocol: Protocol) -> pd.DataFrame:
         elif col in keys:
             dtype = _design_dtype(values)
             if dtype == "str":
-                values = [None if v is None else str(v) for v in values]
+                values = [None if v is None else id_text(v) for v in values]
             data[col] = pd.Series(values, dtype=dtype)
         else:
             data[col] = pd.Series(values, dtype=object).infer_objects()

@@ -2,8 +2,10 @@
 
 A trial is excluded when the vehicle was off the road for ``max_offroad_s`` seconds or longer in
 one go (``offroad``), rolled over (``rollover``, if the protocol counts it), averaged under
-``min_avg_speed_kmh`` (``slow``) or never reached the finish (``unfinished``). Several reasons
-are joined by ``;`` in that order. A file that cannot be analyzed at all gets ``error``.
+``min_avg_speed_kmh`` (``slow``), never reached the finish (``unfinished``) or has samples or
+metrics no vehicle could produce (``implausible``, :mod:`trialstats.plausibility`: it needs the
+samples, so it is decided when the logs are read). Several reasons are joined by ``;`` in that
+order. A file that cannot be analyzed at all gets ``error``.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ if TYPE_CHECKING:
     import pandas as pd
 
 #: every reason, in the order they are listed
-REASONS = ("offroad", "rollover", "slow", "unfinished", "error")
+REASONS = ("offroad", "rollover", "slow", "unfinished", "implausible", "error")
 
 
 def _number(value: Any) -> float:
@@ -98,8 +100,9 @@ def exclusion_message(metrics: Mapping[str, Any], reasons: list[str],
 def apply_validity(table: pd.DataFrame, validity: Validity | None = None) -> pd.DataFrame:
     """Recompute ``valid``, ``exclusion`` and ``message`` of a metrics table under ``validity``.
 
-    Rows marked ``error`` stay as they are. Useful to try other thresholds on a table already
-    written by ``trialstats metrics`` without reading the logs again.
+    Rows marked ``error`` stay as they are; an ``implausible`` row stays implausible (the
+    samples that made it so are not in the table). Useful to try other thresholds on a table
+    already written by ``trialstats metrics`` without reading the logs again.
 
     >>> import pandas as pd
     >>> t = pd.DataFrame({"TCT": [60.0, 70.0], "avg_speed_kmh": [37.0, 19.0],
@@ -108,6 +111,8 @@ def apply_validity(table: pd.DataFrame, validity: Validity | None = None) -> pd.
     ['', 'slow']
     """
     import pandas as pd
+
+    from trialstats.plausibility import REASON, implausible_part
 
     out = table.copy()
     valid, exclusion, message = [], [], []
@@ -118,9 +123,15 @@ def apply_validity(table: pd.DataFrame, validity: Validity | None = None) -> pd.
             message.append(row.get("message", ""))
             continue
         reasons = exclusion_reasons(row, validity)
+        text = exclusion_message(row, reasons, validity)
+        was = implausible_part(str(row.get("message") or "")) if REASON in str(
+            row.get("exclusion") or "").split(";") else None
+        if was is not None:
+            reasons.append(REASON)
+            text = "; ".join(p for p in (text, was) if p)
         valid.append(not reasons)
         exclusion.append(";".join(reasons))
-        message.append(exclusion_message(row, reasons, validity))
+        message.append(text)
     out["valid"] = pd.Series(valid, index=out.index, dtype=bool)
     out["exclusion"] = pd.Series(exclusion, index=out.index, dtype="str")
     out["message"] = pd.Series(message, index=out.index, dtype="str")
