@@ -233,11 +233,11 @@ def test_analyze_with_an_unreadable_file_runs(tmp_path: Path, capsys) -> None:
     err = capsys.readouterr().err
     assert code in (0, 1) and "Traceback" not in err
     summary = json.loads((out / "summary.json").read_text())
-    files = [f["file"] for f in summary["inputs"]["files"]] if "inputs" in summary else None
+    inputs = {f["file"]: f for f in summary["inputs"]}
+    assert inputs["gone.csv"]["sha256"] is None and inputs["gone.csv"]["unreadable"]
     table = pd.read_csv(out / "metrics.csv")
-    assert "gone.csv" in set(table["file"])
-    if files is not None:
-        assert "gone.csv" in files
+    assert set(table["file"]) <= set(inputs)
+    assert _row(table, "gone.csv")["exclusion"] == "error"
 
 
 @pytest.mark.parametrize("command", ["analyze", "metrics"])
@@ -410,5 +410,40 @@ def test_sigterm_cleans_up_like_sigint(tmp_path: Path) -> None:
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 128 + signal.SIGTERM
+    assert "Traceback" not in err
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_while_plotting_stops_the_run(tmp_path: Path, sig: int) -> None:
+    """Ctrl-C (or SIGTERM) while matplotlib draws and saves figures ends the run at once with
+    the documented status and no half-built folder (the issue saw it swallowed at times)."""
+    logs = _logs(tmp_path / "logs")
+    for i, m in enumerate(["DC", "PTGC", "ePTGC"]):
+        write_trial(logs, f"t{i}", GOOD, sidecar(method=m), "csv")
+    script = textwrap.dedent(f"""\
+        import sys
+        import trialstats.report as report
+        from trialstats.figures import route_figure, save_figure
+        from trialstats.protocol import bundled_protocol_path, load_protocol
+        from trialstats.route import Route
+        route = Route.from_protocol(load_protocol(bundled_protocol_path()))
+        def plotting(analysis, proto, samples, folder):
+            sys.stdout.write("plotting\\n"); sys.stdout.flush()
+            for i in range(10_000):
+                save_figure(route_figure(route), folder, f"route{{i}}")
+        report.make_figures = plotting
+        from trialstats.cli import main
+        sys.exit(main(["analyze", {str(logs)!r}, "--out", {str(tmp_path / "out")!r}]))
+        """)
+    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "plotting"
+    import time
+
+    time.sleep(1.0)  # inside matplotlib's drawing and saving
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == (130 if sig == signal.SIGINT else 143), err
     assert "Traceback" not in err
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []

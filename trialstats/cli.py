@@ -3,18 +3,39 @@
 Each subcommand lives in ``trialstats/commands/<name>.py`` and provides ``add_parser(subparsers)``
 (which registers its options and sets ``func``) and a ``run(args) -> int``. User errors
 (:class:`~trialstats.errors.TrialstatsError`) become one line on stderr; usage errors exit 2.
+Ctrl-C exits 130 and SIGTERM 143, both after the same clean-up (no half-written output).
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
+import signal
 import sys
+import threading
 from collections.abc import Sequence
 
 from trialstats.errors import TrialstatsError, UsageError
 
 COMMANDS = ("simulate", "metrics", "anova", "analyze", "power")
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised like Ctrl-C so that every clean-up Ctrl-C gets runs for it too (the
+    half-built output folder of :func:`trialstats._atomic.atomic_dir` is removed)."""
+
+
+_MAIN_PID: int | None = None
+
+
+def _on_sigterm(signum: int, frame: object) -> None:
+    if os.getpid() != _MAIN_PID:
+        # a forked worker inherited the handler: end as SIGTERM ends a process
+        signal.signal(signum, signal.SIG_DFL)
+        os.kill(os.getpid(), signum)
+        return
+    raise Terminated
 
 
 class _Parser(argparse.ArgumentParser):
@@ -44,8 +65,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     if getattr(args, "func", None) is None:
         parser.print_help(sys.stderr)
         return 2
+    global _MAIN_PID
+    previous = None
+    if threading.current_thread() is threading.main_thread():
+        _MAIN_PID = os.getpid()
+        previous = signal.signal(signal.SIGTERM, _on_sigterm)
     try:
         return int(args.func(args) or 0)
+    except Terminated:
+        sys.stderr.write("trialstats: terminated\n")
+        return 128 + signal.SIGTERM
     except UsageError as exc:
         sys.stderr.write(f"trialstats {args.command}: error: {exc}\n")
         return 2
@@ -55,6 +84,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         sys.stderr.write("trialstats: interrupted\n")
         return 130
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -69,6 +69,7 @@ def check_out(out: Path, source: Source) -> None:
         raise UsageError(f"--out {out}: refusing to replace the current folder or a parent")
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out}: exists and is not a folder")
+    check_location(out, f"--out {out}")
     if out.is_dir() and any(out.iterdir()):
         summary = out / "summary.json"
         try:
@@ -80,8 +81,49 @@ def check_out(out: Path, source: Source) -> None:
                              "summary.json from 'trialstats analyze'); choose another folder")
 
 
+def check_location(path: str | os.PathLike[str], label: str | None = None) -> None:
+    """A usage error unless ``path`` could be created: its nearest existing ancestor must be
+    a folder one may write in (not a file, not read-only), checked before any work is done.
+
+    >>> import tempfile, pathlib
+    >>> f = pathlib.Path(tempfile.mkdtemp()) / "afile"
+    >>> _ = f.write_text("x")
+    >>> check_location(f / "out" / "m.csv", "m.csv")  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    trialstats.errors.UsageError: m.csv: cannot be created: .../afile is a file, not a folder
+    """
+    label = label if label is not None else os.fspath(path)
+    parent = Path(os.path.abspath(path)).parent
+    while not parent.exists() and parent != parent.parent:
+        if parent.is_symlink():  # a link to nowhere: mkdir would fail on it
+            raise UsageError(f"{label}: cannot be created: {parent} is a broken symbolic link")
+        parent = parent.parent
+    if not parent.is_dir():
+        raise UsageError(f"{label}: cannot be created: {parent} is a file, not a folder")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise UsageError(f"{label}: cannot write in {parent} (permission denied or read-only)")
+
+
+def check_outside(path: str | os.PathLike[str], folder: str | os.PathLike[str],
+                  label: str | None = None) -> None:
+    """A usage error when an output ``path`` lies inside the input ``folder`` (the next run
+    would read the output as one of its inputs)."""
+    label = label if label is not None else os.fspath(path)
+    inside = Path(os.path.abspath(folder)).resolve()
+    where = Path(os.path.abspath(path))
+    # resolve what exists of the path (a symbolic link may lead into the folder)
+    probe = where
+    while not probe.exists() and probe != probe.parent:
+        probe = probe.parent
+    real = probe.resolve() / where.relative_to(probe)
+    if inside == real or inside in real.parents:
+        raise UsageError(f"{label}: inside the logs folder {os.fspath(folder)}, where it would "
+                         "be read as a trial file next time; choose a path outside it")
+
+
 def check_output(path: str | os.PathLike[str]) -> None:
-    """A usage error before any work is done when an output path names an existing folder.
+    """A usage error before any work is done when an output path names an existing folder
+    or cannot be created (see :func:`check_location`).
 
     >>> check_output(".")
     Traceback (most recent call last):
@@ -89,6 +131,7 @@ def check_output(path: str | os.PathLike[str]) -> None:
     """
     if os.path.isdir(path):
         raise UsageError(f"{os.fspath(path)}: is a folder, expected the path of a file")
+    check_location(path)
 
 
 def write_output(path: str | os.PathLike[str], text: str) -> None:

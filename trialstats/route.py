@@ -26,6 +26,9 @@ from trialstats.protocol import Protocol, RouteSpec
 
 #: largest spacing of the dense polyline (m); the issue asks for at most 0.25 m on arcs
 MAX_STEP_M = 0.25
+#: the longest route sampled (m): 100 km, 400,000 vertices at MAX_STEP_M (about 30 MB with
+#: the search structures); longer is a typo (1e15 would ask for petabytes), not a test course
+MAX_ROUTE_LENGTH_M = 100_000.0
 #: a route given by segments is a closed loop when it ends this close to its start (m)
 CLOSE_TOL_M = 0.01
 #: the tracking window: a sample may lie at most this far behind the previous sample's s ...
@@ -77,6 +80,8 @@ class Route:
         seglen = np.hypot(seg[:, 0], seg[:, 1])
         keep = np.concatenate([[True], seglen > 1e-9])
         xy = xy[keep]
+        if len(xy) < 2:
+            raise UsageError("route: need at least two distinct centreline points (x, y)")
         if curvature is not None:  # stays aligned with the vertices kept
             curvature = np.asarray(curvature, dtype=float)[keep]
         if closed and np.hypot(*(xy[-1] - xy[0])) > 1e-6:
@@ -115,6 +120,10 @@ class Route:
         """Build the dense centreline of a protocol's ``[route]`` table."""
         if spec.centerline_csv is not None:
             return cls._from_csv(spec, max_step)
+        total = sum(seg["straight"] if "straight" in seg
+                    else seg["arc_radius"] * abs(math.radians(seg["angle_deg"]))
+                    for seg in spec.segments)
+        _check_length(total, "the segments add up to")
         x, y = spec.start
         h = math.radians(spec.heading_deg)
         pts = [np.array([[x, y]])]
@@ -168,13 +177,21 @@ class Route:
         try:
             df = pd.read_csv(path)
         except Exception as exc:  # pandas raises many types for bad CSV
-            raise UsageError(f"{path}: cannot read centreline CSV: {exc}") from None
+            first = (str(exc).strip().splitlines() or [type(exc).__name__])[0][:200]
+            raise UsageError(f"{path}: cannot read centreline CSV: {first}") from None
         for col in ("x", "y"):
             if col not in df.columns:
                 raise UsageError(f"{path}: centreline CSV lacks column '{col}'")
-        raw = df[["x", "y"]].to_numpy(dtype=float)
+        try:
+            raw = df[["x", "y"]].to_numpy(dtype=float)
+        except (TypeError, ValueError):
+            raw = np.array([[np.nan, np.nan]])
         if not np.isfinite(raw).all():
             raise UsageError(f"{path}: centreline CSV has non-numeric or missing x/y values")
+        distinct = len(np.unique(raw, axis=0))
+        if distinct < 2:
+            raise UsageError(f"{path}: centreline CSV has {distinct} distinct point"
+                             f"{'' if distinct == 1 else 's'}, expected at least two")
         closed = spec.closed
         if closed is None:
             closed = bool(np.hypot(*(raw[-1] - raw[0])) < 0.01)
@@ -183,6 +200,10 @@ class Route:
         # resample so no step exceeds max_step (linear between the given points)
         d = np.hypot(*np.diff(raw, axis=0).T)
         s = np.concatenate([[0.0], np.cumsum(d)])
+        try:
+            _check_length(float(s[-1]), "the centreline is")
+        except UsageError as exc:
+            raise UsageError(f"{path}: {exc}") from None
         n = max(2, math.ceil(s[-1] / max_step) + 1)
         u = np.linspace(0.0, s[-1], n)
         xy = np.column_stack([np.interp(u, s, raw[:, 0]), np.interp(u, s, raw[:, 1])])
@@ -450,6 +471,12 @@ class Route:
                     break
             i = j
         return s, e
+
+
+def _check_length(length: float, what: str) -> None:
+    if not length <= MAX_ROUTE_LENGTH_M:  # inf and NaN too
+        raise UsageError(f"route: {what} {length:.3g} m, longer than the maximum route length "
+                         f"{MAX_ROUTE_LENGTH_M:g} m")
 
 
 def _wrap_delta(d: np.ndarray, period: float) -> np.ndarray:

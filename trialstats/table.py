@@ -164,13 +164,22 @@ def _rows(trials: list[Path], logs_dir: Path, protocol: Protocol, jobs: int | No
     ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else None
     if ctx is not None:
         import pyarrow.parquet  # noqa: F401
-    with ProcessPoolExecutor(jobs, mp_context=ctx, initializer=_init_worker,
-                             initargs=(logs_dir, protocol, route)) as pool:
+    pool = ProcessPoolExecutor(jobs, mp_context=ctx, initializer=_init_worker,
+                               initargs=(logs_dir, protocol, route))
+    try:
         results = pool.map(_analyze_chunk, chunks)
         # while the workers start, import what the table itself needs (they do not need it)
         import pandas  # noqa: F401
 
         yield from (progress(results, len(chunks), "metrics") if show_progress else results)
+    except BaseException:
+        # interrupted (Ctrl-C, SIGTERM) or failed: drop the queued chunks and end the workers
+        # now; leaving the pool's block would wait until every queued chunk was done
+        pool.shutdown(wait=False, cancel_futures=True)
+        for proc in list((getattr(pool, "_processes", None) or {}).values()):
+            proc.terminate()
+        raise
+    pool.shutdown()
 
 
 def metrics_table(logs_dir: str | Path, protocol: Protocol, jobs: int | None = None,

@@ -39,7 +39,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 def run(args: argparse.Namespace) -> int:
     import sys
 
-    from trialstats.inputs import check_output, write_output
+    from trialstats.inputs import check_output, check_outside, write_output
     from trialstats.protocol import load_protocol
     from trialstats.table import metrics_table, table_to_csv
 
@@ -49,6 +49,7 @@ def run(args: argparse.Namespace) -> int:
     if args.jobs is not None and args.jobs < 1:
         raise UsageError(f"--jobs: expected a number >= 1, got {args.jobs}")
     check_output(args.output)
+    check_outside(args.output, logs_dir, f"-o {args.output}")
     proto_path = args.protocol if args.protocol is not None else logs_dir / "protocol.toml"
     if args.protocol is None and not proto_path.is_file():
         raise UsageError(f"{proto_path}: no such protocol file (give one with --protocol FILE)")

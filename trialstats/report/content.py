@@ -32,6 +32,7 @@ REASON_TEXT = {
     "rollover": "rolled over",
     "slow": "average speed too low",
     "unfinished": "did not finish",
+    "implausible": "impossible speed, far off the route or a non-finite metric",
     "missing": "metric value missing",
     "error": "unreadable / not analyzable",
 }
@@ -90,7 +91,9 @@ def protocol_section(protocol: Any, summary: Mapping[str, Any]) -> list[dict[str
     v = protocol.validity
     rules = [f"was off the road (|lateral offset| > half the road width) for "
              f"{v.max_offroad_s:g} s or longer",
-             f"averaged less than {v.min_avg_speed_kmh:g} km/h", "did not reach the finish"]
+             f"averaged less than {v.min_avg_speed_kmh:g} km/h", "did not reach the finish",
+             f"has a sample implying more than {v.max_speed_kmh:g} km/h or farther than "
+             f"{v.max_offset_m:g} m from the route, or a metric that is not a finite number"]
     if v.rollover:
         rules.insert(1, "rolled over")
     a = protocol.analysis

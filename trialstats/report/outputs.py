@@ -66,12 +66,20 @@ def input_files(source: Source) -> list[dict[str, Any]]:
     if source.kind == "table":
         return [{"file": source.path.name, "bytes": source.path.stat().st_size,
                  "sha256": sha256_file(source.path)}]
+    from trialstats.logs import folder_files
+
     out = []
-    for p in sorted(source.path.rglob("*"), key=lambda q: q.relative_to(source.path).as_posix()):
-        rel = p.relative_to(source.path)
-        if p.is_file() and not any(part.startswith(".") for part in rel.parts):
-            out.append({"file": rel.as_posix(), "bytes": p.stat().st_size,
-                        "sha256": sha256_file(p)})
+    # the walk of the metrics table (symbolic links to folders followed, hidden files
+    # skipped), so every row of metrics.csv is here; a file that cannot be read (a broken link,
+    # no permission) is listed without a hash: its metrics row already says why
+    for p in folder_files(source.path)[0]:
+        entry: dict[str, Any] = {"file": p.relative_to(source.path).as_posix()}
+        try:
+            entry.update({"bytes": p.stat().st_size, "sha256": sha256_file(p)})
+        except OSError as exc:
+            entry.update({"bytes": None, "sha256": None,
+                          "unreadable": exc.strerror or type(exc).__name__})
+        out.append(entry)
     return out
 
 
