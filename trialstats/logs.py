@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from trialstats.errors import InputError
+from trialstats.errors import EXCERPT_CHARS, InputError, excerpt
 from trialstats.protocol import Level, Protocol
 
 if TYPE_CHECKING:
@@ -39,8 +39,6 @@ PROTOCOL_NAME = "protocol.toml"
 REQUIRED_COLUMNS = ("t", "x", "y", "steer")
 OPTIONAL_COLUMNS = ("speed", "throttle", "brake", "steer_applied", "roll", "rollover")
 GAZE_COLUMNS = ("t", "gaze_x", "gaze_y")
-#: at most this many characters of a file's content are quoted in a message
-EXCERPT_CHARS = 200
 #: the start of a CSV file looked at before parsing it: binary junk (a NUL byte) or no header
 #: line in it is an error before pandas reads (or a gzip stream inflates) the rest
 SNIFF_BYTES = 1 << 16
@@ -283,20 +281,6 @@ def _read_columns(path: Path) -> RawColumns:
 
 def _is_arrow(values: Any) -> bool:
     return type(values).__module__.startswith("pyarrow")
-
-
-def excerpt(value: Any, limit: int = EXCERPT_CHARS) -> str:
-    """``value`` as Python would show it (``repr``), cut to ``limit`` characters: a message
-    quotes a short excerpt of a file's content, never all of it.
-
-    >>> excerpt("abc"), excerpt("x" * 300, limit=10)
-    ("'abc'", "'xxxxx... (300 characters)")
-    """
-    text = repr(value)
-    if len(text) <= limit:
-        return text
-    size = f" ({len(value)} characters)" if isinstance(value, str | bytes) else ""
-    return text[: max(1, limit - 4)] + "..." + size
 
 
 def first_line(exc: BaseException) -> str:
@@ -600,6 +584,8 @@ def read_sidecar(path: str | Path, protocol: Protocol) -> dict[str, Any]:
     except json.JSONDecodeError as exc:
         raise InputError(f"{path}: sidecar is not valid JSON (line {exc.lineno}: "
                          f"{exc.msg})") from None
+    except (ValueError, RecursionError) as exc:  # a number of over 4300 digits, deep nesting
+        raise InputError(f"{path}: sidecar is not valid JSON ({first_line(exc)})") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise InputError(f"{path}: cannot read sidecar: {first_line(exc)}") from None
     if not isinstance(raw, dict):

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from trialstats.errors import UsageError
+from trialstats.errors import EXCERPT_CHARS, UsageError, excerpt
 
 Level = str | int | float
 
@@ -161,7 +161,8 @@ def _check_keys(table: dict[str, Any], allowed: set[str], where: str, prefix: st
     for key in table:
         if key not in allowed:
             known = ", ".join(sorted(allowed))
-            raise UsageError(f"{where}: unknown key '{prefix}{key}' (known: {known})")
+            raise UsageError(f"{where}: unknown key {excerpt(prefix + str(key))} (known: "
+                             f"{known})")
 
 
 def _number(value: Any, where: str, key: str, positive: bool = False) -> float:
@@ -375,7 +376,8 @@ def parse_protocol(text: str, where: str = "<protocol>", base: Path | None = Non
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise UsageError(f"{where}: not valid TOML: {exc}") from None
+        first = (str(exc).strip().splitlines() or ["?"])[0][:EXCERPT_CHARS]
+        raise UsageError(f"{where}: not valid TOML: {first}") from None
     allowed = {"name", "description", "design", "route", "validity", "metrics", "analysis",
                "simulator"}
     _check_keys(raw, allowed, where, "")
