@@ -584,10 +584,10 @@ def read_sidecar(path: str | Path, protocol: Protocol) -> dict[str, Any]:
     except json.JSONDecodeError as exc:
         raise InputError(f"{path}: sidecar is not valid JSON (line {exc.lineno}: "
                          f"{exc.msg})") from None
-    except (ValueError, RecursionError) as exc:  # a number of over 4300 digits, deep nesting
-        raise InputError(f"{path}: sidecar is not valid JSON ({first_line(exc)})") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise InputError(f"{path}: cannot read sidecar: {first_line(exc)}") from None
+    except (ValueError, RecursionError) as exc:  # a number of over 4300 digits, deep nesting
+        raise InputError(f"{path}: sidecar is not valid JSON ({first_line(exc)})") from None
     if not isinstance(raw, dict):
         raise InputError(f"{path}: sidecar must be a JSON object, got {type(raw).__name__}")
     return match_sidecar(raw, protocol, path)
