@@ -119,6 +119,15 @@ def test_a_sidecar_integer_beyond_64_bits_is_one_line(tmp_path: Path, key: str) 
         assert row["exclusion"] == "error" and f"key '{key}'" in row["message"]
 
 
+@pytest.mark.parametrize("text", ['{"participant": ' + "9" * 5000 + "}", "[" * 100_000])
+def test_a_sidecar_json_python_cannot_hold_is_an_input_error(tmp_path: Path, text: str) -> None:
+    p = tmp_path / "t.json"
+    p.write_text(text)
+    with pytest.raises(InputError, match="sidecar is not valid JSON") as info:
+        read_sidecar(p, STUDY)
+    assert len(str(info.value)) < 400
+
+
 # -- 3. absurd values are not marked valid --------------------------------------------------
 def _write(logs: Path, stem: str, log: pd.DataFrame, fmt: str = "csv") -> None:
     write_trial(logs, stem, log, sidecar(stem), fmt)
