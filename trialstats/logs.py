@@ -635,7 +635,7 @@ def _check_key_value(value: Any, key: str, path: str | Path) -> None:
     if isinstance(value, int) and not isinstance(value, bool) and not (
             INT64_MIN <= value <= INT64_MAX):
         raise InputError(f"{path}: key '{key}': the integer {excerpt(value)} does not fit in "
-                         "64 bits (write it as a string)")
+                         "64 bits")
 
 
 def id_text(value: Any) -> str:
