@@ -362,6 +362,35 @@ def test_a_gzip_bomb_is_refused_with_bounded_memory(tmp_path: Path) -> None:
     assert grown_kb < 100_000  # far below the 512 MB inside
 
 
+@pytest.mark.parametrize("junk", ["nul", "wide"])
+@pytest.mark.parametrize("command", ["anova", "power", "analyze"])
+def test_a_junk_table_gives_a_short_message(tmp_path: Path, capsys, junk: str,
+                                            command: str) -> None:
+    p = tmp_path / "t.csv"
+    if junk == "nul":
+        p.write_bytes(b"\0" * 200_000)
+    else:
+        p.write_text(",".join(f"c{i}" for i in range(5000)) + "\n" + ",".join(["1"] * 5000))
+    proto = str(bundled_protocol_path())
+    args = {"anova": ["anova", str(p), "--dv", "D2C", "--subject", "participant", "--within",
+                      "method", "-o", str(tmp_path / "o.csv")],
+            "power": ["power", "--protocol", proto, "--pilot", str(p), "-o",
+                      str(tmp_path / "p.csv")],
+            "analyze": ["analyze", str(p), "--protocol", proto, "--out", str(tmp_path / "r")]}
+    assert main(args[command]) in (1, 2)
+    line = _one_line_error(capsys.readouterr().err)
+    assert len(line) < 500 and "\0" not in line
+    if junk == "nul":
+        assert "binary data" in line
+
+
+def test_simulate_out_under_a_file_is_one_line(tmp_path: Path, capsys) -> None:
+    (tmp_path / "afile").write_text("x")
+    assert main(["simulate", "--out", str(tmp_path / "afile" / "sim"), "--participants", "1",
+                 "--repetitions", "1"]) == 2
+    assert "not a folder" in _one_line_error(capsys.readouterr().err)
+
+
 def test_csv_line_numbers_count_blank_lines(tmp_path: Path) -> None:
     p = tmp_path / "blank.csv"
     p.write_text("t,x,y,steer\n0,0,0,0\n\n\n0.1,1,0,0\n\n0.2,abc,0,0\n")

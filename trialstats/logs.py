@@ -313,6 +313,26 @@ def _read_head(path: Path, gz: bool) -> tuple[bytes, bool]:
     return head, more
 
 
+def check_csv_text(path: str | Path) -> None:
+    """An InputError at once for a CSV (or ``.csv.gz``) file that is binary junk: a NUL byte
+    or no line end in its first 64 KiB (see :func:`_sniff`); other problems are left to the
+    parser. Every CSV reader calls it first, so junk of any size costs one small read.
+
+    >>> import tempfile, pathlib
+    >>> p = pathlib.Path(tempfile.mkdtemp()) / "t.csv"
+    >>> _ = p.write_bytes(bytes(1000))
+    >>> check_csv_text(p)  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    trialstats.errors.InputError: ...t.csv: not a valid CSV file (binary data: a NUL byte at byte 0)
+    """
+    path = Path(path)
+    try:
+        head, more = _read_head(path, path.name.endswith(".gz"))
+    except (OSError, EOFError, zlib.error):
+        return  # the parser names what is wrong
+    _sniff(path, head, more)
+
+
 def csv_lines(path: str | Path, n: int | None = None) -> list[int]:
     """The lines of a CSV file holding its first ``n`` data rows (all if None), as an editor
     numbers them: pandas skips blank lines, so data row ``i`` is line ``i + 2`` only in a file

@@ -23,7 +23,7 @@ import pandas as pd
 from trialstats._atomic import atomic_dir, atomic_write_text
 from trialstats.errors import InputError
 from trialstats.inputs import Source, check_out, resolve_input
-from trialstats.logs import excerpt
+from trialstats.logs import check_csv_text, excerpt, first_line
 from trialstats.protocol import Protocol, all_numeric, load_protocol
 
 #: reasons a trial can be excluded for, in the order the accounting lists them
@@ -52,11 +52,11 @@ def read_metrics_csv(path: str | Path, protocol: Protocol) -> pd.DataFrame:
     from trialstats.logs import match_level
 
     path = Path(path)
+    check_csv_text(path)  # binary junk: stop before parsing it
     try:
         raw = pd.read_csv(path, dtype=str, keep_default_na=False)
     except (OSError, UnicodeDecodeError, pd.errors.ParserError, pd.errors.EmptyDataError) as exc:
-        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
-        raise InputError(f"{path}: cannot read as CSV: {first}") from None
+        raise InputError(f"{path}: cannot read as CSV: {first_line(exc)}") from None
     design = protocol.design
     metrics = list(protocol.metrics)
     keys = [design.subject, *design.factor_names, design.repetition]

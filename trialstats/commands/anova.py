@@ -59,14 +59,17 @@ def read_csv_table(path: str | Path) -> pd.DataFrame:
     import pandas as pd
 
     from trialstats.errors import InputError, UsageError
+    from trialstats.logs import check_csv_text, first_line
 
+    if not Path(path).exists():
+        raise UsageError(f"{path}: no such file")
+    check_csv_text(path)  # binary junk: stop before parsing it
     try:
         return pd.read_csv(path)
     except FileNotFoundError:
         raise UsageError(f"{path}: no such file") from None
     except (OSError, UnicodeDecodeError, pd.errors.ParserError, pd.errors.EmptyDataError) as exc:
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise InputError(f"{path}: cannot read as CSV: {first}") from None
+        raise InputError(f"{path}: cannot read as CSV: {first_line(exc)}") from None
 
 
 def run(args: argparse.Namespace) -> int:

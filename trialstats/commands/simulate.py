@@ -36,6 +36,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 
 
 def run(args: argparse.Namespace) -> int:
+    from trialstats.inputs import check_location
     from trialstats.protocol import bundled_protocol_path, load_protocol
     from trialstats.sim.parallel import simulate_to_dir
 
@@ -53,6 +54,7 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out: {out} is a file; expected a folder to write the logs into")
+    check_location(out, f"--out {out}")  # under a file, in a read-only folder: before any work
     # the folder is replaced as a whole: never throw away a folder of something else
     try:
         foreign = out.is_dir() and any(out.iterdir()) and not (out / "protocol.toml").is_file()

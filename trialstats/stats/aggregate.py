@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from trialstats.errors import InputError, UsageError
+from trialstats.errors import EXCERPT_CHARS, InputError, UsageError
 
 AGGREGATES = ("mean", "median")
 
@@ -51,6 +51,8 @@ def check_columns(data: pd.DataFrame, columns: Sequence[str], what: str = "table
     for col in columns:
         if col not in data.columns:
             have = ", ".join(map(str, data.columns))
+            if len(have) > EXCERPT_CHARS:  # a junk header: quote a short excerpt of it
+                have = f"{have[:EXCERPT_CHARS]}... ({len(data.columns)} columns)"
             raise UsageError(f"{what}: no column '{col}' (columns: {have})")
 
 
