@@ -115,8 +115,8 @@ def test_strict_and_usage_errors(tmp_path: Path, capsys) -> None:
     blocker = tmp_path / "file"
     blocker.write_text("")
     assert main(["metrics", str(logs), "-o", str(blocker / "m.csv")]) == 2
-    err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "cannot write" in err
+    err = capsys.readouterr().err  # refused before the metrics are computed
+    assert err.count("\n") == 1 and "cannot be created" in err and "not a folder" in err
 
 
 def test_output_is_reproducible_and_independent_of_workers(tmp_path: Path, monkeypatch) -> None:

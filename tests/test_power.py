@@ -257,7 +257,7 @@ def test_one_factor_design_has_anova_power_only_and_matches_analytic_power():
 
 
 @pytest.mark.parametrize("module", ["trialstats.power", "trialstats.commands.power",
-                                    "trialstats.cli"])
+                                    "trialstats.inputs"])
 def test_docstring_examples_of_power_and_cli(module):
     import doctest
     import importlib
