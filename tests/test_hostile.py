@@ -485,3 +485,27 @@ def test_a_signal_while_plotting_stops_the_run(tmp_path: Path, sig: int) -> None
     assert proc.returncode == (130 if sig == signal.SIGINT else 143), err
     assert "Traceback" not in err
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []
+
+
+def test_an_implausible_row_stays_excluded_when_validity_is_applied_again(tmp_path: Path) -> None:
+    """The samples that made a trial implausible are not in the table: re-applying other
+    thresholds (apply_validity, a metrics CSV read back) keeps the reason and its message."""
+    from trialstats.pipeline import read_metrics_csv
+    from trialstats.table import table_to_csv
+    from trialstats.validity import apply_validity
+
+    logs = _logs(tmp_path / "logs")
+    glitch = GOOD.copy()
+    glitch.loc[40, "x"] = 9999.0
+    _write(logs, "glitch", glitch)
+    _write(logs, "good", GOOD)
+    table = metrics_table(logs, STUDY, jobs=1)
+    again = apply_validity(table, STUDY.validity)
+    assert again["valid"].tolist() == [False, True]
+    assert again.loc[0, "exclusion"] == "implausible"
+    assert again.loc[0, "message"] == table.loc[0, "message"]
+    csv = tmp_path / "metrics.csv"
+    csv.write_text(table_to_csv(table.drop(columns=["valid"])))
+    back = read_metrics_csv(csv, STUDY)
+    assert back["valid"].tolist() == [False, True]
+    assert back.loc[0, "exclusion"] == "implausible"

@@ -139,6 +139,10 @@ def read_metrics_csv(path: str | Path, protocol: Protocol) -> pd.DataFrame:
         msg = raw["message"] if "message" in raw.columns else pd.Series([""] * n)
         table["message"] = msg.astype("str").to_numpy()
     else:
+        # an 'implausible' (or 'error') row keeps its reason: its samples are not in the table
+        for col in ("exclusion", "message"):
+            if col in raw.columns:
+                table[col] = raw[col].astype("str").to_numpy()
         table = _derive_validity(table, protocol, metrics)
     return table
 
