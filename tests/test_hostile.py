@@ -347,19 +347,20 @@ def test_a_wide_header_is_quoted_in_part(tmp_path: Path) -> None:
 
 
 def test_a_gzip_bomb_is_refused_with_bounded_memory(tmp_path: Path) -> None:
-    import resource
+    import tracemalloc
 
     p = tmp_path / "bomb.csv.gz"
-    with gzip.open(p, "wb", compresslevel=9) as fh:
-        block = b"\0" * (1 << 20)
-        for _ in range(512):  # 512 MB of NULs in about 0.5 MB
-            fh.write(block)
-    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    with pytest.raises(InputError, match="binary") as info:
-        read_log_arrays(p)
-    grown_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before
+    member = gzip.compress(b"\0" * (1 << 20))  # 1 MiB of NULs in about 1 KiB
+    p.write_bytes(member * 512)  # a gzip stream of 512 members: 512 MiB inside, 0.5 MiB here
+    tracemalloc.start()
+    try:
+        with pytest.raises(InputError, match="binary") as info:
+            read_log_arrays(p)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
     assert len(str(info.value)) < 300
-    assert grown_kb < 100_000  # far below the 512 MB inside
+    assert peak < 10 * 2 ** 20  # what the reader allocated: far below the 512 MiB inside
 
 
 @pytest.mark.parametrize("junk", ["nul", "wide"])
@@ -452,6 +453,7 @@ def test_sigterm_cleans_up_like_sigint(tmp_path: Path) -> None:
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_a_signal_while_plotting_stops_the_run(tmp_path: Path, sig: int) -> None:
     """Ctrl-C (or SIGTERM) while matplotlib draws and saves figures ends the run at once with
