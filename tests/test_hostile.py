@@ -511,3 +511,27 @@ def test_an_implausible_row_stays_excluded_when_validity_is_applied_again(tmp_pa
     back = read_metrics_csv(csv, STUDY)
     assert back["valid"].tolist() == [False, True]
     assert back.loc[0, "exclusion"] == "implausible"
+
+
+@pytest.mark.slow
+def test_sigterm_ends_the_simulators_workers_at_once(tmp_path: Path) -> None:
+    """SIGTERM reaches only the main process: it ends its worker processes instead of waiting
+    for them to simulate everything, then cleans up (exit 143, no hidden folder)."""
+    import time
+
+    out = tmp_path / "sim"
+    proc = subprocess.Popen([sys.executable, "-m", "trialstats.cli", "simulate", "--out",
+                             str(out), "--participants", "9", "--repetitions", "3", "--jobs",
+                             "2"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while not any(p.name.startswith(".sim.building") for p in tmp_path.iterdir()):
+        assert time.monotonic() < deadline and proc.poll() is None
+        time.sleep(0.05)
+    time.sleep(1.0)  # the workers are simulating (the whole study takes minutes)
+    proc.send_signal(signal.SIGTERM)
+    sent = time.monotonic()
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 128 + signal.SIGTERM, err
+    assert time.monotonic() - sent < 15
+    assert "Traceback" not in err and not out.exists()
+    assert [p.name for p in tmp_path.iterdir()] == []

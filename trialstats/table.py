@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from trialstats._pool import stop_pool
 from trialstats._progress import progress
 from trialstats.errors import InputError
 from trialstats.logs import (
@@ -172,12 +173,8 @@ def _rows(trials: list[Path], logs_dir: Path, protocol: Protocol, jobs: int | No
         import pandas  # noqa: F401
 
         yield from (progress(results, len(chunks), "metrics") if show_progress else results)
-    except BaseException:
-        # interrupted (Ctrl-C, SIGTERM) or failed: drop the queued chunks and end the workers
-        # now; leaving the pool's block would wait until every queued chunk was done
-        pool.shutdown(wait=False, cancel_futures=True)
-        for proc in list((getattr(pool, "_processes", None) or {}).values()):
-            proc.terminate()
+    except BaseException:  # interrupted (Ctrl-C, SIGTERM) or failed
+        stop_pool(pool)
         raise
     pool.shutdown()
 

@@ -79,6 +79,7 @@ def _run_and_write(protocol: Protocol, trials: list[Trial], cfg: SimConfig, fold
     import multiprocessing as mp
     import time
 
+    from trialstats._pool import stop_pool
     from trialstats._progress import progress_bar
 
     fork = mp.get_context("fork")
@@ -92,13 +93,17 @@ def _run_and_write(protocol: Protocol, trials: list[Trial], cfg: SimConfig, fold
                 return [_simulate_and_write(parts[0])]
             with ProcessPoolExecutor(max_workers=jobs, mp_context=fork,
                                      initializer=_init_worker, initargs=(counter,)) as pool:
-                futures = [pool.submit(_simulate_and_write, part) for part in parts]
-                while True:
-                    if set_done is not None:
-                        set_done(counter.value)
-                    if all(f.done() for f in futures):
-                        return [f.result() for f in futures]
-                    time.sleep(0.1)
+                try:
+                    futures = [pool.submit(_simulate_and_write, part) for part in parts]
+                    while True:
+                        if set_done is not None:
+                            set_done(counter.value)
+                        if all(f.done() for f in futures):
+                            return [f.result() for f in futures]
+                        time.sleep(0.1)
+                except BaseException:  # SIGTERM reaches only this process: end the workers
+                    stop_pool(pool)
+                    raise
         finally:
             _init_worker(None)
 
