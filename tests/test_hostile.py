@@ -535,3 +535,43 @@ def test_sigterm_ends_the_simulators_workers_at_once(tmp_path: Path) -> None:
     assert time.monotonic() - sent < 15
     assert "Traceback" not in err and not out.exists()
     assert [p.name for p in tmp_path.iterdir()] == []
+
+
+_CALLBACK_SCRIPT = textwrap.dedent("""\
+    import os, signal, sys, time, weakref
+    import trialstats.cli as cli
+    import trialstats.commands.analyze as analyze
+    if sys.argv[1] == "without":
+        cli._redeliver = sys.__unraisablehook__  # what Python does by itself
+    class Thing:
+        pass
+    def callback(ref):  # matplotlib and the import system run many such callbacks
+        os.kill(os.getpid(), signal.{sig})  # the handler runs here, inside the callback
+        for _ in range(1000):
+            pass
+    def run(args):
+        thing = Thing()
+        ref = weakref.ref(thing, callback)
+        del thing
+        for _ in range(50):
+            time.sleep(0.1)
+        print("not interrupted")
+        return 0
+    analyze.run = run
+    sys.exit(cli.main(["analyze", "x"]))
+    """)
+
+
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
+def test_a_signal_inside_a_weakref_callback_is_not_swallowed(sig: str) -> None:
+    """The cause of Ctrl-C "swallowed during plotting": Python drops (prints) an exception
+    raised inside a weakref callback or ``__del__``, so a signal whose handler ran there was
+    lost and the run went on. The CLI delivers it again."""
+    script = _CALLBACK_SCRIPT.replace("{sig}", sig)
+    without = subprocess.run([sys.executable, "-c", script, "without"], capture_output=True,
+                             text=True, timeout=120)
+    assert without.returncode == 0 and "not interrupted" in without.stdout  # the bug
+    res = subprocess.run([sys.executable, "-c", script, "with"], capture_output=True,
+                         text=True, timeout=120)
+    assert res.returncode == (130 if sig == "SIGINT" else 143), res.stderr
+    assert "not interrupted" not in res.stdout and "Traceback" not in res.stderr

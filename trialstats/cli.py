@@ -38,6 +38,24 @@ def _on_sigterm(signum: int, frame: object) -> None:
     raise Terminated
 
 
+def _redeliver(unraisable: object) -> None:
+    """``sys.unraisablehook`` while a command runs: a signal handler may run inside a weakref
+    callback or ``__del__`` (matplotlib and the import system make many), where Python prints
+    the KeyboardInterrupt it raises and drops it, so the run went on (the Ctrl-C "swallowed
+    during plotting"). Deliver the signal again; its handler then runs in the ordinary code
+    (or, should it land in a callback again, this repeats)."""
+    exc_type = getattr(unraisable, "exc_type", None)
+    if isinstance(exc_type, type) and issubclass(exc_type, KeyboardInterrupt):
+        signum = signal.SIGTERM if issubclass(exc_type, Terminated) else signal.SIGINT
+        # from another thread, a moment later: raised here, it would be dropped again
+        threading.Timer(0.01, os.kill, (os.getpid(), signum)).start()
+        return
+    _PREVIOUS_HOOK(unraisable)  # type: ignore[arg-type]
+
+
+_PREVIOUS_HOOK = sys.unraisablehook
+
+
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> None:  # one line, exit 2, as for every usage error
         sys.stderr.write(f"{self.prog}: error: {message}\n")
@@ -65,11 +83,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     if getattr(args, "func", None) is None:
         parser.print_help(sys.stderr)
         return 2
-    global _MAIN_PID
+    global _MAIN_PID, _PREVIOUS_HOOK
     previous = None
+    hook = sys.unraisablehook
     if threading.current_thread() is threading.main_thread():
         _MAIN_PID = os.getpid()
         previous = signal.signal(signal.SIGTERM, _on_sigterm)
+        _PREVIOUS_HOOK, sys.unraisablehook = hook, _redeliver
     try:
         return int(args.func(args) or 0)
     except Terminated:
@@ -87,6 +107,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     finally:
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
+            sys.unraisablehook = hook
 
 
 if __name__ == "__main__":  # pragma: no cover
