@@ -219,7 +219,7 @@ def test_every_file_of_a_folder_is_in_the_table(tmp_path_factory, files: dict) -
         (logs / name).parent.mkdir(parents=True, exist_ok=True)
         (logs / name).write_bytes(data)
     shutil.copy(bundled_protocol_path(), logs / "protocol.toml")
-    table = metrics_table(logs, STUDY, jobs=1)
+    table = metrics_table(logs, protocol=STUDY, jobs=1)
     expected = {n for n in files if not any(part.startswith(".") for part in n.split("/"))}
     expected.discard("protocol.toml")
     # a sidecar or gaze file belongs to the trial beside it; everything else has its own row

@@ -59,7 +59,7 @@ def test_trials_in_a_symlinked_subfolder_are_read(tmp_path: Path) -> None:
     write_trial(elsewhere, "p02_dc_200_r1", GOOD, sidecar("P02"), "csv")
     write_trial(logs, "p01_dc_200_r1", GOOD, sidecar("P01"), "csv")
     (logs / "linked").symlink_to(elsewhere, target_is_directory=True)
-    table = metrics_table(logs, STUDY, jobs=1)
+    table = metrics_table(logs, protocol=STUDY, jobs=1)
     assert list(table["file"]) == ["linked/p02_dc_200_r1.csv", "p01_dc_200_r1.csv"]
     assert table["valid"].all()
 
@@ -68,7 +68,7 @@ def test_a_symlink_cycle_is_walked_once_and_reported(tmp_path: Path) -> None:
     logs = _logs(tmp_path / "logs")
     write_trial(logs / "sub", "p01_dc_200_r1", GOOD, sidecar("P01"), "csv")
     (logs / "sub" / "loop").symlink_to(logs, target_is_directory=True)
-    table = metrics_table(logs, STUDY, jobs=1)
+    table = metrics_table(logs, protocol=STUDY, jobs=1)
     assert list(table["file"]) == ["sub/loop", "sub/p01_dc_200_r1.csv"]
     loop = _row(table, "sub/loop")
     assert loop["exclusion"] == "error" and "already" in loop["message"]
@@ -79,7 +79,7 @@ def test_a_broken_symlink_gets_an_error_row(tmp_path: Path) -> None:
     logs = _logs(tmp_path / "logs")
     (logs / "gone.csv").symlink_to(tmp_path / "nowhere.csv")
     (logs / "gonedir").symlink_to(tmp_path / "nowhere", target_is_directory=True)
-    table = metrics_table(logs, STUDY, jobs=1)
+    table = metrics_table(logs, protocol=STUDY, jobs=1)
     assert list(table["file"]) == ["gone.csv", "gonedir"]
     assert (table["exclusion"] == "error").all()
 
@@ -89,7 +89,7 @@ def test_subject_1_and_text_1_are_the_same_trial(tmp_path: Path) -> None:
     logs = _logs(tmp_path / "logs")
     write_trial(logs, "a", GOOD, sidecar(1), "csv")
     write_trial(logs, "b", GOOD, sidecar("1"), "csv")
-    table = metrics_table(logs, STUDY, jobs=1)
+    table = metrics_table(logs, protocol=STUDY, jobs=1)
     assert list(table["participant"]) == ["1", "1"]
     assert (table["exclusion"] == "error").all()
     assert "the same trial" in _row(table, "a.csv")["message"]
@@ -111,7 +111,7 @@ def test_a_sidecar_integer_beyond_64_bits_is_one_line(tmp_path: Path, key: str) 
     logs = _logs(tmp_path / "logs")
     write_trial(logs, "a", GOOD, None, "csv")
     (logs / "a.json").write_text(json.dumps({**sidecar(), key: 2 ** 64}))
-    table = metrics_table(logs, STUDY, jobs=1)
+    table = metrics_table(logs, protocol=STUDY, jobs=1)
     row = _row(table, "a.csv")
     if key == "extra":  # an extra key is carried through (as text when it does not fit)
         assert bool(row["valid"]) and str(row["extra"]) == str(2 ** 64)
@@ -138,7 +138,7 @@ def test_a_position_glitch_is_implausible_naming_the_row(tmp_path: Path) -> None
     glitch = GOOD.copy()
     glitch.loc[40, "x"] = 9999.0
     _write(logs, "glitch", glitch)
-    row = _row(metrics_table(logs, STUDY, jobs=1), "glitch.csv")
+    row = _row(metrics_table(logs, protocol=STUDY, jobs=1), "glitch.csv")
     assert not row["valid"] and row["exclusion"] == "implausible"
     assert "line 42" in row["message"] and "km/h" in row["message"]  # row 40 = line 42
 
@@ -148,7 +148,7 @@ def test_far_from_the_route_is_implausible(tmp_path: Path) -> None:
     # the whole lap 60 m to the left: a plausible speed, but not on this route
     far = lap_log(ROUTE, speed_mps=10.0, offset=60.0)
     _write(logs, "far", far)
-    row = _row(metrics_table(logs, STUDY, jobs=1), "far.csv")
+    row = _row(metrics_table(logs, protocol=STUDY, jobs=1), "far.csv")
     assert not row["valid"] and "implausible" in row["exclusion"].split(";")
     assert "m from the route (validity.max_offset_m = 50)" in row["message"]
 
@@ -158,7 +158,7 @@ def test_coordinates_scaled_by_1e298_are_never_valid(tmp_path: Path) -> None:
     huge = GOOD.copy()
     huge[["x", "y"]] *= 1e298
     _write(logs, "huge", huge, "parquet")
-    table = metrics_table(logs, STUDY, jobs=1)
+    table = metrics_table(logs, protocol=STUDY, jobs=1)
     row = _row(table, "huge.parquet")
     assert not row["valid"]
     assert "implausible" in row["exclusion"].split(";") or row["exclusion"] == "error"
@@ -169,7 +169,7 @@ def test_no_valid_trial_carries_a_non_finite_metric(tmp_path: Path) -> None:
     fast = lap_log(ROUTE, speed_mps=60.0)  # 216 km/h: plausible, valid
     _write(logs, "fast", fast)
     _write(logs, "good", GOOD)
-    table = metrics_table(logs, STUDY, jobs=1)
+    table = metrics_table(logs, protocol=STUDY, jobs=1)
     valid = table[table["valid"]]
     assert len(valid) == 2
     assert np.isfinite(valid[["D2C", "TCT", "SE", "avg_speed_kmh"]].to_numpy()).all()
@@ -184,7 +184,7 @@ def test_max_speed_is_a_protocol_setting(tmp_path: Path) -> None:
     assert p.validity.max_speed_kmh == 30.0 and p.validity.max_offset_m > 0
     logs = tmp_path / "logs"
     _write(logs, "good", GOOD)  # 36 km/h
-    row = _row(metrics_table(logs, p, jobs=1), "good.csv")
+    row = _row(metrics_table(logs, protocol=p, jobs=1), "good.csv")
     assert row["exclusion"] == "implausible"
     assert row["message"] == ("implausible: line 3: a jump of 0.5 m in 0.05 s (36 km/h; "
                               "validity.max_speed_kmh = 30)")
@@ -501,7 +501,7 @@ def test_an_implausible_row_stays_excluded_when_validity_is_applied_again(tmp_pa
     glitch.loc[40, "x"] = 9999.0
     _write(logs, "glitch", glitch)
     _write(logs, "good", GOOD)
-    table = metrics_table(logs, STUDY, jobs=1)
+    table = metrics_table(logs, protocol=STUDY, jobs=1)
     again = apply_validity(table, STUDY.validity)
     assert again["valid"].tolist() == [False, True]
     assert again.loc[0, "exclusion"] == "implausible"

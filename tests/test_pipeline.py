@@ -16,8 +16,10 @@ import pingouin as pg
 import pytest
 
 from trialstats.errors import InputError, UsageError
-from trialstats.pipeline import accounting, analyze, large_delay, read_metrics_csv
+from trialstats.metrics_csv import read_metrics_csv
+from trialstats.pipeline import analyze
 from trialstats.protocol import load_protocol
+from trialstats.report.accounting import accounting, large_delay
 from trialstats.route import Route
 
 METHODS = ["DC", "PTGC", "ePTGC"]
@@ -204,12 +206,14 @@ def test_summary_lists_inputs_with_sha256_and_counts(csv_run) -> None:
     assert summary["counts"]["by_reason"]["slow"] == 2
     assert {t["metric"]: t["chosen"] for t in summary["transforms"]} == \
         {"D2C": "log", "TCT": "none", "SE": "none"}
-    assert {"numpy", "pandas", "scipy", "pingouin", "typst", "trialstats"} <= \
+    assert {"numpy", "pandas", "scipy", "statsmodels", "typst", "trialstats"} <= \
         set(summary["software"])
+    assert "pingouin" not in summary["software"]  # the tests' oracle, not a run-time dependency
     text = (root / "out" / "summary.json").read_text()
     assert str(root) not in text, "no absolute paths in the outputs"
 
 
+@pytest.mark.slow  # an end-to-end run of seconds: python -m pytest -m slow
 def test_same_inputs_give_byte_identical_outputs(csv_run, tmp_path) -> None:
     root, _, _ = csv_run
     analyze(root / "metrics_in.csv", protocol=root / "proto" / "protocol.toml",
@@ -222,6 +226,7 @@ def test_same_inputs_give_byte_identical_outputs(csv_run, tmp_path) -> None:
         assert (root / "out" / rel).read_bytes() == (tmp_path / "again" / rel).read_bytes(), rel
 
 
+@pytest.mark.slow  # an end-to-end run of seconds: python -m pytest -m slow
 def test_logs_input_accounts_for_every_file(logs_run) -> None:
     root, logs, result = logs_run
     metrics = pd.read_csv(root / "out" / "metrics.csv")
@@ -246,6 +251,7 @@ def test_logs_input_accounts_for_every_file(logs_run) -> None:
     assert (root / "out" / "report.pdf").is_file()
 
 
+@pytest.mark.slow  # an end-to-end run of seconds: python -m pytest -m slow
 def test_logs_input_draws_route_and_steering_of_one_participant(logs_run) -> None:
     root, _logs, result = logs_run
     stems = {p.stem for p in (root / "out" / "figures").iterdir()}
@@ -257,11 +263,12 @@ def test_logs_input_draws_route_and_steering_of_one_participant(logs_run) -> Non
     assert "P01_ePTGC_1000.csv" in text
 
 
+@pytest.mark.slow  # an end-to-end run of seconds: python -m pytest -m slow
 def test_metrics_csv_is_what_trialstats_metrics_writes(logs_run, tmp_path) -> None:
     from trialstats.table import metrics_table, table_to_csv
 
     root, logs, _ = logs_run
-    direct = table_to_csv(metrics_table(logs, load_protocol(logs / "protocol.toml")))
+    direct = table_to_csv(metrics_table(logs, protocol=load_protocol(logs / "protocol.toml")))
     assert (root / "out" / "metrics.csv").read_text() == direct
 
 
@@ -325,8 +332,9 @@ def test_out_folder_that_is_not_a_report_is_refused(tmp_path) -> None:
         analyze(tmp_path / "p", out=tmp_path / "p" / "report")
 
 
+@pytest.mark.slow  # an end-to-end run of seconds: python -m pytest -m slow
 def test_failed_run_leaves_the_previous_report_untouched(tmp_path, monkeypatch) -> None:
-    import trialstats.report as report
+    import trialstats.pipeline as pipeline
 
     make_metrics_csv(tmp_path / "m.csv", n_subjects=3)
     proto = write_protocol(tmp_path / "p")
@@ -338,7 +346,7 @@ def test_failed_run_leaves_the_previous_report_untouched(tmp_path, monkeypatch) 
     def boom(*args, **kwargs):
         raise RuntimeError("typesetting failed")
 
-    monkeypatch.setattr(report, "render_pdf", boom)
+    monkeypatch.setattr(pipeline, "render_pdf", boom)  # where analyze looks it up
     with pytest.raises(RuntimeError):
         analyze(tmp_path / "m.csv", protocol=proto, out=tmp_path / "out")
     after = {p: p.read_bytes() for p in (tmp_path / "out").rglob("*") if p.is_file()}
@@ -366,6 +374,7 @@ def test_data_too_thin_for_statistics_still_gives_the_accounting(tmp_path) -> No
     assert "No statistics" in text and "Data accounting" in text
 
 
+@pytest.mark.slow  # an end-to-end run of seconds: python -m pytest -m slow
 def test_metrics_csv_of_a_logs_run_gives_the_same_statistics(logs_run, tmp_path) -> None:
     # the written metrics.csv (error rows without keys included) is a valid input itself
     root, logs, _ = logs_run
@@ -378,6 +387,7 @@ def test_metrics_csv_of_a_logs_run_gives_the_same_statistics(logs_run, tmp_path)
         (root / "out" / "metrics.csv").read_text()
 
 
+@pytest.mark.slow  # an end-to-end run of seconds: python -m pytest -m slow
 def test_logs_input_gives_byte_identical_outputs(logs_run, tmp_path) -> None:
     root, logs, _ = logs_run
     analyze(logs, out=tmp_path / "again")

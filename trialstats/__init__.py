@@ -56,6 +56,8 @@ _EXPORTS = {
     "rm_anova": "trialstats.stats",
     "run_analysis": "trialstats.stats",
     "AnalysisResult": "trialstats.stats",
+    "AnalysisOptions": "trialstats.options",
+    "check_option": "trialstats.options",
     "aggregate_cells": "trialstats.stats",
     "pairwise_tests": "trialstats.stats",
     "normalized_scores": "trialstats.stats",
@@ -81,9 +83,15 @@ _EXPORTS = {
     "power_curve": "trialstats.power",
     "analytic_power": "trialstats.power",
     "smallest_n": "trialstats.power",
-    "power_figure": "trialstats.power",
+    "power_figure": "trialstats.figures",
+    "save_figure": "trialstats.figures",
+    "comparison_figure": "trialstats.figures",
+    "interaction_figure": "trialstats.figures",
+    "overall_score_figure": "trialstats.figures",
+    "route_figure": "trialstats.figures",
+    "steering_figure": "trialstats.figures",
     "analyze": "trialstats.pipeline",
-    "read_metrics_csv": "trialstats.pipeline",
+    "read_metrics_csv": "trialstats.metrics_csv",
 }
 
 __all__ = ["__version__", *_EXPORTS]

@@ -15,6 +15,7 @@ import signal
 import sys
 import threading
 from collections.abc import Sequence
+from typing import NoReturn
 
 from trialstats.errors import TrialstatsError, UsageError
 
@@ -46,18 +47,26 @@ def _redeliver(unraisable: object) -> None:
     (or, should it land in a callback again, this repeats)."""
     exc_type = getattr(unraisable, "exc_type", None)
     if isinstance(exc_type, type) and issubclass(exc_type, KeyboardInterrupt):
-        signum = signal.SIGTERM if issubclass(exc_type, Terminated) else signal.SIGINT
-        # from another thread, a moment later: raised here, it would be dropped again
-        threading.Timer(0.01, os.kill, (os.getpid(), signum)).start()
+        # raised here it would be dropped again: a timer signal raises it a moment later,
+        # in whatever the main thread runs then (no thread to start, nothing that waits)
+        _PENDING[:] = [exc_type]
+        signal.signal(signal.SIGALRM, _raise_pending)
+        signal.setitimer(signal.ITIMER_REAL, 0.01)
         return
     _PREVIOUS_HOOK(unraisable)  # type: ignore[arg-type]
 
 
 _PREVIOUS_HOOK = sys.unraisablehook
+_PENDING: list[type[BaseException]] = []
+
+
+def _raise_pending(signum: int, frame: object) -> None:
+    if _PENDING:
+        raise _PENDING.pop()
 
 
 class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # one line, exit 2, as for every usage error
+    def error(self, message: str) -> NoReturn:  # one line, exit 2, as for every usage error
         sys.stderr.write(f"{self.prog}: error: {message}\n")
         raise SystemExit(2)
 

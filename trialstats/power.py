@@ -19,17 +19,19 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
 from scipy import stats
 
+from trialstats.errors import UsageError
+from trialstats.options import P_ADJUST, check_option
 from trialstats.synth.model import Level, WithinDesign, simulate_batch
 from trialstats.synth.tidy import MetricTruth
 
 if TYPE_CHECKING:
-    from matplotlib.figure import Figure
+    pass
 
 #: studies simulated per call of rm_anova_batch (bounds memory: 5000 x 24 x 15 floats = 14 MB)
 CHUNK = 5000
@@ -96,6 +98,7 @@ def adjust_batch(p: np.ndarray, method: str = "holm") -> np.ndarray:
     """Adjusted p values along the last axis for ``holm``, ``bonferroni``, ``sidak``,
     ``fdr_bh`` or ``none`` -- statsmodels' multipletests formulas, vectorized over families
     (one call per simulated study would dominate the run time)."""
+    check_option("p_adjust", method, P_ADJUST)
     p = np.asarray(p, dtype=float)
     m = p.shape[-1]
     if method == "none":
@@ -105,9 +108,6 @@ def adjust_batch(p: np.ndarray, method: str = "holm") -> np.ndarray:
     if method == "sidak":
         with np.errstate(divide="ignore"):  # p = 1 gives log1p(-1) = -inf, hence 1
             return -np.expm1(m * np.log1p(-p))  # 1 - (1 - p)^m without cancellation
-    if method not in ("holm", "fdr_bh"):
-        raise ValueError(f"p_adjust: expected holm, bonferroni, sidak, fdr_bh or none, "
-                         f"not {method!r}")
     order = np.argsort(p, axis=-1, kind="stable")
     sorted_p = np.take_along_axis(p, order, axis=-1)
     rank = np.arange(1, m + 1)
@@ -166,27 +166,30 @@ def pairwise_adjusted_pvalues(Y: np.ndarray, design: WithinDesign,
     if not families:
         return []
     if len(design.names) != 2:
-        raise ValueError("pairwise comparisons need a two-factor design")
+        raise UsageError("pairwise comparisons need a two-factor design")
+    def cell(c: Comparison, level: Level) -> np.ndarray:  # (B, n): every study, every subject
+        index: tuple[Any, ...] = (slice(None), slice(None), *_cell_index(design, c, level))
+        return Y[index]
+
     out = []
     for fam in families:
-        diffs = np.stack([Y[(slice(None), slice(None), *_cell_index(design, c, c.a))]
-                          - Y[(slice(None), slice(None), *_cell_index(design, c, c.b))]
-                          for c in fam], axis=1)  # (B, m, n)
+        diffs = np.stack([cell(c, c.a) - cell(c, c.b) for c in fam], axis=1)  # (B, m, n)
         out.append(adjust_batch(paired_t_pvalues(diffs), p_adjust))
     return out
 
 
 # -- simulation --------------------------------------------------------------------------------
-def power_curve(design: WithinDesign, truths: dict[str, MetricTruth],
-                participants: Sequence[int], sims: int = 2000, seed: int = 0,
+def power_curve(design: WithinDesign, truths: dict[str, MetricTruth], *,
+                n_subjects: Sequence[int], sims: int = 2000, seed: int = 0,
                 alpha: float = 0.05, method: str | None = None, reference: Level | None = None,
-                other: str | None = None, p_adjust: str = "holm") -> pd.DataFrame:
+                delay: str | None = None, p_adjust: str = "holm") -> pd.DataFrame:
     """Estimated power per metric, effect and number of participants.
 
     ANOVA effects: ``power`` is the share of simulated studies with Greenhouse-Geisser corrected
     p < alpha (the safe test when sphericity is unknown), ``power_uncorrected`` that of the
-    uncorrected F. Pairwise: with ``method``, ``reference`` and ``other`` given, the power of
-    each level of ``method`` vs ``reference`` at each level of ``other`` (paired t, adjusted
+    uncorrected F, for each number of subjects in ``n_subjects``. Pairwise: with ``method``,
+    ``reference`` and ``delay`` (the other factor) given, the power of each level of
+    ``method`` vs ``reference`` at each level of ``delay`` (paired t, adjusted
     by ``p_adjust`` over all method pairs at that level, the analysis' family). ``mc_se`` is
     the Monte Carlo standard error.
     Columns: ``metric, effect, kind, participants, sims, power, mc_se, power_uncorrected``.
@@ -196,11 +199,11 @@ def power_curve(design: WithinDesign, truths: dict[str, MetricTruth],
 
     families = []
     # the comparisons are simple effects of a two-factor design (as in trialstats.stats)
-    if method is not None and other is not None and len(design.names) == 2:
-        families = method_pairs(design, method, other)
+    if method is not None and delay is not None and len(design.names) == 2:
+        families = method_pairs(design, method, delay)
     rows = []
     jobs = [(mi, metric, truth, n) for mi, (metric, truth) in enumerate(truths.items())
-            for n in participants]
+            for n in n_subjects]
     for mi, metric, truth, n in progress(jobs, total=len(jobs), description="power"):
         rng = np.random.default_rng([seed, mi, n])
         hits = _rejections(design, truth, n, sims, rng, alpha, families, reference, p_adjust)
@@ -222,7 +225,7 @@ def _rejections(design: WithinDesign, truth: MetricTruth, n: int, sims: int,
     hits: dict[tuple[str, str], list[float]] = {}
     for start in range(0, sims, CHUNK):
         Y = simulate_batch(truth.means, truth.cov, n, min(CHUNK, sims - start), rng)
-        res = rm_anova_batch(Y, factors=list(design.names))
+        res = rm_anova_batch(Y, within=list(design.names))
         for source in design.sources:
             h = hits.setdefault(("anova", source), [0.0, 0.0])
             h[0] += float(np.sum(res[source]["p_gg"] < alpha))
@@ -247,43 +250,3 @@ def smallest_n(curve: pd.DataFrame, target: float = 0.8) -> pd.DataFrame:
                     "n_needed": int(ok.min()) if len(ok) else pd.NA,
                     "max_participants": int(g["participants"].max())})
     return pd.DataFrame(out).astype({"n_needed": "Int64"})
-
-
-def power_figure(curve: pd.DataFrame, target: float = 0.8) -> Figure:
-    """Power curves, one panel per metric: ANOVA effects solid, pairwise comparisons dashed,
-    the target power dotted. Save it with :func:`trialstats.figures.save_figure`."""
-    import matplotlib as mpl
-    from matplotlib.figure import Figure
-
-    from trialstats.figures import STYLE, WIDTH_IN, color_of
-
-    metrics = list(dict.fromkeys(curve["metric"]))
-    with mpl.rc_context(STYLE):
-        fig = Figure(figsize=(WIDTH_IN, 2.6 * len(metrics) + 0.4), layout="constrained")
-        axes = fig.subplots(len(metrics), 2, squeeze=False, sharex=True)
-        for row, metric in enumerate(metrics):
-            for col, kind in enumerate(("anova", "pairwise")):
-                ax = axes[row, col]
-                sub = curve[(curve["metric"] == metric) & (curve["kind"] == kind)]
-                # pairwise: one colour per level compared at, one line style per pair
-                ats = list(dict.fromkeys(e.split(" @ ")[-1] for e in sub["effect"]))
-                pairs = list(dict.fromkeys(e.split(" @ ")[0] for e in sub["effect"]))
-                for i, (effect, g) in enumerate(sub.groupby("effect", sort=False)):
-                    if kind == "anova":
-                        color, style = color_of(i + 1), "-"
-                    else:
-                        pair, at = effect.split(" @ ")
-                        color = color_of(ats.index(at) + 1)
-                        style = ("--", "-", ":", "-.")[pairs.index(pair) % 4]
-                    ax.plot(g["participants"], g["power"], color=color, linestyle=style,
-                            marker=".", label=effect, linewidth=1.2)
-                ax.axhline(target, color="#999999", linestyle=":", linewidth=1.0)
-                ax.set_ylim(0, 1.02)
-                ax.set_title(f"{metric}: {'RM-ANOVA (GG)' if kind == 'anova' else 'pairwise'}")
-                ax.set_ylabel("power")
-                if len(sub):
-                    ax.legend(loc="lower right", fontsize=5.5, frameon=False,
-                              ncol=1 if kind == "anova" else 2)
-            for ax in axes[-1]:
-                ax.set_xlabel("participants")
-    return fig

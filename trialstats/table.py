@@ -89,19 +89,22 @@ def analyze_files(paths: Sequence[Path], logs_dir: Path, protocol: Protocol,
     # stage turns what that gives into a reason, not a warning on stderr
     with np.errstate(all="ignore"):
         try:
-            projected = dict(zip(todo, route.project_paths([(logs[k]["x"], logs[k]["y"])
-                                                             for k in todo]), strict=True))
+            readable = [(log["x"], log["y"]) for log in logs if log is not None]
+            projected = dict(zip(todo, route.project_paths(readable), strict=True))
         except Exception:  # find the file that fails by projecting them one at a time
             projected = {}
             for k in todo:
+                log = logs[k]
+                assert log is not None
                 try:
-                    projected[k] = route.project_path(logs[k]["x"], logs[k]["y"])
+                    projected[k] = route.project_path(log["x"], log["y"])
                 except Exception as exc:
                     errors[k].append(_unforeseen(paths[k], exc))
     # every metric of a valid trial must be finite: the protocol's and the validity inputs
     finite = list(dict.fromkeys([*protocol.metrics, "avg_speed_kmh", "max_offroad_s"]))
     for k, (s, e) in projected.items():
         log = logs[k]
+        assert log is not None  # projected holds the readable logs only
         try:
             with np.errstate(all="ignore"):  # as above
                 rows[k].update(metrics_from_projection(
@@ -179,7 +182,7 @@ def _rows(trials: list[Path], logs_dir: Path, protocol: Protocol, jobs: int | No
     pool.shutdown()
 
 
-def metrics_table(logs_dir: str | Path, protocol: Protocol, jobs: int | None = None,
+def metrics_table(logs_dir: str | Path, *, protocol: Protocol, jobs: int | None = None,
                   show_progress: bool = False) -> pd.DataFrame:
     """The metrics of every trial under ``logs_dir``, one row per file found.
 
@@ -188,7 +191,8 @@ def metrics_table(logs_dir: str | Path, protocol: Protocol, jobs: int | None = N
 
     >>> import tempfile
     >>> from trialstats.protocol import load_protocol, bundled_protocol_path
-    >>> metrics_table(tempfile.mkdtemp(), load_protocol(bundled_protocol_path())).columns[:4]
+    >>> proto = load_protocol(bundled_protocol_path())
+    >>> metrics_table(tempfile.mkdtemp(), protocol=proto).columns[:4]
     Index(['file', 'participant', 'method', 'delay_ms'], dtype='str')
     """
     logs_dir = Path(logs_dir)

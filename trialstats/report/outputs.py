@@ -21,12 +21,16 @@ import numpy as np
 import pandas as pd
 
 from trialstats._atomic import atomic_write_text
+from trialstats.inputs import GENERATOR  # what summary.json says made it (inputs.check_out)
 
 if TYPE_CHECKING:
     from trialstats.inputs import Source
     from trialstats.protocol import Protocol
 
-SOFTWARE = ("numpy", "pandas", "scipy", "statsmodels", "pingouin", "matplotlib", "typst")
+
+#: the run-time dependencies whose versions summary.json records (pingouin is only the tests'
+#: oracle, so it is not among them)
+SOFTWARE = ("numpy", "pandas", "scipy", "statsmodels", "matplotlib", "typst")
 
 
 def jsonable(value: Any) -> Any:
@@ -151,8 +155,6 @@ def build_summary(source: Source, protocol: Protocol, table: pd.DataFrame, analy
                   counts: Mapping[str, Any], figures: Sequence[Mapping[str, Any]],
                   error: str | None = None) -> dict[str, Any]:
     """summary.json: inputs with SHA-256, protocol, software, decisions, removals, counts."""
-    from trialstats.inputs import GENERATOR
-
     return {
         "generator": GENERATOR,
         "analysis_error": error,
