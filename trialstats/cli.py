@@ -24,7 +24,11 @@ COMMANDS = ("simulate", "metrics", "anova", "analyze", "power")
 
 class Terminated(KeyboardInterrupt):
     """SIGTERM, raised like Ctrl-C so that every clean-up Ctrl-C gets runs for it too (the
-    half-built output folder of :func:`trialstats._atomic.atomic_dir` is removed)."""
+    half-built output folder of :func:`trialstats._atomic.atomic_dir` is removed).
+
+    >>> issubclass(Terminated, KeyboardInterrupt)
+    True
+    """
 
 
 _MAIN_PID: int | None = None

@@ -6,6 +6,14 @@ of :mod:`trialstats.figures` and the report of :mod:`trialstats.report`. The out
 built beside its destination and moved into place only when everything succeeded
 (:func:`trialstats._atomic.atomic_dir`); the input and the output folder are checked first
 (:mod:`trialstats.inputs`). The outputs and their columns: ``docs/report.md``.
+
+>>> import tempfile, pathlib
+>>> from trialstats.pipeline import resolve_input
+>>> d = pathlib.Path(tempfile.mkdtemp())
+>>> resolve_input(d, None)  # doctest: +ELLIPSIS
+Traceback (most recent call last):
+...
+trialstats.errors.UsageError: ... no such protocol file (give one with --protocol FILE)
 """
 
 from __future__ import annotations
