@@ -19,7 +19,7 @@ from typing import NoReturn
 
 from trialstats.errors import TrialstatsError, UsageError
 
-COMMANDS = ("simulate", "metrics", "anova", "analyze", "power")
+COMMANDS = ("simulate", "metrics", "anova", "lmm", "analyze", "power")
 
 
 class Terminated(KeyboardInterrupt):

@@ -247,7 +247,9 @@ def run_analysis(
         result.scores = normalized_scores(
             pd.DataFrame(cell_means), baseline_means,
             _comparisons_with_reference(result.pairwise, method, delay, reference),
-            method=method, delay=delay, reference=reference, metrics=metrics)
+            method=method, delay=delay, reference=reference,
+            # a measure without a better direction (e.g. mean lateral position) has no score
+            metrics={m: spec for m, spec in metrics.items() if spec.direction is not None})
     return result
 
 
