@@ -58,9 +58,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 def run(args: argparse.Namespace) -> int:
     import sys
 
-    from trialstats.inputs import check_output, write_output
     from trialstats.commands.anova import _in_file, read_csv_table
     from trialstats.errors import InputError, UsageError
+    from trialstats.inputs import check_output, write_output
     from trialstats.stats.lmm import lmm, lmm_frames
 
     if not 0 < args.alpha < 1:
