@@ -3,6 +3,7 @@
 Each subcommand lives in ``trialstats/commands/<name>.py`` and provides ``add_parser(subparsers)``
 (which registers its options and sets ``func``) and a ``run(args) -> int``. User errors
 (:class:`~trialstats.errors.TrialstatsError`) become one line on stderr; usage errors exit 2.
+Ctrl-C exits 130 and SIGTERM 143, both after the same clean-up (no half-written output).
 """
 
 from __future__ import annotations
@@ -10,7 +11,9 @@ from __future__ import annotations
 import argparse
 import importlib
 import os
+import signal
 import sys
+import threading
 from collections.abc import Sequence
 from typing import NoReturn
 
@@ -19,33 +22,57 @@ from trialstats.errors import TrialstatsError, UsageError
 COMMANDS = ("simulate", "simulate-sweep", "metrics", "anova", "lmm", "analyze", "power")
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised like Ctrl-C so that every clean-up Ctrl-C gets runs for it too (the
+    half-built output folder of :func:`trialstats._atomic.atomic_dir` is removed).
+
+    >>> issubclass(Terminated, KeyboardInterrupt)
+    True
+    """
+
+
+_MAIN_PID: int | None = None
+
+
+def _on_sigterm(signum: int, frame: object) -> None:
+    if os.getpid() != _MAIN_PID:
+        # a forked worker inherited the handler: end as SIGTERM ends a process
+        signal.signal(signum, signal.SIG_DFL)
+        os.kill(os.getpid(), signum)
+        return
+    raise Terminated
+
+
+def _redeliver(unraisable: object) -> None:
+    """``sys.unraisablehook`` while a command runs: a signal handler may run inside a weakref
+    callback or ``__del__`` (matplotlib and the import system make many), where Python prints
+    the KeyboardInterrupt it raises and drops it, so the run went on (the Ctrl-C "swallowed
+    during plotting"). Deliver the signal again; its handler then runs in the ordinary code
+    (or, should it land in a callback again, this repeats)."""
+    exc_type = getattr(unraisable, "exc_type", None)
+    if isinstance(exc_type, type) and issubclass(exc_type, KeyboardInterrupt):
+        # raised here it would be dropped again: a timer signal raises it a moment later,
+        # in whatever the main thread runs then (no thread to start, nothing that waits)
+        _PENDING[:] = [exc_type]
+        signal.signal(signal.SIGALRM, _raise_pending)
+        signal.setitimer(signal.ITIMER_REAL, 0.01)
+        return
+    _PREVIOUS_HOOK(unraisable)  # type: ignore[arg-type]
+
+
+_PREVIOUS_HOOK = sys.unraisablehook
+_PENDING: list[type[BaseException]] = []
+
+
+def _raise_pending(signum: int, frame: object) -> None:
+    if _PENDING:
+        raise _PENDING.pop()
+
+
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> NoReturn:  # one line, exit 2, as for every usage error
         sys.stderr.write(f"{self.prog}: error: {message}\n")
         raise SystemExit(2)
-
-
-def check_output(path: str | os.PathLike[str]) -> None:
-    """A usage error before any work is done when an output path names an existing folder.
-
-    >>> check_output(".")
-    Traceback (most recent call last):
-    trialstats.errors.UsageError: .: is a folder, expected the path of a file
-    """
-    if os.path.isdir(path):
-        raise UsageError(f"{os.fspath(path)}: is a folder, expected the path of a file")
-
-
-def write_output(path: str | os.PathLike[str], text: str) -> None:
-    """Write a command's output file atomically; a path that cannot be written (a folder, no
-    permission, a read-only disk) is a one-line usage error instead of a traceback."""
-    from trialstats._atomic import atomic_write_text
-
-    check_output(path)
-    try:
-        atomic_write_text(path, text)
-    except OSError as exc:
-        raise UsageError(f"{os.fspath(path)}: cannot write: {exc.strerror or exc}") from None
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -70,8 +97,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     if getattr(args, "func", None) is None:
         parser.print_help(sys.stderr)
         return 2
+    global _MAIN_PID, _PREVIOUS_HOOK
+    previous = None
+    hook = sys.unraisablehook
+    if threading.current_thread() is threading.main_thread():
+        _MAIN_PID = os.getpid()
+        previous = signal.signal(signal.SIGTERM, _on_sigterm)
+        _PREVIOUS_HOOK, sys.unraisablehook = hook, _redeliver
     try:
         return int(args.func(args) or 0)
+    except Terminated:
+        sys.stderr.write("trialstats: terminated\n")
+        return 128 + signal.SIGTERM
     except UsageError as exc:
         sys.stderr.write(f"trialstats {args.command}: error: {exc}\n")
         return 2
@@ -81,6 +118,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         sys.stderr.write("trialstats: interrupted\n")
         return 130
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+            sys.unraisablehook = hook
 
 
 if __name__ == "__main__":  # pragma: no cover

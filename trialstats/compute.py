@@ -275,15 +275,21 @@ def _local_pool(func: Callable[[Any, Any], Any], items: list[Any], context: Any,
     import multiprocessing as mp
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
+    from trialstats._pool import stop_pool
+
     # fork (where there is one) starts workers without importing everything again and hands
     # them the context without pickling it
     ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else None
     counter = (ctx or mp).Value("q", 0)
     with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_local,
                              initargs=(context, counter)) as pool:
-        yield from _ordered(lambda _i, item: pool.submit(_run_local, func, item), items,
-                            workers, weight, bar, lambda fs: wait(fs, 0.1, FIRST_COMPLETED),
-                            lambda: counter.value)
+        try:
+            yield from _ordered(lambda _i, item: pool.submit(_run_local, func, item), items,
+                                workers, weight, bar, lambda fs: wait(fs, 0.1, FIRST_COMPLETED),
+                                lambda: counter.value)
+        except BaseException:  # SIGTERM reaches only this process: end the workers now
+            stop_pool(pool)
+            raise
 
 
 def _ordered(submit: Callable[[int, Any], Any], items: list[Any], workers: int,

@@ -12,12 +12,15 @@ import numpy as np
 import pandas as pd
 
 from trialstats.errors import InputError
+from trialstats.logs import check_csv_text, excerpt, first_line
 from trialstats.protocol import Protocol, all_numeric
 
 
 # -- a metrics table given as CSV -------------------------------------------------------------
-def _line(i: int) -> int:
-    return i + 2  # CSV line of data row i: the header is line 1
+def _line(path: Path, i: int) -> int:
+    from trialstats.logs import csv_line
+
+    return csv_line(path, i)  # the header is line 1; blank lines count, as in an editor
 
 
 def read_metrics_csv(path: str | Path, protocol: Protocol) -> pd.DataFrame:
@@ -33,11 +36,11 @@ def read_metrics_csv(path: str | Path, protocol: Protocol) -> pd.DataFrame:
     from trialstats.logs import match_level
 
     path = Path(path)
+    check_csv_text(path)  # binary junk: stop before parsing it
     try:
         raw = pd.read_csv(path, dtype=str, keep_default_na=False)
     except (OSError, UnicodeDecodeError, pd.errors.ParserError, pd.errors.EmptyDataError) as exc:
-        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
-        raise InputError(f"{path}: cannot read as CSV: {first}") from None
+        raise InputError(f"{path}: cannot read as CSV: {first_line(exc)}") from None
     design = protocol.design
     metrics = list(protocol.metrics)
     keys = [design.subject, *design.factor_names, design.repetition]
@@ -52,7 +55,10 @@ def read_metrics_csv(path: str | Path, protocol: Protocol) -> pd.DataFrame:
     if "file" in raw.columns:
         out["file"] = raw["file"].astype("str")
     else:
-        out["file"] = pd.Series([f"{path.name}:{_line(i)}" for i in range(n)], dtype="str")
+        from trialstats.logs import csv_lines
+
+        out["file"] = pd.Series([f"{path.name}:{line}" for line in csv_lines(path, n)],
+                                dtype="str")
     given_valid = _bool_column(raw["valid"], path, "valid") if "valid" in raw.columns else None
     # a row already marked invalid (e.g. an unreadable file, exclusion 'error') may lack keys
     may_lack = (~given_valid.fillna(False).to_numpy(bool) if given_valid is not None
@@ -62,7 +68,7 @@ def read_metrics_csv(path: str | Path, protocol: Protocol) -> pd.DataFrame:
         empty = (col == "").to_numpy()
         if (empty & ~may_lack).any():
             i = int(np.flatnonzero(empty & ~may_lack)[0])
-            raise InputError(f"{path}: line {_line(i)}, column '{key}': empty value")
+            raise InputError(f"{path}: line {_line(path, i)}, column '{key}': empty value")
         if key in design.factor_names:
             allowed = design.allowed_levels(key)
             values: list[Any] = []
@@ -72,8 +78,9 @@ def read_metrics_csv(path: str | Path, protocol: Protocol) -> pd.DataFrame:
                     continue
                 level = match_level(v, allowed)
                 if level is None:
-                    raise InputError(f"{path}: line {_line(i)}, column '{key}': '{v}' is not a "
-                                     f"level (expected one of {', '.join(map(str, allowed))})")
+                    raise InputError(f"{path}: line {_line(path, i)}, column '{key}': "
+                                     f"{excerpt(v)} is not a level (expected one of "
+                                     f"{', '.join(map(str, allowed))})")
                 values.append(level)
             present = [v for v in values if v is not None]
             dtype = ("Int64" if all(isinstance(v, int) for v in present) else
@@ -94,19 +101,32 @@ def read_metrics_csv(path: str | Path, protocol: Protocol) -> pd.DataFrame:
         bad = nums.isna() & (text != "") & ~text.str.lower().isin(["nan", "na"])
         if bad.any():
             i = int(np.flatnonzero(bad.to_numpy())[0])
-            raise InputError(f"{path}: line {_line(i)}, column '{name}': '{text.iloc[i]}' is "
-                             "not a number")
+            raise InputError(f"{path}: line {_line(path, i)}, column '{name}': "
+                             f"{excerpt(text.iloc[i])} is not a number")
         out[name] = nums.astype(float)
     if "rollover" in raw.columns:
         out["rollover"] = _bool_column(raw["rollover"], path, "rollover", allow_empty=True)
     table = pd.DataFrame(out)
     if given_valid is not None:
+        # a trial marked valid must have a finite value of every metric (the statistics
+        # would take NaN for a missing cell and fail on inf)
+        for name in metrics:
+            bad = given_valid.fillna(False).to_numpy(bool) & ~np.isfinite(table[name])
+            if bad.any():
+                i = int(np.flatnonzero(bad)[0])
+                raise InputError(f"{path}: line {_line(path, i)}, column '{name}': "
+                                 f"{excerpt(raw[name].iloc[i])} in a valid trial, expected a "
+                                 "finite number")
         table["valid"] = given_valid.astype(bool)
         excl = raw["exclusion"] if "exclusion" in raw.columns else pd.Series([""] * n)
         table["exclusion"] = excl.astype("str").to_numpy()
         msg = raw["message"] if "message" in raw.columns else pd.Series([""] * n)
         table["message"] = msg.astype("str").to_numpy()
     else:
+        # an 'implausible' (or 'error') row keeps its reason: its samples are not in the table
+        for col in ("exclusion", "message"):
+            if col in raw.columns:
+                table[col] = raw[col].astype("str").to_numpy()
         table = _derive_validity(table, protocol, metrics)
     return table
 
@@ -120,7 +140,8 @@ def _bool_column(col: pd.Series, path: Path, name: str, allow_empty: bool = Fals
         elif v in truth:
             values.append(truth[v])
         else:
-            raise InputError(f"{path}: line {_line(i)}, column '{name}': '{v}' is not true/false")
+            raise InputError(f"{path}: line {_line(path, i)}, column '{name}': {excerpt(v)} "
+                             "is not true/false")
     return pd.Series(values, dtype="boolean")
 
 
@@ -134,6 +155,15 @@ def _derive_validity(table: pd.DataFrame, protocol: Protocol, metrics: list[str]
         table["valid"] = True
         table["exclusion"] = ""
         table["message"] = ""
+    infinite = np.isinf(table[metrics].to_numpy(float)).any(axis=1) & table["valid"]
+    if infinite.any():
+        from trialstats.plausibility import mark_implausible, non_finite_metric
+
+        for i in np.flatnonzero(infinite.to_numpy()):
+            row = table.loc[i, ["valid", "exclusion", "message"]].to_dict()
+            mark_implausible(row, non_finite_metric(table.loc[i], metrics) or "")
+            table.loc[i, ["valid", "exclusion", "message"]] = [row["valid"], row["exclusion"],
+                                                               row["message"]]
     lacking = table[metrics].isna().any(axis=1) & table["valid"]
     if lacking.any():
         names = table.loc[lacking, metrics].isna()

@@ -51,14 +51,19 @@ DIRECTIONS: tuple[Direction, ...] = get_args(Direction)
 
 #: reasons a trial can be excluded for, in the order they are joined and counted.
 #: ``missing`` occurs only for a metrics CSV row without a value of some metric (and without a
-#: ``valid`` column); ``error`` is a file that cannot be analyzed at all
-ExclusionReason = Literal["offroad", "rollover", "slow", "unfinished", "missing", "error"]
+#: ``valid`` column); ``implausible`` a trial whose samples or metrics no vehicle could produce
+#: (:mod:`trialstats.plausibility`); ``error`` is a file that cannot be analyzed at all
+ExclusionReason = Literal["offroad", "rollover", "slow", "unfinished", "implausible", "missing",
+                          "error"]
 EXCLUSION_REASONS: tuple[ExclusionReason, ...] = get_args(ExclusionReason)
 
 #: the validity rules' defaults, the study's values (paper Section IV-B);
 #: :class:`trialstats.protocol.Validity` and the protocol parser take them from here
 DEFAULT_VALIDITY: dict[str, float | bool] = {
     "max_offroad_s": 5.0, "min_avg_speed_kmh": 18.0, "rollover": True,
+    # the plausibility stage (trialstats.plausibility): limits no road vehicle of a driving
+    # study reaches, not the paper's
+    "max_speed_kmh": 250.0, "max_offset_m": 50.0,
 }
 
 T = TypeVar("T")

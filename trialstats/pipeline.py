@@ -4,7 +4,8 @@ The stages are the library's: :func:`trialstats.table.metrics_table` (or a metri
 :func:`read_metrics_csv`), :func:`trialstats.stats.run_analysis` on the valid trials, the figures
 of :mod:`trialstats.figures` and the report of :mod:`trialstats.report`. The output folder is
 built beside its destination and moved into place only when everything succeeded
-(:func:`trialstats._atomic.atomic_dir`). The outputs and their columns: ``docs/report.md``.
+(:func:`trialstats._atomic.atomic_dir`); the input and the output folder are checked first
+(:mod:`trialstats.inputs`). The outputs and their columns: ``docs/report.md``.
 
 >>> import tempfile, pathlib
 >>> from trialstats.pipeline import resolve_input
@@ -17,17 +18,19 @@ trialstats.errors.UsageError: ... no such protocol file (give one with --protoco
 
 from __future__ import annotations
 
-import json
+import re
 import sys
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pandas as pd
 
 from trialstats._atomic import atomic_dir, atomic_write_text
-from trialstats.errors import InputError, UsageError
+from trialstats.errors import InputError
+from trialstats.inputs import Source, check_out, resolve_input
 from trialstats.metrics_csv import read_metrics_csv
 from trialstats.protocol import Protocol, load_protocol
 from trialstats.report import build_report_data, make_figures, render_pdf
@@ -40,35 +43,6 @@ __all__ = ["GENERATOR", "AnalyzeResult", "Samples", "Source", "accounting", "ana
            "check_out", "protocol_analysis", "read_metrics_csv", "resolve_input",
            "sample_trials"]
 
-
-
-@dataclass(frozen=True)
-class Source:
-    """Where the data come from: a logs folder or a metrics CSV, and the protocol file."""
-
-    kind: str  # "logs" | "table"
-    path: Path
-    protocol_path: Path
-
-
-def resolve_input(input_path: str | Path, protocol: str | Path | None) -> Source:
-    """Decide what ``INPUT`` is and which protocol applies; a usage error if that cannot work."""
-    path = Path(input_path)
-    if path.is_dir():
-        proto = Path(protocol) if protocol is not None else path / "protocol.toml"
-        if not proto.is_file():
-            hint = "" if protocol is not None else " (give one with --protocol FILE)"
-            raise UsageError(f"{proto}: no such protocol file{hint}")
-        return Source("logs", path, proto)
-    if path.is_file():
-        if path.suffix.lower() != ".csv":
-            raise UsageError(f"{path}: expected a logs folder or a metrics table (.csv)")
-        if protocol is None:
-            raise UsageError(f"{path}: a metrics table needs --protocol FILE (the study protocol)")
-        if not Path(protocol).is_file():
-            raise UsageError(f"{protocol}: no such protocol file")
-        return Source("table", path, Path(protocol))
-    raise UsageError(f"{path}: no such folder or file")
 
 
 # -- the run ----------------------------------------------------------------------------------
@@ -99,31 +73,6 @@ def _say(show: bool, text: str) -> None:
     if show:
         sys.stderr.write(f"trialstats analyze: {text}\n")
         sys.stderr.flush()
-
-
-def check_out(out: Path, source: Source) -> None:
-    """Refuse an output folder whose replacement would destroy something that is not a report."""
-    out_abs = out.resolve()
-    inp = source.path.resolve()
-    if out_abs == inp or out_abs in inp.parents:
-        raise UsageError(f"--out {out}: the output folder would replace the input {source.path}")
-    if source.kind == "logs" and inp in out_abs.parents:
-        raise UsageError(f"--out {out}: inside the logs folder {source.path}, where its files "
-                         "would be taken for trial logs next time; choose a folder outside it")
-    cwd = Path.cwd().resolve()
-    if out_abs == cwd or out_abs in cwd.parents:
-        raise UsageError(f"--out {out}: refusing to replace the current folder or a parent")
-    if out.exists() and not out.is_dir():
-        raise UsageError(f"--out {out}: exists and is not a folder")
-    if out.is_dir() and any(out.iterdir()):
-        summary = out / "summary.json"
-        try:
-            made_by = json.loads(summary.read_text(encoding="utf-8")).get("generator")
-        except (OSError, ValueError, AttributeError):
-            made_by = None
-        if made_by != GENERATOR:
-            raise UsageError(f"--out {out}: not empty and not a trialstats report (no "
-                             "summary.json from 'trialstats analyze'); choose another folder")
 
 
 def analyze(input_path: str | Path, protocol: str | Path | None = None,
@@ -179,16 +128,48 @@ def analyze(input_path: str | Path, protocol: str | Path | None = None,
 def protocol_analysis(valid: pd.DataFrame, protocol: Protocol) -> Any:
     """``run_analysis`` of valid trials with every setting the protocol makes (the analysis
     ``trialstats analyze`` runs): its factors and their levels, baseline, metrics, alpha, p
-    adjustment, aggregate and homogeneity test. Returns the ``AnalysisResult``."""
+    adjustment, aggregate and homogeneity test. Returns the ``AnalysisResult``. A metric
+    value that is not finite, and any other error in the data, is an InputError naming the
+    file."""
+    _check_finite(valid, list(protocol.metrics))
     design, an = protocol.design, protocol.analysis
     reference = design.factor(an.method_factor).reference if an.method_factor else None
-    return run_analysis(
-        # the protocol's Factors: its levels, so a level without valid trials shows up as
-        # missing cells instead of silently leaving the design
-        _ordered(valid, protocol), subject=design.subject, within=list(design.factors),
-        metrics=dict(protocol.metrics), baseline=design.baseline, method=an.method_factor,
-        delay=an.delay_factor, reference=reference, options=an.options,
-    )
+    try:
+        return run_analysis(
+            # the protocol's Factors: its levels, so a level without valid trials shows up as
+            # missing cells instead of silently leaving the design
+            _ordered(valid, protocol), subject=design.subject, within=list(design.factors),
+            metrics=dict(protocol.metrics), baseline=design.baseline, method=an.method_factor,
+            delay=an.delay_factor, reference=reference, options=an.options,
+        )
+    except InputError as exc:  # name the file of "data row N", not only its position
+        raise InputError(_name_row(str(exc), valid)) from None
+
+
+def _check_finite(valid: pd.DataFrame, metrics: list[str]) -> None:
+    """The statistics take finite values only: a valid trial's NaN would silently become a
+    missing cell and an inf one change every mean; refuse them naming the file."""
+    for name in metrics:
+        if name not in valid.columns:
+            continue
+        values = pd.to_numeric(valid[name], errors="coerce").to_numpy(float)
+        # inf never; NaN not in a base metric (a registered measure may lack a value)
+        bad = np.isinf(values) | (np.isnan(values) & (name in ("D2C", "TCT", "SE")))
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            where = str(valid["file"].iloc[i]) if "file" in valid.columns else f"data row {i + 1}"
+            raise InputError(f"{where}: {name} = {values[i]:g} in a valid trial, expected a "
+                             "finite number")
+
+
+def _name_row(message: str, table: pd.DataFrame) -> str:
+    match = re.search(r"data row (\d+)", message)
+    if match is None or "file" not in table.columns:
+        return message
+    i = int(match.group(1)) - 1
+    if not 0 <= i < len(table):
+        return message
+    return message.replace(match.group(0), f"{match.group(0)} (file {table['file'].iloc[i]})")
 
 
 def _statistics(table: pd.DataFrame, protocol: Protocol,

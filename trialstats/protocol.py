@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any, cast
 
 from trialstats.compute import Compute, parse_compute
-from trialstats.errors import UsageError
+from trialstats.errors import EXCERPT_CHARS, UsageError, excerpt
 from trialstats.options import (  # re-exported: protocol.P_ADJUST etc. were their old home
     AGGREGATES,
     DEFAULT_VALIDITY,
@@ -135,6 +135,10 @@ class Validity:
     rollover: bool = bool(DEFAULT_VALIDITY["rollover"])
     #: |roll| above this (deg) counts as a rollover when the log has a ``roll`` column
     rollover_roll_deg: float | None = None
+    #: a sample whose implied speed from the previous one exceeds this is ``implausible``
+    max_speed_kmh: float = float(DEFAULT_VALIDITY["max_speed_kmh"])
+    #: a sample farther than this from the route's centreline is ``implausible``
+    max_offset_m: float = float(DEFAULT_VALIDITY["max_offset_m"])
 
 
 @dataclass(frozen=True)
@@ -228,7 +232,8 @@ def _check_keys(table: dict[str, Any], allowed: set[str], where: str, prefix: st
     for key in table:
         if key not in allowed:
             known = ", ".join(sorted(allowed))
-            raise UsageError(f"{where}: unknown key '{prefix}{key}' (known: {known})")
+            raise UsageError(f"{where}: unknown key {excerpt(prefix + str(key))} (known: "
+                             f"{known})")
 
 
 def _number(value: Any, where: str, key: str, positive: bool = False) -> float:
@@ -419,7 +424,11 @@ def _parse_validity(raw: Any, where: str) -> Validity:
     roll_deg = raw.get("rollover_roll_deg")
     if roll_deg is not None:
         roll_deg = _number(roll_deg, where, "validity.rollover_roll_deg", positive=True)
-    return Validity(off, slow, roll, roll_deg)
+    fast = _number(raw.get("max_speed_kmh", Validity.max_speed_kmh), where,
+                   "validity.max_speed_kmh", positive=True)
+    far = _number(raw.get("max_offset_m", Validity.max_offset_m), where,
+                  "validity.max_offset_m", positive=True)
+    return Validity(off, slow, roll, roll_deg, fast, far)
 
 
 #: table columns a [metrics] entry cannot write (besides the design's keys)
@@ -608,7 +617,8 @@ def parse_protocol(text: str, where: str = "<protocol>", base: Path | None = Non
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise UsageError(f"{where}: not valid TOML: {exc}") from None
+        first = (str(exc).strip().splitlines() or ["?"])[0][:EXCERPT_CHARS]
+        raise UsageError(f"{where}: not valid TOML: {first}") from None
     allowed = {"name", "description", "design", "route", "validity", "metrics", "analysis",
                "simulator", "compute", "logs"}
     _check_keys(raw, allowed, where, "")

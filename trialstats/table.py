@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterator, Sequence
+from functools import partial
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -22,14 +23,17 @@ from trialstats.errors import InputError
 from trialstats.logs import (
     first_line,
     gaze_path,
+    id_text,
     read_gaze_arrays,
     read_sidecar,
+    row_name,
     scan_folder,
     sidecar_path,
     trial_stem,
 )
 from trialstats.measures.plan import PENDING, MeasurePlan, add_note
 from trialstats.metrics import METRIC_COLUMNS, base_metrics, cut_trial
+from trialstats.plausibility import check_trial
 from trialstats.protocol import Protocol, all_numeric
 from trialstats.readers import read_trial_arrays
 from trialstats.readers.manifest import load_manifest
@@ -52,6 +56,8 @@ def tail_columns(protocol: Protocol) -> tuple[str, ...]:
     return (*study, *extra, *RULE_COLUMNS, "valid", "exclusion", "message")
 
 
+#: the metrics every valid trial has as finite numbers (trialstats.plausibility)
+BASE_FINITE = ("D2C", "TCT", "SE", "avg_speed_kmh", "max_offroad_s")
 #: extra sidecar keys with these names are written as ``sidecar_<key>``
 RESERVED_COLUMNS = frozenset({"file", *TAIL_COLUMNS})
 #: below this many trial files the work is done in this process (a pool costs more than it saves)
@@ -101,26 +107,30 @@ def analyze_files(paths: Sequence[Path], logs_dir: Path, protocol: Protocol,
         errors.append(errs)
         logs.append(log if not errs else None)
     todo = [k for k, log in enumerate(logs) if log is not None]
-    try:
-        readable = [(log["x"], log["y"]) for log in logs if log is not None]
-        projected = dict(zip(todo, route.project_paths(readable), strict=True))
-    except Exception:  # find the file that fails by projecting them one at a time
-        projected = {}
-        for k in todo:
-            log = logs[k]
-            assert log is not None
-            try:
-                projected[k] = route.project_path(log["x"], log["y"])
-            except Exception as exc:
-                errors[k].append(_unforeseen(paths[k], exc))
+    # hostile values (coordinates near the float limit) overflow on the way: the plausibility
+    # stage turns what that gives into a reason, not a warning on stderr
+    with np.errstate(all="ignore"):
+        try:
+            readable = [(log["x"], log["y"]) for log in logs if log is not None]
+            projected = dict(zip(todo, route.project_paths(readable), strict=True))
+        except Exception:  # find the file that fails by projecting them one at a time
+            projected = {}
+            for k in todo:
+                log = logs[k]
+                assert log is not None
+                try:
+                    projected[k] = route.project_path(log["x"], log["y"])
+                except Exception as exc:
+                    errors[k].append(_unforeseen(paths[k], exc))
     plan = MeasurePlan.from_protocol(protocol, route)
     for k, (s, e) in projected.items():
         log = logs[k]
         assert log is not None  # projected holds the readable logs only
         try:
-            cut = cut_trial(log["t"], log["x"], log["y"], s, e, log["steer"], route,
-                            rollover=log.get("rollover"), roll=log.get("roll"))
-            rows[k].update(base_metrics(cut, route, protocol.validity))
+            with np.errstate(all="ignore"):  # as above
+                cut = cut_trial(log["t"], log["x"], log["y"], s, e, log["steer"], route,
+                                rollover=log.get("rollover"), roll=log.get("roll"))
+                rows[k].update(base_metrics(cut, route, protocol.validity))
             gaze, problem = _gaze(paths[k], protocol) if plan.needs_gaze else (None, None)
             values, notes, pending = plan.trial_values(cut, route, gaze, problem)
             rows[k].update(values)
@@ -128,6 +138,10 @@ def analyze_files(paths: Sequence[Path], logs_dir: Path, protocol: Protocol,
                 add_note(rows[k], note)
             if pending:
                 rows[k][PENDING] = pending
+            # every base metric of a valid trial must be finite (a registered measure may be
+            # missing for a reason of its own, which its note says)
+            check_trial(rows[k], log["t"], log["x"], log["y"], e, protocol.validity,
+                        [c for c in BASE_FINITE if c in rows[k]], partial(row_name, paths[k]))
         except Exception as exc:
             errors[k].append(_unforeseen(paths[k], exc))
     for path, row, errs in zip(paths, rows, errors, strict=True):
@@ -290,8 +304,9 @@ def write_metrics(logs_dir: str | Path, protocol: Protocol, out: str | Path,
                                  show_progress):
             for row in chunk:
                 stats.add(row)
-                if row.get("exclusion") != "error":
-                    seen.setdefault(tuple(row[k] for k in keys), []).append((n, row["file"]))
+                if row.get("exclusion") != "error":  # keys as the table writes them
+                    key = tuple(id_text(row[k]) for k in keys)
+                    seen.setdefault(key, []).append((n, row["file"]))
                 n += 1
             pickle.dump(chunk, spool, protocol=pickle.HIGHEST_PROTOCOL)
         updates = _duplicate_updates(seen, keys)
@@ -441,7 +456,8 @@ def _mark_duplicate_trials(rows: list[dict[str, Any]], protocol: Protocol) -> No
     seen: dict[tuple[Any, ...], list[tuple[int, str]]] = {}
     for i, row in enumerate(rows):
         if row.get("exclusion") != "error":
-            seen.setdefault(tuple(row[k] for k in keys), []).append((i, row["file"]))
+            # compared as the table writes them: 1 and "1" are one participant
+            seen.setdefault(tuple(id_text(row[k]) for k in keys), []).append((i, row["file"]))
     for i, update in _duplicate_updates(seen, keys).items():
         rows[i].update(update)
 
@@ -500,7 +516,7 @@ def _to_frame(rows: list[dict[str, Any]], protocol: Protocol,
         elif col in keys:
             dtype = _design_dtype(values) if stats is None else stats.design_dtype(col)
             if dtype == "str":
-                values = [None if v is None else str(v) for v in values]
+                values = [None if v is None else id_text(v) for v in values]
             data[col] = pd.Series(values, dtype=dtype)
         elif stats is None:
             data[col] = pd.Series(values, dtype=object).infer_objects()

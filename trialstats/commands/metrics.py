@@ -39,7 +39,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 def run(args: argparse.Namespace) -> int:
     import sys
 
-    from trialstats.cli import check_output
+    from trialstats.inputs import check_output, check_outside
     from trialstats.protocol import load_protocol
     from trialstats.table import write_metrics
 
@@ -49,6 +49,7 @@ def run(args: argparse.Namespace) -> int:
     check_output(args.output)
     if args.output.suffix.lower() not in (".csv", ".parquet"):
         raise UsageError(f"-o {args.output}: expected a .csv or .parquet file name")
+    check_outside(args.output, logs_dir, f"-o {args.output}")
     proto_path = args.protocol if args.protocol is not None else logs_dir / "protocol.toml"
     if args.protocol is None and not proto_path.is_file():
         raise UsageError(f"{proto_path}: no such protocol file (give one with --protocol FILE)")

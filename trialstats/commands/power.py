@@ -84,8 +84,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     import pandas as pd
 
-    from trialstats.cli import check_output, write_output
     from trialstats.figures import power_figure, save_figure
+    from trialstats.inputs import check_output, write_output
     from trialstats.power import power_curve, smallest_n
     from trialstats.protocol import load_protocol
     from trialstats.synth.effects import fit_pilot, load_effects

@@ -52,7 +52,8 @@ def accounting(table: pd.DataFrame, protocol: Protocol) -> dict[str, Any]:
     ...                   "exclusion": ["", "offroad;slow", "error"], "message": ["", "x", "y"]})
     >>> c = accounting(t, p)
     >>> c["files"], c["valid"], c["by_reason"]
-    (3, 1, {'offroad': 1, 'rollover': 0, 'slow': 1, 'unfinished': 0, 'error': 1})
+    (3, 1, {'offroad': 1, 'rollover': 0, 'slow': 1, 'unfinished': 0, 'implausible': 0,
+     'error': 1})
     """
     design = protocol.design
     valid = table["valid"].astype(bool).to_numpy()

@@ -21,13 +21,12 @@ import numpy as np
 import pandas as pd
 
 from trialstats._atomic import atomic_write_text
+from trialstats.inputs import GENERATOR  # what summary.json says made it (inputs.check_out)
 
 if TYPE_CHECKING:
-    from trialstats.pipeline import Source
+    from trialstats.inputs import Source
     from trialstats.protocol import Protocol
 
-#: what summary.json says made it; ``analyze`` replaces an existing --out folder only if it says so
-GENERATOR = "trialstats analyze"
 
 #: the run-time dependencies whose versions summary.json records (pingouin is only the tests'
 #: oracle, so it is not among them)
@@ -71,12 +70,20 @@ def input_files(source: Source) -> list[dict[str, Any]]:
     if source.kind == "table":
         return [{"file": source.path.name, "bytes": source.path.stat().st_size,
                  "sha256": sha256_file(source.path)}]
+    from trialstats.logs import folder_files
+
     out = []
-    for p in sorted(source.path.rglob("*"), key=lambda q: q.relative_to(source.path).as_posix()):
-        rel = p.relative_to(source.path)
-        if p.is_file() and not any(part.startswith(".") for part in rel.parts):
-            out.append({"file": rel.as_posix(), "bytes": p.stat().st_size,
-                        "sha256": sha256_file(p)})
+    # the walk of the metrics table (symbolic links to folders followed, hidden files
+    # skipped), so every row of metrics.csv is here; a file that cannot be read (a broken link,
+    # no permission) is listed without a hash: its metrics row already says why
+    for p in folder_files(source.path)[0]:
+        entry: dict[str, Any] = {"file": p.relative_to(source.path).as_posix()}
+        try:
+            entry.update({"bytes": p.stat().st_size, "sha256": sha256_file(p)})
+        except OSError as exc:
+            entry.update({"bytes": None, "sha256": None,
+                          "unreadable": exc.strerror or type(exc).__name__})
+        out.append(entry)
     return out
 
 
