@@ -434,11 +434,11 @@ def test_sigterm_cleans_up_like_sigint(tmp_path: Path) -> None:
         write_trial(logs, f"t{i}", GOOD, sidecar(method=m), "csv")
     script = textwrap.dedent(f"""\
         import os, signal, sys, time
-        import trialstats.report as report
+        import trialstats.pipeline as pipeline
         def slow_figures(*a, **k):
             sys.stdout.write("building\\n"); sys.stdout.flush()
             time.sleep(60)
-        report.make_figures = slow_figures
+        pipeline.make_figures = slow_figures
         from trialstats.cli import main
         sys.exit(main(["analyze", {str(logs)!r}, "--out", {str(tmp_path / "out")!r}]))
         """)
@@ -463,16 +463,16 @@ def test_a_signal_while_plotting_stops_the_run(tmp_path: Path, sig: int) -> None
         write_trial(logs, f"t{i}", GOOD, sidecar(method=m), "csv")
     script = textwrap.dedent(f"""\
         import sys
-        import trialstats.report as report
+        import trialstats.pipeline as pipeline
         from trialstats.figures import route_figure, save_figure
         from trialstats.protocol import bundled_protocol_path, load_protocol
         from trialstats.route import Route
         route = Route.from_protocol(load_protocol(bundled_protocol_path()))
-        def plotting(analysis, proto, samples, folder):
+        def plotting(analysis, proto, samples, folder, **kw):
             sys.stdout.write("plotting\\n"); sys.stdout.flush()
             for i in range(10_000):
                 save_figure(route_figure(route), folder, f"route{{i}}")
-        report.make_figures = plotting
+        pipeline.make_figures = plotting
         from trialstats.cli import main
         sys.exit(main(["analyze", {str(logs)!r}, "--out", {str(tmp_path / "out")!r}]))
         """)
