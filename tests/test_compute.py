@@ -177,6 +177,7 @@ def test_metrics_on_dask_is_byte_identical_to_local(tmp_path, cluster) -> None:
     assert dask.read_bytes() == local.read_bytes()
 
 
+@pytest.mark.slow
 def test_simulate_on_dask_writes_the_same_files(tmp_path, cluster) -> None:
     from trialstats.sim.parallel import simulate_to_dir
 
@@ -225,6 +226,7 @@ def test_a_tiny_sweep_on_a_dask_cluster_is_the_local_sweep_byte_for_byte(tmp_pat
     assert table.loc[~analysed, "TCT_delay_ms_p"].isna().all()
 
 
+@pytest.mark.slow
 def test_a_sweep_study_is_what_simulate_and_analyze_give(tmp_path) -> None:
     """A study of seed S has the files of 'trialstats simulate --seed S' and its row the
     analysis 'trialstats analyze' runs on them."""

@@ -562,6 +562,7 @@ _CALLBACK_SCRIPT = textwrap.dedent("""\
     """)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
 def test_a_signal_inside_a_weakref_callback_is_not_swallowed(sig: str) -> None:
     """The cause of Ctrl-C "swallowed during plotting": Python drops (prints) an exception

@@ -77,6 +77,7 @@ def test_lmm_only_replaces_the_anova_table_and_can_gate_the_scores(tmp_path: Pat
         assert (r.gate_TCT > 0) == bool(hit["significant"] and better)
 
 
+@pytest.mark.slow
 def test_singular_slopes_are_dropped_and_the_report_says_so(tmp_path: Path) -> None:
     make_metrics_csv(tmp_path / "m.csv", n_subjects=5, repetitions=2)
     proto = _protocol(tmp_path, model="both", random_slopes=["method"])

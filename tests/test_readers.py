@@ -591,6 +591,7 @@ def test_doctests(module):
     assert result.failed == 0
 
 
+@pytest.mark.slow
 def test_analyze_mapped_logs_gives_the_statistics_of_native_logs(tmp_path):
     """`analyze` end to end: the same trials as mapped CSVs (other names, ms, CARLA's y) give
     the same ANOVA and pairwise tables, and the sample-trial figures read them too."""

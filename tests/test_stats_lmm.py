@@ -185,6 +185,7 @@ def test_slopes_on_two_subjects_cannot_be_estimated_and_are_simplified() -> None
     assert "(1 + method | subject)" not in res.formula and res.notes
 
 
+@pytest.mark.slow
 def test_a_flat_start_still_reaches_the_optimum() -> None:
     # a null dataset of benchmarks/mc_lmm.py (seed 2026, no. 128) on which L-BFGS-B with a
     # finite-difference gradient stopped far from the optimum (theta_4 = 0.014)
