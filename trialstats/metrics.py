@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from trialstats.measures.core import episodes_beyond
 from trialstats.protocol import Protocol, Validity
 from trialstats.route import Route
 from trialstats.validity import exclusion_message, exclusion_reasons
@@ -176,29 +177,8 @@ def max_offroad_s(t: np.ndarray, e: np.ndarray, width_m: float,
     2.0
     """
     t_c, e_c = cut_at(t, t_end, e)
-    # where e changes sign between two samples and one of them is off the road, |e| is not
-    # linear between them (e is): insert the centreline crossing so the edge crossings are
-    # interpolated on e itself
-    half = width_m / 2.0
-    off = np.abs(e_c) > half
-    flip = np.flatnonzero((e_c[:-1] * e_c[1:] < 0) & (off[:-1] | off[1:]))
-    if flip.size:
-        t_zero = t_c[flip] + (t_c[flip + 1] - t_c[flip]) * e_c[flip] / (e_c[flip] - e_c[flip + 1])
-        t_c = np.insert(t_c, flip + 1, t_zero)
-        e_c = np.insert(e_c, flip + 1, 0.0)
-    g = np.abs(e_c) - half  # > 0 off the road
-    on = g > 0
-    if not on.any():
-        return 0.0
-    # crossing time inside each interval i -> i+1 (used only where the state changes)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        cross = t_c[:-1] + (t_c[1:] - t_c[:-1]) * g[:-1] / (g[:-1] - g[1:])
-    starts_at = np.flatnonzero(on & np.concatenate([[True], ~on[:-1]]))
-    ends_at = np.flatnonzero(on & np.concatenate([~on[1:], [True]]))
-    start = np.where(starts_at == 0, t_c[0], cross[np.maximum(starts_at - 1, 0)])
-    last = len(t_c) - 1
-    end = np.where(ends_at == last, t_c[-1], cross[np.minimum(ends_at, last - 1)])
-    return float(np.max(end - start))
+    start, end = episodes_beyond(t_c, e_c, width_m / 2.0)
+    return float(np.max(end - start)) if start.size else 0.0
 
 
 def rolled_over(rollover: np.ndarray | None = None, roll: np.ndarray | None = None,

@@ -141,7 +141,7 @@ def edge_episodes(t: np.ndarray, e: np.ndarray, half: float,
     starts: list[np.ndarray] = []
     ends: list[np.ndarray] = []
     for i0, i1 in pieces(_inside(t, inside)):
-        s0, s1 = _episodes_of_piece(t[i0:i1 + 1], e[i0:i1 + 1], half)
+        s0, s1 = episodes_beyond(t[i0:i1 + 1], e[i0:i1 + 1], half)
         starts.append(s0)
         ends.append(s1)
     if not starts:
@@ -149,8 +149,17 @@ def edge_episodes(t: np.ndarray, e: np.ndarray, half: float,
     return np.concatenate(starts), np.concatenate(ends)
 
 
-def _episodes_of_piece(t_c: np.ndarray, e_c: np.ndarray,
-                       half: float) -> tuple[np.ndarray, np.ndarray]:
+def episodes_beyond(t_c: np.ndarray, e_c: np.ndarray,
+                    half: float) -> tuple[np.ndarray, np.ndarray]:
+    """Start and end times of the episodes with ``|e| > half`` on one stretch of samples, each
+    interpolated where ``|e|`` crosses ``half`` (``metrics.max_offroad_s`` uses it too).
+
+    Where ``e`` changes sign between two samples and one of them is beyond the edge, ``|e|``
+    is not linear between them (``e`` is): the centreline crossing is inserted first.
+
+    >>> episodes_beyond(np.array([0.0, 1.0, 2.0]), np.array([0.0, 2.0, 0.0]), 1.0)
+    (array([0.5]), array([1.5]))
+    """
     off = np.abs(e_c) > half
     flip = np.flatnonzero((e_c[:-1] * e_c[1:] < 0) & (off[:-1] | off[1:]))
     if flip.size:
