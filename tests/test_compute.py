@@ -263,3 +263,16 @@ def test_sweep_usage_errors_are_one_line(tmp_path, capsys, args, message) -> Non
     assert main(["simulate-sweep", "--out", str(tmp_path / "o"), *args]) == 2
     err = capsys.readouterr().err.strip()
     assert message in err and "\n" not in err
+
+
+def test_a_sweep_out_under_a_file_is_refused_before_any_study(tmp_path, capsys) -> None:
+    blocker = tmp_path / "afile"
+    blocker.write_text("x")
+    out = blocker / "sweep"
+    assert main(["simulate-sweep", "--seeds", "0:3", "--participants", "0", "--out",
+                 str(out)]) == 2  # the design size first, then the location
+    assert "--participants: expected an integer >= 1" in capsys.readouterr().err
+    assert main(["simulate-sweep", "--seeds", "0:3", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "cannot be created" in err and "is a file, not a folder" in err and "\n" not in err
+    assert not out.exists()

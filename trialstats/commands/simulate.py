@@ -34,15 +34,20 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     return p
 
 
+def check_design_size(args: argparse.Namespace) -> None:
+    """``--participants`` and ``--repetitions`` (simulate, simulate-sweep): at least 1 each."""
+    if args.participants < 1:
+        raise UsageError(f"--participants: expected an integer >= 1, got {args.participants}")
+    if args.repetitions < 1:
+        raise UsageError(f"--repetitions: expected an integer >= 1, got {args.repetitions}")
+
+
 def run(args: argparse.Namespace) -> int:
     from trialstats.inputs import check_location
     from trialstats.protocol import bundled_protocol_path, load_protocol
     from trialstats.sim.parallel import simulate_to_dir
 
-    if args.participants < 1:
-        raise UsageError(f"--participants: expected an integer >= 1, got {args.participants}")
-    if args.repetitions < 1:
-        raise UsageError(f"--repetitions: expected an integer >= 1, got {args.repetitions}")
+    check_design_size(args)
     if args.seed < 0:
         raise UsageError(f"--seed: expected an integer >= 0, got {args.seed}")
     # load_protocol names a missing or bad protocol file in a one-line usage error

@@ -48,22 +48,22 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 
 def run(args: argparse.Namespace) -> int:
     from trialstats._atomic import atomic_dir, atomic_write_text
+    from trialstats.commands.simulate import check_design_size
+    from trialstats.inputs import check_location
     from trialstats.protocol import bundled_protocol_path, load_protocol
     from trialstats.sweep import parse_seeds, parse_set, run_sweep
     from trialstats.table import table_to_csv
 
     grid = parse_set(args.overrides)
     seeds = parse_seeds(args.seeds)
-    if args.participants < 1:
-        raise UsageError(f"--participants: expected an integer >= 1, got {args.participants}")
-    if args.repetitions < 1:
-        raise UsageError(f"--repetitions: expected an integer >= 1, got {args.repetitions}")
+    check_design_size(args)
     protocol = load_protocol(args.protocol if args.protocol is not None
                              else bundled_protocol_path())
     compute = compute_of(args, protocol)
     out: Path = args.out
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out: {out} is a file; expected a folder")
+    check_location(out, f"--out {out}")  # under a file, in a read-only folder: before any work
     if out.is_dir() and any(out.iterdir()) and not (out / SWEEP_CSV).is_file():
         raise UsageError(f"--out: {out} is a non-empty folder without {SWEEP_CSV} (not a "
                          "sweep); refusing to replace it, choose a new folder")
