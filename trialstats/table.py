@@ -252,9 +252,10 @@ def metrics_table(logs_dir: str | Path, *, protocol: Protocol, jobs: int | None 
     for chunk in _row_chunks(logs_dir, protocol, _compute_of(protocol, compute, jobs),
                              show_progress):
         rows.extend(chunk)
+    # duplicates first: a trial marked as one is no valid baseline trial for the second pass
+    _mark_duplicate_trials(rows, protocol)
     # measures that need other trials (steering entropy's baseline alpha): a second pass
     MeasurePlan.from_protocol(protocol, Route.from_protocol(protocol)).finish_rows(rows)
-    _mark_duplicate_trials(rows, protocol)
     return _to_frame(rows, protocol)
 
 
@@ -269,11 +270,13 @@ def write_metrics(logs_dir: str | Path, protocol: Protocol, out: str | Path,
     :func:`table_to_csv` writes it, byte for byte, or ``.parquet``), atomically, without
     holding it in memory.
 
-    The rows are spooled to a temporary file as the chunks finish, with what the header and
-    the column types need (the extra sidecar keys, the types of the design keys) and the keys
-    that find duplicate trials; then they are written in blocks of ``WRITE_BLOCK`` rows. Memory
-    grows only with a few bytes per trial (its path and key). Returns the counts ``files``,
-    ``valid``, ``errors``.
+    First pass: the rows are spooled to a temporary file as the chunks finish, with what the
+    header and the column types need (the extra sidecar keys, the types of the design keys);
+    the keys that find duplicate trials and the baseline parts of measures that need other
+    trials (steering entropy's alpha) go to a temporary SQLite database. Between the passes
+    the duplicates are found and each subject's alpha is computed, one subject at a time.
+    Second pass: the spooled rows are completed and written in blocks of ``WRITE_BLOCK``
+    rows. Returns the counts ``files``, ``valid``, ``errors``.
     """
     import pickle
     import tempfile
@@ -282,35 +285,26 @@ def write_metrics(logs_dir: str | Path, protocol: Protocol, out: str | Path,
 
     logs_dir, out = Path(logs_dir), Path(out)
     plan = MeasurePlan.from_protocol(protocol, Route.from_protocol(protocol))
-    if any(it.measure.needs == "baseline" for it in plan.items):
-        # a measure that needs other trials' values (steering entropy's baseline alpha) needs
-        # every row before any is final: the table is built in memory, then written
-        table = metrics_table(logs_dir, protocol=protocol, jobs=jobs,
-                              show_progress=show_progress, compute=compute)
-        with atomic_file(out) as tmp:
-            writer = _TableWriter(tmp, out.suffix.lower() == ".parquet")
-            for i in range(0, max(1, len(table)), WRITE_BLOCK):
-                writer.write(table.iloc[i:i + WRITE_BLOCK].reset_index(drop=True))
-            writer.close()
-        return {"files": len(table), "valid": int(table["valid"].sum()),
-                "errors": int((table["exclusion"] == "error").sum())}
+    second = plan.second_pass_items()
     design = protocol.design
     keys = [design.subject, *design.factor_names, design.repetition]
     stats = _ColumnStats(keys, tail_columns(protocol))
-    seen: dict[tuple[Any, ...], list[tuple[int, str]]] = {}
     n = 0
-    with tempfile.TemporaryFile(prefix="trialstats-rows-") as spool:
+    with tempfile.TemporaryFile(prefix="trialstats-rows-") as spool, _Ledger() as ledger:
         for chunk in _row_chunks(logs_dir, protocol, _compute_of(protocol, compute, jobs),
                                  show_progress):
             for row in chunk:
                 stats.add(row)
                 if row.get("exclusion") != "error":  # keys as the table writes them
-                    key = tuple(id_text(row[k]) for k in keys)
-                    seen.setdefault(key, []).append((n, row["file"]))
+                    ledger.add_key(tuple(id_text(row[k]) for k in keys), n, row["file"])
+                for i, it in enumerate(second):
+                    part = plan.baseline_part(row, it)
+                    if part is not None:
+                        ledger.add_part(i, row.get(design.subject), n, part)
                 n += 1
             pickle.dump(chunk, spool, protocol=pickle.HIGHEST_PROTOCOL)
-        updates = _duplicate_updates(seen, keys)
-        del seen
+        updates = _duplicate_updates(ledger.duplicates(), keys)
+        alphas = {it.spec.name: ledger.alphas(i) for i, it in enumerate(second)}
         spool.seek(0)
         counts = {"files": n, "valid": 0, "errors": 0}
         with atomic_file(out) as tmp:
@@ -318,7 +312,9 @@ def write_metrics(logs_dir: str | Path, protocol: Protocol, out: str | Path,
             index = 0
             for block in _blocks(spool):
                 for row in block:
+                    # in metrics_table's order: the duplicate marks, then the second pass
                     row.update(updates.get(index, {}))
+                    plan.complete_row(row, alphas)
                     counts["valid"] += bool(row.get("valid"))
                     counts["errors"] += row.get("exclusion") == "error"
                     index += 1
@@ -327,6 +323,70 @@ def write_metrics(logs_dir: str | Path, protocol: Protocol, out: str | Path,
                 writer.write(_to_frame([], protocol, stats))
             writer.close()
     return counts
+
+
+class _Ledger:
+    """What :func:`write_metrics` must know about every row before it writes the first, on
+    disk (a temporary SQLite database, whose page cache is bounded) rather than in memory: each
+    analyzed row's trial key with its index and file, and the baseline parts of second-pass
+    measures by subject. What comes back is small: the duplicated keys only, and one alpha per
+    subject."""
+
+    def __init__(self) -> None:
+        import sqlite3
+
+        # "": a private temporary database on disk, deleted when it is closed
+        self.db = sqlite3.connect("")
+        self.db.execute("CREATE TABLE keys (key TEXT, n INTEGER, file TEXT)")
+        self.db.execute("CREATE TABLE parts (item INTEGER, subject BLOB, n INTEGER, part BLOB)")
+
+    def __enter__(self) -> _Ledger:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.db.close()
+
+    def add_key(self, key: tuple[str, ...], n: int, file: str) -> None:
+        import json
+
+        self.db.execute("INSERT INTO keys VALUES (?, ?, ?)", (json.dumps(key), n, file))
+
+    def add_part(self, item: int, subject: Any, n: int, part: np.ndarray) -> None:
+        import pickle
+
+        # a subject is a string or an integer (trialstats.logs.read_sidecar): equal subjects
+        # pickle to equal bytes, and 1 and "1" stay apart as they do in a dict
+        self.db.execute("INSERT INTO parts VALUES (?, ?, ?, ?)",
+                        (item, pickle.dumps(subject), n, pickle.dumps(part)))
+
+    def duplicates(self) -> dict[tuple[str, ...], list[tuple[int, str]]]:
+        """key -> [(row index, file)] of the keys more than one row has, rows in order."""
+        import json
+
+        self.db.execute("CREATE INDEX keys_key ON keys (key)")
+        self.db.execute("CREATE TABLE dups AS SELECT key, n, file FROM keys WHERE key IN "
+                        "(SELECT key FROM keys GROUP BY key HAVING COUNT(*) > 1)")
+        self.db.execute("CREATE INDEX dups_n ON dups (n)")
+        out: dict[tuple[str, ...], list[tuple[int, str]]] = {}
+        for key, n, file in self.db.execute("SELECT key, n, file FROM dups ORDER BY key, n"):
+            out.setdefault(tuple(json.loads(key)), []).append((n, file))
+        return out
+
+    def alphas(self, item: int) -> dict[Any, float]:
+        """subject -> alpha of the second-pass measure ``item``, from the subject's parts in
+        row order (as :meth:`MeasurePlan.finish_rows` pools them), one subject at a time;
+        after :meth:`duplicates`, whose rows (errors now) are left out."""
+        import itertools
+        import pickle
+
+        from trialstats.measures.core import entropy_alpha
+
+        self.db.execute("CREATE INDEX IF NOT EXISTS parts_order ON parts (item, subject, n)")
+        rows = self.db.execute("SELECT subject, part FROM parts WHERE item = ? AND n NOT IN "
+                               "(SELECT n FROM dups) ORDER BY subject, n", (item,))
+        return {pickle.loads(subject): entropy_alpha(np.concatenate(
+                    [pickle.loads(part) for _, part in group]))
+                for subject, group in itertools.groupby(rows, key=lambda r: r[0])}
 
 
 def _blocks(spool: Any) -> Iterator[list[dict[str, Any]]]:
@@ -373,8 +433,8 @@ class _ColumnStats:
             flags[1] = flags[1] and isinstance(v, int) and not isinstance(v, bool)
             flags[2] = flags[2] and all_numeric([v])
         for k, v in row.items():
-            if k in self.design or k == "file" or k in self.tail:
-                continue
+            if k in self.design or k == "file" or k in self.tail or k == PENDING:
+                continue  # (the pending parts are gone when the row is written)
             reps = self.extra.setdefault(k, {})
             self.extra_count[k] = self.extra_count.get(k, 0) + 1
             if isinstance(v, int) and not isinstance(v, bool):
@@ -453,7 +513,7 @@ def _mark_duplicate_trials(rows: list[dict[str, Any]], protocol: Protocol) -> No
     counted twice: both become errors naming the other."""
     design = protocol.design
     keys = [design.subject, *design.factor_names, design.repetition]
-    seen: dict[tuple[Any, ...], list[tuple[int, str]]] = {}
+    seen: dict[tuple[str, ...], list[tuple[int, str]]] = {}
     for i, row in enumerate(rows):
         if row.get("exclusion") != "error":
             # compared as the table writes them: 1 and "1" are one participant
@@ -462,7 +522,7 @@ def _mark_duplicate_trials(rows: list[dict[str, Any]], protocol: Protocol) -> No
         rows[i].update(update)
 
 
-def _duplicate_updates(seen: dict[tuple[Any, ...], list[tuple[int, str]]],
+def _duplicate_updates(seen: dict[tuple[str, ...], list[tuple[int, str]]],
                        keys: list[str]) -> dict[int, dict[str, Any]]:
     """Row index -> the error marks of a duplicate trial, from key -> [(index, file)]."""
     updates: dict[int, dict[str, Any]] = {}

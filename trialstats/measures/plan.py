@@ -147,42 +147,62 @@ class MeasurePlan:
         return values, notes, pending
 
     # -- the second pass -----------------------------------------------------------------------
+    def second_pass_items(self) -> list[Planned]:
+        """The measures that need other trials' values (``needs == "baseline"``)."""
+        return [it for it in self.items if it.measure.needs == "baseline"]
+
+    def baseline_part(self, row: Mapping[str, Any], it: Planned) -> np.ndarray | None:
+        """What ``row`` adds to its subject's pool for the second-pass measure ``it``: its
+        pending part if it is a *valid* trial in ``it``'s baseline condition, else None."""
+        part = row.get(PENDING, {}).get(it.spec.name)
+        if part is None or not row.get("valid"):
+            return None
+        base = it.params["baseline"]
+        return part if all(row.get(f) == lv for f, lv in base.items()) else None
+
+    def complete_row(self, row: dict[str, Any],
+                     alphas: Mapping[str, Mapping[Any, float]]) -> None:
+        """Complete one row's second-pass measures, in place, from ``alphas[name][subject]``
+        (:func:`~trialstats.measures.core.entropy_alpha` of the subject's pooled parts); drops
+        the row's pending parts. The rows may come one at a time (a streamed table)."""
+        design = self.protocol.design
+        pending = row.pop(PENDING, None) or {}
+        for it in self.second_pass_items():
+            name = it.spec.name
+            part = pending.get(name)
+            if part is None:
+                continue
+            alpha = alphas.get(name, {})
+            subj = row.get(design.subject)
+            try:
+                if subj not in alpha:
+                    cond = ", ".join(f"{k} = {level_text(v)}"
+                                     for k, v in it.params["baseline"].items())
+                    raise core.MeasureError(f"no valid baseline trial ({cond}) of "
+                                            f"{design.subject} {subj} to take alpha from")
+                row[name] = core.steering_entropy(part, alpha[subj])
+            except core.MeasureError as exc:
+                row[name] = math.nan
+                add_note(row, f"{name}: {exc}")
+
     def finish_rows(self, rows: list[dict[str, Any]]) -> None:
         """Complete the measures that need other trials, in place: steering entropy's alpha is
         the 90th percentile of the absolute prediction errors of the same subject's *valid*
         trials in the baseline condition, pooled; rows without a pending part are left alone.
+        (:func:`trialstats.table.write_metrics` does the same in two streamed passes.)
         """
-        design = self.protocol.design
-        for it in self.items:
-            if it.measure.needs != "baseline":
-                continue
-            name = it.spec.name
-            base = it.params["baseline"]
-            cond = ", ".join(f"{k} = {level_text(v)}" for k, v in base.items())
+        subject = self.protocol.design.subject
+        alphas: dict[str, dict[Any, float]] = {}
+        for it in self.second_pass_items():
             pooled: dict[Any, list[np.ndarray]] = {}
             for row in rows:
-                part = row.get(PENDING, {}).get(name)
-                if part is None or not row.get("valid"):
-                    continue
-                if all(row.get(f) == lv for f, lv in base.items()):
-                    pooled.setdefault(row.get(design.subject), []).append(part)
-            alpha = {subj: core.entropy_alpha(np.concatenate(parts))
-                     for subj, parts in pooled.items()}
-            for row in rows:
-                part = row.get(PENDING, {}).get(name)
-                if part is None:
-                    continue
-                subj = row.get(design.subject)
-                try:
-                    if subj not in alpha:
-                        raise core.MeasureError(f"no valid baseline trial ({cond}) of "
-                                                f"{design.subject} {subj} to take alpha from")
-                    row[name] = core.steering_entropy(part, alpha[subj])
-                except core.MeasureError as exc:
-                    row[name] = math.nan
-                    add_note(row, f"{name}: {exc}")
+                part = self.baseline_part(row, it)
+                if part is not None:
+                    pooled.setdefault(row.get(subject), []).append(part)
+            alphas[it.spec.name] = {subj: core.entropy_alpha(np.concatenate(parts))
+                                    for subj, parts in pooled.items()}
         for row in rows:
-            row.pop(PENDING, None)
+            self.complete_row(row, alphas)
 
     def sentences(self) -> list[str]:
         return [it.sentence() for it in self.items]
