@@ -167,10 +167,10 @@ def _unforeseen(path: Path, exc: Exception) -> str:
 
 
 # -- the rows, in order, chunk by chunk, on any scheduler (trialstats.compute) ---------------
-def _analyze_chunk(context: tuple[Path, Protocol, Route], paths: Sequence[Path]
+def _analyze_chunk(context: tuple[Path, Protocol, Route], rels: Sequence[str]
                    ) -> list[dict[str, Any]]:
     logs_dir, protocol, route = context
-    return analyze_files(paths, logs_dir, protocol, route)
+    return analyze_files([logs_dir / rel for rel in rels], logs_dir, protocol, route)
 
 
 def _compute_of(protocol: Protocol, compute: Compute | None, jobs: int | None) -> Compute:
@@ -189,29 +189,38 @@ def _row_chunks(logs_dir: Path, protocol: Protocol, compute: Compute,
     trials, unmatched = scan_folder(logs_dir, protocol.logs)
     # the route's own files (map, centreline CSV) may sit beside the protocol in the folder
     route_files = {p.resolve() for p in protocol.route.input_files}
-    trials = [p for p in trials if p.resolve() not in route_files]
-    unmatched = [(p, why) for p, why in unmatched if p.resolve() not in route_files]
+    names = {p.name for p in route_files}
+
+    def is_route_file(path: Path) -> bool:
+        # resolving every path of a fleet costs a system call per folder level: only a file
+        # of a route file's name or a symbolic link can resolve to one
+        return (path.name in names or path.is_symlink()) and path.resolve() in route_files
+
+    trials = [p for p in trials if not is_route_file(p)]
+    unmatched = [(p, why) for p, why in unmatched if not is_route_file(p)]
     trials, shared = _split_shared_stems(trials)
 
     def rel(path: Path) -> str:
         return path.relative_to(logs_dir).as_posix()
 
-    # sorted up front, so the rows can be written as they come (the table is sorted by file)
-    trials.sort(key=rel)
+    # sorted up front, so the rows can be written as they come (the table is sorted by file);
+    # held as relative paths (a short string each, not a Path object) until a task reads them
+    rels = sorted(rel(p) for p in trials)
+    del trials
     problems = [(rel(p), f"{rel(p)}: {reason}") for p, reason in [*unmatched, *shared]]
     if manifest is not None:  # listed twice, listed but missing, found but not listed
-        problems += manifest.problem_rows({rel(p) for p in trials}, logs_dir)
+        problems += manifest.problem_rows(set(rels), logs_dir)
     errors = sorted(problems, reverse=True)
     # built here, so a bad route or region is a usage error before any worker starts
     route = Route.from_protocol(protocol)
     MeasurePlan.from_protocol(protocol, route)
-    if compute.is_local and len(trials) < PARALLEL_MIN_FILES:
+    if compute.is_local and len(rels) < PARALLEL_MIN_FILES:
         compute = Compute("local", 1, compute.chunk_size)  # a pool costs more than it saves
     workers = compute.workers or default_cores()
     serial = compute.is_local and workers <= 1
     # several chunks per worker balance the load; the rows do not depend on the chunks
-    size = compute.chunk_size or (16 if serial else auto_chunk(len(trials), workers))
-    chunks = chunked(trials, size)
+    size = compute.chunk_size or (16 if serial else auto_chunk(len(rels), workers))
+    chunks = chunked(rels, size)
     if not serial and compute.is_local:
         import pyarrow.parquet  # noqa: F401  (imported once, before the workers fork)
     results = map_ordered(_analyze_chunk, chunks, context=(logs_dir, protocol, route),
