@@ -5,14 +5,17 @@ laps of the study route written as the simulator writes its logs, ~100 s at 20 H
 sidecar; about 1.1 GB), then folders of the first N of them (hard links) and runs, for each N, the
 command ``python -m trialstats.cli metrics DIR -o OUT.csv`` as a fresh process (default
 ``--jobs``: both cores), on a warm page cache (each folder is read once before it is timed).
-Printed per N: wall time, time per trial, the ratio of the time per trial to the smallest
-fleet's, and the peak resident memory of the largest process of the run (the command or one of
-its workers) and of the command process alone with ``--jobs 1`` (everything in one process).
+Printed per N and run: wall time and CPU time (user + system of the command and its worker
+processes) per trial, their ratios to the smallest fleet's, the peak resident memory of the
+largest process of the run (the command or one of its workers), the same with ``--jobs 1``
+(everything in one process), and the 1-minute load average before the run. On a shared machine
+the wall time measures the other jobs too; the CPU time per trial much less so.
 
 Goal: time per trial flat from 2,000 to 20,000 trials (within +-15 %), peak memory flat.
 Usage::
 
     python benchmarks/bench_scale.py [--sizes 2000 5000 10000 20000] [--repeat 1]
+    python benchmarks/bench_scale.py --links 100000     # one run of 100,000 trials (Parquet)
 """
 
 from __future__ import annotations
@@ -29,14 +32,15 @@ from bench_metrics import generate  # this folder: the simulator-like log writer
 
 WORK = Path(__file__).resolve().parent / "_work" / "scale"
 
-# run the command as a child and report the peak RSS of its largest descendant (Linux: KiB)
+# run the command as a child: wall time, CPU time of it and its (waited-for) descendants, and
+# the peak RSS of its largest descendant (Linux: KiB)
 _RUNNER = """
 import json, resource, subprocess, sys, time
 t = time.perf_counter()
 subprocess.run(sys.argv[1:], check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 wall = time.perf_counter() - t
-print(json.dumps({"wall": wall,
-                  "rss_mb": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024}))
+ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+print(json.dumps({"wall": wall, "cpu": ru.ru_utime + ru.ru_stime, "rss_mb": ru.ru_maxrss / 1024}))
 """
 
 
@@ -102,47 +106,53 @@ def run(folder: Path, jobs: int | None, out: str = "out.csv") -> dict[str, float
            str(WORK / out)]
     if jobs is not None:
         cmd += ["--jobs", str(jobs)]
-    out = subprocess.run([sys.executable, "-c", _RUNNER, *cmd], check=True,
-                         capture_output=True, text=True).stdout
-    return json.loads(out)
+    load = os.getloadavg()[0]
+    text = subprocess.run([sys.executable, "-c", _RUNNER, *cmd], check=True,
+                          capture_output=True, text=True).stdout
+    return {**json.loads(text), "load": load}
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", type=int, nargs="+", default=[2000, 5000, 10000, 20000])
-    parser.add_argument("--repeat", type=int, default=1, help="timed runs per size (best of)")
+    parser.add_argument("--repeat", type=int, default=1, help="runs per size and --jobs")
     parser.add_argument("--links", type=int, default=0, metavar="N",
                         help="instead: one run of N trials (e.g. 100000) made of hard links to "
                         "the generated files, written as Parquet")
+    parser.add_argument("--jobs1", action=argparse.BooleanOptionalAction, default=True,
+                        help="also run with --jobs 1 (default: yes)")
     args = parser.parse_args()
     src = fleet(max(args.sizes))
     if args.links:
         folder = copies(src, args.links)
-        load = os.getloadavg()[0]
         r = run(folder, None, "out.parquet")
         print(f"{args.links} trials (hard links to {max(args.sizes)} files) -> Parquet: "
-              f"{r['wall']:.0f} s, {1000 * r['wall'] / args.links:.2f} ms/trial, peak "
-              f"{r['rss_mb']:.0f} MB; load average {load:.1f} -> {os.getloadavg()[0]:.1f}")
+              f"{r['wall']:.0f} s wall, {1000 * r['wall'] / args.links:.2f} ms/trial, "
+              f"CPU {1000 * r['cpu'] / args.links:.2f} ms/trial, peak {r['rss_mb']:.0f} MB; "
+              f"load average {r['load']:.1f} -> {os.getloadavg()[0]:.1f}")
         return
-    rows = []
-    load = os.getloadavg()
-    for n in args.sizes:
-        folder = subset(src, n)
-        for p in folder.iterdir():  # warm the page cache, as for every later run
-            p.read_bytes()
-        best = min((run(folder, None) for _ in range(args.repeat)), key=lambda r: r["wall"])
-        one = run(folder, 1)
-        rows.append((n, best["wall"], best["rss_mb"], one["wall"], one["rss_mb"]))
-    base = rows[0][1] / rows[0][0]
-    base1 = rows[0][3] / rows[0][0]
-    print(f"load average (1, 5, 15 min) at the start: {load[0]:.1f} {load[1]:.1f} "
-          f"{load[2]:.1f}; at the end: " + " ".join(f"{x:.1f}" for x in os.getloadavg()))
-    print(f"{'trials':>7} {'wall s':>8} {'ms/trial':>9} {'ratio':>6} {'peak MB':>8}"
-          f" | {'-j1 wall':>8} {'ms/trial':>9} {'ratio':>6} {'peak MB':>8}")
-    for n, wall, rss, wall1, rss1 in rows:
-        print(f"{n:>7} {wall:>8.1f} {1000 * wall / n:>9.2f} {wall / n / base:>6.2f} "
-              f"{rss:>8.0f} | {wall1:>8.1f} {1000 * wall1 / n:>9.2f} {wall1 / n / base1:>6.2f} "
-              f"{rss1:>8.0f}")
+    results: dict[tuple[int, int | None], list[dict[str, float]]] = {}
+    for _ in range(args.repeat):  # rounds over all sizes: a busy spell spreads over them
+        for n in args.sizes:
+            folder = subset(src, n)
+            for p in folder.iterdir():  # warm the page cache, as for every later run
+                p.read_bytes()
+            for jobs in (None, 1) if args.jobs1 else (None,):
+                results.setdefault((n, jobs), []).append(run(folder, jobs))
+    print(f"{'trials':>7} {'jobs':>4} {'load':>5} {'wall s':>7} {'ms/trial':>8} {'ratio':>6} "
+          f"{'CPU ms/trial':>12} {'ratio':>6} {'peak MB':>8}")
+    for jobs in (None, 1) if args.jobs1 else (None,):
+        base: dict[str, float] = {}
+        for n in args.sizes:
+            for r in results[(n, jobs)]:
+                wall, cpu = r["wall"] / n, r["cpu"] / n
+                base.setdefault("wall", wall)
+                base.setdefault("cpu", cpu)
+                print(f"{n:>7} {jobs or 'auto':>4} {r['load']:>5.1f} {r['wall']:>7.1f} "
+                      f"{1000 * wall:>8.2f} {wall / base['wall']:>6.2f} {1000 * cpu:>12.2f} "
+                      f"{cpu / base['cpu']:>6.2f} {r['rss_mb']:>8.0f}")
+    print("load average (1, 5, 15 min) at the end: "
+          + " ".join(f"{x:.1f}" for x in os.getloadavg()))
 
 
 if __name__ == "__main__":
