@@ -138,7 +138,11 @@ def main() -> None:
             for p in folder.iterdir():  # warm the page cache, as for every later run
                 p.read_bytes()
             for jobs in (None, 1) if args.jobs1 else (None,):
-                results.setdefault((n, jobs), []).append(run(folder, jobs))
+                r = run(folder, jobs)
+                results.setdefault((n, jobs), []).append(r)
+                print(f"  {n} trials, --jobs {jobs or 'auto'}: {r['wall']:.1f} s wall, "
+                      f"{r['cpu']:.1f} s CPU, {r['rss_mb']:.0f} MB, load {r['load']:.1f}",
+                      file=sys.stderr, flush=True)
     print(f"{'trials':>7} {'jobs':>4} {'load':>5} {'wall s':>7} {'ms/trial':>8} {'ratio':>6} "
           f"{'CPU ms/trial':>12} {'ratio':>6} {'peak MB':>8}")
     for jobs in (None, 1) if args.jobs1 else (None,):

@@ -1,6 +1,6 @@
 """Out-of-core ``metrics`` (trialstats.table.write_metrics): a protocol whose measure needs other
 trials' values (steering entropy's baseline alpha) is streamed in two passes over the spool and
-gives the bytes of the in-memory table; the folder walk holds no per-trial ``Path`` objects."""
+gives the bytes of the in-memory table; the route's own files in the folder are no trials."""
 
 from __future__ import annotations
 
@@ -137,3 +137,23 @@ def test_the_entropy_table_is_the_same_on_two_workers_and_as_parquet(entropy_log
     assert main(["metrics", str(logs), "-o", str(tmp_path / "m.parquet")]) == 0
     pd.testing.assert_frame_equal(pd.read_parquet(tmp_path / "m.parquet"),
                                   metrics_table(logs, protocol=proto), check_exact=True)
+
+
+def test_route_files_in_the_folder_are_no_trials_also_behind_a_symbolic_link(tmp_path) -> None:
+    """The route's centreline CSV beside the protocol, and a link to it under another name in
+    a subfolder, are inputs of the protocol: no rows (only files of a route file's name and
+    symbolic links are resolved, but those are)."""
+    text = bundled_protocol_path().read_text(encoding="utf-8")
+    start, end = text.index("segments = ["), text.index("[validity]")
+    text = text[:start] + 'centerline_csv = "route.csv"\n\n' + text[end:]
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    pd.DataFrame({"x": ROUTE.xy[:, 0], "y": ROUTE.xy[:, 1]}).to_csv(logs / "route.csv",
+                                                                     index=False)
+    (logs / "protocol.toml").write_text(text)
+    (logs / "sub").mkdir()
+    (logs / "sub" / "line.csv").symlink_to(logs / "route.csv")
+    write_trial(logs, "p01", lap_log(ROUTE), sidecar())
+    out = tmp_path / "m.csv"
+    assert main(["metrics", str(logs), "-o", str(out)]) == 0
+    assert list(pd.read_csv(out)["file"]) == ["p01.parquet"]

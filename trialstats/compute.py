@@ -43,6 +43,12 @@ COMPUTE_KEYS = ("scheduler", "workers", "chunk_size")
 #: how long to try to reach a scheduler address before giving up
 CONNECT_TIMEOUT = "10s"
 INSTALL_HINT = "pip install 'trialstats[dask]' (or: pip install 'dask[distributed]')"
+#: dask settings of the local cluster ``--scheduler dask`` starts (a running scheduler keeps
+#: its own): the workers' statistical profiler samples every thread's stack 100 times a
+#: second for the dashboard, which is off here (benchmarks/README.md, the sweep)
+LOCAL_CLUSTER_CONFIG: dict[str, Any] = {
+    "distributed.worker.profile.enabled": False,
+}
 
 
 @dataclass(frozen=True)
@@ -372,10 +378,14 @@ class _client:
         if scheduler == "dask":
             import logging
 
+            import dask.config
+
             logging.getLogger("distributed").setLevel(logging.ERROR)
-            cluster = d.LocalCluster(n_workers=self.compute.workers or default_cores(),
-                                     threads_per_worker=1, processes=True,
-                                     dashboard_address=None)
+            # the workers are spawned with this configuration (the nanny hands it over)
+            with dask.config.set(LOCAL_CLUSTER_CONFIG):
+                cluster = d.LocalCluster(n_workers=self.compute.workers or default_cores(),
+                                         threads_per_worker=1, processes=True,
+                                         dashboard_address=None)
             self.owned.append(cluster)
             client = d.Client(cluster)
         else:

@@ -56,7 +56,19 @@ def trial_suffix(path: str | Path, suffixes: tuple[str, ...] = TRIAL_SUFFIXES) -
     >>> trial_suffix("p01_r1.csv.gz"), trial_suffix("p01_r1.json")
     ('.csv.gz', None)
     """
-    name = Path(path).name
+    return _name_suffix(_basename(path), suffixes)
+
+
+def _basename(path: str | Path) -> str:
+    # a bare file name is its own name: no Path parsed (pathlib interns every part it parses,
+    # in a table that never shrinks: a fleet's walk asks this of every file)
+    if isinstance(path, str) and "/" not in path and os.sep not in path and path not in ("", "."):
+        return path
+    return Path(path).name
+
+
+def _name_suffix(name: str, suffixes: tuple[str, ...]) -> str | None:
+    # on the file's name alone: the folder walk of a fleet asks it for every file
     for suffix in suffixes:
         if name.endswith(suffix) and len(name) > len(suffix):
             return suffix
@@ -69,16 +81,23 @@ def trial_stem(path: str | Path) -> str:
     >>> trial_stem("logs/p01_DC_200_r1.parquet")
     'p01_DC_200_r1'
     """
-    name = Path(path).name
-    suffix = trial_suffix(name, ANY_SUFFIXES)
+    return _name_stem(_basename(path))
+
+
+def _name_stem(name: str) -> str:
+    suffix = _name_suffix(name, ANY_SUFFIXES)
     return name[: -len(suffix)] if suffix else Path(name).stem
 
 
 def is_gaze_file(path: str | Path) -> bool:
     """True for a gaze companion such as ``a.gaze.parquet`` or an export renamed to
     ``a.gaze.tsv`` (not a trial of its own)."""
-    suffix = trial_suffix(path, GAZE_SUFFIXES)
-    return suffix is not None and trial_stem(path).endswith(GAZE_TAG)
+    return _is_gaze_name(_basename(path))
+
+
+def _is_gaze_name(name: str) -> bool:
+    return (_name_suffix(name, GAZE_SUFFIXES) is not None
+            and _name_stem(name).endswith(GAZE_TAG))
 
 
 def sidecar_path(trial: str | Path) -> Path:
@@ -111,7 +130,15 @@ def folder_files(logs_dir: str | Path) -> tuple[list[Path], list[tuple[Path, str
     os.walk rather than Path.rglob: a third of the time on a folder of thousands of logs.
     """
     logs_dir = Path(logs_dir)
-    found: list[tuple[str, Path]] = []
+    rels, skipped = _folder_entries(logs_dir)
+    return [logs_dir / rel for rel in rels], skipped
+
+
+def _folder_entries(logs_dir: Path) -> tuple[list[str], list[tuple[Path, str]]]:
+    """:func:`folder_files` with the files as their paths relative to ``logs_dir`` (POSIX
+    strings): a folder of 100,000 trials is listed without a Path object for each file (a
+    Path costs several times its string)."""
+    found: list[str] = []
     skipped: list[tuple[str, Path, str]] = []
 
     def unreadable(exc: OSError) -> None:
@@ -146,12 +173,10 @@ def folder_files(logs_dir: str | Path) -> tuple[list[Path], list[tuple[Path, str
         dirs[:] = keep
         prefix = _rel(base, logs_dir)
         prefix = "" if prefix == "." else prefix + "/"
-        for name in files:
-            if not name.startswith("."):
-                found.append((prefix + name, base / name))
-    found.sort(key=lambda item: item[0])
+        found.extend(prefix + name for name in files if not name.startswith("."))
+    found.sort()
     skipped.sort(key=lambda item: item[0])
-    return [path for _, path in found], [(path, why) for _, path, why in skipped]
+    return found, [(path, why) for _, path, why in skipped]
 
 
 def _identity(folder: Path) -> tuple[int, int]:
@@ -176,28 +201,58 @@ def scan_folder(logs_dir: str | Path, logs: LogsSpec | None = None,
     bag folders, each one trial). The files inside a bag folder and the manifest are no trials.
     Folders not read (see :func:`folder_files`) are among the unmatched.
     """
-    from trialstats.readers.bags import collapse_bag_folders
+    logs_dir = Path(logs_dir)
+    trials, unmatched = scan_folder_rel(logs_dir, logs)
+    return [logs_dir / rel for rel in trials], unmatched
+
+
+def scan_folder_rel(logs_dir: str | Path, logs: LogsSpec | None = None,
+                    ) -> tuple[list[str], list[tuple[Path, str]]]:
+    """:func:`scan_folder` with the trials as their paths relative to ``logs_dir`` (POSIX
+    strings, sorted), as the metrics table holds them: the walk of a fleet makes a Path object
+    only for the files it reports as unmatched.
+
+    >>> import tempfile, pathlib
+    >>> d = pathlib.Path(tempfile.mkdtemp())
+    >>> for n in ["s1/b.csv", "s1/b.json", "a.parquet", "a.json", "orphan.json"]:
+    ...     (d / n).parent.mkdir(exist_ok=True)
+    ...     _ = (d / n).write_text("")
+    >>> trials, unmatched = scan_folder_rel(d)
+    >>> trials, [p.name for p, _ in unmatched]
+    (['a.parquet', 's1/b.csv'], ['orphan.json'])
+    """
+    from trialstats.readers.bags import BAG_METADATA, collapse_bag_folders
 
     logs_dir = Path(logs_dir)
     logs = logs or LogsSpec()
-    files, skipped = folder_files(logs_dir)
+    files, skipped = _folder_entries(logs_dir)
     if logs.manifest is not None:
-        files = [p for p in files
-                 if p.name != logs.manifest.name or p.resolve() != logs.manifest]
-    files, bags = collapse_bag_folders(files)
-    if logs_dir in bags:
-        raise UsageError(f"{logs_dir}: is itself a ROS 2 bag (it has metadata.yaml); give the "
-                         "folder of the bags")
+        name = logs.manifest.name
+        files = [r for r in files if _leaf(r) != name
+                 or (logs_dir / r).resolve() != logs.manifest]
+    bags: set[str] = set()
+    if any(_leaf(r) == BAG_METADATA for r in files):
+        # ROS 2 bag folders: the files inside one become the folder (a few Paths, not a fleet)
+        paths, bag_paths = collapse_bag_folders([logs_dir / r for r in files])
+        if logs_dir in bag_paths:
+            raise UsageError(f"{logs_dir}: is itself a ROS 2 bag (it has metadata.yaml); give "
+                             "the folder of the bags")
+        files = [_rel(p, logs_dir) for p in paths]
+        bags = {_rel(p, logs_dir) for p in bag_paths}
     trials = _trials_of(files, logs.trial_suffixes, bags if logs.kind == "bag" else set())
     # the unmatched include the folders not read (see folder_files)
     unmatched = _unmatched_of(logs_dir, files, trials, bags, logs) + skipped
-    return trials, sorted(unmatched, key=lambda item: _rel(item[0], logs_dir))
+    return sorted(trials), sorted(unmatched, key=lambda item: _rel(item[0], logs_dir))
 
 
-def _trials_of(files: list[Path], suffixes: tuple[str, ...] = TRIAL_SUFFIXES,
-               bags: set[Path] | frozenset[Path] = frozenset()) -> list[Path]:
-    return [p for p in files if p in bags or (
-        trial_suffix(p, suffixes) is not None and not is_gaze_file(p))]
+def _leaf(rel: str) -> str:
+    return rel.rpartition("/")[2]
+
+
+def _trials_of(files: list[str], suffixes: tuple[str, ...] = TRIAL_SUFFIXES,
+               bags: set[str] | frozenset[str] = frozenset()) -> list[str]:
+    return [r for r in files if r in bags or (
+        _name_suffix(_leaf(r), suffixes) is not None and not _is_gaze_name(_leaf(r)))]
 
 
 def discover_trials(logs_dir: str | Path) -> list[Path]:
@@ -213,7 +268,8 @@ def discover_trials(logs_dir: str | Path) -> list[Path]:
     >>> [p.name for p in discover_trials(d)]
     ['a.parquet', 'b.csv']
     """
-    return _trials_of(_visible_files(Path(logs_dir)))
+    logs_dir = Path(logs_dir)
+    return [logs_dir / rel for rel in _trials_of(_folder_entries(logs_dir)[0])]
 
 
 def unmatched_files(logs_dir: str | Path) -> list[tuple[Path, str]]:
@@ -226,38 +282,44 @@ def unmatched_files(logs_dir: str | Path) -> list[tuple[Path, str]]:
     return scan_folder(logs_dir)[1]
 
 
-def _unmatched_of(logs_dir: Path, files: list[Path], trials: list[Path], bags: set[Path],
+def _unmatched_of(logs_dir: Path, files: list[str], trials: list[str], bags: set[str],
                   logs: LogsSpec) -> list[tuple[Path, str]]:
-    stems = {(p.parent, p.name if p in bags else trial_stem(p)) for p in trials}
+    def parent(rel: str) -> str:
+        return rel.rpartition("/")[0]
+
+    stems = {(parent(r), _leaf(r) if r in bags else _name_stem(_leaf(r))) for r in trials}
     is_trial = set(trials)
     suffixes = logs.trial_suffixes
     out = []
-    for p in files:
-        if p == logs_dir / PROTOCOL_NAME or p in is_trial:
+    for r in files:
+        if r == PROTOCOL_NAME or r in is_trial:
             continue
-        if p in bags:
-            out.append((p, "a ROS 2 bag folder, but the protocol reads no bags (expected "
-                           "[logs.topics] in the protocol)"))
+        # a Path only for what is reported: a fleet's sidecars need none (pathlib interns
+        # every part of every path it parses, in a table that never shrinks)
+        name = _leaf(r)
+        if r in bags:
+            out.append((logs_dir / r, "a ROS 2 bag folder, but the protocol reads no bags "
+                                      "(expected [logs.topics] in the protocol)"))
             continue
         expected = " or ".join(f"{{stem}}{s}" for s in suffixes)
-        if p.name.endswith(".json"):
-            stem = p.name[: -len(".json")]
-            if (p.parent, stem) not in stems:
-                out.append((p, f"sidecar without a trial log (expected "
-                               f"{expected.format(stem=stem)} beside it)"))
-        elif is_gaze_file(p):
-            stem = trial_stem(p)[: -len(GAZE_TAG)]
-            if (p.parent, stem) not in stems:
-                out.append((p, f"gaze file without a trial log (expected "
-                               f"{expected.format(stem=stem)} beside it)"))
-        elif p.is_symlink() and not p.exists():
-            out.append((p, "a symbolic link whose target does not exist"))
+        if name.endswith(".json"):
+            stem = name[: -len(".json")]
+            if (parent(r), stem) not in stems:
+                out.append((logs_dir / r, f"sidecar without a trial log (expected "
+                                          f"{expected.format(stem=stem)} beside it)"))
+        elif _is_gaze_name(name):
+            stem = _name_stem(name)[: -len(GAZE_TAG)]
+            if (parent(r), stem) not in stems:
+                out.append((logs_dir / r, f"gaze file without a trial log (expected "
+                                          f"{expected.format(stem=stem)} beside it)"))
+        elif (logs_dir / r).is_symlink() and not (logs_dir / r).exists():
+            out.append((logs_dir / r, "a symbolic link whose target does not exist"))
         elif suffixes == TRIAL_SUFFIXES:
-            out.append((p, "not a trial log, sidecar or gaze file (expected .csv, .csv.gz or "
-                           ".parquet with a .json sidecar)"))
+            out.append((logs_dir / r, "not a trial log, sidecar or gaze file (expected .csv, "
+                                      ".csv.gz or .parquet with a .json sidecar)"))
         else:
-            out.append((p, f"not a trial log, sidecar or gaze file (expected "
-                           f"{', '.join(suffixes)} as the protocol's [logs] says)"))
+            out.append((logs_dir / r, f"not a trial log, sidecar or gaze file (expected "
+                                      f"{', '.join(suffixes)} as the protocol's [logs] says)"))
     return out
 
 

@@ -11,6 +11,7 @@ cannot be analyzed, an orphan sidecar or gaze file and a file of unknown kind ea
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Iterator, Sequence
 from functools import partial
 from pathlib import Path
@@ -27,7 +28,7 @@ from trialstats.logs import (
     read_gaze_arrays,
     read_sidecar,
     row_name,
-    scan_folder,
+    scan_folder_rel,
     sidecar_path,
     trial_stem,
 )
@@ -186,27 +187,30 @@ def _row_chunks(logs_dir: Path, protocol: Protocol, compute: Compute,
 
         require_rosbags()  # a usage error before any trial, not one error row per bag
     manifest = load_manifest(protocol)  # read here, so forked workers share it
-    trials, unmatched = scan_folder(logs_dir, protocol.logs)
+    # the trials as paths relative to the folder (a short string each, not a Path object)
+    # from the walk to the tasks: what a fleet's listing costs is most of what metrics holds
+    trials, unmatched = scan_folder_rel(logs_dir, protocol.logs)
     # the route's own files (map, centreline CSV) may sit beside the protocol in the folder
     route_files = {p.resolve() for p in protocol.route.input_files}
     names = {p.name for p in route_files}
 
-    def is_route_file(path: Path) -> bool:
-        # resolving every path of a fleet costs a system call per folder level: only a file
-        # of a route file's name or a symbolic link can resolve to one
-        return (path.name in names or path.is_symlink()) and path.resolve() in route_files
+    def is_route_file(rel: str) -> bool:
+        # resolving every path of a fleet costs a system call per folder level (and a Path
+        # object): only a file of a route file's name or a symbolic link can resolve to one
+        return ((rel.rpartition("/")[2] in names or os.path.islink(os.path.join(logs_dir, rel)))
+                and (logs_dir / rel).resolve() in route_files)
 
-    trials = [p for p in trials if not is_route_file(p)]
-    unmatched = [(p, why) for p, why in unmatched if not is_route_file(p)]
-    trials, shared = _split_shared_stems(trials)
+    # sorted (scan_folder_rel), so the rows can be written as they come (the table is sorted
+    # by file)
+    rels = [r for r in trials if not is_route_file(r)]
+    del trials
+    unmatched = [(p, why) for p, why in unmatched
+                 if not is_route_file(p.relative_to(logs_dir).as_posix())]
+    rels, shared = _split_shared_stems(rels, logs_dir)
 
     def rel(path: Path) -> str:
         return path.relative_to(logs_dir).as_posix()
 
-    # sorted up front, so the rows can be written as they come (the table is sorted by file);
-    # held as relative paths (a short string each, not a Path object) until a task reads them
-    rels = sorted(rel(p) for p in trials)
-    del trials
     problems = [(rel(p), f"{rel(p)}: {reason}") for p, reason in [*unmatched, *shared]]
     if manifest is not None:  # listed twice, listed but missing, found but not listed
         problems += manifest.problem_rows(set(rels), logs_dir)
@@ -499,21 +503,35 @@ class _TableWriter:
             self.pq.close()
 
 
-def _split_shared_stems(trials: list[Path]) -> tuple[list[Path], list[tuple[Path, str]]]:
-    """Trials that share a stem (``a.csv`` and ``a.parquet``) share a sidecar: which one is the
-    trial cannot be told, so neither is analyzed."""
-    by_stem: dict[tuple[Path, str], list[Path]] = {}
-    for p in trials:
-        by_stem.setdefault((p.parent, trial_stem(p)), []).append(p)
+def _split_shared_stems(trials: list[str], logs_dir: Path
+                        ) -> tuple[list[str], list[tuple[Path, str]]]:
+    """Trials (relative paths) that share a stem (``a.csv`` and ``a.parquet``) share a
+    sidecar: which one is the trial cannot be told, so neither is analyzed."""
+    def group_key(rel: str) -> tuple[str, str]:
+        folder, _, name = rel.rpartition("/")
+        return folder, trial_stem(name)
+
+    counts: dict[tuple[str, str], int] = {}
+    for r in trials:
+        key = group_key(r)
+        counts[key] = counts.get(key, 0) + 1
+    shared_keys = {k for k, c in counts.items() if c > 1}
+    del counts
+    if not shared_keys:
+        return trials, []
+    groups: dict[tuple[str, str], list[str]] = {}
+    for r in trials:
+        if group_key(r) in shared_keys:
+            groups.setdefault(group_key(r), []).append(r)
     keep, shared = [], []
-    for p in trials:
-        group = by_stem[(p.parent, trial_stem(p))]
-        if len(group) == 1:
-            keep.append(p)
+    for r in trials:
+        key = group_key(r)
+        if key not in shared_keys:
+            keep.append(r)
         else:
-            names = ", ".join(q.name for q in group)
-            shared.append((p, f"several trial logs share the sidecar {trial_stem(p)}.json "
-                              f"({names}); keep one"))
+            names = ", ".join(q.rpartition("/")[2] for q in groups[key])
+            shared.append((logs_dir / r, f"several trial logs share the sidecar {key[1]}.json "
+                                         f"({names}); keep one"))
     return keep, shared
 
 
