@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import statistics
 import subprocess
 import sys
 import time
@@ -112,6 +113,14 @@ def run(folder: Path, jobs: int | None, out: str = "out.csv") -> dict[str, float
     return {**json.loads(text), "load": load}
 
 
+def _fit(x: list[int], y: list[float]) -> tuple[float, float]:
+    """Least-squares line ``y = a + b x``: (a, b)."""
+    mx, my = statistics.fmean(x), statistics.fmean(y)
+    b = (sum((u - mx) * (v - my) for u, v in zip(x, y, strict=True))
+         / sum((u - mx) ** 2 for u in x))
+    return my - b * mx, b
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", type=int, nargs="+", default=[2000, 5000, 10000, 20000])
@@ -155,6 +164,18 @@ def main() -> None:
                 print(f"{n:>7} {jobs or 'auto':>4} {r['load']:>5.1f} {r['wall']:>7.1f} "
                       f"{1000 * wall:>8.2f} {wall / base['wall']:>6.2f} {1000 * cpu:>12.2f} "
                       f"{cpu / base['cpu']:>6.2f} {r['rss_mb']:>8.0f}")
+    # a fixed start-up (imports, the workers' start, the walk) plus a cost per trial: fitted
+    # over every run, then each size's cost per trial beyond the start-up, against the smallest
+    for jobs in (None, 1) if args.jobs1 else (None,):
+        runs = [(n, r) for n in args.sizes for r in results[(n, jobs)]]
+        for what in ("cpu", "wall"):
+            fixed, slope = _fit([n for n, _ in runs], [r[what] for _, r in runs])
+            per = {n: statistics.median((r[what] - fixed) / n for r in results[(n, jobs)])
+                   for n in args.sizes}
+            first = per[args.sizes[0]]
+            print(f"--jobs {jobs or 'auto'} {what}: {fixed:.1f} s + {1000 * slope:.2f} ms x "
+                  "trials; per trial beyond the start-up (median), / the smallest: "
+                  + ", ".join(f"{n}: {1000 * v:.2f} ({v / first:.2f})" for n, v in per.items()))
     print("load average (1, 5, 15 min) at the end: "
           + " ".join(f"{x:.1f}" for x in os.getloadavg()))
 

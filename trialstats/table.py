@@ -63,6 +63,10 @@ BASE_FINITE = ("D2C", "TCT", "SE", "avg_speed_kmh", "max_offroad_s")
 RESERVED_COLUMNS = frozenset({"file", *TAIL_COLUMNS})
 #: below this many trial files the work is done in this process (a pool costs more than it saves)
 PARALLEL_MIN_FILES = 64
+#: most trials per task by default: a worker holds a task's logs and projections at once (its
+#: peak memory grows with the chunk, ~0.35 MB per trial), and 64 cost no less CPU per trial than
+#: 32 (benchmarks/README.md, fleets)
+MAX_CHUNK = 32
 
 
 def _relative_message(message: str, full: Path, rel: str) -> str:
@@ -223,7 +227,8 @@ def _row_chunks(logs_dir: Path, protocol: Protocol, compute: Compute,
     workers = compute.workers or default_cores()
     serial = compute.is_local and workers <= 1
     # several chunks per worker balance the load; the rows do not depend on the chunks
-    size = compute.chunk_size or (16 if serial else auto_chunk(len(rels), workers))
+    size = compute.chunk_size or (16 if serial else auto_chunk(len(rels), workers,
+                                                               hi=MAX_CHUNK))
     chunks = chunked(rels, size)
     if not serial and compute.is_local:
         import pyarrow.parquet  # noqa: F401  (imported once, before the workers fork)
