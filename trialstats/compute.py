@@ -44,10 +44,20 @@ COMPUTE_KEYS = ("scheduler", "workers", "chunk_size")
 CONNECT_TIMEOUT = "10s"
 INSTALL_HINT = "pip install 'trialstats[dask]' (or: pip install 'dask[distributed]')"
 #: dask settings of the local cluster ``--scheduler dask`` starts (a running scheduler keeps
-#: its own): the workers' statistical profiler samples every thread's stack 100 times a
-#: second for the dashboard, which is off here (benchmarks/README.md, the sweep)
+#: its own). dask's defaults poll more often than a cluster made for one command needs, with
+#: its dashboard off: the event-loop health tick every 20 ms, the system monitor every 0.5 s,
+#: the memory monitor every 0.1 s, and the workers' statistical profiler (every thread's stack
+#: 100 times a second). Slower polls cost ~0.3 s less CPU per study of a small sweep
+#: (bench_sweep.py's design, 20 studies on 2 workers: 37.4 s of CPU in two runs against 43-44 s
+#: with the defaults; the profiler alone made no difference). The nanny's MALLOC_TRIM_THRESHOLD_
+#: (hand freed memory back to the system at once) is unset too, as in that measurement.
 LOCAL_CLUSTER_CONFIG: dict[str, Any] = {
     "distributed.worker.profile.enabled": False,
+    "distributed.admin.tick.interval": "200ms",
+    "distributed.admin.system-monitor.interval": "5s",
+    "distributed.admin.system-monitor.gil.enabled": False,
+    "distributed.worker.memory.monitor-interval": "1s",
+    "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
 }
 
 
