@@ -13,6 +13,7 @@ from trialstats.route import Route
 from trialstats.sim import runner
 from trialstats.sim.config import SimConfig
 from trialstats.sim.design import schedule
+from trialstats.sim.guidance import state_message
 from trialstats.sim.probe import PAPER_TABLE_II, PredictionProbe
 
 
@@ -109,3 +110,33 @@ def test_predictor_errors_grow_with_the_horizon(prediction_errors) -> None:
         e = prediction_errors.loc[method]
         assert (e["FDE"] > e["ADE"]).all()
         assert e["FDE"].is_monotonic_increasing and e["ADE"].is_monotonic_increasing
+
+
+@pytest.mark.parametrize("age", [0.01, 0.05, 0.1])
+def test_state_message_is_the_state_age_seconds_before_the_frame_with_its_yaw_rate(age) -> None:
+    # a vehicle on a circle (radius 25 m, 8 m/s, so 0.32 rad/s), seen at four 0.1 s ticks: the
+    # newest message is the state ``age`` before the newest tick's frame (closed form), and
+    # its yaw rate is the circle's
+    radius, v = 25.0, 8.0
+    rate = v / radius
+    t = np.arange(4) * 0.1
+    st = np.stack([radius * np.sin(rate * t), radius * (1 - np.cos(rate * t)), rate * t,
+                   np.full(4, v)], axis=-1)[None]
+    x, y, psi, speed, yaw = state_message(st, np.array([age]), 0.1)
+    t_msg = t[-1] - age
+    assert psi[0] == pytest.approx(rate * t_msg, abs=1e-12)
+    assert yaw[0] == pytest.approx(rate, rel=1e-9)
+    # the chord between ticks stands for the arc: within v^2 dt^2 / (8 R) of it
+    assert np.hypot(x[0] - radius * np.sin(rate * t_msg),
+                    y[0] - radius * (1 - np.cos(rate * t_msg))) < v * v * 0.01 / (8 * radius)
+    assert speed[0] == v
+
+
+@pytest.mark.slow
+def test_predictor_error_is_there_from_the_start_of_the_horizon(prediction_errors) -> None:
+    # the paper's Table II has ADE / FDE of 0.75 (C-model) and 0.82 (E+C-model) at 1 s: an
+    # error present from the first predicted point, not one growing from zero (a linear growth
+    # from zero gives 0.55 on points 0.1-1 s). The state messages' age produces it here
+    for method in ("PTGC", "ePTGC"):
+        e = prediction_errors.loc[(method, 1)]
+        assert e["ADE"] / e["FDE"] > 0.7, (method, e["ADE"], e["FDE"])

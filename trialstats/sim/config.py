@@ -112,6 +112,9 @@ class SimConfig:
     horizon_s: float = 3.0  # prediction horizon; must exceed the largest delay
     pred_dt_s: float = 0.1  # spacing of the predicted trajectory's points
     pedal_hold_s: float = 1.0  # predicted speed: the pedals' acceleration held this long
+    state_period_s: float = 0.1  # the vehicle's state messages (x, y, v, heading) to the
+    # predictor, on the vehicle's clock: the newest is up to this old at a station tick (at
+    # most the tick; 0: the exact state of the video frame)
     trend_s: float = 0.3  # PTGC: commands' trend measured over this window ...
     trend_hold_s: float = 0.1  # ... and extrapolated for this long
     context_weight: float = 0.6  # PTGC: pull of the road's curvature on the commands' ...
@@ -169,7 +172,7 @@ class SimConfig:
                 raise UsageError(f"{where}: key 'simulator.{key}': expected a number > 0")
         # context weights above 1 would turn the path past the road's curvature
         for key, upper in (("uplink_share", 1.0), ("loss", 0.9), ("context_weight", 1.0),
-                           ("context_straight", 1.0)):
+                           ("context_straight", 1.0), ("state_period_s", 0.1)):
             if not 0 <= getattr(self, key) <= upper:
                 raise UsageError(f"{where}: key 'simulator.{key}': expected a number in "
                                  f"[0, {upper:g}]")

@@ -122,6 +122,36 @@ def lane_return(road: RoadTable, xs: np.ndarray, ys: np.ndarray, s_guess: np.nda
     return xs + sn * shift, ys - c * shift
 
 
+def state_message(states: np.ndarray, age: np.ndarray,
+                  tick_s: float) -> tuple[np.ndarray, ...]:
+    """The vehicle state the predictor gets: (x, y, psi, v, yaw rate) of the newest message.
+
+    ``states`` (n, k >= 4, 4): the state (x, y, psi, v) the station's video showed at its last
+    k ticks, oldest first; ``age`` (n,): how old the newest state message is at a tick (s, at
+    most ``tick_s``: the vehicle sends one per tick on its own clock). The messages are
+    placed between the ticks' states (over 0.1 s the state is all but linear), and the yaw
+    rate at the newest is the second-order backward difference of the last three messages'
+    headings (exact on a heading that changes at a steady rate of change): the paper's
+    predictor has position, speed and heading, not the steering angle (Section III-A).
+
+    >>> import numpy as np
+    >>> t = np.arange(4) * 0.1                      # a circle: 10 m/s, 0.5 rad/s
+    >>> st = np.stack([20 * np.sin(0.5 * t), 20 * (1 - np.cos(0.5 * t)), 0.5 * t,
+    ...                np.full(4, 10.0)], axis=-1)[None]
+    >>> x, y, psi, v, r = state_message(st, np.array([0.05]), 0.1)
+    >>> round(float(psi[0]), 4), round(float(r[0]), 4)
+    (0.125, 0.5)
+    """
+    d_psi = (np.diff(states[..., 2], axis=1) + np.pi) % (2.0 * np.pi) - np.pi
+    lin = states.copy()
+    lin[:, 1:, 2] = states[:, :1, 2] + np.cumsum(d_psi, axis=1)
+    w = (1.0 - age / tick_s)[:, None, None]
+    msg = lin[:, :-1] + w * (lin[:, 1:] - lin[:, :-1])  # the messages, oldest first
+    x, y, psi, v = (msg[:, -1, i] for i in range(4))
+    yaw_rate = (3.0 * psi - 4.0 * msg[:, -2, 2] + msg[:, -3, 2]) / (2.0 * tick_s)
+    return x, y, psi, v, yaw_rate
+
+
 def ptgc_curvature(steer_hist: np.ndarray, cfg: SimConfig, taus: np.ndarray) -> np.ndarray:
     """PTGC: the intended curvature read from the recent commands, over the horizon (n, M).
 
@@ -199,9 +229,7 @@ def eptgc_curvature(aoi: np.ndarray, intent: np.ndarray, k_commands: np.ndarray,
         # visible road has a curve the way the intention says, the path takes the road's
         # shape (the straight before the curve, the curve, its exit); otherwise the gaze arc
         # (a wrong intention bends the path where the road does not)
-        fits = (np.isfinite(k_road) & (np.abs(k_road) > 2e-3) & (
-            np.sign(np.nan_to_num(k_road)) == np.where(intent == LEFT, 1.0, -1.0)[:, None]
-        )).any(axis=1)
+        fits = road_turns_as_intended(intent, k_road)
         # beyond the visible road, what the commands say
         k_int = np.where(fits[:, None], np.where(np.isnan(k_road), k_commands, k_road), k_int)
     w = cfg.command_weight
@@ -210,6 +238,45 @@ def eptgc_curvature(aoi: np.ndarray, intent: np.ndarray, k_commands: np.ndarray,
         turning &= on_road
     blended = (1.0 - w) * k_int + w * k_commands
     return np.where(turning[:, None], blended, k_commands)
+
+
+def road_turns_as_intended(intent: np.ndarray, k_road: np.ndarray) -> np.ndarray:
+    """Whether the visible road (curvature ``k_road`` (n, M), NaN beyond the LiDAR window) has a
+    curve the way a "left" or "right" intention says (n,)."""
+    side = np.where(intent == LEFT, 1.0, -1.0)[:, None]
+    curved = np.isfinite(k_road) & (np.abs(np.nan_to_num(k_road)) > 2e-3)
+    return (curved & (np.sign(np.nan_to_num(k_road)) == side)).any(axis=1)
+
+
+def follow_lane(road: RoadTable, xs: np.ndarray, ys: np.ndarray, s_ahead: np.ndarray,
+                visible: np.ndarray, taus: np.ndarray, cfg: SimConfig) -> tuple[np.ndarray, ...]:
+    """ePTGC's path in a turn the visible road makes: the intended manoeuvre's mode (n, M).
+
+    The mode of the multimodal module for a turn the road ahead makes is a path that follows
+    the lane through it: within the LiDAR window, at each point's arc length ``s_ahead``, the
+    centreline moved along its normal by the start's offset, decaying with ``lane_return_s``
+    (the lane prior), so the path is aligned with the road, not only shaped like it (a road
+    curvature integrated from a heading that is off the road's keeps the heading error and
+    drifts off the lane). Blended with the commands' path (``xs, ys``) by ``command_weight``;
+    beyond the window the commands' path.
+
+    >>> from trialstats.route import Route
+    >>> from trialstats.protocol import load_protocol, bundled_protocol_path
+    >>> road = RoadTable(Route.from_protocol(load_protocol(bundled_protocol_path())))
+    >>> cfg = SimConfig(command_weight=0.0, lane_return_s=1.0)
+    >>> xs, ys = np.array([[0.0, 5.0, 10.0]]), np.array([[1.0, 2.0, 3.0]])  # 1 m left, veering
+    >>> vis, taus = np.ones((1, 3), bool), np.array([0.0, 1.0, 100.0])
+    >>> bx, by = follow_lane(road, xs, ys, xs, vis, taus, cfg)
+    >>> [round(float(v), 3) for v in by[0]]
+    [1.0, 0.368, 0.0]
+    """
+    _, e0 = road.project(xs[:, 0], ys[:, 0], s_ahead[:, 0], iterations=4)
+    cx, cy, c, sn, _ = road.frame(s_ahead)
+    e_lane = e0[:, None] * np.exp(-taus / max(cfg.lane_return_s, 1e-6))[None, :]
+    w = cfg.command_weight
+    lx = (1.0 - w) * (cx - sn * e_lane) + w * xs
+    ly = (1.0 - w) * (cy + c * e_lane) + w * ys
+    return np.where(visible, lx, xs), np.where(visible, ly, ys)
 
 
 def in_window(xs: np.ndarray, ys: np.ndarray, x: np.ndarray, y: np.ndarray, psi: np.ndarray,

@@ -35,14 +35,17 @@ from trialstats.protocol import Protocol
 from trialstats.route import Route
 from trialstats.sim.config import SimConfig
 from trialstats.sim.design import METHODS, Trial
-from trialstats.sim.gaze import GazeBatch, gaze_targets
+from trialstats.sim.gaze import LEFT, RIGHT, GazeBatch, gaze_targets
 from trialstats.sim.guidance import (
     StanleyTracker,
     eptgc_curvature,
+    follow_lane,
     in_window,
     integrate_path,
     ptgc_curvature,
+    road_turns_as_intended,
     shape_by_context,
+    state_message,
 )
 from trialstats.sim.network import FifoLink
 from trialstats.sim.operator import OperatorBatch, draw_participant, trial_parameters
@@ -66,6 +69,7 @@ UNIFORMS = (("gaze", 14),  # 9 sample dropouts, 4 for a glance (start, length, x
             ("downlink_loss", 10))
 NOISE_BLOCK = 200  # ticks of noise drawn at a time
 LAPSE_STREAM = 1  # the distractions' stream: the trial's seed, spawn key (LAPSE_STREAM,)
+STATE_CLOCK_STREAM = 2  # the phase of the vehicle's state clock: spawn key (STATE_CLOCK_STREAM,)
 
 
 def _columns(streams: tuple[tuple[str, int], ...]) -> dict[str, slice]:
@@ -138,6 +142,11 @@ class _Rows:
     # the operator's band about the centreline
     shown: np.ndarray
     departs: np.ndarray
+    # the predictor's input: the vehicle's state messages (x, y, psi, v) as the station held
+    # them at its last four ticks, and how old the newest message is at a tick (the vehicle's
+    # 10 Hz state clock against the station's; fixed per trial)
+    states: np.ndarray
+    state_age: np.ndarray
 
     def take(self, keep: np.ndarray) -> _Rows:
         return _Rows(**{f.name: getattr(self, f.name)[keep] for f in dataclasses.fields(self)})
@@ -198,7 +207,10 @@ class _Batch:
                           throttle=zeros.copy(), brake=zeros.copy(),
                           steer_hist=np.zeros((n, n_hist)), d_up=d_up, d_down=d_down,
                           guided=method > 0, eptgc=method == 2, look_ahead=p["look_ahead"],
-                          shown=np.zeros(n, dtype=bool), departs=np.zeros(n, dtype=bool))
+                          shown=np.zeros(n, dtype=bool), departs=np.zeros(n, dtype=bool),
+                          states=np.zeros((n, 4, 4)),
+                          state_age=cfg.state_period_s * np.array([_state_phase(t.seed)
+                                                                   for t in trials]))
         self.lf = cfg.wheelbase_m - cfg.cg_to_rear_m
         # the outputs, indexed by trial
         n_log = self.n_steps // cfg.log_every + 2
@@ -312,33 +324,52 @@ class _Batch:
     def predict(self, seen: dict[str, np.ndarray], hist: np.ndarray,
                 t_seen: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The guided methods' predicted front-axle path from the delayed view, in the world
-        frame, its points time-stamped ``t_seen + taus``; also what the station draws of it."""
+        frame, its points time-stamped ``t_seen + taus``; also what the station draws of it.
+
+        The predictor's vehicle state is the paper's (Section III-A): position, speed and
+        heading, no steering angle or yaw rate, from the vehicle's state messages
+        (``state_period_s``, on the vehicle's clock): the newest is ``state_age`` older than
+        the video frame of ``t_seen``, and the predictor, whose inputs are aligned by their
+        10 Hz step, takes it as the state at ``t_seen``. The direction the front axle moves
+        in comes from the messages' headings (their yaw rate; :func:`state_message`)."""
         cfg, r, road, op, eyes, taus = self.cfg, self.rows, self.road, self.op, self.eyes, \
             self.taus
+        now = np.stack([seen["x"], seen["y"], seen["psi"], seen["v"]], axis=-1)
+        fresh = ~(r.states.any(axis=(1, 2)))  # before the first view: no history yet
+        r.states = np.concatenate([r.states[:, 1:], now[:, None]], axis=1)
+        r.states[fresh] = now[fresh, None]
+        x0, y0, psi0, v0, yaw_rate = state_message(r.states, r.state_age, cfg.tick_s)
         # the speed: the seen speed changed by the pedals' acceleration (the commands just
         # sent), held for ``pedal_hold_s``
         acc = cfg.accel_max * r.throttle - cfg.brake_max * r.brake - cfg.rolling_decel
         held = np.minimum(taus, cfg.pedal_hold_s)[None, :]
-        v_pts = np.maximum(seen["v"][:, None] + acc[:, None] * held, 2.0)
+        v_pts = np.maximum(v0[:, None] + acc[:, None] * held, 2.0)
         k_pt = ptgc_curvature(hist, cfg, taus)
         ahead = np.concatenate([np.zeros((len(acc), 1)),
                                 np.cumsum(v_pts[:, :-1] * cfg.pred_dt_s, axis=1)], axis=1)
-        s_ahead = op.s_seen[:, None] + self.lf + ahead
+        s_ahead = (op.s_seen - seen["v"] * r.state_age)[:, None] + self.lf + ahead
         # the road the (delayed) LiDAR view shows: its window about the seen pose
         cx, cy = road.point(s_ahead)
-        visible = in_window(cx, cy, seen["x"], seen["y"], seen["psi"], cfg.lidar_window_m)
+        visible = in_window(cx, cy, x0, y0, psi0, cfg.lidar_window_m)
         k_road = np.where(visible, road.curvature(s_ahead), np.nan)
         if cfg.context_weight:
             k_pt = shape_by_context(k_pt, k_road, cfg)
         k_ep = eptgc_curvature(eyes.aoi, eyes.intent, k_pt, cfg, eyes.on_road, k_road)
         kappa = np.where(r.eptgc[:, None], k_ep, k_pt)
-        # from the seen front axle, along the direction it moves in (heading + road wheels)
-        course = seen["psi"] + np.radians(seen["sw"] / cfg.steering_ratio)
-        xs, ys = integrate_path(seen["x"] + self.lf * np.cos(seen["psi"]),
-                                seen["y"] + self.lf * np.sin(seen["psi"]), course,
-                                v_pts, kappa, cfg.pred_dt_s)
+        # from the front axle, along the direction it moves in: the heading plus the road
+        # wheels' angle that turns the vehicle at the messages' yaw rate (kinematic bicycle)
+        course = psi0 + np.arctan(cfg.wheelbase_m * yaw_rate / np.maximum(v0, 1.0))
+        xs, ys = integrate_path(x0 + self.lf * np.cos(psi0), y0 + self.lf * np.sin(psi0),
+                                course, v_pts, kappa, cfg.pred_dt_s)
+        # ePTGC in a turn the visible road makes: the intended manoeuvre's lane-following mode
+        mode = r.eptgc & eyes.on_road & ((eyes.intent == LEFT) | (eyes.intent == RIGHT)) \
+            & road_turns_as_intended(eyes.intent, k_road)
+        if mode.any():
+            m = np.flatnonzero(mode)
+            xs[m], ys[m] = follow_lane(road, xs[m], ys[m], s_ahead[m], visible[m], taus, cfg)
         # the context: the lane prior, and the drivable area the delayed LiDAR view shows
-        bx, by, off = _bound_visible(road, xs, ys, s_ahead, seen, cfg, taus)
+        pose = {"x": x0, "y": y0, "psi": psi0}
+        bx, by, off = _bound_visible(road, xs, ys, s_ahead, pose, cfg, taus)
         # what the station draws over the video: whether the path leaves the operator's band
         # where the vehicle will drive it (from the perceived delay on; the part before it is
         # past by the time a command arrives)
@@ -445,6 +476,14 @@ def _may_look_away(op: OperatorBatch, seen: dict[str, np.ndarray], has_view: np.
                    rows: np.ndarray, seconds: np.ndarray) -> np.ndarray:
     """The operator's judgement on the delayed view; before its first frame, nothing to judge."""
     return op.may_look_away(rows, seen, seconds) & has_view[rows]
+
+
+def _state_phase(seed: int) -> float:
+    """A trial's phase of the vehicle's state clock against the station's, in (0, 1] periods:
+    how old the newest state message is when the station's tick reads it (seeded from the
+    trial, a stream of its own)."""
+    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(STATE_CLOCK_STREAM,)))
+    return 1.0 - float(rng.random())
 
 
 def _lapse_draws(seed: int, n_ticks: int) -> np.ndarray:
