@@ -5,9 +5,10 @@ operator tick, each predicted front-axle path against where the vehicle's front 
 (:class:`trialstats.sim.probe.PredictionProbe`): FDE and ADE at 1, 2 and 3 s, beside the paper's
 Table II (C-model for PTGC, E+C-model for ePTGC) with the ratio, and the shares of 3-s FDEs
 above 1-4 m beside Table III (E+C-model). The errors come from the modelled inputs only: the
-operator's noisy and changing commands and pedals, the delayed view the prediction starts from,
-and for ePTGC the gaze intention (late, early or wrong). Goal (issue 13): within +-25 % of
-Table II. Usage::
+vehicle's state messages (the paper's position, speed and heading, the newest up to 0.1 s old
+on the vehicle's clock and taken as the video frame's: the error present from the start of the
+horizon), the operator's noisy and changing commands and pedals, and for ePTGC the gaze
+intention (late, early or wrong). Goal (issue 13): within +-25 % of Table II. Usage::
 
     python benchmarks/bench_sim_prediction.py [--participants 3] [--seed 0]
 """

@@ -1,12 +1,12 @@
 """Fidelity on the evaluation seeds: the study's claims on simulated studies never used to tune.
 
-Seeds 100-104 were fixed before the issue-13 rework and run once, after its parameters were
-frozen (docs/dev/simulator-seeds.md; ``benchmarks/sim_fidelity.py --seeds 100 101 102 103 104``
-prints the table docs/simulator.md quotes). Of the 59 claims, 40 held on all five; those must
-hold on each seed checked here (100 and 101), and no seed may fail more than 13 (the most any of
-the five failed: 5, 9, 6, 11, 13). The bounds were read off that one run, so this is a guard
-against a change that loses claims, not a second estimate. Each seed is a whole study simulated
-and analyzed by the real pipeline.
+Seeds 300-304 were fixed before the second issue-13 rework (the predictor's inputs) and run
+once, after its model was frozen (docs/dev/simulator-seeds.md; ``benchmarks/sim_fidelity.py
+--seeds 300 301 302 303 304`` prints the table docs/simulator.md quotes). Of the 59 claims, 45
+held on all five; those must hold on each seed checked here (300 and 301), and no seed may fail
+more than 11 (the most any of the five failed: 7, 7, 10, 9, 11). The bounds were read off that
+one run, so this is a guard against a change that loses claims, not a second estimate. Each
+seed is a whole study simulated and analyzed by the real pipeline.
 """
 
 from __future__ import annotations
@@ -19,21 +19,18 @@ pytestmark = pytest.mark.slow
 
 #: claims that did not hold on all five evaluation seeds (holds on how many of the 5)
 NOT_EVERY_SEED = {
-    "DC D2C grows": 3,
-    "ePTGC overall > PTGC 200": 4, "ePTGC overall > PTGC 400": 4,
-    "ePTGC overall > PTGC 600": 4, "ePTGC overall > PTGC 800": 3,
-    "ePTGC overall > PTGC 1000": 2,
-    "D2C method:delay_ms p_gg < .05": 0, "TCT method:delay_ms p_gg < .05": 1,
-    "SE method:delay_ms p_gg < .05": 3,
-    "Delay within PTGC SE p_gg < .05": 3, "Delay within ePTGC SE p_gg < .05": 4,
-    "Table V PTGC 400 within 15 (30)": 1, "Table V PTGC 600 within 15 (49)": 2,
-    "Table V PTGC 800 within 15 (41)": 3, "Table V PTGC 1000 within 15 (27)": 2,
-    "Table V ePTGC 400 within 15 (60)": 2, "Table V ePTGC 600 within 15 (71)": 3,
-    "Table V ePTGC 800 within 15 (61)": 3, "Table V ePTGC 1000 within 15 (41)": 4,
+    "DC D2C grows": 4,
+    "D2C method:delay_ms p_gg < .05": 0, "TCT method:delay_ms p_gg < .05": 0,
+    "SE method:delay_ms p_gg < .05": 2,
+    "Delay within PTGC SE p_gg < .05": 3, "Delay within ePTGC SE p_gg < .05": 1,
+    "Table V PTGC 400 within 15 (30)": 0, "Table V PTGC 600 within 15 (49)": 1,
+    "Table V PTGC 800 within 15 (41)": 2, "Table V PTGC 1000 within 15 (27)": 4,
+    "Table V ePTGC 400 within 15 (60)": 0, "Table V ePTGC 600 within 15 (71)": 1,
+    "Table V ePTGC 800 within 15 (61)": 4, "Table V ePTGC 1000 within 15 (41)": 4,
 }
 
 
-@pytest.fixture(scope="module", params=[100, 101])
+@pytest.fixture(scope="module", params=[300, 301])
 def seed_checks(request, tmp_path_factory, fidelity) -> tuple[int, list[tuple[str, bool, bool]]]:
     proto = load_protocol(bundled_protocol_path())
     folder = tmp_path_factory.mktemp(f"seed{request.param}") / "logs"
@@ -53,7 +50,7 @@ def test_claims_that_held_on_every_evaluation_seed_hold(seed_checks) -> None:
     assert failed == [], (seed, failed)
 
 
-def test_at_most_13_of_59_claims_fail_on_any_seed(seed_checks) -> None:
+def test_at_most_11_of_59_claims_fail_on_any_seed(seed_checks) -> None:
     seed, checks = seed_checks
     failed = [name for name, holds, _ in checks if not holds]
-    assert len(failed) <= 13, (seed, failed)
+    assert len(failed) <= 11, (seed, failed)

@@ -76,14 +76,11 @@ def prediction_errors():
     return probe.errors().set_index(["method", "horizon_s"])
 
 
-#: the cells of Table II the simulated predictors do not reach within 25 % (seed 0): at 1-2 s
-#: both predict the vehicle better than the paper's networks (they know its kinematics and
-#: start from the exact seen pose: the early error is about half the paper's), and ePTGC's
-#: 3-s FDE is half again the paper's (its early or wrong intentions and the 16 m of road ahead
-#: that the window shows); strict, so a model that reaches one must say so here
-MISSED = {("FDE", 1, "PTGC"), ("FDE", 2, "PTGC"), ("ADE", 1, "PTGC"), ("ADE", 2, "PTGC"),
-          ("ADE", 3, "PTGC"), ("FDE", 1, "ePTGC"), ("ADE", 1, "ePTGC"), ("ADE", 2, "ePTGC"),
-          ("FDE", 3, "ePTGC")}
+#: the cells of Table II the simulated predictors do not reach within 25 % (seed 0): ePTGC's
+#: 3-s FDE is about 1.6 times the paper's (as PTGC's: the speed the operators will drive is
+#: what both predict worst, and the gaze does not tell it); strict, so a model that reaches it
+#: must say so here
+MISSED = {("FDE", 3, "ePTGC")}
 
 
 def _cells() -> list:
