@@ -201,7 +201,8 @@ def shape_by_context(k_commands: np.ndarray, k_road: np.ndarray, cfg: SimConfig)
 
 def eptgc_curvature(aoi: np.ndarray, intent: np.ndarray, k_commands: np.ndarray,
                     cfg: SimConfig, on_road: np.ndarray | None = None,
-                    k_road: np.ndarray | None = None) -> np.ndarray:
+                    k_road: np.ndarray | None = None,
+                    fits: np.ndarray | None = None) -> np.ndarray:
     """ePTGC: the PTGC path while the intention is "straight", a gaze arc in turns (n, M).
 
     In a turn the AOI centre is read as the tangent point of the inner edge; the aim point lies
@@ -209,7 +210,8 @@ def eptgc_curvature(aoi: np.ndarray, intent: np.ndarray, k_commands: np.ndarray,
     path a driver takes past a tangent point; Land and Lee 1994), and the path is the
     pure-pursuit arc to it, blended with the commands' curvature (``command_weight``).
     ``k_commands`` is the PTGC curvature profile (n, M); where the AOI is not on the road
-    (``on_road`` False: a glance above the horizon) the path is the PTGC one.
+    (``on_road`` False: a glance above the horizon) the path is the PTGC one. ``fits``:
+    :func:`road_turns_as_intended` of ``intent`` and ``k_road``, if already known.
     """
     X, Y = screen_to_ground(aoi[:, 0], aoi[:, 1], cfg)
     D = np.sqrt(X * X + Y * Y)
@@ -229,7 +231,8 @@ def eptgc_curvature(aoi: np.ndarray, intent: np.ndarray, k_commands: np.ndarray,
         # visible road has a curve the way the intention says, the path takes the road's
         # shape (the straight before the curve, the curve, its exit); otherwise the gaze arc
         # (a wrong intention bends the path where the road does not)
-        fits = road_turns_as_intended(intent, k_road)
+        if fits is None:
+            fits = road_turns_as_intended(intent, k_road)
         # beyond the visible road, what the commands say
         k_int = np.where(fits[:, None], np.where(np.isnan(k_road), k_commands, k_road), k_int)
     w = cfg.command_weight
@@ -243,9 +246,8 @@ def eptgc_curvature(aoi: np.ndarray, intent: np.ndarray, k_commands: np.ndarray,
 def road_turns_as_intended(intent: np.ndarray, k_road: np.ndarray) -> np.ndarray:
     """Whether the visible road (curvature ``k_road`` (n, M), NaN beyond the LiDAR window) has a
     curve the way a "left" or "right" intention says (n,)."""
-    side = np.where(intent == LEFT, 1.0, -1.0)[:, None]
-    curved = np.isfinite(k_road) & (np.abs(np.nan_to_num(k_road)) > 2e-3)
-    return (curved & (np.sign(np.nan_to_num(k_road)) == side)).any(axis=1)
+    k = np.nan_to_num(k_road) * np.where(intent == LEFT, 1.0, -1.0)[:, None]
+    return (k > 2e-3).any(axis=1)  # NaN (not visible) is 0 here: no curve
 
 
 def follow_lane(road: RoadTable, xs: np.ndarray, ys: np.ndarray, s_ahead: np.ndarray,

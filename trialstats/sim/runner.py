@@ -354,7 +354,8 @@ class _Batch:
         k_road = np.where(visible, road.curvature(s_ahead), np.nan)
         if cfg.context_weight:
             k_pt = shape_by_context(k_pt, k_road, cfg)
-        k_ep = eptgc_curvature(eyes.aoi, eyes.intent, k_pt, cfg, eyes.on_road, k_road)
+        fits = road_turns_as_intended(eyes.intent, k_road)
+        k_ep = eptgc_curvature(eyes.aoi, eyes.intent, k_pt, cfg, eyes.on_road, k_road, fits)
         kappa = np.where(r.eptgc[:, None], k_ep, k_pt)
         # from the front axle, along the direction it moves in: the heading plus the road
         # wheels' angle that turns the vehicle at the messages' yaw rate (kinematic bicycle)
@@ -362,8 +363,7 @@ class _Batch:
         xs, ys = integrate_path(x0 + self.lf * np.cos(psi0), y0 + self.lf * np.sin(psi0),
                                 course, v_pts, kappa, cfg.pred_dt_s)
         # ePTGC in a turn the visible road makes: the intended manoeuvre's lane-following mode
-        mode = r.eptgc & eyes.on_road & ((eyes.intent == LEFT) | (eyes.intent == RIGHT)) \
-            & road_turns_as_intended(eyes.intent, k_road)
+        mode = r.eptgc & eyes.on_road & ((eyes.intent == LEFT) | (eyes.intent == RIGHT)) & fits
         if mode.any():
             m = np.flatnonzero(mode)
             xs[m], ys[m] = follow_lane(road, xs[m], ys[m], s_ahead[m], visible[m], taus, cfg)
