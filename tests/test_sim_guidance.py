@@ -137,3 +137,41 @@ def test_predictor_error_is_there_from_the_start_of_the_horizon(prediction_error
     for method in ("PTGC", "ePTGC"):
         e = prediction_errors.loc[(method, 1)]
         assert e["ADE"] / e["FDE"] > 0.7, (method, e["ADE"], e["FDE"])
+
+
+def test_eptgc_lane_mode_follows_the_lane_through_a_curve() -> None:
+    # the lane-following mode in the 45 m curve, from 0.6 m left of the centreline with a path
+    # of the commands that veers off (a heading error the road's curvature alone would keep):
+    # measured by the route's own projection (trialstats.route, not the simulator's road
+    # table), each point lies at the start's offset times exp(-tau / lane_return_s)
+    from trialstats.sim.guidance import follow_lane
+    from trialstats.sim.road import RoadTable
+    proto = load_protocol(bundled_protocol_path())
+    route = Route.from_protocol(proto)
+    road = RoadTable(route)
+    cfg = SimConfig(command_weight=0.0, lane_return_s=3.0)
+    curve = route.curves[1]
+    s = curve.start_s + np.arange(31) * 0.8  # 3 s at 8 m/s
+    taus = np.arange(31) * 0.1
+    xy = route.point_at(s)
+    normal = np.stack([-np.sin(route.heading_at(s)), np.cos(route.heading_at(s))], axis=-1)
+    veer = 0.6 + 0.5 * taus  # the commands' path drifts outward
+    xs, ys = (xy + normal * veer[:, None]).T
+    bx, by = follow_lane(road, xs[None], ys[None], s[None], np.ones((1, 31), bool), taus, cfg)
+    _, off = route.project_near(bx[0], by[0], s - 2.0, s + 2.0)
+    np.testing.assert_allclose(np.abs(off), 0.6 * np.exp(-taus / 3.0), atol=0.02)
+
+
+def test_the_lane_mode_engages_only_for_a_turn_the_visible_road_makes() -> None:
+    from trialstats.sim.gaze import LEFT, RIGHT, STRAIGHT
+    from trialstats.sim.guidance import road_turns_as_intended
+    nan = np.nan
+    k_road = np.array([[0.0, 0.02, 0.02, nan],    # a left curve in view
+                       [0.0, 0.0, nan, nan],      # straight as far as the window shows
+                       [0.0, -0.02, nan, nan],    # a right curve in view
+                       [nan, nan, nan, nan]])     # nothing visible
+    intent = np.array([LEFT, LEFT, LEFT, RIGHT])
+    assert road_turns_as_intended(intent, k_road).tolist() == [True, False, False, False]
+    assert road_turns_as_intended(np.array([RIGHT] * 4), k_road).tolist() == [
+        False, False, True, False]
+    assert not road_turns_as_intended(np.array([STRAIGHT]), np.array([[0.001, 0.0015]]))[0]
