@@ -36,12 +36,16 @@ def main() -> None:
     err = probe.errors()
     print(f"{len(trials)} guided trials (seed {args.seed}); paths every 0.5 s")
     print(f"{'method':6s} {'horizon':>7s} {'FDE':>6s} {'paper':>6s} {'ratio':>6s} "
-          f"{'ADE':>6s} {'paper':>6s} {'ratio':>6s} {'paths':>6s}")
+          f"{'ADE':>6s} {'paper':>6s} {'ratio':>6s} {'paths':>6s} {'along':>6s} {'across':>6s}")
     for _, row in err.iterrows():
         f_p, a_p = PAPER_TABLE_II[row["method"]][int(row["horizon_s"])]
         print(f"{row['method']:6s} {row['horizon_s']:6d}s {row['FDE']:6.2f} {f_p:6.2f} "
               f"{row['FDE'] / f_p:6.2f} {row['ADE']:6.2f} {a_p:6.2f} {row['ADE'] / a_p:6.2f} "
-              f"{int(row['paths']):6d}")
+              f"{int(row['paths']):6d} {row['along']:6.2f} {row['across']:6.2f}")
+    first = err.groupby("method")["first"].first()
+    print("error at the first point (0.1 s): " + "; ".join(
+        f"{m} {v:.2f} m" for m, v in first.items())
+        + " (the state messages' age; along/across: the final error's components)")
     last = err[err["horizon_s"] == err["horizon_s"].max()].set_index("method")
     print("3-s FDE above 1/2/3/4 m: " + "; ".join(
         f"{m} " + "/".join(f"{100 * last.loc[m, f'gt{k}m']:.1f}" for k in (1, 2, 3, 4))

@@ -56,8 +56,10 @@ class PredictionProbe:
         return pos, np.arange(ticks) * self.tick_s
 
     def errors(self, horizons: tuple[int, ...] = (1, 2, 3)) -> pd.DataFrame:
-        """Per method (PTGC, ePTGC) and horizon (s): FDE and ADE (m), the number of paths, and
-        at the longest horizon the shares of FDE above 1-4 m (columns ``gt1m`` ... ``gt4m``)."""
+        """Per method (PTGC, ePTGC) and horizon (s): FDE and ADE (m), the number of paths, the
+        mean error at the first predicted point (``first``, 0.1 s), the mean size of the final
+        error's components along and across the path driven (``along``, ``across``), and at
+        the longest horizon the shares of FDE above 1-4 m (columns ``gt1m`` ... ``gt4m``)."""
         if not self._paths:
             return pd.DataFrame()
         pos, times = self._driven()
@@ -78,6 +80,12 @@ class PredictionProbe:
         truth = (1 - f) * pos[rows, i0c] + f * pos[rows, i0c + 1]
         dist = np.hypot(xs - truth[..., 0], ys - truth[..., 1])
         dist = np.where(ok, dist, np.nan)
+        # the error's components along the path driven (its direction at each time stamp)
+        # and across it: where a prediction goes wrong, in its speed or in its course
+        tang = np.gradient(truth, axis=1)
+        tang /= np.maximum(np.hypot(tang[..., 0], tang[..., 1]), 1e-9)[..., None]
+        along = (xs - truth[..., 0]) * tang[..., 0] + (ys - truth[..., 1]) * tang[..., 1]
+        across = (xs - truth[..., 0]) * tang[..., 1] - (ys - truth[..., 1]) * tang[..., 0]
         out = []
         for name, mask in (("PTGC", ~ep), ("ePTGC", ep)):
             for h in horizons:
@@ -87,8 +95,12 @@ class PredictionProbe:
                 d = dist[mask, 1:j + 1]
                 keep = np.isfinite(d).all(axis=1)
                 d = d[keep]
+                sel = np.flatnonzero(mask)[keep]
                 row = {"method": name, "horizon_s": h, "FDE": float(d[:, -1].mean()),
-                       "ADE": float(d.mean()), "paths": int(keep.sum())}
+                       "ADE": float(d.mean()), "paths": int(keep.sum()),
+                       "along": float(np.nanmean(np.abs(along[sel, j]))),
+                       "across": float(np.nanmean(np.abs(across[sel, j]))),
+                       "first": float(d[:, 0].mean())}
                 if h == max(horizons):
                     for m in (1, 2, 3, 4):
                         row[f"gt{m}m"] = float((d[:, -1] > m).mean())
