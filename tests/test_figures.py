@@ -131,3 +131,104 @@ def test_save_figure_is_byte_identical(tmp_path) -> None:
     assert outs[0] == outs[1]
     assert outs[0][0].startswith(b"%PDF") and outs[0][1].startswith(b"\x89PNG")
     assert b"CreationDate" not in outs[0][0]
+
+
+def _jobs(route: Route) -> list:
+    """Three figure jobs of the report, submitted out of report order below."""
+    from trialstats.figures.report import FigureJob
+
+    cells = _cells()
+    kw = {"method": "method", "delay": "delay_ms", "method_levels": METHODS,
+          "delay_levels": DELAYS, "ylabel": "y"}
+    return [
+        FigureJob("b_interaction", "interaction", "b", "interaction_figure", (cells,), kw,
+                  "M", (2, 0, 1)),
+        FigureJob("route", "route", "r", "route_figure", (route, []), {}, order=(0,)),
+        FigureJob("a_comparison", "comparison", "a", "comparison_figure", (cells,),
+                  {**kw, "pairs": pd.DataFrame({"at": [200], "a": ["DC"], "b": ["PTGC"],
+                                                "p_adj": [0.01]})}, "M", (2, 0, 0)),
+    ]
+
+
+@pytest.mark.parametrize("workers", [1, 2, 3])
+def test_drawer_writes_the_same_files_in_report_order_for_any_workers(route, tmp_path,
+                                                                       workers) -> None:
+    from trialstats.figures.report import FigureDrawer
+
+    seen: list[tuple[int, int]] = []
+    jobs = _jobs(route)
+    with FigureDrawer(tmp_path / "w", workers, on_done=lambda d, t: seen.append((d, t))) as dr:
+        dr.submit(jobs[:1])
+        dr.submit(jobs[1:])
+        assert [r["stem"] for r in dr.planned()] == ["route", "a_comparison", "b_interaction"]
+        records = dr.finish()
+    assert [r["stem"] for r in records] == ["route", "a_comparison", "b_interaction"]
+    assert records[0]["width"] == f"{100 * F.ROUTE_WIDTH_IN / F.WIDTH_IN:.0f}%"
+    # every figure reported once, the count ending at the total
+    assert sorted(d for d, _ in seen) == [1, 2, 3] and max(seen) == (3, 3)
+    # each figure's files are those of the same figure saved alone in this process
+    for job in jobs:
+        alone = F.save_figure(getattr(F, job.builder)(*job.args, **job.kwargs),
+                              tmp_path / "alone", job.stem)
+        for path in alone:
+            assert (tmp_path / "w" / path.name).read_bytes() == path.read_bytes(), path.name
+
+
+def test_a_failing_figure_stops_the_drawer_and_raises_in_order(route, tmp_path) -> None:
+    from trialstats.figures.report import FigureDrawer, FigureJob
+
+    bad = FigureJob("bad", "route", "x", "route_figure", ("not a route",), order=(1,))
+    with pytest.raises(AttributeError), FigureDrawer(tmp_path / "w", 2) as dr:
+        dr.submit([*_jobs(route)[1:2], bad])
+        dr.finish()
+    assert not (tmp_path / "w" / "bad.pdf").exists()
+
+
+def _embedded_fonts(pdf: bytes) -> list:
+    import io
+    import re
+    import zlib
+
+    from fontTools.ttLib import TTFont
+
+    fonts = []
+    for m in re.finditer(rb"/Length1 \d+.*?stream\r?\n", pdf, re.S):
+        end = pdf.index(b"endstream", m.end())
+        fonts.append(TTFont(io.BytesIO(zlib.decompress(pdf[m.end():end]))))
+    return fonts
+
+
+def test_pdf_fonts_are_embedded_without_layout_tables_and_keep_their_glyphs(
+        monkeypatch) -> None:
+    """The embedded TrueType subsets have no GSUB/GPOS/GDEF (no PDF viewer reads them) and,
+    against matplotlib's own subsetting, every glyph and character the text uses with the
+    same widths (only the glyphs those tables pulled in, never drawn, are gone); the figure
+    keeps its layout engine."""
+    import contextlib
+
+    from trialstats.figures import draw
+
+    def figure():
+        fig = F.new_figure(2.0)
+        ax = fig.add_subplot()
+        ax.plot([0, 1], [0, 1])
+        ax.set_xlabel("Kerning AVAWAY fi (m²)")
+        return fig
+
+    fig = figure()
+    engine = fig.get_layout_engine()
+    lean = _embedded_fonts(F.figure_bytes(fig)["pdf"])
+    assert fig.get_layout_engine() is engine
+    monkeypatch.setattr(draw, "_lean_font_subsets", contextlib.nullcontext)
+    full = _embedded_fonts(F.figure_bytes(figure())["pdf"])
+    assert lean and len(lean) == len(full)
+    assert all("GPOS" in f for f in full)  # matplotlib's own subsets keep them
+    for a, b in zip(lean, full, strict=True):
+        assert not {"GSUB", "GPOS", "GDEF", "MATH"} & set(a.keys())
+        assert set(a.getGlyphOrder()) <= set(b.getGlyphOrder())
+        cmap_a, cmap_b = a.getBestCmap(), b.getBestCmap()
+        used = {ord(c) for c in "Kerning AVWY(m²)0123456789."} & set(cmap_b)
+        assert {c: cmap_a.get(c) for c in used} == {c: cmap_b[c] for c in used}
+        assert all(a["hmtx"][cmap_a[c]] == b["hmtx"][cmap_b[c]] for c in used)
+    drawn = {chr(c) for f in lean for c in f.getBestCmap()}
+    assert set("KerningAVWY(m²)") <= drawn

@@ -438,7 +438,7 @@ def test_sigterm_cleans_up_like_sigint(tmp_path: Path) -> None:
         def slow_figures(*a, **k):
             sys.stdout.write("building\\n"); sys.stdout.flush()
             time.sleep(60)
-        pipeline.make_figures = slow_figures
+        pipeline.FigureDrawer.finish = slow_figures
         from trialstats.cli import main
         sys.exit(main(["analyze", {str(logs)!r}, "--out", {str(tmp_path / "out")!r}]))
         """)
@@ -468,11 +468,12 @@ def test_a_signal_while_plotting_stops_the_run(tmp_path: Path, sig: int) -> None
         from trialstats.protocol import bundled_protocol_path, load_protocol
         from trialstats.route import Route
         route = Route.from_protocol(load_protocol(bundled_protocol_path()))
-        def plotting(analysis, proto, samples, folder, **kw):
+        def plotting(drawer):
             sys.stdout.write("plotting\\n"); sys.stdout.flush()
+            drawer.folder.mkdir(parents=True, exist_ok=True)
             for i in range(10_000):
-                save_figure(route_figure(route), folder, f"route{{i}}")
-        pipeline.make_figures = plotting
+                save_figure(route_figure(route), drawer.folder, f"route{{i}}")
+        pipeline.FigureDrawer.finish = plotting
         from trialstats.cli import main
         sys.exit(main(["analyze", {str(logs)!r}, "--out", {str(tmp_path / "out")!r}]))
         """)
@@ -487,6 +488,47 @@ def test_a_signal_while_plotting_stops_the_run(tmp_path: Path, sig: int) -> None
     assert proc.returncode == (130 if sig == signal.SIGINT else 143), err
     assert "Traceback" not in err
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []
+
+
+@pytest.mark.slow
+def test_sigterm_while_figure_workers_draw_ends_them_too(tmp_path: Path) -> None:
+    """SIGTERM while the forked figure workers draw: the run ends with 143, no half-built
+    folder, and no worker is left behind."""
+    logs = _logs(tmp_path / "logs")
+    for i, m in enumerate(["DC", "PTGC", "ePTGC"]):
+        write_trial(logs, f"t{i}", GOOD, sidecar(method=m), "csv")
+    script = textwrap.dedent(f"""\
+        import os, sys, time
+        import trialstats.figures.report as report
+        def slow_draw(job):
+            sys.stdout.write(f"drawing {{os.getpid()}}\\n"); sys.stdout.flush()
+            time.sleep(60)
+        report.FigureJob.draw = slow_draw
+        from trialstats.cli import main
+        sys.exit(main(["analyze", {str(logs)!r}, "--out", {str(tmp_path / "out")!r},
+                       "--jobs", "2"]))
+        """)
+    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    line = proc.stdout.readline().split()
+    assert line[0] == "drawing"
+    worker = int(line[1])
+    assert worker != proc.pid
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 128 + signal.SIGTERM, err
+    assert "Traceback" not in err
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []
+    import time
+
+    for _ in range(50):  # the worker is ended by the run's clean-up, not left sleeping
+        try:
+            os.kill(worker, 0)
+        except ProcessLookupError:
+            break
+        time.sleep(0.1)
+    else:
+        pytest.fail(f"figure worker {worker} still running")
 
 
 def test_an_implausible_row_stays_excluded_when_validity_is_applied_again(tmp_path: Path) -> None:

@@ -397,3 +397,46 @@ def test_logs_input_gives_byte_identical_outputs(logs_run, tmp_path) -> None:
               for p in (tmp_path / "again").rglob("*") if p.is_file()}
     assert first.keys() == second.keys() and Path("figures/steering.pdf") in first
     assert [k for k in first if first[k] != second[k]] == []
+
+
+def _files(folder: Path) -> dict[Path, bytes]:
+    return {p.relative_to(folder): p.read_bytes() for p in folder.rglob("*") if p.is_file()}
+
+
+def test_outputs_do_not_depend_on_the_number_of_figure_workers(logs_run, tmp_path) -> None:
+    """The figures are drawn by worker processes (default: every core); one process or three
+    give the same bytes, figures and report.pdf included."""
+    root, logs, _ = logs_run
+    first = _files(root / "out")
+    assert Path("figures/route.png") in first and Path("report.pdf") in first
+    for jobs in (1, 3):
+        analyze(logs, out=tmp_path / f"j{jobs}", jobs=jobs)
+        again = _files(tmp_path / f"j{jobs}")
+        assert again.keys() == first.keys()
+        assert [k for k in first if first[k] != again[k]] == [], jobs
+
+
+def test_progress_counts_each_figure_once_up_to_the_total(csv_run, tmp_path,
+                                                          monkeypatch) -> None:
+    import contextlib
+
+    import trialstats.pipeline as pipeline
+
+    root, _, result = csv_run
+    bars: list[tuple[int | None, str, list[int]]] = []
+
+    @contextlib.contextmanager
+    def fake_bar(total, description=""):
+        seen: list[int] = []
+        bars.append((total, description, seen))
+        yield seen.append
+
+    monkeypatch.setattr(pipeline, "progress_bar", fake_bar)
+    analyze(root / "metrics_in.csv", protocol=root / "proto" / "protocol.toml",
+            out=tmp_path / "out", show_progress=True)
+    n_figures = len(result.summary["figures"])
+    assert [(t, d) for t, d, _ in bars] == [(n_figures, "figures")]
+    seen = bars[0][2]
+    # from the figures done when the bar appears, one step per figure, never back
+    assert seen[-1] == n_figures and seen == sorted(seen)
+    assert sorted(set(seen)) == list(range(seen[0], n_figures + 1))

@@ -21,6 +21,7 @@ from __future__ import annotations
 import re
 import sys
 from collections.abc import Mapping
+from contextlib import nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -29,11 +30,19 @@ import numpy as np
 import pandas as pd
 
 from trialstats._atomic import atomic_dir, atomic_write_text
+from trialstats._progress import progress_bar
 from trialstats.errors import InputError
+from trialstats.figures.report import (
+    FigureDrawer,
+    analysis_figures,
+    lmm_figures,
+    sample_figures,
+    score_figures,
+)
 from trialstats.inputs import Source, check_out, resolve_input
 from trialstats.metrics_csv import read_metrics_csv
 from trialstats.protocol import Protocol, load_protocol
-from trialstats.report import build_report_data, make_figures, render_pdf
+from trialstats.report import build_report_data, render_pdf
 from trialstats.report.accounting import Samples, accounting, sample_trials
 from trialstats.report.outputs import GENERATOR, build_summary, dumps, write_tables
 from trialstats.stats import run_analysis
@@ -102,19 +111,34 @@ def analyze(input_path: str | Path, protocol: str | Path | None = None,
     else:
         table = read_metrics_csv(source.path, proto)
     counts = accounting(table, proto)
-    _say(show_progress, f"{counts['files']} files, {counts['valid']} valid; statistics")
-    analysis, error = _statistics(table, proto, counts)
-    mixed = mixed_model(table, proto, analysis)
-    if mixed is not None and proto.analysis.scores_from == "lmm":
-        analysis = _scores_from_lmm(analysis, mixed, proto)
     samples = sample_trials(table, proto, source.path) if source.kind == "logs" else None
-    with atomic_dir(out) as work:
-        _say(show_progress, "figures")
-        figures = make_figures(analysis, proto, samples, work / "figures", lmm=mixed)
-        outputs = write_tables(work, table, analysis, lmm=mixed)
-        summary = build_summary(source, proto, table, analysis, counts, figures, error,
-                                lmm=mixed)
-        atomic_write_text(work / "summary.json", dumps(summary))
+    with atomic_dir(out) as work, \
+            FigureDrawer(work / "figures", _figure_workers(proto, scheduler, jobs)) as drawer:
+        # figures are drawn by worker processes as soon as their data exist, while this
+        # process goes on with the statistics, the mixed model and the tables
+        drawer.submit(sample_figures(proto, samples))
+        _say(show_progress, f"{counts['files']} files, {counts['valid']} valid; statistics")
+        analysis, error = _statistics(table, proto, counts)
+        drawer.submit(analysis_figures(analysis, proto))
+        scores_from_lmm = proto.analysis.scores_from == "lmm"
+        if not scores_from_lmm:
+            drawer.submit(score_figures(analysis, proto))
+        if analysis is not None and proto.analysis.model != "rm_anova":
+            _say(show_progress, "mixed model")
+        mixed = mixed_model(table, proto, analysis)
+        if mixed is not None and scores_from_lmm:
+            analysis = _scores_from_lmm(analysis, mixed, proto)
+        drawer.submit(lmm_figures(analysis, proto, mixed))
+        if scores_from_lmm:
+            drawer.submit(score_figures(analysis, proto))
+        with progress_bar(drawer.total, "figures") if show_progress else nullcontext() as bar:
+            if bar is not None:
+                drawer.watch(lambda done, total: bar(done))
+            outputs = write_tables(work, table, analysis, lmm=mixed)
+            summary = build_summary(source, proto, table, analysis, counts, drawer.planned(),
+                                    error, lmm=mixed)
+            atomic_write_text(work / "summary.json", dumps(summary))
+            figures = drawer.finish()
         _say(show_progress, "report")
         data = build_report_data(proto, table, analysis, counts, figures, samples, summary,
                                  error=error, lmm=mixed)
@@ -123,6 +147,19 @@ def analyze(input_path: str | Path, protocol: str | Path | None = None,
                           *[f"figures/{p.name}" for p in sorted((work / "figures").iterdir())]])
     return AnalyzeResult(out, table, analysis, summary, data, outputs,
                          f"{source.path}: {error}" if error else None, mixed)
+
+
+def _figure_workers(protocol: Protocol, scheduler: Any, jobs: int | None) -> int:
+    """Processes drawing the figures (always on this machine): ``--jobs``, else the protocol's
+    ``[compute] workers`` when the scheduler is local, else every core."""
+    from trialstats.compute import default_cores
+
+    compute = protocol.compute.but(scheduler=scheduler, workers=jobs)
+    if jobs is not None:
+        return jobs
+    if compute.is_local and compute.workers is not None:
+        return compute.workers
+    return default_cores()
 
 
 def protocol_analysis(valid: pd.DataFrame, protocol: Protocol) -> Any:

@@ -19,7 +19,9 @@ gives byte-identical files.
 from __future__ import annotations
 
 import io
-from collections.abc import Sequence
+import threading
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -85,22 +87,79 @@ def new_figure(height_in: float, width_in: float = WIDTH_IN) -> Figure:
     return fig
 
 
+#: OpenType layout tables (substitution, positioning, glyph classes, math layout): a PDF
+#: positions every glyph itself, so no viewer reads them, yet fontTools spends more than half
+#: of a figure's font subsetting decoding them (DejaVu Sans' kerning and ligature lookups)
+UNUSED_IN_PDF = ("GSUB", "GPOS", "GDEF", "MATH")
+_SUBSET_LOCK = threading.Lock()
+
+
+@contextmanager
+def _lean_font_subsets() -> Iterator[None]:
+    """While a PDF is written, fontTools' subsetter (which matplotlib's PDF backend calls for
+    each embedded TrueType font) also drops :data:`UNUSED_IN_PDF`: the same glyphs and
+    metrics, a smaller font program, a third of the cost. matplotlib offers no option for it,
+    so ``fontTools.subset.Options`` is swapped for the time of the save (under a lock)."""
+    from fontTools import subset
+
+    with _SUBSET_LOCK:
+        original = subset.Options
+
+        class LeanOptions(original):  # type: ignore[misc, valid-type]
+            def __init__(self, **kwargs: Any) -> None:
+                super().__init__(**kwargs)
+                self.drop_tables = [*self.drop_tables, *UNUSED_IN_PDF]
+
+        subset.Options = LeanOptions
+        try:
+            yield
+        finally:
+            subset.Options = original
+
+
+def figure_bytes(fig: Figure) -> dict[str, bytes]:
+    """``fig`` encoded as PDF and PNG: ``{"pdf": ..., "png": ...}``, with fixed metadata (PDF
+    without creation date, PNG without software tag), so the same figure gives the same
+    bytes.
+
+    The layout (constrained) is computed once, while drawing the PDF; the PNG reuses it
+    (a second layout pass cost a tenth of the drawing and could only move things by a
+    rounding). The figure keeps its layout engine afterwards.
+    """
+    out = {}
+    engine = fig.get_layout_engine()
+    with matplotlib.rc_context(STYLE):
+        try:
+            for ext, meta in (("pdf", {"CreationDate": None}), ("png", {"Software": None})):
+                buf = io.BytesIO()
+                if ext == "pdf":
+                    with _lean_font_subsets():
+                        fig.savefig(buf, format="pdf", metadata=meta)
+                    fig.set_layout_engine("none")  # keep the positions just computed
+                else:
+                    fig.savefig(buf, format="png", metadata=meta, dpi=PNG_DPI)
+                out[ext] = buf.getvalue()
+        finally:
+            fig.set_layout_engine(engine)
+    return out
+
+
+def write_figure(files: dict[str, bytes], folder: str | Path, stem: str) -> list[Path]:
+    """Write :func:`figure_bytes`'s files as ``folder/stem.EXT`` (each atomically)."""
+    paths = []
+    for ext, data in files.items():
+        path = Path(folder) / f"{stem}.{ext}"
+        atomic_write_bytes(path, data)
+        paths.append(path)
+    return paths
+
+
 def save_figure(fig: Figure, folder: str | Path, stem: str) -> list[Path]:
     """Write ``fig`` as ``folder/stem.pdf`` and ``folder/stem.png`` (atomically, fixed metadata).
 
     PDF without creation date and PNG without software tag: same figure, same bytes.
     """
-    folder = Path(folder)
-    paths = []
-    with matplotlib.rc_context(STYLE):
-        for ext, meta in (("pdf", {"CreationDate": None}), ("png", {"Software": None})):
-            buf = io.BytesIO()
-            kw: dict[str, Any] = {"dpi": PNG_DPI} if ext == "png" else {}
-            fig.savefig(buf, format=ext, metadata=meta, **kw)
-            path = folder / f"{stem}.{ext}"
-            atomic_write_bytes(path, buf.getvalue())
-            paths.append(path)
-    return paths
+    return write_figure(figure_bytes(fig), folder, stem)
 
 
 def _cell(cells: pd.DataFrame, method: str, delay: str, m: object, d: object) -> pd.Series | None:

@@ -7,6 +7,9 @@ figure (``stem``, ``kind``, ``metric``, ``caption``) for the report. The drawing
 
 from __future__ import annotations
 
+import threading
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -69,66 +72,119 @@ def significant_pairs(pw: pd.DataFrame, metric: str, method: str, delay: str) ->
                          "b": sel["B"].to_numpy(), "p_adj": sel["p_adj"].to_numpy(float)})
 
 
-def make_figures(analysis: Any, protocol: Any, samples: Any, folder: Path,
-                 lmm: Any = None) -> list[dict[str, Any]]:
-    """Write the figures into ``folder``; one record per figure, in report order."""
-    folder.mkdir(parents=True, exist_ok=True)
-    design = protocol.design
-    method, delay = protocol.analysis.method_factor, protocol.analysis.delay_factor
-    records: list[dict[str, Any]] = []
+@dataclass(frozen=True)
+class FigureJob:
+    """One figure of the report, ready to draw: the builder of :mod:`trialstats.figures.draw`
+    and its arguments (plain data, so a job can go to a worker process), and its record."""
 
-    def save(fig: Any, stem: str, kind: str, caption: str, metric: str | None = None) -> None:
-        F.save_figure(fig, folder, stem)
+    stem: str
+    kind: str
+    caption: str
+    builder: str
+    args: tuple[Any, ...] = ()
+    kwargs: dict[str, Any] = field(default_factory=dict)
+    metric: str | None = None
+    #: the figure's place in the report (route, steering, per metric, overall score)
+    order: tuple[int, ...] = ()
+
+    def draw(self) -> DrawnFigure:
+        """Draw and encode it (PDF + PNG bytes); the bytes depend on the job alone."""
+        fig = getattr(F, self.builder)(*self.args, **self.kwargs)
+        files = F.figure_bytes(fig)
         # shown at the size it was drawn, relative to the 6.3 in of a full-width figure
         width = f"{100 * fig.get_figwidth() / F.WIDTH_IN:.0f}%"
-        records.append({"stem": stem, "kind": kind, "metric": metric, "caption": caption,
-                        "width": width})
+        return DrawnFigure(self.stem, files, width)
 
+    def record(self, width: str | None) -> dict[str, Any]:
+        return {"stem": self.stem, "kind": self.kind, "metric": self.metric,
+                "caption": self.caption, "width": width}
+
+
+@dataclass(frozen=True)
+class DrawnFigure:
+    stem: str
+    #: file extension -> bytes
+    files: dict[str, bytes]
+    width: str
+
+
+def sample_figures(protocol: Any, samples: Any) -> list[FigureJob]:
+    """The route map (with the sample trials' paths when there are any) and their steering."""
     from trialstats.route import Route
 
+    method, delay = protocol.analysis.method_factor, protocol.analysis.delay_factor
     route = samples.route if samples is not None else Route.from_protocol(protocol)
     regions = route_regions(protocol, route)
     region_note = ("; bands: the regions the measures are computed over" if regions else "")
     n_curves = len(route.curves)
     curves = (f"curves C1-C{n_curves}" if n_curves > 1 else "curve C1" if n_curves else
               "no curves")
-    if samples is not None:
-        colors = [F.color_of(i) for i in range(len(samples.trials))]
-        traj = [(t.label, t.x, t.y) for t in samples.trials]
-        where = f"participant {samples.subject} at {delay} = {level_text(samples.delay)}"
-        save(F.route_figure(samples.route, traj, colors=colors, regions=regions), "route",
-             "route", f"The route (road edges, dashed centreline, {curves} with their radii"
-             f"{region_note}) and the paths driven by {where} with each {method} (as the "
-             "study's Fig. 4).")
-        traces = [(f"{t.label} ({t.file})", t.s, t.steer) for t in samples.trials]
-        save(F.steering_figure(samples.route, traces, colors=colors), "steering", "steering",
-             f"Steering angle of {where} along the route, one panel per {method}; green lines "
-             "mark curve entries, dashed blue lines curve exits (as the study's Fig. 8). Files: "
-             + ", ".join(t.file for t in samples.trials) + ".")
-    else:
-        save(F.route_figure(route, [], regions=regions), "route", "route",
-             f"The route: road edges, dashed centreline, {curves} with their radii"
-             f"{region_note} (as the study's Fig. 4; no trajectories because no logs were "
-             "read).")
+    if samples is None:
+        return [FigureJob(
+            "route", "route",
+            f"The route: road edges, dashed centreline, {curves} with their radii"
+            f"{region_note} (as the study's Fig. 4; no trajectories because no logs were "
+            "read).", "route_figure", (route, []), {"regions": regions}, order=(0,))]
+    colors = [F.color_of(i) for i in range(len(samples.trials))]
+    traj = [(t.label, t.x, t.y) for t in samples.trials]
+    where = f"participant {samples.subject} at {delay} = {level_text(samples.delay)}"
+    traces = [(f"{t.label} ({t.file})", t.s, t.steer) for t in samples.trials]
+    return [
+        FigureJob("route", "route",
+                  f"The route (road edges, dashed centreline, {curves} with their radii"
+                  f"{region_note}) and the paths driven by {where} with each {method} (as the "
+                  "study's Fig. 4).", "route_figure", (samples.route, traj),
+                  {"colors": colors, "regions": regions}, order=(0,)),
+        FigureJob("steering", "steering",
+                  f"Steering angle of {where} along the route, one panel per {method}; green "
+                  "lines mark curve entries, dashed blue lines curve exits (as the study's "
+                  "Fig. 8). Files: " + ", ".join(t.file for t in samples.trials) + ".",
+                  "steering_figure", (samples.route, traces), {"colors": colors},
+                  order=(1,)),
+    ]
 
-    if analysis is None or method is None or delay is None or len(design.factors) != 2:
-        return records  # the per-metric figures are drawn for a method x delay design
-    methods = list(design.factor(method).levels)
-    delays = list(design.factor(delay).levels)
+
+def _per_metric(protocol: Any, analysis: Any) -> bool:
+    a = protocol.analysis
+    return not (analysis is None or a.method_factor is None or a.delay_factor is None
+                or len(protocol.design.factors) != 2)
+
+
+def _levels(protocol: Any) -> tuple[str, str, list[Any], list[Any]]:
+    method, delay = protocol.analysis.method_factor, protocol.analysis.delay_factor
+    design = protocol.design
+    return method, delay, list(design.factor(method).levels), list(design.factor(delay).levels)
+
+
+def _label(analysis: Any, protocol: Any, metric: str) -> tuple[str, str]:
+    """The axis label of a metric and how the captions name it (``log(D2C)`` if logged)."""
+    tr_rows = analysis.transforms[analysis.transforms["metric"] == metric]
+    tr = str(tr_rows["chosen"].iloc[0]) if len(tr_rows) else "none"
+    return (axis_label(metric, tr, unit_of(protocol, metric)),
+            f"log({metric})" if tr == "log" else metric)
+
+
+def analysis_figures(analysis: Any, protocol: Any) -> list[FigureJob]:
+    """Per metric the comparison (Figs. 5-7) and the interaction plot, from the RM-ANOVA's
+    cells and pairwise comparisons (none unless the design is method x delay)."""
+    if not _per_metric(protocol, analysis):
+        return []
+    design = protocol.design
+    method, delay, methods, delays = _levels(protocol)
     desc = analysis.descriptives
-    for metric in protocol.metrics:
-        tr_rows = analysis.transforms[analysis.transforms["metric"] == metric]
-        tr = str(tr_rows["chosen"].iloc[0]) if len(tr_rows) else "none"
-        label = axis_label(metric, tr, unit_of(protocol, metric))
+    jobs = []
+    for i, metric in enumerate(protocol.metrics):
+        label, shown = _label(analysis, protocol, metric)
         cells = _cells(desc, metric, "analyzed")
         pairs = significant_pairs(analysis.pairwise, metric, method, delay)
-        shown = f"log({metric})" if tr == "log" else metric
-        save(F.comparison_figure(cells, pairs=pairs, method=method, delay=delay,
-                                 method_levels=methods, delay_levels=delays, ylabel=label),
-             f"{metric}_comparison", "comparison",
-             f"Mean {shown} with 95% CI of each {method} at each {delay} (analyzed scale); "
-             "brackets join pairs that differ significantly after adjustment: * p < .05, "
-             "** p < .01, *** p < .001 (as the study's Figs. 5-7).", metric)
+        jobs.append(FigureJob(
+            f"{metric}_comparison", "comparison",
+            f"Mean {shown} with 95% CI of each {method} at each {delay} (analyzed scale); "
+            "brackets join pairs that differ significantly after adjustment: * p < .05, "
+            "** p < .01, *** p < .001 (as the study's Figs. 5-7).", "comparison_figure",
+            (cells,), {"pairs": pairs, "method": method, "delay": delay,
+                       "method_levels": methods, "delay_levels": delays, "ylabel": label},
+            metric, (2, i, 0)))
         base = None
         b = desc[(desc["metric"] == metric) & (desc["scale"] == "analyzed")
                  & desc["baseline"].astype(bool)]
@@ -138,33 +194,185 @@ def make_figures(analysis: Any, protocol: Any, samples: Any, folder: Path,
             bdelay = design.baseline.get(delay, 0)
             base = F.BaselinePoint(f"baseline ({blabel})", bdelay, float(r["mean"]),
                                    float(r["ci_low"]), float(r["ci_high"]))
-        save(F.interaction_figure(cells, method=method, delay=delay, method_levels=methods,
-                                  delay_levels=delays, ylabel=label, baseline=base),
-             f"{metric}_interaction", "interaction",
-             f"Interaction plot of {shown}: mean (95% CI) against {delay}, one line per "
-             f"{method}" + ("; the star and the dotted line are the baseline condition."
-                            if base is not None else "."), metric)
-        emm = None if lmm is None else lmm.emmeans
-        if emm is not None and len(emm):
-            emm = emm[(emm["metric"] == metric) & (emm["ddf"] == lmm.ddf)]
-        if emm is not None and len(emm):
-            from trialstats.report.lmm_section import DDF_NAMES
+        jobs.append(FigureJob(
+            f"{metric}_interaction", "interaction",
+            f"Interaction plot of {shown}: mean (95% CI) against {delay}, one line per "
+            f"{method}" + ("; the star and the dotted line are the baseline condition."
+                           if base is not None else "."), "interaction_figure",
+            (cells,), {"method": method, "delay": delay, "method_levels": methods,
+                       "delay_levels": delays, "ylabel": label, "baseline": base},
+            metric, (2, i, 1)))
+    return jobs
 
-            # the interaction plot's drawing, on the model's marginal means
-            cells_lmm = emm.rename(columns={"emmean": "mean"})
-            save(F.interaction_figure(cells_lmm, method=method, delay=delay,
-                                      method_levels=methods, delay_levels=delays,
-                                      ylabel=label),
-                 f"{metric}_lmm_emmeans", "lmm",
-                 f"Estimated marginal means of {shown} from the linear mixed model "
-                 f"({lmm.fits[metric]['formula']}) with 95% CI ({DDF_NAMES[lmm.ddf]} df), against "
-                 f"{delay}, one line per {method}.", metric)
+
+def lmm_figures(analysis: Any, protocol: Any, lmm: Any) -> list[FigureJob]:
+    """Per metric the mixed model's estimated marginal means, drawn as the interaction plot."""
+    if lmm is None or not _per_metric(protocol, analysis):
+        return []
+    from trialstats.report.lmm_section import DDF_NAMES
+
+    method, delay, methods, delays = _levels(protocol)
+    jobs = []
+    for i, metric in enumerate(protocol.metrics):
+        emm = lmm.emmeans
+        if emm is None or not len(emm):
+            continue
+        emm = emm[(emm["metric"] == metric) & (emm["ddf"] == lmm.ddf)]
+        if not len(emm):
+            continue
+        label, shown = _label(analysis, protocol, metric)
+        # the interaction plot's drawing, on the model's marginal means
+        jobs.append(FigureJob(
+            f"{metric}_lmm_emmeans", "lmm",
+            f"Estimated marginal means of {shown} from the linear mixed model "
+            f"({lmm.fits[metric]['formula']}) with 95% CI ({DDF_NAMES[lmm.ddf]} df), against "
+            f"{delay}, one line per {method}.", "interaction_figure",
+            (emm.rename(columns={"emmean": "mean"}),),
+            {"method": method, "delay": delay, "method_levels": methods,
+             "delay_levels": delays, "ylabel": label}, metric, (2, i, 2)))
+    return jobs
+
+
+def score_figures(analysis: Any, protocol: Any) -> list[FigureJob]:
+    """The overall normalized score (Fig. 11), when there are scores."""
+    if not _per_metric(protocol, analysis):
+        return []
     scores = analysis.scores
-    if scores is not None and len(scores):
-        others = [m for m in methods if m != design.factor(method).reference]
-        save(F.overall_score_figure(scores, method=method, delay=delay, method_levels=others,
-                                    delay_levels=delays),
-             "overall_score", "overall",
-             f"Overall normalized score P (%) of each {method} at each {delay} (as the study's "
-             "Fig. 11); only significant improvements count (the gates of Table V).")
-    return records
+    if scores is None or not len(scores):
+        return []
+    method, delay, methods, delays = _levels(protocol)
+    others = [m for m in methods if m != protocol.design.factor(method).reference]
+    return [FigureJob(
+        "overall_score", "overall",
+        f"Overall normalized score P (%) of each {method} at each {delay} (as the study's "
+        "Fig. 11); only significant improvements count (the gates of Table V).",
+        "overall_score_figure", (scores,),
+        {"method": method, "delay": delay, "method_levels": others, "delay_levels": delays},
+        order=(3,))]
+
+
+def figure_jobs(analysis: Any, protocol: Any, samples: Any,
+                lmm: Any = None) -> list[FigureJob]:
+    """Every figure of the report, in report order."""
+    jobs = [*sample_figures(protocol, samples), *analysis_figures(analysis, protocol),
+            *lmm_figures(analysis, protocol, lmm), *score_figures(analysis, protocol)]
+    return sorted(jobs, key=lambda j: j.order)
+
+
+def _draw(job: FigureJob) -> DrawnFigure:
+    return job.draw()
+
+
+def _warm_up() -> None:
+    """What every process pays on its first figure (the PDF backend with fontTools, the PNG
+    writer, the default font), paid once here before the workers are forked (0.13 s each)."""
+    import matplotlib.backends.backend_pdf  # noqa: F401
+    import PIL.PngImagePlugin  # noqa: F401
+    from matplotlib import font_manager
+
+    font_manager.get_font(font_manager.findfont(font_manager.FontProperties()))
+
+
+class FigureDrawer:
+    """Draws figure jobs in ``workers`` forked processes as they are submitted (with one
+    worker: in this process, at :meth:`finish`), and writes them into ``folder`` in report
+    order.
+
+    Each figure is drawn from its job alone, so the files do not depend on the number of
+    workers nor on which worker drew what. ``on_done(done, total)`` is called as figures are
+    finished (for a progress bar; from a thread of this process). Use it as a context
+    manager: leaving it by an exception ends the workers at once.
+    """
+
+    def __init__(self, folder: Path, workers: int = 1,
+                 on_done: Callable[[int, int], None] | None = None) -> None:
+        self.folder = Path(folder)
+        self.workers = max(1, int(workers))
+        self.on_done = on_done
+        self._jobs: list[FigureJob] = []
+        self._futures: list[Any] = []
+        self.done = 0
+        self._lock = threading.Lock()
+        self._pool: Any = None
+
+    def __enter__(self) -> FigureDrawer:
+        return self
+
+    def __exit__(self, exc_type: Any, *exc: object) -> None:
+        if self._pool is None:
+            return
+        if exc_type is not None:
+            from trialstats._pool import stop_pool
+
+            stop_pool(self._pool)
+        else:
+            self._pool.shutdown(wait=True)
+        self._pool = None
+
+    @property
+    def total(self) -> int:
+        return len(self._jobs)
+
+    def _tick(self, _: Any = None) -> None:
+        with self._lock:  # reported in order, so a bar never steps back
+            self.done += 1
+            if self.on_done is not None:
+                self.on_done(self.done, self.total)
+
+    def watch(self, on_done: Callable[[int, int], None]) -> None:
+        """Report the figures done so far to ``on_done(done, total)``, then each one as it
+        is finished."""
+        with self._lock:
+            self.on_done = on_done
+            on_done(self.done, self.total)
+
+    def submit(self, jobs: Sequence[FigureJob]) -> None:
+        """Start drawing ``jobs`` (with one worker they wait for :meth:`finish`)."""
+        self._jobs.extend(jobs)
+        if self.workers == 1 or not jobs:
+            return
+        if self._pool is None:
+            import multiprocessing as mp
+            from concurrent.futures import ProcessPoolExecutor
+
+            # fork: the workers start with matplotlib imported; with fork every worker is
+            # started at the first submit, so threads started later here are not copied
+            ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else None
+            if ctx is not None:
+                _warm_up()
+            self._pool = ProcessPoolExecutor(self.workers, mp_context=ctx)
+        for job in jobs:
+            future = self._pool.submit(_draw, job)
+            future.add_done_callback(self._tick)
+            self._futures.append(future)
+
+    def planned(self) -> list[dict[str, Any]]:
+        """The records of the submitted figures in report order, before they are drawn
+        (``width`` None)."""
+        return [j.record(None) for j in sorted(self._jobs, key=lambda j: j.order)]
+
+    def finish(self) -> list[dict[str, Any]]:
+        """Wait for every figure and write its files; their records in report order."""
+        self.folder.mkdir(parents=True, exist_ok=True)
+        drawn = []
+        for i, job in enumerate(self._jobs):
+            if i < len(self._futures):
+                drawn.append(self._futures[i].result())
+            else:
+                drawn.append(job.draw())
+                self._tick()
+        records = []
+        for job, fig in sorted(zip(self._jobs, drawn, strict=True), key=lambda p: p[0].order):
+            F.write_figure(fig.files, self.folder, job.stem)
+            records.append(job.record(fig.width))
+        return records
+
+
+def make_figures(analysis: Any, protocol: Any, samples: Any, folder: Path,
+                 lmm: Any = None, workers: int = 1) -> list[dict[str, Any]]:
+    """Write the figures into ``folder``; one record per figure, in report order.
+
+    ``workers`` processes draw them (the files are the same for any number)."""
+    with FigureDrawer(folder, workers) as drawer:
+        drawer.submit(figure_jobs(analysis, protocol, samples, lmm))
+        return drawer.finish()
