@@ -14,6 +14,8 @@ Run the whole analysis: per-trial metrics and validity, aggregation per subject 
 assumption checks and transforms, the repeated-measures ANOVA per metric, pairwise comparisons
 and normalized scores. Writes metrics.csv, anova.csv, pairwise.csv, scores.csv, summary.json,
 figures/ (PDF + PNG) and report.pdf into --out, atomically (a failed run leaves no half report).
+The figures are drawn by worker processes while the statistics run; on a terminal a bar counts
+them.
 """
 
 
@@ -35,7 +37,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         "--out", metavar="DIR", type=Path, default=Path("reports"),
         help="output folder, replaced as a whole when the run succeeds (default: reports/)",
     )
-    add_compute_options(parser, "all cores for large folders, 1 for small ones")
+    add_compute_options(parser, "all cores for reading large folders, 1 for small ones; the "
+                        "figures are drawn by N local processes, default all cores")
     parser.set_defaults(func=run)
     return parser
 
