@@ -1,8 +1,8 @@
 """Every figure of trialstats, in one place.
 
 - :mod:`trialstats.figures.draw`: the builders (comparison, interaction, overall score, route,
-  steering), the style, :func:`figure_bytes` and :func:`save_figure` (PDF + PNG, fixed metadata: same
-  bytes);
+  steering), the style, :func:`figure_bytes` and :func:`save_figure` (PDF + PNG, fixed
+  metadata: same bytes);
 - :mod:`trialstats.figures.report`: which results go into which figure of the report
   (:func:`make_figures`, drawn by worker processes with :class:`FigureDrawer`);
 - :mod:`trialstats.figures.power`: the power curves of ``trialstats power``.
@@ -37,6 +37,7 @@ from trialstats.figures.power import power_figure
 from trialstats.figures.report import UNITS, axis_label, make_figures
 
 __all__ = ["MARKERS", "PALETTE", "PNG_DPI", "ROUTE_WIDTH_IN", "STYLE", "UNITS", "WIDTH_IN",
-           "BaselinePoint", "axis_label", "color_of", "comparison_figure", "interaction_figure",
-           "make_figures", "new_figure", "overall_score_figure", "power_figure", "route_figure",
-           "save_figure", "stars", "steering_figure", "write_figure"]
+           "BaselinePoint", "axis_label", "color_of", "comparison_figure", "figure_bytes",
+           "interaction_figure", "make_figures", "new_figure", "overall_score_figure",
+           "power_figure", "route_figure", "save_figure", "stars", "steering_figure",
+           "write_figure"]

@@ -90,31 +90,33 @@ def new_figure(height_in: float, width_in: float = WIDTH_IN) -> Figure:
 #: OpenType layout tables (substitution, positioning, glyph classes, math layout): a PDF
 #: positions every glyph itself, so no viewer reads them, yet fontTools spends more than half
 #: of a figure's font subsetting decoding them (DejaVu Sans' kerning and ligature lookups)
-UNUSED_IN_PDF = ("GSUB", "GPOS", "GDEF", "MATH")
+UNUSED_IN_PDF = ("GSUB", "GPOS", "GDEF", "MATH", "kern")
 _SUBSET_LOCK = threading.Lock()
 
 
 @contextmanager
 def _lean_font_subsets() -> Iterator[None]:
-    """While a PDF is written, fontTools' subsetter (which matplotlib's PDF backend calls for
-    each embedded TrueType font) also drops :data:`UNUSED_IN_PDF`: the same glyphs and
+    """While a PDF is written, the fonts matplotlib's PDF backend hands to fontTools' subsetter
+    (``fontTools.subset.load_font``) come without :data:`UNUSED_IN_PDF`: the same glyphs and
     metrics, a smaller font program, a third of the cost. matplotlib offers no option for it,
-    so ``fontTools.subset.Options`` is swapped for the time of the save (under a lock)."""
+    so ``load_font`` is swapped for the time of the save (under a lock)."""
     from fontTools import subset
 
     with _SUBSET_LOCK:
-        original = subset.Options
+        original = subset.load_font
 
-        class LeanOptions(original):  # type: ignore[misc, valid-type]
-            def __init__(self, **kwargs: Any) -> None:
-                super().__init__(**kwargs)
-                self.drop_tables = [*self.drop_tables, *UNUSED_IN_PDF]
+        def load_font(*args: Any, **kwargs: Any) -> Any:
+            font = original(*args, **kwargs)
+            for tag in UNUSED_IN_PDF:
+                if tag in font:
+                    del font[tag]  # before the subsetter reads them (it would decode them)
+            return font
 
-        subset.Options = LeanOptions
+        subset.load_font = load_font
         try:
             yield
         finally:
-            subset.Options = original
+            subset.load_font = original
 
 
 def figure_bytes(fig: Figure) -> dict[str, bytes]:
