@@ -21,6 +21,7 @@ import numpy as np
 from trialstats.compute import Compute, auto_chunk, chunked, default_cores, map_ordered
 from trialstats.errors import InputError
 from trialstats.logs import (
+    MEASURED_COLUMNS,
     first_line,
     gaze_path,
     id_text,
@@ -98,7 +99,7 @@ def analyze_files(paths: Sequence[Path], logs_dir: Path, protocol: Protocol,
         log = None
         try:
             # numpy, not pandas: this runs for every trial
-            log = read_trial_arrays(path, protocol=protocol)
+            log = read_trial_arrays(path, protocol=protocol, columns=MEASURED_COLUMNS)
         except InputError as exc:
             errs.append(str(exc))
         except Exception as exc:  # a file no check foresaw must not stop a run of thousands
