@@ -95,7 +95,9 @@ def analyze(input_path: str | Path, protocol: str | Path | None = None,
     subjects with every cell), metrics.csv, summary.json, the route figure and a report of the
     data accounting are still written and ``error`` of the result says why. Same inputs give
     byte-identical outputs. ``scheduler`` and ``jobs`` override the protocol's ``[compute]``
-    for reading the logs (``docs/compute.md``); the outputs do not depend on them.
+    for reading the logs (``docs/compute.md``); the figures are drawn by ``jobs`` forked
+    processes of this machine (default: the protocol's local workers, else every core) while
+    the statistics run. The outputs do not depend on either.
     """
     source = resolve_input(input_path, protocol)
     out = Path(out)

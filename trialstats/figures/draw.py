@@ -87,9 +87,10 @@ def new_figure(height_in: float, width_in: float = WIDTH_IN) -> Figure:
     return fig
 
 
-#: OpenType layout tables (substitution, positioning, glyph classes, math layout): a PDF
-#: positions every glyph itself, so no viewer reads them, yet fontTools spends more than half
-#: of a figure's font subsetting decoding them (DejaVu Sans' kerning and ligature lookups)
+#: the font's layout tables (OpenType substitution, positioning, glyph classes, math layout,
+#: the legacy kerning table): matplotlib shapes the text itself from the installed font and a
+#: PDF places every glyph, so no viewer reads them, yet decoding them was three quarters of
+#: the font subsetting of each PDF (DejaVu Sans' kerning and ligature lookups)
 UNUSED_IN_PDF = ("GSUB", "GPOS", "GDEF", "MATH", "kern")
 _SUBSET_LOCK = threading.Lock()
 
@@ -98,7 +99,7 @@ _SUBSET_LOCK = threading.Lock()
 def _lean_font_subsets() -> Iterator[None]:
     """While a PDF is written, the fonts matplotlib's PDF backend hands to fontTools' subsetter
     (``fontTools.subset.load_font``) come without :data:`UNUSED_IN_PDF`: the same glyphs and
-    metrics, a smaller font program, a third of the cost. matplotlib offers no option for it,
+    metrics, a smaller font program, 18 instead of 75 ms. matplotlib offers no option for it,
     so ``load_font`` is swapped for the time of the save (under a lock)."""
     from fontTools import subset
 
@@ -124,9 +125,9 @@ def figure_bytes(fig: Figure) -> dict[str, bytes]:
     without creation date, PNG without software tag), so the same figure gives the same
     bytes.
 
-    The layout (constrained) is computed once, while drawing the PDF; the PNG reuses it
-    (a second layout pass cost a tenth of the drawing and could only move things by a
-    rounding). The figure keeps its layout engine afterwards.
+    The layout (constrained) is computed once, while drawing the PDF, and the PNG reuses it:
+    both files show the same layout, and a second pass cost a tenth of the drawing. The
+    figure keeps its layout engine afterwards.
     """
     out = {}
     engine = fig.get_layout_engine()
