@@ -32,13 +32,7 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from trialstats.logs import (
-    MEASURED_COLUMNS,
-    discover_trials,
-    read_log_arrays,
-    read_sidecar,
-    sidecar_path,
-)
+from trialstats.logs import discover_trials, read_log_arrays, read_sidecar, sidecar_path
 from trialstats.metrics import metrics_from_projection
 from trialstats.protocol import bundled_protocol_path, load_protocol
 from trialstats.route import Route
@@ -131,11 +125,11 @@ def timed(read) -> tuple[float, float]:
 def stages(folder: Path) -> dict[str, float]:
     proto = load_protocol(folder / "protocol.toml")
     route = Route.from_protocol(proto)
-    totals = dict.fromkeys(("read_log_arrays (measured columns)", "read_sidecar",
-                            "project_path", "metrics", "(k-d tree query of every sample)"), 0.0)
+    totals = dict.fromkeys(("read_log_arrays", "read_sidecar", "project_path", "metrics",
+                            "(k-d tree query of every sample)"), 0.0)
     for path in discover_trials(folder):
         t0 = time.process_time()
-        log = read_log_arrays(path, columns=MEASURED_COLUMNS)  # as the command reads them
+        log = read_log_arrays(path)
         t1 = time.process_time()
         read_sidecar(sidecar_path(path), proto)
         t2 = time.process_time()
@@ -145,7 +139,7 @@ def stages(folder: Path) -> dict[str, float]:
         metrics_from_projection(log["t"], x, y, s, e, log["steer"], route, proto.validity,
                                 log["rollover"], log["roll"])
         t4 = time.process_time()
-        totals["read_log_arrays (measured columns)"] += t1 - t0
+        totals["read_log_arrays"] += t1 - t0
         totals["read_sidecar"] += t2 - t1
         totals["project_path"] += t3 - t2
         totals["metrics"] += t4 - t3

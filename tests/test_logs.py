@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-from logmaker import lap_log, sidecar, write_trial
+from logmaker import sidecar, write_trial
 
 from trialstats.errors import InputError
 from trialstats.logs import (
@@ -246,39 +246,3 @@ def test_validate_log_checks_a_frame_and_names_its_row() -> None:
     df.loc[1, "t"] = 0.0  # index 1 repeats the time of index 0
     with pytest.raises(InputError, match=r"^frame: row 1: t repeats"):
         validate_log(df, "frame")
-
-
-def test_the_metrics_decode_only_the_columns_they_measure(tmp_path: Path) -> None:
-    """``columns=MEASURED_COLUMNS`` (what the metrics table reads): a Parquet log's other
-    optional columns are neither returned nor checked there, while ``read_log`` still refuses
-    them; a missing required column is still named with every column the file has."""
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
-    from trialstats.logs import MEASURED_COLUMNS, read_log_arrays
-    from trialstats.route import Route
-    from trialstats.table import metrics_table
-
-    log = lap_log(Route.from_protocol(STUDY), speed_mps=8.0)
-    n = len(log)
-    good = pa.table({**{c: log[c].to_numpy() for c in ("t", "x", "y", "steer")},
-                     "roll": np.zeros(n), "rollover": np.zeros(n, np.int8)})
-    noisy = good.append_column("throttle", pa.array(["full"] * n)).append_column(
-        "speed", pa.array(np.full(n, np.inf)))
-    for name, table in (("good", good), ("noisy", noisy)):
-        folder = tmp_path / name
-        folder.mkdir()
-        pq.write_table(table, folder / "p01.parquet")
-        (folder / "p01.json").write_text(json.dumps(sidecar()))
-    with pytest.raises(InputError, match="column 'speed'"):
-        read_log(tmp_path / "noisy" / "p01.parquet")
-    arrays = read_log_arrays(tmp_path / "noisy" / "p01.parquet", columns=MEASURED_COLUMNS)
-    assert sorted(arrays) == sorted(MEASURED_COLUMNS)
-    rows = [metrics_table(tmp_path / name, protocol=STUDY) for name in ("good", "noisy")]
-    assert bool(rows[0]["valid"].iloc[0]) and rows[0].equals(rows[1])
-    pq.write_table(good.drop(["steer"]).append_column("speed", pa.array(np.ones(n))),
-                   tmp_path / "nosteer.parquet")
-    with pytest.raises(InputError) as exc:
-        read_log_arrays(tmp_path / "nosteer.parquet", columns=MEASURED_COLUMNS)
-    assert "missing required column 'steer'" in one_line(exc)
-    assert "found: t, x, y, roll, rollover, speed" in one_line(exc)

@@ -16,7 +16,7 @@ import json
 import math
 import os
 import zlib
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -43,9 +43,6 @@ PROTOCOL_NAME = "protocol.toml"
 
 REQUIRED_COLUMNS = ("t", "x", "y", "steer")
 OPTIONAL_COLUMNS = ("speed", "throttle", "brake", "steer_applied", "roll", "rollover")
-#: the columns the metrics and measures read (``trialstats.metrics.cut_trial``); the others are
-#: read and checked by :func:`read_log` but not decoded for the metrics table
-MEASURED_COLUMNS = ("t", "x", "y", "steer", "roll", "rollover")
 GAZE_COLUMNS = ("t", "gaze_x", "gaze_y")
 #: the start of a CSV file looked at before parsing it: binary junk (a NUL byte) or no header
 #: line in it is an error before pandas reads (or a gzip stream inflates) the rest
@@ -269,13 +266,11 @@ def _unmatched_of(logs_dir: Path, files: list[Path], trials: list[Path], bags: s
 RawColumns = dict[str, Any]
 
 
-def _read_columns(path: Path, columns: Sequence[str] | None = None) -> RawColumns:
+def _read_columns(path: Path) -> RawColumns:
     """Read a CSV, gzipped CSV or Parquet file into columns, with one-line errors.
 
     Parquet stays in Arrow until a column is needed: converting the whole table to pandas
     costs as much as reading it, and the metrics only need numpy arrays (bench_metrics.py).
-    With ``columns``, a Parquet file is decoded for those only (the metrics read 6 of the
-    simulator's 10 columns: a third less time); every other format is read whole.
     """
     suffix = trial_suffix(path)
     try:
@@ -292,14 +287,7 @@ def _read_columns(path: Path, columns: Sequence[str] | None = None) -> RawColumn
             # ParquetFile.read skips the dataset layer of pq.read_table, which costs more than
             # the read itself on files of a few thousand rows; threads only add overhead there,
             # and the table's process pool keeps every core busy (benchmarks/bench_metrics.py)
-            pf = pq.ParquetFile(path)
-            names = pf.schema_arrow.names
-            wanted = None if columns is None else [c for c in names if c in columns]
-            if (wanted is not None and len(set(names)) == len(names)
-                    and all(c in names for c in REQUIRED_COLUMNS)):
-                table = pf.read(columns=wanted, use_threads=False)
-            else:  # all of it, so a missing column's message lists what the file has
-                table = pf.read(use_threads=False)
+            table = pq.ParquetFile(path).read(use_threads=False)
         except (pa.ArrowException, OSError) as exc:
             raise InputError(f"{path}: not a valid Parquet file ({first_line(exc)})") from None
         return {str(name): table.column(i) for i, name in enumerate(table.column_names)}
@@ -479,16 +467,13 @@ def _float_column(values: Any, col: str, path: Path, allow_missing: bool,
 
 
 def read_log_arrays(path: str | Path, raw: RawColumns | None = None, *,
-                    rows: int | str | None = None,
-                    columns: Sequence[str] | None = None) -> dict[str, np.ndarray]:
+                    rows: int | str | None = None) -> dict[str, np.ndarray]:
     """The known columns of a trial log, validated, as float64 arrays (see :func:`read_log`).
 
     Required ``t``, ``x``, ``y``, ``steer``: finite numbers, ``t`` strictly increasing, at
     least two rows (``rows``: how a reader of another format names them in errors, see
     ``row_name``). Optional ``speed``, ``throttle``, ``brake``, ``steer_applied``, ``roll``,
-    ``rollover`` (0 or 1) may have missing values (NaN). Other columns are not returned, nor
-    are optional columns not in ``columns`` when it is given (they are then neither read, where
-    the format allows, nor checked: :data:`MEASURED_COLUMNS` is what the metrics need).
+    ``rollover`` (0 or 1) may have missing values (NaN). Other columns are not returned.
 
     >>> import tempfile, pathlib
     >>> p = pathlib.Path(tempfile.mkdtemp()) / "trial.csv"
@@ -500,7 +485,7 @@ def read_log_arrays(path: str | Path, raw: RawColumns | None = None, *,
     if raw is None:
         if trial_suffix(path) is None:  # trialstats' own format; other sources pass ``raw``
             raise InputError(f"{path}: not a trial log (expected .csv, .csv.gz or .parquet)")
-        raw = _read_columns(path, None if columns is None else (*REQUIRED_COLUMNS, *columns))
+        raw = _read_columns(path)
     missing = [c for c in REQUIRED_COLUMNS if c not in raw]
     if missing:
         have = ", ".join(raw) or "none"
@@ -515,7 +500,7 @@ def read_log_arrays(path: str | Path, raw: RawColumns | None = None, *,
     out = {col: _float_column(raw[col], col, path, allow_missing=False, rows=rows)
            for col in REQUIRED_COLUMNS}
     for col in OPTIONAL_COLUMNS:
-        if col in raw and (columns is None or col in columns):
+        if col in raw:
             out[col] = _float_column(raw[col], col, path, allow_missing=True, rows=rows)
     t = out["t"]
     back = t[1:] <= t[:-1]

@@ -21,7 +21,6 @@ import numpy as np
 from trialstats.compute import Compute, auto_chunk, chunked, default_cores, map_ordered
 from trialstats.errors import InputError
 from trialstats.logs import (
-    MEASURED_COLUMNS,
     first_line,
     gaze_path,
     id_text,
@@ -99,7 +98,7 @@ def analyze_files(paths: Sequence[Path], logs_dir: Path, protocol: Protocol,
         log = None
         try:
             # numpy, not pandas: this runs for every trial
-            log = read_trial_arrays(path, protocol=protocol, columns=MEASURED_COLUMNS)
+            log = read_trial_arrays(path, protocol=protocol)
         except InputError as exc:
             errs.append(str(exc))
         except Exception as exc:  # a file no check foresaw must not stop a run of thousands

@@ -11,7 +11,6 @@ The submodules are imported where they are used (a protocol never needs ``rosbag
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -21,10 +20,9 @@ if TYPE_CHECKING:
     from trialstats.protocol import Protocol
 
 
-def read_trial_arrays(path: str | Path, *, protocol: Protocol,
-                      columns: Sequence[str] | None = None) -> dict[str, np.ndarray]:
-    """The validated trial columns of ``path`` (``t, x, y, steer`` and the optional ones, or
-    those of them in ``columns``), read the way the protocol's ``[logs]`` says."""
+def read_trial_arrays(path: str | Path, *, protocol: Protocol) -> dict[str, np.ndarray]:
+    """The validated trial columns of ``path`` (``t, x, y, steer`` and the optional ones),
+    read the way the protocol's ``[logs]`` says."""
     from trialstats.logs import read_log_arrays
 
     path = Path(path)
@@ -32,10 +30,10 @@ def read_trial_arrays(path: str | Path, *, protocol: Protocol,
     if kind == "bag":
         from trialstats.readers.bags import read_bag_columns
 
-        return read_log_arrays(path, read_bag_columns(path, protocol.logs), columns=columns)
+        return read_log_arrays(path, read_bag_columns(path, protocol.logs))
     if kind == "table":
         from trialstats.readers.mapped import read_mapped_columns, row_names
 
         return read_log_arrays(path, read_mapped_columns(path, protocol.logs),
-                               rows=row_names(path, protocol.logs), columns=columns)
-    return read_log_arrays(path, columns=columns)
+                               rows=row_names(path, protocol.logs))
+    return read_log_arrays(path)
