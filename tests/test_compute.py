@@ -210,7 +210,9 @@ def test_power_on_dask_is_the_same_table(cluster) -> None:
 @pytest.mark.slow
 def test_a_tiny_sweep_on_a_dask_cluster_is_the_local_sweep_byte_for_byte(tmp_path,
                                                                           cluster) -> None:
-    args = ["simulate-sweep", "--set", "caution=0.5,1", "--seeds", "1:2", "--participants", "3",
+    # seed 4: one study analysed (caution 0.5) and one a row with the reason (since the
+    # simulator's issue-13 changes; seed 1 had been analysed at 0.5 before)
+    args = ["simulate-sweep", "--set", "caution=0.5,1", "--seeds", "4:5", "--participants", "3",
             "--repetitions", "1"]
     local, dask = tmp_path / "local", tmp_path / "dask"
     assert main([*args, "--out", str(local), "-j", "1"]) == 0
@@ -218,7 +220,7 @@ def test_a_tiny_sweep_on_a_dask_cluster_is_the_local_sweep_byte_for_byte(tmp_pat
     text = (local / "sweep.csv").read_bytes()
     assert text == (dask / "sweep.csv").read_bytes()
     table = pd.read_csv(local / "sweep.csv")
-    assert list(table["caution"]) == [0.5, 1.0] and list(table["seed"]) == [1, 1]
+    assert list(table["caution"]) == [0.5, 1.0] and list(table["seed"]) == [4, 4]
     # with 3 participants and 1 repetition an invalid trial can leave too few complete
     # participants: such a study is a row with the reason and no statistics
     analysed = table["error"].isna()
