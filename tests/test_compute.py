@@ -278,3 +278,17 @@ def test_a_sweep_out_under_a_file_is_refused_before_any_study(tmp_path, capsys) 
     err = capsys.readouterr().err.strip()
     assert "cannot be created" in err and "is a file, not a folder" in err and "\n" not in err
     assert not out.exists()
+
+
+def test_a_baseline_measure_on_dask_is_byte_identical_to_local(tmp_path, cluster) -> None:
+    """Steering entropy's second pass on rows gathered from dask workers (their pending parts
+    travel with the rows)."""
+    from test_fleet import ENTROPY_TEXT, _entropy_folder
+
+    logs = _entropy_folder(tmp_path / "logs")
+    proto = parse_protocol(ENTROPY_TEXT, str(logs / "protocol.toml"))
+    local, dask = tmp_path / "local.csv", tmp_path / "dask.csv"
+    write_metrics(logs, proto, local, compute=Compute("local", 1))
+    write_metrics(logs, proto, dask, compute=Compute(cluster, chunk_size=2))
+    assert dask.read_bytes() == local.read_bytes()
+    assert "steering_entropy" in local.read_text().splitlines()[0]
