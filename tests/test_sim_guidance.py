@@ -160,6 +160,12 @@ def test_eptgc_lane_mode_follows_the_lane_through_a_curve() -> None:
     bx, by = follow_lane(road, xs[None], ys[None], s[None], np.ones((1, 31), bool), taus, cfg)
     _, off = route.project_near(bx[0], by[0], s - 2.0, s + 2.0)
     np.testing.assert_allclose(np.abs(off), 0.6 * np.exp(-taus / 3.0), atol=0.02)
+    # lane_return_s 0 is no lane prior (docs/simulator.md): the start's offset is kept along
+    # the lane, as the context's lane_return leaves it (before, 0 returned it at once)
+    cfg0 = SimConfig(command_weight=0.0, lane_return_s=0.0)
+    bx, by = follow_lane(road, xs[None], ys[None], s[None], np.ones((1, 31), bool), taus, cfg0)
+    _, off = route.project_near(bx[0], by[0], s - 2.0, s + 2.0)
+    np.testing.assert_allclose(np.abs(off), 0.6, atol=0.02)
 
 
 def test_the_lane_mode_engages_only_for_a_turn_the_visible_road_makes() -> None:

@@ -257,7 +257,8 @@ def follow_lane(road: RoadTable, xs: np.ndarray, ys: np.ndarray, s_ahead: np.nda
     The mode of the multimodal module for a turn the road ahead makes is a path that follows
     the lane through it: within the LiDAR window, at each point's arc length ``s_ahead``, the
     centreline moved along its normal by the start's offset, decaying with ``lane_return_s``
-    (the lane prior), so the path is aligned with the road, not only shaped like it (a road
+    (the lane prior; ``lane_return_s`` 0: the offset is kept), so the path is aligned with the
+    road, not only shaped like it (a road
     curvature integrated from a heading that is off the road's keeps the heading error and
     drifts off the lane). Blended with the commands' path (``xs, ys``) by ``command_weight``;
     beyond the window the commands' path.
@@ -274,7 +275,11 @@ def follow_lane(road: RoadTable, xs: np.ndarray, ys: np.ndarray, s_ahead: np.nda
     """
     _, e0 = road.project(xs[:, 0], ys[:, 0], s_ahead[:, 0], iterations=4)
     cx, cy, c, sn, _ = road.frame(s_ahead)
-    e_lane = e0[:, None] * np.exp(-taus / max(cfg.lane_return_s, 1e-6))[None, :]
+    # lane_return_s 0 means no lane prior (as in the context's lane_return): the start's offset
+    # is kept, not returned at once
+    decay = (np.exp(-taus / cfg.lane_return_s) if cfg.lane_return_s > 0
+             else np.ones_like(taus, dtype=float))
+    e_lane = e0[:, None] * decay[None, :]
     w = cfg.command_weight
     lx = (1.0 - w) * (cx - sn * e_lane) + w * xs
     ly = (1.0 - w) * (cy + c * e_lane) + w * ys
