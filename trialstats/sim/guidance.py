@@ -41,11 +41,17 @@ where Stanley measures. Throttle and brake stay the operator's.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
+from trialstats.sim import kernels
 from trialstats.sim.config import SimConfig
 from trialstats.sim.gaze import LEFT, RIGHT, screen_to_ground
 from trialstats.sim.road import RoadTable
+
+if TYPE_CHECKING:
+    from trialstats.sim.vehicle import VehicleBatch
 
 
 def steer_to_curvature(steer_deg: np.ndarray, cfg: SimConfig) -> np.ndarray:
@@ -249,11 +255,13 @@ class StanleyTracker:
         self.length = np.ones(shape)
         self.heading = np.zeros(shape)
         self.kappa = np.zeros(shape)
+        # the curvature's feed-forward, asin(L * kappa): per segment, so once per path
+        self.ff = np.zeros(shape)
         self.j = np.zeros(n, dtype=np.int64)  # current segment
         self._base = np.arange(n) * (m - 1)
 
     #: the per-trial state arrays (what :meth:`take` keeps)
-    STATE = ("ax", "ay", "ux", "uy", "length", "heading", "kappa", "j")
+    STATE = ("ax", "ay", "ux", "uy", "length", "heading", "kappa", "ff", "j")
 
     def take(self, keep: np.ndarray) -> None:
         """Keep only the batch rows ``keep`` (the runner drops trials that have ended)."""
@@ -282,16 +290,54 @@ class StanleyTracker:
         self.length[rows] = seg
         self.heading[rows] = h
         self.kappa[rows] = k
+        self.ff[rows] = np.arcsin(np.clip(self.cfg.wheelbase_m * k, -1.0, 1.0))
         # one segment back: the vehicle may lag the time stamp (it then catches up, one
         # segment per step at most, in :meth:`steer`)
         self.j[rows] = np.clip(first - 1, 0, self.m - 2)
+
+    def steer_vehicle(self, car: VehicleBatch) -> np.ndarray:
+        """:meth:`steer` from the vehicles' front axles, along the direction each moves in
+        (heading plus road-wheel angle); with numba, worked out inside the compiled loop."""
+        if not kernels.ENABLED:
+            fx, fy = car.front_axle()
+            wheels = car.psi + np.radians(car.sw / self.cfg.steering_ratio)
+            return self._steer_numpy(fx, fy, wheels, car.v)
+        cfg = self.cfg
+        n = len(self.j)
+        num, den, partial = np.empty(n), np.empty(n), np.empty(n)
+        kernels.stanley_vehicle_errors(car.x, car.y, car.psi, car.sw, car.v,
+                                       cfg.wheelbase_m - cfg.cg_to_rear_m, cfg.steering_ratio,
+                                       self.j, self.ax, self.ay, self.ux, self.uy, self.length,
+                                       self.heading, self.kappa, self.ff, cfg.stanley_k,
+                                       cfg.stanley_soft, self.m - 2, num, den, partial)
+        out = np.empty(n)
+        kernels.stanley_command(partial, np.arctan2(num, den), cfg.steering_ratio, out)
+        return out
 
     def steer(self, px: np.ndarray, py: np.ndarray, wheels: np.ndarray,
               v: np.ndarray) -> np.ndarray:
         """Steering-wheel command (deg) towards the current paths for front axles (px, py).
 
         ``wheels``: the direction the front axle moves in (heading plus road-wheel angle).
+        With numba, two compiled loops around numpy's ``arctan2`` (the same bits).
         """
+        if not kernels.ENABLED:
+            return self._steer_numpy(px, py, wheels, v)
+        cfg = self.cfg
+        n = len(self.j)
+        num, den, partial = np.empty(n), np.empty(n), np.empty(n)
+        kernels.stanley_errors(np.ascontiguousarray(px, dtype=float),
+                               np.ascontiguousarray(py, dtype=float),
+                               np.ascontiguousarray(wheels, dtype=float),
+                               np.ascontiguousarray(v, dtype=float), self.j, self.ax, self.ay,
+                               self.ux, self.uy, self.length, self.heading, self.kappa, self.ff,
+                               cfg.stanley_k, cfg.stanley_soft, self.m - 2, num, den, partial)
+        out = np.empty(n)
+        kernels.stanley_command(partial, np.arctan2(num, den), cfg.steering_ratio, out)
+        return out
+
+    def _steer_numpy(self, px: np.ndarray, py: np.ndarray, wheels: np.ndarray,
+                     v: np.ndarray) -> np.ndarray:
         cfg = self.cfg
         flat = self._base + self.j
         wx = px - self.ax.ravel()[flat]
@@ -308,8 +354,8 @@ class StanleyTracker:
         kappa, seg = self.kappa.ravel()[flat], self.length.ravel()[flat]
         tangent = self.heading.ravel()[flat] + kappa * (np.clip(along, 0.0, seg) - 0.5 * seg)
         heading_err = (tangent - wheels + np.pi) % (2.0 * np.pi) - np.pi
-        ff = np.arcsin(np.clip(cfg.wheelbase_m * kappa, -1.0, 1.0))
-        delta = ff + heading_err + np.arctan2(cfg.stanley_k * e, cfg.stanley_soft + v)
+        delta = (self.ff.ravel()[flat] + heading_err
+                 + np.arctan2(cfg.stanley_k * e, cfg.stanley_soft + v))
         # the front axle passed the segment's end: use the next one from the next step on
         self.j = np.minimum(self.j + (along > self.length.ravel()[flat]), self.m - 2)
         return np.degrees(delta) * cfg.steering_ratio

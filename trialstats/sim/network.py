@@ -21,20 +21,35 @@ from __future__ import annotations
 
 import numpy as np
 
+from trialstats.sim import kernels
+
 
 class FifoLink:
     """A batch of ``n`` FIFO queues carrying packets with the given fields.
 
     ``fields`` maps a name to the per-packet shape (``()`` for a scalar). ``capacity`` must exceed
-    the number of packets in flight (delay / send period plus a margin).
+    the number of packets in flight (delay / send period plus a margin). The scalar fields
+    share one array (field, queue, slot), the others one (queue, slot, value), so that
+    :meth:`receive` is one compiled loop with numba (:mod:`trialstats.sim.kernels`).
     """
 
     def __init__(self, n: int, capacity: int, fields: dict[str, tuple[int, ...]]) -> None:
         self.n = n
         self.capacity = capacity
-        self.buf = {name: np.zeros((n, capacity, *shape)) for name, shape in fields.items()}
+        self._scalar = [name for name, shape in fields.items() if shape == ()]
+        self._vector: dict[str, tuple[int, int, tuple[int, ...]]] = {}
+        width = 0
+        for name, shape in fields.items():
+            if shape != ():
+                size = int(np.prod(shape))
+                self._vector[name] = (width, width + size, shape)
+                width += size
+        self.sbuf = np.zeros((len(self._scalar), n, capacity))
+        self.vbuf = np.zeros((n, capacity, width))
         # the newest good packet's values, copied out so a full ring can never overwrite them
-        self.current = {name: np.zeros((n, *shape)) for name, shape in fields.items()}
+        self.scur = np.zeros((len(self._scalar), n))
+        self.vcur = np.zeros((n, width))
+        self._index = {name: i for i, name in enumerate(self._scalar)}
         self.arrival = np.full((n, capacity), np.inf)
         self.lost = np.zeros((n, capacity), dtype=bool)
         self.sent = 0  # packets sent so far (the same count in every queue of the batch)
@@ -46,8 +61,8 @@ class FifoLink:
 
     def take(self, keep: np.ndarray) -> None:
         """Keep only the queues ``keep`` (the runner drops trials that have ended)."""
-        self.buf = {name: b[keep] for name, b in self.buf.items()}
-        self.current = {name: c[keep] for name, c in self.current.items()}
+        self.sbuf, self.scur = self.sbuf[:, keep], self.scur[:, keep]
+        self.vbuf, self.vcur = self.vbuf[keep], self.vcur[keep]
         self.arrival, self.lost = self.arrival[keep], self.lost[keep]
         self.last_arrival, self.next, self.good = (self.last_arrival[keep], self.next[keep],
                                                    self.good[keep])
@@ -63,19 +78,36 @@ class FifoLink:
         slot = k % self.capacity
         if self.sent - int(self.next.min()) >= self.capacity:
             raise RuntimeError("FifoLink capacity exceeded: raise it (a bug, not a user error)")
-        arrival = np.maximum(t_send + delay + np.abs(jitter), self.last_arrival)
-        self.last_arrival = arrival
-        self._due = min(self._due, float(arrival.min()))
+        if kernels.ENABLED:
+            arrival = np.empty(self.n)
+            first = kernels.fifo_arrival(t_send, np.ascontiguousarray(delay, dtype=float),
+                                         np.ascontiguousarray(jitter, dtype=float),
+                                         self.last_arrival, arrival)
+            self._due = min(self._due, first)
+        else:
+            arrival = np.maximum(t_send + delay + np.abs(jitter), self.last_arrival)
+            self.last_arrival = arrival
+            self._due = min(self._due, float(arrival.min()))
         self.arrival[:, slot] = arrival
         self.lost[:, slot] = lost
         for name, v in values.items():
-            self.buf[name][:, slot] = v
+            if name in self._index:
+                self.sbuf[self._index[name], :, slot] = v
+            else:
+                lo, hi, _ = self._vector[name]
+                self.vbuf[:, slot, lo:hi] = np.reshape(v, (self.n, hi - lo))
         self.sent += 1
 
     def receive(self, t: float) -> np.ndarray:
         """Take in every packet that has arrived by time ``t``; True where a new one came."""
         if t + 1e-9 < self._due:  # fast path: nothing can have arrived yet
             return np.zeros(self.n, dtype=bool)
+        if kernels.ENABLED:
+            fresh = np.empty(self.n, dtype=bool)
+            self._due = kernels.fifo_receive(self.arrival, self.lost, self.next, self.good,
+                                             self.sent, t, self.sbuf, self.scur, self.vbuf,
+                                             self.vcur, fresh)
+            return fresh
         before = self.good.copy()
         while True:
             pending = self.next < self.sent
@@ -86,8 +118,8 @@ class FifoLink:
             ok = arrived & ~self.lost[self._rows, slot]
             if ok.any():
                 rows = self._rows[ok]
-                for name, buf in self.buf.items():
-                    self.current[name][rows] = buf[rows, slot[ok]]
+                self.scur[:, rows] = self.sbuf[:, rows, slot[ok]]
+                self.vcur[rows] = self.vbuf[rows, slot[ok]]
             self.good = np.where(ok, self.next, self.good)
             self.next = self.next + arrived
         pending = self.next < self.sent
@@ -98,7 +130,10 @@ class FifoLink:
 
     def latest(self, name: str) -> np.ndarray:
         """The field ``name`` of the newest good packet per queue (zeros before the first)."""
-        return self.current[name]
+        if name in self._index:
+            return self.scur[self._index[name]]
+        lo, hi, shape = self._vector[name]
+        return self.vcur[:, lo:hi].reshape(self.n, *shape)
 
     @property
     def has_packet(self) -> np.ndarray:

@@ -4,7 +4,9 @@
 same questions tens of thousands of times per trial, where ``searchsorted`` and the windowed
 projection dominate the run time. :class:`RoadTable` resamples the same centreline on a uniform
 grid of arc length (so a look-up is an index, not a search) and projects points with a few
-Newton steps from a nearby guess (the vehicle moves at most a few metres between calls).
+Newton steps from a nearby guess (the vehicle moves at most a few metres between calls). With
+numba, :meth:`RoadTable.frame`, :meth:`~RoadTable.curvature` and :meth:`~RoadTable.project` run
+as compiled loops (:mod:`trialstats.sim.kernels`; the same bits as the numpy code).
 
 >>> from trialstats.protocol import load_protocol, bundled_protocol_path
 >>> from trialstats.route import Route
@@ -19,6 +21,7 @@ from __future__ import annotations
 import numpy as np
 
 from trialstats.route import Route
+from trialstats.sim import kernels
 
 GRID_M = 0.05  # grid spacing: far below the route's own 0.25 m vertex spacing
 
@@ -53,7 +56,17 @@ class RoadTable:
 
     def frame(self, s: np.ndarray) -> tuple[np.ndarray, ...]:
         """Centreline point, heading cosine and sine, and curvature at arc length ``s``."""
-        i, f = self._index(np.asarray(s, dtype=float))
+        s = np.asarray(s, dtype=float)
+        if not kernels.ENABLED:
+            return self._frame_numpy(s)
+        flat = np.ascontiguousarray(s).ravel()
+        out = [np.empty(flat.size) for _ in range(5)]
+        kernels.road_frame(flat, self.x, self.y, self.cos_h, self.sin_h, self.kappa, self.step,
+                           self.n, self.closed, *out)
+        return tuple(o.reshape(s.shape) for o in out)
+
+    def _frame_numpy(self, s: np.ndarray) -> tuple[np.ndarray, ...]:
+        i, f = self._index(s)
         x = self.x[i] + f * (self.x[i + 1] - self.x[i])
         y = self.y[i] + f * (self.y[i + 1] - self.y[i])
         return x, y, self.cos_h[i], self.sin_h[i], self.kappa[i]
@@ -63,8 +76,14 @@ class RoadTable:
         return x, y
 
     def curvature(self, s: np.ndarray) -> np.ndarray:
-        i, _ = self._index(np.asarray(s, dtype=float))
-        return self.kappa[i]
+        s = np.asarray(s, dtype=float)
+        if not kernels.ENABLED:
+            i, _ = self._index(s)
+            return self.kappa[i]
+        flat = np.ascontiguousarray(s).ravel()
+        out = np.empty(flat.size)
+        kernels.road_curvature(flat, self.kappa, self.step, self.n, self.closed, out)
+        return out.reshape(s.shape)
 
     def project(self, x: np.ndarray, y: np.ndarray, s_guess: np.ndarray,
                 iterations: int = 3) -> tuple[np.ndarray, np.ndarray]:
@@ -73,12 +92,26 @@ class RoadTable:
         Newton steps on the along-track offset; the result keeps the unwrapped scale of
         ``s_guess`` (on a closed loop it may exceed ``L``).
         """
+        if not kernels.ENABLED:
+            return self._project_numpy(x, y, s_guess, iterations)
+        xb, yb, sb = np.broadcast_arrays(np.asarray(x, dtype=float), np.asarray(y, dtype=float),
+                                         np.asarray(s_guess, dtype=float))
+        shape = sb.shape
+        s_out, e_out = np.empty(sb.size), np.empty(sb.size)
+        kernels.road_project(np.ascontiguousarray(xb).ravel(), np.ascontiguousarray(yb).ravel(),
+                             np.ascontiguousarray(sb).ravel(), iterations, self.x, self.y,
+                             self.cos_h, self.sin_h, self.kappa, self.step, self.n, self.closed,
+                             s_out, e_out)
+        return s_out.reshape(shape), e_out.reshape(shape)
+
+    def _project_numpy(self, x: np.ndarray, y: np.ndarray, s_guess: np.ndarray,
+                       iterations: int = 3) -> tuple[np.ndarray, np.ndarray]:
         s = np.array(s_guess, dtype=float)
         for _ in range(iterations):
-            cx, cy, c, sn, k = self.frame(s)
+            cx, cy, c, sn, k = self._frame_numpy(s)
             dx, dy = x - cx, y - cy
             along = dx * c + dy * sn
             e = dy * c - dx * sn
             s = s + np.clip(along / np.maximum(1.0 - k * e, 0.2), -20.0, 20.0)
-        cx, cy, c, sn, _ = self.frame(s)
+        cx, cy, c, sn, _ = self._frame_numpy(s)
         return s, (y - cy) * c - (x - cx) * sn

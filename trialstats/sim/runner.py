@@ -33,6 +33,7 @@ import numpy as np
 from trialstats.errors import UsageError
 from trialstats.protocol import Protocol
 from trialstats.route import Route
+from trialstats.sim import kernels
 from trialstats.sim.config import SimConfig
 from trialstats.sim.design import METHODS, Trial
 from trialstats.sim.gaze import GazeBatch, gaze_targets
@@ -202,7 +203,9 @@ class _Batch:
         self.lf = cfg.wheelbase_m - cfg.cg_to_rear_m
         # the outputs, indexed by trial
         n_log = self.n_steps // cfg.log_every + 2
-        self.log = {c: np.zeros((n, n_log)) for c in LOG_COLUMNS}
+        # (column, trial, sample): one array, so the compiled log writes them all in one call
+        self._log_store = np.zeros((len(LOG_COLUMNS), n, n_log))
+        self.log = {c: self._log_store[i] for i, c in enumerate(LOG_COLUMNS)}
         self.n_log = np.zeros(n, dtype=np.int64)
         self.gaze_x = np.full((n, n_ticks, cfg.gaze_per_tick), np.nan, dtype=np.float32)
         self.gaze_y = np.full((n, n_ticks, cfg.gaze_per_tick), np.nan, dtype=np.float32)
@@ -247,13 +250,18 @@ class _Batch:
         m_rows = len(r.ids)
         r.s_car = road.project(car.x, car.y, r.s_car + car.v * cfg.log_every * cfg.dt_s)[0]
         act = r.active
-        rows, j = r.ids[act], self.n_log[r.ids[act]]
-        for c, val in (("t", t), ("x", car.x), ("y", car.y), ("steer", self.op.steer),
-                       ("speed", car.v), ("throttle", r.throttle), ("brake", r.brake),
-                       ("steer_applied", car.sw), ("roll", car.roll),
-                       ("rollover", car.rolled.astype(float))):
-            self.log[c][rows, j] = np.broadcast_to(val, (m_rows,))[act]
-        self.n_log[rows] += 1
+        if kernels.ENABLED:
+            kernels.log_rows(self._log_store, r.ids, act, self.n_log, t, car.x, car.y,
+                             self.op.steer, car.v, r.throttle, r.brake, car.sw, car.roll,
+                             car.rolled)
+        else:
+            rows, j = r.ids[act], self.n_log[r.ids[act]]
+            for c, val in (("t", t), ("x", car.x), ("y", car.y), ("steer", self.op.steer),
+                           ("speed", car.v), ("throttle", r.throttle), ("brake", r.brake),
+                           ("steer_applied", car.sw), ("roll", car.roll),
+                           ("rollover", car.rolled.astype(float))):
+                self.log[c][rows, j] = np.broadcast_to(val, (m_rows,))[act]
+            self.n_log[rows] += 1
         done = act & (r.s_car >= self.route.length + cfg.overrun_m)
         self.finished[r.ids[done]] = True
         self.rolled[r.ids[act & car.rolled]] = True
@@ -352,9 +360,6 @@ class _Batch:
         truncated by its time stamps and tracked from the real pose; then the vehicle model."""
         cfg, r, car, up = self.cfg, self.rows, self.car, self.up
         fresh = up.receive(t) & r.guided
-        # the front axle and the direction it moves in: where the path is tracked
-        fx, fy = car.front_axle()
-        wheels = car.psi + np.radians(car.sw / cfg.steering_ratio)
         if fresh.any():
             f = np.flatnonzero(fresh)
             path = up.latest("traj")[f]
@@ -371,7 +376,8 @@ class _Batch:
             bx, by, _ = _bound_visible(self.road, path[..., 0], path[..., 1], s_guess, pose,
                                        cfg)
             self.tracker.load(f, np.stack([bx, by], axis=-1), first)
-        sw_guided = self.tracker.steer(fx, fy, wheels, car.v)
+        # tracked from the front axle, along the direction it moves in
+        sw_guided = self.tracker.steer_vehicle(car)
         sw_cmd = np.where(r.guided, sw_guided, up.latest("steer"))
         sw_cmd = np.where(up.has_packet, sw_cmd, 0.0)
         car.step(sw_cmd, up.latest("throttle"), up.latest("brake"), r.active)

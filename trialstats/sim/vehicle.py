@@ -6,7 +6,8 @@ State per trial: position of the centre of gravity ``x, y`` (m), heading ``psi``
 wide of the kinematic path); the body rolls as a damped second-order system driven by the lateral
 acceleration, so a quick steering reversal near the roll resonance overshoots (the fishhook
 manoeuvre of rollover tests), and a roll beyond ``rollover_roll_deg`` is a rollover. One call
-of :meth:`VehicleBatch.step` advances every trial by ``dt``.
+of :meth:`VehicleBatch.step` advances every trial by ``dt`` (with numba, as two compiled loops
+around numpy's ``tan`` and ``arctan``: :mod:`trialstats.sim.kernels`, the same bits).
 
 >>> import numpy as np
 >>> from trialstats.sim.config import SimConfig
@@ -25,6 +26,7 @@ import math
 
 import numpy as np
 
+from trialstats.sim import kernels
 from trialstats.sim.config import SimConfig
 
 
@@ -62,6 +64,30 @@ class VehicleBatch:
     def step(self, sw_cmd: np.ndarray, throttle: np.ndarray, brake: np.ndarray,
              active: np.ndarray) -> None:
         """Advance every trial by one step; set ``rolled`` where an active one rolls over."""
+        if not kernels.ENABLED:
+            self._step_numpy(sw_cmd, throttle, brake, active)
+            return
+        cfg = self.cfg
+        n = len(self.x)
+        sw_new, delta = np.empty(n), np.empty(n)
+        kernels.vehicle_actuate(np.ascontiguousarray(sw_cmd, dtype=float), self.sw,
+                                self._sw_limit, self._lag, self._rate, cfg.steering_ratio,
+                                sw_new, delta)
+        # tan and arctan stay numpy's (its SIMD code differs from the C library's in the last
+        # bit on some CPUs; the kernels module says why that matters)
+        tan_d = np.tan(delta)
+        beta = np.arctan(self._lr_over_l * tan_d)
+        kernels.vehicle_integrate(self.x, self.y, self.psi, self.v, self.sw, self.ay, self.roll,
+                                  self.roll_rate, self.yaw_rate, self.rolled, sw_new, tan_d,
+                                  beta, np.ascontiguousarray(throttle, dtype=float),
+                                  np.ascontiguousarray(brake, dtype=float),
+                                  np.ascontiguousarray(active, dtype=bool), cfg.accel_max,
+                                  cfg.brake_max, cfg.drag_coeff, cfg.rolling_decel, cfg.dt_s,
+                                  cfg.wheelbase_m, cfg.friction_acc, self._w, cfg.roll_damping,
+                                  cfg.roll_gain_deg, cfg.rollover_roll_deg)
+
+    def _step_numpy(self, sw_cmd: np.ndarray, throttle: np.ndarray, brake: np.ndarray,
+                    active: np.ndarray) -> None:
         cfg, dt = self.cfg, self.cfg.dt_s
         # actuator: first-order lag with a rate limit, then the road-wheel limit
         target = np.clip(sw_cmd, -self._sw_limit, self._sw_limit)

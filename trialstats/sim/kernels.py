@@ -1,0 +1,291 @@
+"""Compiled (numba) drop-ins for the simulator's innermost loops, bit-identical to the numpy code.
+
+The batch loop (:mod:`trialstats.sim.runner`) advances a few hundred trials at 100 Hz; at that
+size a numpy call costs a few microseconds whatever it computes, and a step made of some fifty
+of them is mostly call overhead. These kernels fuse the hottest ones -- the projection onto
+the road table (:class:`~trialstats.sim.road.RoadTable`), the vehicle model
+(:class:`~trialstats.sim.vehicle.VehicleBatch`), the Stanley tracker's step
+(:class:`~trialstats.sim.guidance.StanleyTracker`) and the FIFO queues
+(:class:`~trialstats.sim.network.FifoLink`) -- into one loop each over the trials.
+
+Each kernel does the same IEEE arithmetic in the same order as the numpy code it replaces, so
+the seeded outputs are the same bytes with or without numba (``tests/test_sim_kernels.py``
+compares every kernel with its numpy twin, and whole simulated studies file by file). Two
+rules keep it so:
+
+* no transcendental function whose numpy result can differ in the last bit from the C
+  library's: numpy has its own SIMD code for ``tan``, ``arctan``, ``arcsin``, ``arctan2``,
+  ``exp`` and ``log`` on CPUs with AVX-512, so those stay numpy calls between two kernels
+  (``sin``, ``cos``, ``sqrt``, ``hypot`` and ``%`` agree and are used inside);
+* no fused multiply-add or reordering: numba compiles without fast-math, and the error
+  model is numpy's (a division by zero gives inf or nan, as in numpy).
+
+numba is optional (``pip install 'trialstats[fast]'``). Without it, or with the environment
+variable ``TRIALSTATS_NUMBA=0``, :data:`ENABLED` is False and the callers run their numpy code:
+the same files, about three times slower. The compiled code is cached on disk
+(``cache=True``: beside this file, or numba's per-user cache folder where the package folder
+is read-only), so only the first run on a machine pays the compilation (a few seconds).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+
+import numpy as np
+
+try:  # numba is an optional extra: without it the callers use their numpy code
+    if os.environ.get("TRIALSTATS_NUMBA", "1") == "0":
+        raise ImportError("disabled by TRIALSTATS_NUMBA=0")
+    import numba
+except ImportError:  # pragma: no cover - depends on the environment
+    numba = None
+
+#: whether the compiled kernels are in use (tests switch it off to run the numpy code)
+ENABLED = numba is not None
+
+DEG2RAD = math.pi / 180.0  # numpy's radians(x) is x * (pi / 180), bit for bit
+RAD2DEG = 180.0 / math.pi  # and degrees(x) is x * (180 / pi)
+
+
+def _jit(func):  # type: ignore[no-untyped-def]
+    if numba is None:  # pragma: no cover
+        return func
+    return numba.njit(cache=True, nogil=True, error_model="numpy")(func)
+
+
+@_jit
+def _clip(a, lo, hi):  # type: ignore[no-untyped-def]
+    """numpy's clip for one float: NaN stays NaN, then max(a, lo), then min(., hi)."""
+    if a != a:
+        return a
+    a = a if a > lo else lo
+    return a if a < hi else hi
+
+
+@_jit
+def _maximum(a, b):  # type: ignore[no-untyped-def]
+    """numpy's maximum for floats: NaN propagates."""
+    return a if (a >= b or a != a) else b
+
+
+# -- the road table -----------------------------------------------------------------------------
+@_jit
+def _road_cell(s, step, n, closed):  # type: ignore[no-untyped-def]
+    """RoadTable._index for one arc length: the cell and the fraction within it."""
+    u = s / step
+    if closed:
+        if not 0.0 < u < n - 1:  # (inside the table the modulo is u itself, exactly)
+            u = np.mod(u, n - 1)
+    else:
+        u = _clip(u, 0.0, n - 1 - 1e-9)
+    i = int(u) if u == u else 0
+    # a guard numpy does not need (it raises on such an index): a NaN arc length, or the
+    # modulo of a tiny negative number rounding up to n - 1, stays inside the table
+    if i < 0:
+        i = 0
+    elif i > n - 2:
+        i = n - 2
+    return i, u - i
+
+
+@_jit
+def road_frame(s, rx, ry, rc, rs, rk, step, n, closed, ox, oy, oc, osn, ok):  # type: ignore[no-untyped-def]
+    """RoadTable.frame over a flat array ``s``, into the output arrays."""
+    for p in range(s.size):
+        i, f = _road_cell(s[p], step, n, closed)
+        ox[p] = rx[i] + f * (rx[i + 1] - rx[i])
+        oy[p] = ry[i] + f * (ry[i + 1] - ry[i])
+        oc[p] = rc[i]
+        osn[p] = rs[i]
+        ok[p] = rk[i]
+
+
+@_jit
+def road_curvature(s, rk, step, n, closed, out):  # type: ignore[no-untyped-def]
+    for p in range(s.size):
+        i, _ = _road_cell(s[p], step, n, closed)
+        out[p] = rk[i]
+
+
+@_jit
+def road_project(x, y, s0, iterations, rx, ry, rc, rs, rk, step, n, closed, s_out, e_out):  # type: ignore[no-untyped-def]
+    """RoadTable.project over flat arrays: Newton steps on the along-track offset.
+
+    (Points in the inner loop: their chains of dependent operations interleave.)"""
+    for p in range(x.size):
+        s_out[p] = s0[p]
+    for _ in range(iterations):
+        for p in range(x.size):
+            s = s_out[p]
+            i, f = _road_cell(s, step, n, closed)
+            cx = rx[i] + f * (rx[i + 1] - rx[i])
+            cy = ry[i] + f * (ry[i + 1] - ry[i])
+            c, sn, k = rc[i], rs[i], rk[i]
+            dx, dy = x[p] - cx, y[p] - cy
+            along = dx * c + dy * sn
+            e = dy * c - dx * sn
+            s_out[p] = s + _clip(along / _maximum(1.0 - k * e, 0.2), -20.0, 20.0)
+    for p in range(x.size):
+        i, f = _road_cell(s_out[p], step, n, closed)
+        cx = rx[i] + f * (rx[i + 1] - rx[i])
+        cy = ry[i] + f * (ry[i + 1] - ry[i])
+        e_out[p] = (y[p] - cy) * rc[i] - (x[p] - cx) * rs[i]
+
+
+# -- the vehicle --------------------------------------------------------------------------------
+@_jit
+def vehicle_actuate(sw_cmd, sw, sw_limit, lag, rate, ratio, sw_new, delta):  # type: ignore[no-untyped-def]
+    """VehicleBatch.step, part 1: the actuator (lag, rate limit) and the road-wheel angle."""
+    for r in range(sw.size):
+        target = _clip(sw_cmd[r], -sw_limit, sw_limit)
+        dsw = _clip((target - sw[r]) * lag, -rate, rate)
+        s = sw[r] + dsw
+        sw_new[r] = s
+        delta[r] = (s / ratio) * DEG2RAD
+
+
+@_jit
+def vehicle_integrate(x, y, psi, v, sw, ay, roll, roll_rate, yaw_rate, rolled, sw_new, tan_d,  # type: ignore[no-untyped-def]
+                      beta, throttle, brake, active, accel_max, brake_max, drag, rolling, dt,
+                      wheelbase, friction, w, z, roll_gain, rollover):
+    """VehicleBatch.step, part 2 (after numpy's tan and arctan): the state, in place."""
+    ww = w * w
+    zw2 = 2.0 * z * w
+    for r in range(x.size):
+        vr = v[r]
+        acc = (accel_max * throttle[r] - brake_max * brake[r] - drag * vr * vr
+               - rolling * (1.0 if vr > 0 else 0.0))
+        v_new = _maximum(vr + acc * dt, 0.0)
+        b = beta[r]
+        yr = vr * math.cos(b) * tan_d[r] / wheelbase
+        cap = friction / _maximum(vr, 0.1)
+        yr = _clip(yr, -cap, cap)
+        a_y = vr * yr
+        x[r] = x[r] + vr * math.cos(psi[r] + b) * dt
+        y[r] = y[r] + vr * math.sin(psi[r] + b) * dt
+        psi[r] = psi[r] + yr * dt
+        acc_roll = ww * (roll_gain * a_y - roll[r]) - zw2 * roll_rate[r]
+        rr = roll_rate[r] + acc_roll * dt
+        roll_rate[r] = rr
+        ro = roll[r] + rr * dt
+        roll[r] = ro
+        sw[r] = sw_new[r]
+        v[r] = v_new
+        yaw_rate[r] = yr
+        ay[r] = a_y
+        rolled[r] = rolled[r] or (active[r] and abs(ro) > rollover)
+
+
+# -- the Stanley tracker ------------------------------------------------------------------------
+@_jit
+def stanley_errors(px, py, wheels, v, j, ax, ay, ux, uy, length, heading, kappa, ff,  # type: ignore[no-untyped-def]
+                   k_gain, soft, last, num, den, partial):
+    """StanleyTracker.steer, part 1: the errors on the current segment (the arguments of
+    numpy's arctan2 into ``num``, ``den``; feed-forward plus heading error into ``partial``);
+    moves ``j`` on where the front axle passed the segment's end."""
+    two_pi = 2.0 * np.pi
+    for r in range(px.size):
+        jr = j[r]
+        wx = px[r] - ax[r, jr]
+        wy = py[r] - ay[r, jr]
+        uxr, uyr = ux[r, jr], uy[r, jr]
+        along = wx * uxr + wy * uyr
+        e = wx * uyr - wy * uxr
+        seg = length[r, jr]
+        tangent = heading[r, jr] + kappa[r, jr] * (_clip(along, 0.0, seg) - 0.5 * seg)
+        heading_err = (tangent - wheels[r] + np.pi) % two_pi - np.pi
+        partial[r] = ff[r, jr] + heading_err
+        num[r] = k_gain * e
+        den[r] = soft + v[r]
+        if along > seg:
+            j[r] = min(jr + 1, last)
+
+
+@_jit
+def stanley_vehicle_errors(x, y, psi, sw, v, lf, ratio, j, ax, ay, ux, uy, length, heading,  # type: ignore[no-untyped-def]
+                           kappa, ff, k_gain, soft, last, num, den, partial):
+    """stanley_errors from the vehicles' state: the front axle (VehicleBatch.front_axle) and
+    the direction it moves in (heading plus road-wheel angle)."""
+    n = x.size
+    px, py, wheels = np.empty(n), np.empty(n), np.empty(n)
+    for r in range(n):
+        px[r] = x[r] + lf * math.cos(psi[r])
+        py[r] = y[r] + lf * math.sin(psi[r])
+        wheels[r] = psi[r] + (sw[r] / ratio) * DEG2RAD
+    stanley_errors(px, py, wheels, v, j, ax, ay, ux, uy, length, heading, kappa, ff, k_gain,
+                   soft, last, num, den, partial)
+
+
+@_jit
+def log_rows(log, ids, active, n_log, t, x, y, steer, speed, throttle, brake, sw, roll,  # type: ignore[no-untyped-def]
+             rolled):
+    """_Batch._log's writes: one row of the 20 Hz log (log: column, trial, sample) for every
+    active row of the batch, in the order of runner.LOG_COLUMNS."""
+    for r in range(ids.size):
+        if not active[r]:
+            continue
+        i = ids[r]
+        k = n_log[i]
+        log[0, i, k] = t
+        log[1, i, k] = x[r]
+        log[2, i, k] = y[r]
+        log[3, i, k] = steer[r]
+        log[4, i, k] = speed[r]
+        log[5, i, k] = throttle[r]
+        log[6, i, k] = brake[r]
+        log[7, i, k] = sw[r]
+        log[8, i, k] = roll[r]
+        log[9, i, k] = 1.0 if rolled[r] else 0.0
+        n_log[i] = k + 1
+
+
+@_jit
+def stanley_command(partial, at2, ratio, out):  # type: ignore[no-untyped-def]
+    """StanleyTracker.steer, part 2 (after numpy's arctan2): steering-wheel degrees."""
+    for r in range(partial.size):
+        out[r] = ((partial[r] + at2[r]) * RAD2DEG) * ratio
+
+
+# -- the FIFO queues ----------------------------------------------------------------------------
+@_jit
+def fifo_receive(arrival, lost, nxt, good, sent, t, sbuf, scur, vbuf, vcur, fresh):  # type: ignore[no-untyped-def]
+    """FifoLink.receive: take in every packet that has arrived by ``t``; copy the newest good
+    one's fields into the current values; ``fresh`` where one came. Returns the next arrival
+    time (inf: none pending)."""
+    cap = arrival.shape[1]
+    limit = t + 1e-9
+    due = np.inf
+    for r in range(nxt.size):
+        k = nxt[r]
+        newest = -1
+        while k < sent and arrival[r, k % cap] <= limit:
+            if not lost[r, k % cap]:
+                newest = k
+            k += 1
+        nxt[r] = k
+        fresh[r] = newest >= 0
+        if newest >= 0:
+            slot = newest % cap
+            good[r] = newest
+            for f in range(sbuf.shape[0]):
+                scur[f, r] = sbuf[f, r, slot]
+            for q in range(vbuf.shape[2]):
+                vcur[r, q] = vbuf[r, slot, q]
+        if k < sent:
+            due = min(due, arrival[r, k % cap])
+    return due
+
+
+@_jit
+def fifo_arrival(t_send, delay, jitter, last, out):  # type: ignore[no-untyped-def]
+    """FifoLink.send's arrival times: send + delay + |jitter|, made monotone (FIFO order).
+    Returns the earliest."""
+    first = np.inf
+    for r in range(delay.size):
+        a = t_send + delay[r] + abs(jitter[r])
+        a = _maximum(a, last[r])
+        out[r] = a
+        last[r] = a
+        first = min(first, a)
+    return first
