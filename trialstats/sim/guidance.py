@@ -227,9 +227,17 @@ def in_window(xs: np.ndarray, ys: np.ndarray, x: np.ndarray, y: np.ndarray, psi:
     ...           np.zeros(1), 32.0).tolist()
     [[True, True, False]]
     """
+    half = 0.5 * side
+    if kernels.ENABLED and xs.ndim == 2:
+        out = np.empty(xs.shape, dtype=bool)
+        xb, yb = np.broadcast_arrays(np.asarray(xs, dtype=float), np.asarray(ys, dtype=float))
+        kernels.in_window(np.ascontiguousarray(xb), np.ascontiguousarray(yb),
+                          np.ascontiguousarray(x, dtype=float),
+                          np.ascontiguousarray(y, dtype=float),
+                          np.ascontiguousarray(psi, dtype=float), half, out)
+        return out
     dx, dy = xs - x[:, None], ys - y[:, None]
     c, s_ = np.cos(psi)[:, None], np.sin(psi)[:, None]
-    half = 0.5 * side
     return (np.abs(dx * c + dy * s_) <= half) & (np.abs(-dx * s_ + dy * c) <= half)
 
 

@@ -133,6 +133,47 @@ def road_project(x, y, s0, iterations, rx, ry, rc, rs, rk, step, n, closed, s_ou
         e_out[p] = (y[p] - cy) * rc[i] - (x[p] - cx) * rs[i]
 
 
+@_jit
+def in_window(xs, ys, x, y, psi, half, out):  # type: ignore[no-untyped-def]
+    """guidance.in_window: path points (n, M) inside the square window about poses (n,)."""
+    for r in range(xs.shape[0]):
+        c, s_ = math.cos(psi[r]), math.sin(psi[r])
+        for q in range(xs.shape[1]):
+            dx, dy = xs[r, q] - x[r], ys[r, q] - y[r]
+            out[r, q] = abs(dx * c + dy * s_) <= half and abs(-dx * s_ + dy * c) <= half
+
+
+@_jit
+def bound_visible(xs, ys, s, e, decay, x, y, psi, half, lim, rx, ry, rc, rs, step, n, closed,  # type: ignore[no-untyped-def]
+                  ox, oy, ooff):
+    """runner._bound_visible after the projection (s, e of every point): the lane prior
+    (``decay``: 1 - exp(-tau / lane_return_s) per point; empty: none), then the points inside
+    the window about the poses moved into ``|e| <= lim`` along the road normal."""
+    lane = decay.size > 0
+    for r in range(xs.shape[0]):
+        c_p, s_p = math.cos(psi[r]), math.sin(psi[r])
+        e0 = e[r, 0]
+        for q in range(xs.shape[1]):
+            i, f = _road_cell(s[r, q], step, n, closed)
+            cx = rx[i] + f * (rx[i + 1] - rx[i])
+            cy = ry[i] + f * (ry[i + 1] - ry[i])
+            c, sn = rc[i], rs[i]
+            eq = e[r, q]
+            if lane:
+                eq = eq - e0 * decay[q]
+            dx, dy = xs[r, q] - x[r], ys[r, q] - y[r]
+            visible = abs(dx * c_p + dy * s_p) <= half and abs(-dx * s_p + dy * c_p) <= half
+            out = visible and abs(eq) > lim
+            e_b = _clip(eq, -lim, lim) if out else eq
+            if lane or out:
+                ox[r, q] = cx - sn * e_b
+                oy[r, q] = cy + c * e_b
+            else:
+                ox[r, q] = xs[r, q]
+                oy[r, q] = ys[r, q]
+            ooff[r, q] = abs(eq) if visible else 0.0
+
+
 # -- the vehicle --------------------------------------------------------------------------------
 @_jit
 def vehicle_actuate(sw_cmd, sw, sw_limit, lag, rate, ratio, sw_new, delta):  # type: ignore[no-untyped-def]
@@ -220,23 +261,24 @@ def stanley_vehicle_errors(x, y, psi, sw, v, lf, ratio, j, ax, ay, ux, uy, lengt
 @_jit
 def log_rows(log, ids, active, n_log, t, x, y, steer, speed, throttle, brake, sw, roll,  # type: ignore[no-untyped-def]
              rolled):
-    """_Batch._log's writes: one row of the 20 Hz log (log: column, trial, sample) for every
-    active row of the batch, in the order of runner.LOG_COLUMNS."""
+    """_Batch._log's writes: one sample of the 20 Hz log (log: trial, sample, column) for
+    every active row of the batch, in the order of runner.LOG_COLUMNS."""
     for r in range(ids.size):
         if not active[r]:
             continue
         i = ids[r]
         k = n_log[i]
-        log[0, i, k] = t
-        log[1, i, k] = x[r]
-        log[2, i, k] = y[r]
-        log[3, i, k] = steer[r]
-        log[4, i, k] = speed[r]
-        log[5, i, k] = throttle[r]
-        log[6, i, k] = brake[r]
-        log[7, i, k] = sw[r]
-        log[8, i, k] = roll[r]
-        log[9, i, k] = 1.0 if rolled[r] else 0.0
+        row = log[i, k]
+        row[0] = t
+        row[1] = x[r]
+        row[2] = y[r]
+        row[3] = steer[r]
+        row[4] = speed[r]
+        row[5] = throttle[r]
+        row[6] = brake[r]
+        row[7] = sw[r]
+        row[8] = roll[r]
+        row[9] = 1.0 if rolled[r] else 0.0
         n_log[i] = k + 1
 
 
@@ -279,11 +321,14 @@ def fifo_receive(arrival, lost, nxt, good, sent, t, sbuf, scur, vbuf, vcur, fres
 
 @_jit
 def fifo_arrival(t_send, delay, jitter, last, out):  # type: ignore[no-untyped-def]
-    """FifoLink.send's arrival times: send + delay + |jitter|, made monotone (FIFO order).
-    Returns the earliest."""
+    """FifoLink.send's arrival times: send + delay (+ |jitter|, if it has a row per queue),
+    made monotone (FIFO order). Returns the earliest."""
     first = np.inf
+    with_jitter = jitter.size == delay.size
     for r in range(delay.size):
-        a = t_send + delay[r] + abs(jitter[r])
+        a = t_send + delay[r]
+        if with_jitter:
+            a = a + abs(jitter[r])
         a = _maximum(a, last[r])
         out[r] = a
         last[r] = a

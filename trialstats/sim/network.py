@@ -23,6 +23,8 @@ import numpy as np
 
 from trialstats.sim import kernels
 
+_NO_JITTER = np.zeros(0)  # the kernel's "no jitter"
+
 
 class FifoLink:
     """A batch of ``n`` FIFO queues carrying packets with the given fields.
@@ -71,9 +73,10 @@ class FifoLink:
         self._rows = np.arange(n)
         self._due = -np.inf  # re-derived at the next receive
 
-    def send(self, t_send: float, delay: np.ndarray, jitter: np.ndarray, lost: np.ndarray,
-             **values: np.ndarray) -> None:
-        """Enqueue one packet per queue; ``|jitter|`` (s) adds to ``delay``."""
+    def send(self, t_send: float, delay: np.ndarray, jitter: np.ndarray | None,
+             lost: np.ndarray | bool, **values: np.ndarray | float) -> None:
+        """Enqueue one packet per queue; ``|jitter|`` (s) adds to ``delay`` (None: no jitter).
+        ``lost`` and the values may be scalars, the same for every queue."""
         k = self.sent
         slot = k % self.capacity
         if self.sent - int(self.next.min()) >= self.capacity:
@@ -81,11 +84,15 @@ class FifoLink:
         if kernels.ENABLED:
             arrival = np.empty(self.n)
             first = kernels.fifo_arrival(t_send, np.ascontiguousarray(delay, dtype=float),
-                                         np.ascontiguousarray(jitter, dtype=float),
+                                         _NO_JITTER if jitter is None
+                                         else np.ascontiguousarray(jitter, dtype=float),
                                          self.last_arrival, arrival)
             self._due = min(self._due, first)
         else:
-            arrival = np.maximum(t_send + delay + np.abs(jitter), self.last_arrival)
+            arrival = t_send + delay
+            if jitter is not None:  # (adding zeros would not change a positive time)
+                arrival = arrival + np.abs(jitter)
+            arrival = np.maximum(arrival, self.last_arrival)
             self.last_arrival = arrival
             self._due = min(self._due, float(arrival.min()))
         self.arrival[:, slot] = arrival

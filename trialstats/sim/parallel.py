@@ -15,14 +15,13 @@ from __future__ import annotations
 
 import math
 import os
-import tempfile
 from pathlib import Path
 
 from trialstats.compute import Compute, default_cores, map_ordered, tick
 from trialstats.protocol import Protocol
 from trialstats.sim.config import SimConfig
 from trialstats.sim.design import Trial, schedule
-from trialstats.sim.runner import simulate_batch
+from trialstats.sim.runner import batch_seconds, simulate_batch
 
 #: trials per batch on a remote scheduler when neither workers nor chunk_size say
 REMOTE_BATCH = 48
@@ -37,8 +36,9 @@ def simulate_to_dir(protocol: Protocol, out: str | os.PathLike[str], participant
     where the batches run; ``jobs`` overrides its workers (default on this machine: up to 2
     processes, each simulating its share as one batch and writing its files; on a dask
     scheduler the workers send the files' bytes back, so no shared file system is needed).
-    The files do not depend on either. A progress bar (trials simulated, then written) goes
-    to stderr on a terminal.
+    The files do not depend on either. A progress bar goes to stderr on a terminal: every
+    batch's simulated seconds as its clock passes them (up to the time limit), then every
+    trial written; with the elapsed time and an ETA.
     """
     from trialstats._atomic import atomic_dir
     from trialstats.sim.writer import write_protocol
@@ -54,8 +54,9 @@ def simulate_to_dir(protocol: Protocol, out: str | os.PathLike[str], participant
         for n_fin, n_roll, files in map_ordered(
                 _simulate_and_write, parts, context=(protocol, cfg, folder), compute=compute,
                 default_workers=min(len(parts), default_cores()), units=lambda _part: 0,
-                total=2 * len(trials),
-                description="simulating, then writing trials", show_progress=show_progress):
+                total=len(parts) * batch_seconds(cfg) + len(trials),
+                description="simulating (s per batch), then writing (trials)",
+                show_progress=show_progress):
             _write_files(Path(work), files)
             counts.append((n_fin, n_roll))
     n_fin, n_roll = (sum(c[i] for c in counts) for i in (0, 1))
@@ -84,22 +85,22 @@ def _simulate_and_write(context: tuple[Protocol, SimConfig, Path | None], trials
                         ) -> tuple[int, int, list[tuple[str, bytes]]]:
     """Simulate one batch and write its files into the folder, or (no folder: a remote
     worker) return them as (name, bytes)."""
-    from trialstats.sim.writer import write_trial
+    from trialstats.sim.writer import trial_files, write_trial
 
     protocol, cfg, folder = context
-    results = simulate_batch(protocol, trials, cfg, progress=tick)
+    results = simulate_batch(protocol, trials, cfg, clock=tick)
     files: list[tuple[str, bytes]] = []
-    with tempfile.TemporaryDirectory(prefix="trialstats-sim-") as tmp:
-        for res in results:
-            write_trial(folder or Path(tmp), res)
-            tick(1)
+    for res in results:
         if folder is None:
-            files = [(p.name, p.read_bytes()) for p in sorted(Path(tmp).iterdir())]
+            files += trial_files(res)
+        else:
+            # atomic_dir's build folder: nobody reads it before it is complete, so the files
+            # need no temporary name and rename of their own
+            write_trial(folder, res, atomic=False)
+        tick(1)
     return (sum(r.finished for r in results), sum(r.rolled_over for r in results), files)
 
 
 def _write_files(folder: Path, files: list[tuple[str, bytes]]) -> None:
-    from trialstats._atomic import atomic_write_bytes
-
-    for name, data in files:
-        atomic_write_bytes(folder / name, data)
+    for name, data in files:  # into atomic_dir's build folder: moved into place when complete
+        (folder / name).write_bytes(data)

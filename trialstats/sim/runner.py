@@ -23,6 +23,7 @@ the received path, the vehicle model).
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import partial
@@ -203,9 +204,10 @@ class _Batch:
         self.lf = cfg.wheelbase_m - cfg.cg_to_rear_m
         # the outputs, indexed by trial
         n_log = self.n_steps // cfg.log_every + 2
-        # (column, trial, sample): one array, so the compiled log writes them all in one call
-        self._log_store = np.zeros((len(LOG_COLUMNS), n, n_log))
-        self.log = {c: self._log_store[i] for i, c in enumerate(LOG_COLUMNS)}
+        # (trial, sample, column): one array, so the compiled log writes a sample's columns
+        # side by side in one call
+        self._log_store = np.zeros((n, n_log, len(LOG_COLUMNS)))
+        self.log = {c: self._log_store[:, :, i] for i, c in enumerate(LOG_COLUMNS)}
         self.n_log = np.zeros(n, dtype=np.int64)
         self.gaze_x = np.full((n, n_ticks, cfg.gaze_per_tick), np.nan, dtype=np.float32)
         self.gaze_y = np.full((n, n_ticks, cfg.gaze_per_tick), np.nan, dtype=np.float32)
@@ -232,12 +234,12 @@ class _Batch:
         t = step * cfg.dt_s
         r, car = self.rows, self.car
         sub = step % cfg.operator_every
+        # (no jitter, no loss: None and False, which the queue takes as zeros for every row)
         jitter = (self.jitter * self.noise.normal("downlink_jitter")[:, sub] if self.jitter
-                  else np.zeros(len(r.ids)))
-        lost = (self.noise.uniform("downlink_loss")[:, sub] < cfg.loss if cfg.loss
-                else np.zeros(len(r.ids), dtype=bool))
+                  else None)
+        lost = self.noise.uniform("downlink_loss")[:, sub] < cfg.loss if cfg.loss else False
         self.down.send(t, r.d_down, jitter, lost, x=car.x, y=car.y, psi=car.psi, v=car.v,
-                       yaw_rate=car.yaw_rate, sw=car.sw, t=np.full(len(r.ids), t))
+                       yaw_rate=car.yaw_rate, sw=car.sw, t=t)
         if step % cfg.operator_every == 0:
             self.station(step // cfg.operator_every, t)
         self.vehicle(t)
@@ -310,10 +312,8 @@ class _Batch:
             fx, fy = self.car.front_axle()
             self.probe.record(k, r.ids, r.guided & r.active & down.has_packet, r.eptgc,
                               t, fx, fy, t_seen, xs, ys)
-        lost = (self.noise.uniform("uplink_loss")[:, 0] < cfg.loss if cfg.loss
-                else np.zeros(len(r.ids), dtype=bool))
-        jitter = (self.jitter * self.noise.normal("uplink_jitter")[:, 0] if self.jitter
-                  else np.zeros(len(r.ids)))
+        lost = self.noise.uniform("uplink_loss")[:, 0] < cfg.loss if cfg.loss else False
+        jitter = self.jitter * self.noise.normal("uplink_jitter")[:, 0] if self.jitter else None
         self.up.send(t, r.d_up, jitter, lost, steer=steer, throttle=throttle, brake=brake,
                      t_seen=t_seen, traj=np.stack([xs, ys], axis=-1))
 
@@ -399,10 +399,14 @@ class _Batch:
 def simulate_batch(protocol: Protocol, trials: list[Trial], cfg: SimConfig | None = None,
                    route: Route | None = None,
                    progress: Callable[[int], None] | None = None,
-                   probe: PredictionProbe | None = None) -> list[TrialResult]:
+                   probe: PredictionProbe | None = None,
+                   clock: Callable[[int], None] | None = None) -> list[TrialResult]:
     """Simulate ``trials`` together; returns each trial's 20 Hz log and 90 Hz gaze.
 
-    ``progress`` is called with the number of trials that have just ended. ``probe`` (a
+    ``progress`` is called with the number of trials that have just ended; ``clock`` with 1
+    for every whole second of simulated time the batch has run, and once more with the
+    seconds left when it ends before the time limit, so its calls sum to
+    :func:`batch_seconds` (a progress bar that moves during the run). ``probe`` (a
     :class:`~trialstats.sim.probe.PredictionProbe`) records the predicted paths and the path
     driven, for measuring the predictor's error; it changes nothing in the simulation.
     """
@@ -411,13 +415,24 @@ def simulate_batch(protocol: Protocol, trials: list[Trial], cfg: SimConfig | Non
     if not trials:
         return []
     batch = _Batch(protocol, trials, cfg, route, probe)
+    per_second, seconds, told = round(1.0 / cfg.dt_s), batch_seconds(cfg), 0
     for step in range(batch.n_steps + 1):
+        if clock is not None and step and step % per_second == 0 and told < seconds:
+            clock(1)
+            told += 1
         if not batch.step(step, progress):
             break
     else:  # no break: the time limit ends the trials still running (each counted once)
         if progress is not None:
             progress(int(batch.rows.active.sum()))
+    if clock is not None and told < seconds:
+        clock(seconds - told)
     return batch.results()
+
+
+def batch_seconds(cfg: SimConfig) -> int:
+    """The whole seconds of simulated time a batch reports to ``clock`` (the time limit)."""
+    return math.ceil(cfg.time_limit_s)
 
 
 def _bound_visible(road: RoadTable, xs: np.ndarray, ys: np.ndarray, s_guess: np.ndarray,
@@ -433,10 +448,21 @@ def _bound_visible(road: RoadTable, xs: np.ndarray, ys: np.ndarray, s_guess: np.
     lane prior's shift along the normal is :func:`lane_return`'s, applied in the road frame.
     """
     s, e = road.project(xs, ys, s_guess, iterations=4)
+    lane = taus is not None and cfg.lane_return_s > 0
+    decay = (1.0 - np.exp(-taus / cfg.lane_return_s)) if lane else np.zeros(0)
+    if kernels.ENABLED:  # the rest in one compiled loop (the same bits)
+        out_x, out_y, off = np.empty(e.shape), np.empty(e.shape), np.empty(e.shape)
+        kernels.bound_visible(np.ascontiguousarray(xs), np.ascontiguousarray(ys), s, e, decay,
+                              np.ascontiguousarray(pose["x"]), np.ascontiguousarray(pose["y"]),
+                              np.ascontiguousarray(pose["psi"]), 0.5 * cfg.lidar_window_m,
+                              0.5 * road.width_m - cfg.road_margin_m, road.x, road.y,
+                              road.cos_h, road.sin_h, road.step, road.n, road.closed, out_x,
+                              out_y, off)
+        return out_x, out_y, off
     cx, cy, c, sn, _ = road.frame(s)
     moved = np.zeros(e.shape, dtype=bool)
-    if taus is not None and cfg.lane_return_s > 0:
-        e = e - e[:, :1] * (1.0 - np.exp(-taus / cfg.lane_return_s))[None, :]
+    if lane:
+        e = e - e[:, :1] * decay[None, :]
         moved[:] = True
     lim = 0.5 * road.width_m - cfg.road_margin_m
     visible = in_window(xs, ys, pose["x"], pose["y"], pose["psi"], cfg.lidar_window_m)

@@ -72,14 +72,23 @@ def sidecar(result: TrialResult) -> dict[str, object]:
             "repetition": tr.repetition, "trial_order": tr.order, "sim_seed": tr.seed}
 
 
-def write_trial(folder: Path, result: TrialResult) -> None:
-    """Write one trial's three files into ``folder`` (each atomically)."""
+def trial_files(result: TrialResult) -> list[tuple[str, bytes]]:
+    """One trial's three files as (name, bytes): the log, the sidecar, the gaze."""
     stem = result.trial.stem
-    atomic_write_bytes(folder / f"{stem}.parquet", _parquet_bytes(log_columns(result.log)))
-    atomic_write_text(folder / f"{stem}.json",
-                      json.dumps(sidecar(result), indent=2) + "\n")
-    atomic_write_bytes(folder / f"{stem}.gaze.parquet",
-                       _parquet_bytes(gaze_columns(result.gaze)))
+    return [(f"{stem}.parquet", _parquet_bytes(log_columns(result.log))),
+            (f"{stem}.json", (json.dumps(sidecar(result), indent=2) + "\n").encode("utf-8")),
+            (f"{stem}.gaze.parquet", _parquet_bytes(gaze_columns(result.gaze)))]
+
+
+def write_trial(folder: Path, result: TrialResult, *, atomic: bool = True) -> None:
+    """Write one trial's three files into ``folder`` (each atomically, unless ``atomic`` is
+    False: for a folder nobody reads yet, such as the one :func:`~trialstats._atomic.atomic_dir`
+    builds, where a temporary file and a rename per file would only cost time)."""
+    for name, data in trial_files(result):
+        if atomic:
+            atomic_write_bytes(folder / name, data)
+        else:
+            (folder / name).write_bytes(data)
 
 
 def write_protocol(folder: Path, protocol: Protocol) -> None:
