@@ -1,7 +1,9 @@
-"""The SHA-256 of every file of a few small simulated studies, to check a change keeps the bytes.
+"""The SHA-256 of every file of a few small simulated studies, to check a change keeps the outputs.
 
-A speed change to the simulator must keep its seeded outputs byte-identical (or say so and
-document the change of the stream). Run this with the code *before* the change to write the
+A speed change to the simulator must keep its seeded outputs (or say so and document the
+change of the stream). Per file two hashes: of its bytes, and of its content (a Parquet file's
+column names, types and values, a sidecar's bytes), which a change of the Parquet encoding
+alone (e.g. the zstd level) keeps. Run this with the code *before* the change to write the
 reference, and with the code after it to compare::
 
     PYTHONPATH=/path/to/old/tree python benchmarks/sim_hashes.py --write hashes.json
@@ -22,6 +24,8 @@ import sys
 import tempfile
 from pathlib import Path
 
+import pyarrow.parquet as pq
+
 from trialstats.protocol import bundled_protocol_path, load_protocol
 from trialstats.sim import simulate_to_dir
 
@@ -32,8 +36,22 @@ CASES = {
 }
 
 
-def hashes(jobs: int = 1) -> dict[str, dict[str, str]]:
-    """Case -> file name -> SHA-256 of the files ``simulate_to_dir`` writes."""
+def content_hash(path: Path) -> str:
+    """SHA-256 of a file's content: a Parquet table's names, types and values; else bytes."""
+    if path.suffix != ".parquet":
+        return hashlib.sha256(path.read_bytes()).hexdigest()
+    h = hashlib.sha256()
+    table = pq.read_table(path)
+    for name, col in zip(table.column_names, table.columns, strict=True):
+        arr = col.to_numpy()
+        h.update(f"{name}:{arr.dtype.str}:{len(arr)};".encode())
+        h.update(arr.tobytes())
+    return h.hexdigest()
+
+
+def hashes(jobs: int = 1) -> dict[str, dict[str, list[str]]]:
+    """Case -> file name -> [SHA-256 of the bytes, of the content] of the files
+    ``simulate_to_dir`` writes."""
     base = bundled_protocol_path().read_text()
     out: dict[str, dict[str, str]] = {}
     with tempfile.TemporaryDirectory(prefix="sim_hashes_") as tmp:
@@ -44,7 +62,7 @@ def hashes(jobs: int = 1) -> dict[str, dict[str, str]]:
             folder = Path(tmp) / case
             simulate_to_dir(proto, folder, participants=participants, repetitions=1,
                             seed=seed, jobs=jobs, show_progress=False)
-            out[case] = {p.name: hashlib.sha256(p.read_bytes()).hexdigest()
+            out[case] = {p.name: [hashlib.sha256(p.read_bytes()).hexdigest(), content_hash(p)]
                          for p in sorted(folder.iterdir()) if p.name != "protocol.toml"}
     return out
 
@@ -64,13 +82,15 @@ def main() -> int:
     ref = json.loads(args.check.read_text())
     bad = 0
     for case, files in ref.items():
-        diff = sorted(n for n in files.keys() | now.get(case, {}).keys()
-                      if files.get(n) != now.get(case, {}).get(n))
-        bad += len(diff)
-        print(f"{case}: {len(files)} files, {len(diff)} differ"
-              + (f" (e.g. {', '.join(diff[:4])})" if diff else ""))
+        got = now.get(case, {})
+        names = sorted(files.keys() | got.keys())
+        content = [n for n in names if n not in files or n not in got
+                   or files[n][1] != got[n][1]]
+        raw = [n for n in names if n not in files or n not in got or files[n][0] != got[n][0]]
+        bad += len(content)
+        print(f"{case}: {len(files)} files, {len(content)} differ in content, {len(raw)} in bytes"
+              + (f" (e.g. {', '.join(content[:4])})" if content else ""))
     return 1 if bad else 0
-
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -11,6 +12,8 @@ import pytest
 from trialstats.cli import main
 from trialstats.logs import discover_trials, gaze_path, read_gaze, read_log, read_sidecar
 from trialstats.protocol import bundled_protocol_path, load_protocol
+from trialstats.sim import simulate_to_dir
+from trialstats.sim.config import SimConfig
 from trialstats.sim.design import schedule
 from trialstats.sim.runner import simulate_batch
 
@@ -218,3 +221,48 @@ def test_progress_counts_every_trial_once(tmp_path) -> None:
     results = simulate_batch(proto, trials, progress=ended.append)
     assert 0 < sum(r.rolled_over for r in results) < len(trials)
     assert sum(ended) == len(trials)
+
+
+def test_the_progress_clock_moves_while_a_batch_runs() -> None:
+    # simulate's bar counts a batch's simulated seconds as they pass (trials end only late
+    # in a run): 1 per second, and the seconds left when the batch ends early
+    proto = load_protocol(bundled_protocol_path())
+    cfg = dataclasses.replace(SimConfig.from_protocol(proto), time_limit_s=6.5)
+    trials = schedule(proto, 1, 1, seed=0)[:3]
+    ticks: list[int] = []
+    simulate_batch(proto, trials, cfg, clock=ticks.append)
+    assert ticks == [1] * 7  # 6 whole seconds, then the last half second
+    ticks = []
+    simulate_batch(proto, trials, dataclasses.replace(cfg, rollover_roll_deg=0.01),
+                   clock=ticks.append)  # every trial rolls over within the first second
+    assert sum(ticks) == 7 and ticks[-1] > 1
+
+
+@pytest.mark.parametrize("jobs", [1, 2])
+def test_the_bar_moves_per_simulated_second_then_per_trial_written(monkeypatch, tmp_path,
+                                                                   quick_protocol,
+                                                                   jobs) -> None:
+    import trialstats._progress as prog
+
+    seen: list[int] = []
+    totals: list[int] = []
+
+    class Bar:
+        def __enter__(self):
+            return seen.append
+
+        def __exit__(self, *exc):
+            return False
+
+    def bar(total, description=""):
+        totals.append(total)
+        return Bar()
+
+    monkeypatch.setattr(prog, "progress_bar", bar)
+    simulate_to_dir(load_protocol(quick_protocol), tmp_path / "logs", participants=1,
+                    repetitions=1, seed=3, jobs=jobs, show_progress=True)
+    # 12 s per batch (the quick protocol's time limit) and 16 trials written
+    assert totals == [jobs * 12 + 16]
+    assert seen == sorted(seen) and seen[-1] == totals[0]
+    if jobs == 1:  # in this process every count is seen: each second of the batch
+        assert seen[:12] == list(range(1, 13))

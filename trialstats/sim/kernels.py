@@ -48,14 +48,14 @@ DEG2RAD = math.pi / 180.0  # numpy's radians(x) is x * (pi / 180), bit for bit
 RAD2DEG = 180.0 / math.pi  # and degrees(x) is x * (180 / pi)
 
 
-def _jit(func):  # type: ignore[no-untyped-def]
+def _jit(func):
     if numba is None:  # pragma: no cover
         return func
     return numba.njit(cache=True, nogil=True, error_model="numpy")(func)
 
 
 @_jit
-def _clip(a, lo, hi):  # type: ignore[no-untyped-def]
+def _clip(a, lo, hi):
     """numpy's clip for one float: NaN stays NaN, then max(a, lo), then min(., hi)."""
     if a != a:
         return a
@@ -64,14 +64,14 @@ def _clip(a, lo, hi):  # type: ignore[no-untyped-def]
 
 
 @_jit
-def _maximum(a, b):  # type: ignore[no-untyped-def]
+def _maximum(a, b):
     """numpy's maximum for floats: NaN propagates."""
     return a if (a >= b or a != a) else b
 
 
 # -- the road table -----------------------------------------------------------------------------
 @_jit
-def _road_cell(s, step, n, closed):  # type: ignore[no-untyped-def]
+def _road_cell(s, step, n, closed):
     """RoadTable._index for one arc length: the cell and the fraction within it."""
     u = s / step
     if closed:
@@ -90,7 +90,7 @@ def _road_cell(s, step, n, closed):  # type: ignore[no-untyped-def]
 
 
 @_jit
-def road_frame(s, rx, ry, rc, rs, rk, step, n, closed, ox, oy, oc, osn, ok):  # type: ignore[no-untyped-def]
+def road_frame(s, rx, ry, rc, rs, rk, step, n, closed, ox, oy, oc, osn, ok):
     """RoadTable.frame over a flat array ``s``, into the output arrays."""
     for p in range(s.size):
         i, f = _road_cell(s[p], step, n, closed)
@@ -102,14 +102,14 @@ def road_frame(s, rx, ry, rc, rs, rk, step, n, closed, ox, oy, oc, osn, ok):  # 
 
 
 @_jit
-def road_curvature(s, rk, step, n, closed, out):  # type: ignore[no-untyped-def]
+def road_curvature(s, rk, step, n, closed, out):
     for p in range(s.size):
         i, _ = _road_cell(s[p], step, n, closed)
         out[p] = rk[i]
 
 
 @_jit
-def road_project(x, y, s0, iterations, rx, ry, rc, rs, rk, step, n, closed, s_out, e_out):  # type: ignore[no-untyped-def]
+def road_project(x, y, s0, iterations, rx, ry, rc, rs, rk, step, n, closed, s_out, e_out):
     """RoadTable.project over flat arrays: Newton steps on the along-track offset.
 
     (Points in the inner loop: their chains of dependent operations interleave.)"""
@@ -134,7 +134,7 @@ def road_project(x, y, s0, iterations, rx, ry, rc, rs, rk, step, n, closed, s_ou
 
 
 @_jit
-def in_window(xs, ys, x, y, psi, half, out):  # type: ignore[no-untyped-def]
+def in_window(xs, ys, x, y, psi, half, out):
     """guidance.in_window: path points (n, M) inside the square window about poses (n,)."""
     for r in range(xs.shape[0]):
         c, s_ = math.cos(psi[r]), math.sin(psi[r])
@@ -144,7 +144,7 @@ def in_window(xs, ys, x, y, psi, half, out):  # type: ignore[no-untyped-def]
 
 
 @_jit
-def bound_visible(xs, ys, s, e, decay, x, y, psi, half, lim, rx, ry, rc, rs, step, n, closed,  # type: ignore[no-untyped-def]
+def bound_visible(xs, ys, s, e, decay, x, y, psi, half, lim, rx, ry, rc, rs, step, n, closed,
                   ox, oy, ooff):
     """runner._bound_visible after the projection (s, e of every point): the lane prior
     (``decay``: 1 - exp(-tau / lane_return_s) per point; empty: none), then the points inside
@@ -176,7 +176,7 @@ def bound_visible(xs, ys, s, e, decay, x, y, psi, half, lim, rx, ry, rc, rs, ste
 
 # -- the vehicle --------------------------------------------------------------------------------
 @_jit
-def vehicle_actuate(sw_cmd, sw, sw_limit, lag, rate, ratio, sw_new, delta):  # type: ignore[no-untyped-def]
+def vehicle_actuate(sw_cmd, sw, sw_limit, lag, rate, ratio, sw_new, delta):
     """VehicleBatch.step, part 1: the actuator (lag, rate limit) and the road-wheel angle."""
     for r in range(sw.size):
         target = _clip(sw_cmd[r], -sw_limit, sw_limit)
@@ -187,7 +187,7 @@ def vehicle_actuate(sw_cmd, sw, sw_limit, lag, rate, ratio, sw_new, delta):  # t
 
 
 @_jit
-def vehicle_integrate(x, y, psi, v, sw, ay, roll, roll_rate, yaw_rate, rolled, sw_new, tan_d,  # type: ignore[no-untyped-def]
+def vehicle_integrate(x, y, psi, v, sw, ay, roll, roll_rate, yaw_rate, rolled, sw_new, tan_d,
                       beta, throttle, brake, active, accel_max, brake_max, drag, rolling, dt,
                       wheelbase, friction, w, z, roll_gain, rollover):
     """VehicleBatch.step, part 2 (after numpy's tan and arctan): the state, in place."""
@@ -220,7 +220,7 @@ def vehicle_integrate(x, y, psi, v, sw, ay, roll, roll_rate, yaw_rate, rolled, s
 
 # -- the Stanley tracker ------------------------------------------------------------------------
 @_jit
-def stanley_errors(px, py, wheels, v, j, ax, ay, ux, uy, length, heading, kappa, ff,  # type: ignore[no-untyped-def]
+def stanley_errors(px, py, wheels, v, j, ax, ay, ux, uy, length, heading, kappa, ff,
                    k_gain, soft, last, num, den, partial):
     """StanleyTracker.steer, part 1: the errors on the current segment (the arguments of
     numpy's arctan2 into ``num``, ``den``; feed-forward plus heading error into ``partial``);
@@ -244,7 +244,7 @@ def stanley_errors(px, py, wheels, v, j, ax, ay, ux, uy, length, heading, kappa,
 
 
 @_jit
-def stanley_vehicle_errors(x, y, psi, sw, v, lf, ratio, j, ax, ay, ux, uy, length, heading,  # type: ignore[no-untyped-def]
+def stanley_vehicle_errors(x, y, psi, sw, v, lf, ratio, j, ax, ay, ux, uy, length, heading,
                            kappa, ff, k_gain, soft, last, num, den, partial):
     """stanley_errors from the vehicles' state: the front axle (VehicleBatch.front_axle) and
     the direction it moves in (heading plus road-wheel angle)."""
@@ -259,7 +259,7 @@ def stanley_vehicle_errors(x, y, psi, sw, v, lf, ratio, j, ax, ay, ux, uy, lengt
 
 
 @_jit
-def log_rows(log, ids, active, n_log, t, x, y, steer, speed, throttle, brake, sw, roll,  # type: ignore[no-untyped-def]
+def log_rows(log, ids, active, n_log, t, x, y, steer, speed, throttle, brake, sw, roll,
              rolled):
     """_Batch._log's writes: one sample of the 20 Hz log (log: trial, sample, column) for
     every active row of the batch, in the order of runner.LOG_COLUMNS."""
@@ -283,7 +283,7 @@ def log_rows(log, ids, active, n_log, t, x, y, steer, speed, throttle, brake, sw
 
 
 @_jit
-def stanley_command(partial, at2, ratio, out):  # type: ignore[no-untyped-def]
+def stanley_command(partial, at2, ratio, out):
     """StanleyTracker.steer, part 2 (after numpy's arctan2): steering-wheel degrees."""
     for r in range(partial.size):
         out[r] = ((partial[r] + at2[r]) * RAD2DEG) * ratio
@@ -291,7 +291,7 @@ def stanley_command(partial, at2, ratio, out):  # type: ignore[no-untyped-def]
 
 # -- the FIFO queues ----------------------------------------------------------------------------
 @_jit
-def fifo_receive(arrival, lost, nxt, good, sent, t, sbuf, scur, vbuf, vcur, fresh):  # type: ignore[no-untyped-def]
+def fifo_receive(arrival, lost, nxt, good, sent, t, sbuf, scur, vbuf, vcur, fresh):
     """FifoLink.receive: take in every packet that has arrived by ``t``; copy the newest good
     one's fields into the current values; ``fresh`` where one came. Returns the next arrival
     time (inf: none pending)."""
@@ -320,7 +320,7 @@ def fifo_receive(arrival, lost, nxt, good, sent, t, sbuf, scur, vbuf, vcur, fres
 
 
 @_jit
-def fifo_arrival(t_send, delay, jitter, last, out):  # type: ignore[no-untyped-def]
+def fifo_arrival(t_send, delay, jitter, last, out):
     """FifoLink.send's arrival times: send + delay (+ |jitter|, if it has a row per queue),
     made monotone (FIFO order). Returns the earliest."""
     first = np.inf

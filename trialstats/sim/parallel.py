@@ -13,6 +13,7 @@ own seed, so the files do not depend on the batches, the scheduler or the number
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 from pathlib import Path
@@ -47,6 +48,8 @@ def simulate_to_dir(protocol: Protocol, out: str | os.PathLike[str], participant
     trials = schedule(protocol, participants, repetitions, seed)
     compute = (compute or protocol.compute).but(workers=jobs)
     parts = _batches(trials, compute)
+    if compute.is_local:
+        _warm_up(protocol, cfg, trials)
     with atomic_dir(out) as work:
         write_protocol(work, protocol)
         folder = Path(work) if compute.is_local else None
@@ -62,6 +65,18 @@ def simulate_to_dir(protocol: Protocol, out: str | os.PathLike[str], participant
     n_fin, n_roll = (sum(c[i] for c in counts) for i in (0, 1))
     return (f"simulated {len(trials)} trials ({n_fin} finished, {n_roll} rolled over, "
             f"{len(trials) - n_fin - n_roll} unfinished) into {out}")
+
+
+def _warm_up(protocol: Protocol, cfg: SimConfig, trials: list[Trial]) -> None:
+    """Load (or, the first time on a machine, compile) the numba kernels in this process, so
+    that the forked workers inherit them instead of each loading them again."""
+    from trialstats.sim import kernels
+
+    if not kernels.ENABLED or not trials:
+        return
+    # a guided trial (every kernel, the tracker's included) and the shortest possible run
+    guided = sorted((t for t in trials if t.method != "DC"), key=lambda t: t.delay_ms)
+    simulate_batch(protocol, (guided or trials)[:1], dataclasses.replace(cfg, time_limit_s=0.5))
 
 
 def _batches(trials: list[Trial], compute: Compute) -> list[list[Trial]]:

@@ -30,13 +30,16 @@ LOG_DECIMALS = {"x": 2, "y": 2, "steer": 1, "speed": 2, "throttle": 2, "brake": 
 GAZE_DECIMALS = 3
 #: columns with few distinct values: dictionary encoding beats byte-stream-split there
 DICTIONARY = ("throttle", "brake", "roll", "gaze_x", "gaze_y")
+#: zstd's own default level: level 12 made the files 2.7 % smaller but took 2.8 times as long
+#: (writing was a quarter of ``trialstats simulate``'s time)
+ZSTD_LEVEL = 3
 
 
 def _parquet_bytes(columns: dict[str, np.ndarray]) -> bytes:
     table = pa.table(columns)
     buf = io.BytesIO()
     floats = [k for k, v in columns.items() if np.asarray(v).dtype.kind == "f"]
-    pq.write_table(table, buf, compression="zstd", compression_level=12,
+    pq.write_table(table, buf, compression="zstd", compression_level=ZSTD_LEVEL,
                    use_dictionary=[k for k in columns if k in DICTIONARY] or False,
                    use_byte_stream_split=[k for k in floats if k not in DICTIONARY] or False,
                    write_statistics=False, store_schema=False)
