@@ -1,24 +1,32 @@
-"""Benchmark: simulating the study's design (432 trials) against simpler ways of doing it.
+"""Benchmark: simulating the study's design (432 trials), compiled kernels against the numpy code.
 
-Times, in the same run on this machine:
+Times, in the same run on this machine, each the best of ``--repeat`` runs, as wall time and as
+CPU seconds (the command's own and its workers'; on a shared machine the CPU seconds are
+inflated much less by other jobs than the wall time):
 
-* the command: ``trialstats simulate --out DIR`` as a fresh process (imports, schedule, the
-  batch simulation over two processes, writing 3 x 432 files), default ``--jobs``;
-* the same with ``--jobs 1`` (one batch of 432 trials in one process);
-* in this process: one batch of all 432 trials (simulation only, no files);
-* baseline: the same trials one at a time (the loop a non-vectorized simulator runs), timed on
-  a sample of 12 trials and scaled to 432;
-* the cost of writing the files alone, and the size of the files written.
+* the command: ``trialstats simulate --out DIR`` as a fresh process (imports, schedule, two
+  worker processes each simulating and writing its half, 3 x 432 files), with numba, its
+  kernels cached (the usual run) and once with an empty cache (the first run on a machine:
+  compilation included);
+* the same with ``TRIALSTATS_NUMBA=0``: the numpy code the kernels replace (the baseline: the
+  simulator before the kernels, and what runs without numba; the same files);
+* ``--against TREE``: the same command from another source tree (``PYTHONPATH=TREE``), for
+  example a checkout of an earlier release;
+* ``--jobs 1``, with and without numba;
+* in this process: one batch of all 432 trials (simulation only), with and without numba, and
+  writing the 1,296 files alone.
 
 The figure is trial-steps per second: 100 Hz vehicle steps summed over the trials, as simulated
-(each trial runs until it ends). Goal (issue 4): the design in at most 10 s. Usage::
+(each trial runs until it ends). Goal (issue 17): the design in at most 4 s. Usage::
 
-    python benchmarks/bench_sim.py [--sample 12]
+    python benchmarks/bench_sim.py [--repeat 3] [--against TREE]
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import resource
 import shutil
 import subprocess
 import sys
@@ -27,6 +35,7 @@ import time
 from pathlib import Path
 
 from trialstats.protocol import bundled_protocol_path, load_protocol
+from trialstats.sim import kernels
 from trialstats.sim.config import SimConfig
 from trialstats.sim.design import schedule
 from trialstats.sim.runner import simulate_batch
@@ -37,62 +46,97 @@ def _steps(results) -> int:
     return sum(round(r.log["t"][-1] / SimConfig.dt_s) for r in results)
 
 
-def _sizes(folder: Path) -> tuple[int, int]:
-    """Bytes of all files in ``folder`` and of the gaze files among them."""
-    files = [p for p in folder.iterdir() if p.is_file()]
-    return (sum(p.stat().st_size for p in files),
-            sum(p.stat().st_size for p in files if p.name.endswith(".gaze.parquet")))
+def _children_cpu() -> float:
+    use = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return use.ru_utime + use.ru_stime
+
+
+def _command(out: Path, jobs: int | None, env: dict[str, str], repeat: int
+             ) -> tuple[float, float]:
+    """Best wall time and the CPU seconds of that run, of ``trialstats simulate``."""
+    cmd = [sys.executable, "-m", "trialstats.cli", "simulate", "--out", str(out)]
+    if jobs:
+        cmd += ["--jobs", str(jobs)]
+    best = (float("inf"), 0.0)
+    for _ in range(repeat):
+        c0, t0 = _children_cpu(), time.perf_counter()
+        subprocess.run(cmd, check=True, capture_output=True, env=env)
+        best = min(best, (time.perf_counter() - t0, _children_cpu() - c0))
+    return best
+
+
+def _in_process(func, repeat: int) -> tuple[float, float, object]:
+    best = (float("inf"), 0.0, None)
+    for _ in range(repeat):
+        c0, t0 = time.process_time(), time.perf_counter()
+        value = func()
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+        if wall < best[0]:
+            best = (wall, cpu, value)
+    return best
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--sample", type=int, default=12,
-                        help="trials simulated one at a time for the baseline (default 12)")
+    parser.add_argument("--repeat", type=int, default=3, help="runs per row (best counts)")
+    parser.add_argument("--against", type=Path, help="also time this source tree's command")
     args = parser.parse_args()
+    if not kernels.ENABLED:
+        sys.exit("bench_sim.py compares the numba kernels with the numpy code: install numba")
     proto = load_protocol(bundled_protocol_path())
     cfg = SimConfig.from_protocol(proto)
     trials = schedule(proto, 9, 3, seed=0)
     work = Path(tempfile.mkdtemp(prefix="bench_sim_"))
-    rows = []
+    env = dict(os.environ)
+    numpy_env = {**env, "TRIALSTATS_NUMBA": "0"}
+    load_before = os.getloadavg()
+    rows: list[tuple[str, float, float]] = []
     try:
-        for jobs in (None, 1):
-            cmd = [sys.executable, "-m", "trialstats.cli", "simulate", "--out",
-                   str(work / "logs")]
-            if jobs:
-                cmd += ["--jobs", str(jobs)]
-            t0 = time.perf_counter()
-            subprocess.run(cmd, check=True, capture_output=True)
-            rows.append((f"trialstats simulate{' --jobs 1' if jobs else ''}",
-                         time.perf_counter() - t0))
-        t0 = time.perf_counter()
-        results = simulate_batch(proto, trials, cfg)
-        batch_s = time.perf_counter() - t0
+        out = work / "logs"
+        _command(out, None, env, 1)  # the kernels compiled and cached, if they were not yet
+        rows.append(("`trialstats simulate`, numba", *_command(out, None, env, args.repeat)))
+        cold = {**env, "NUMBA_CACHE_DIR": str(work / "empty-cache")}
+        rows.append(("`trialstats simulate`, numba, empty cache (compiles)",
+                     *_command(out, None, cold, 1)))
+        rows.append(("`trialstats simulate`, numpy (baseline)",
+                     *_command(out, None, numpy_env, args.repeat)))
+        if args.against:
+            tree = {**env, "PYTHONPATH": str(args.against.resolve())}
+            rows.append((f"`trialstats simulate` from {args.against.name}",
+                         *_command(out, None, tree, args.repeat)))
+        rows.append(("`trialstats simulate --jobs 1`, numba", *_command(out, 1, env, 1)))
+        rows.append(("`trialstats simulate --jobs 1`, numpy", *_command(out, 1, numpy_env, 1)))
+        wall, cpu, results = _in_process(lambda: simulate_batch(proto, trials, cfg), 1)
+        rows.append(("one batch of 432 in-process, numba, no files", wall, cpu))
+        kernels.ENABLED = False
+        try:
+            wall, cpu, _ = _in_process(lambda: simulate_batch(proto, trials, cfg), 1)
+        finally:
+            kernels.ENABLED = True
+        rows.append(("one batch of 432 in-process, numpy, no files", wall, cpu))
         steps = _steps(results)
-        rows.append(("one batch of 432, no files", batch_s))
-        t0 = time.perf_counter()
-        out = work / "write"
-        out.mkdir()
-        for res in results:
-            write_trial(out, res)
-        rows.append(("writing the 1296 files only", time.perf_counter() - t0))
-        sizes = _sizes(out)
-        sample = trials[:: max(1, len(trials) // args.sample)][: args.sample]
-        t0 = time.perf_counter()
-        alone = [simulate_batch(proto, [t], cfg)[0] for t in sample]
-        one_s = time.perf_counter() - t0
-        scaled = one_s * steps / max(_steps(alone), 1)
-        rows.append((f"one trial at a time (baseline; {len(sample)} timed, scaled)", scaled))
+
+        def write_all() -> None:
+            folder = Path(tempfile.mkdtemp(dir=work))
+            for res in results:
+                write_trial(folder, res, atomic=False)
+
+        wall, cpu, _ = _in_process(write_all, args.repeat)
+        rows.append(("writing the 1,296 files only", wall, cpu))
     finally:
         shutil.rmtree(work, ignore_errors=True)
-    base = rows[-1][1]
+    load_after = os.getloadavg()
+    base = next(r for r in rows if "(baseline)" in r[0])
+    print(f"Python {sys.version.split()[0]}, {os.cpu_count()} cores, best of {args.repeat}; "
+          f"load average {load_before[0]:.1f} before, {load_after[0]:.1f} after")
     print(f"design: 432 trials, {steps:,} trial-steps at 100 Hz")
-    print(f"{'run':58s} {'seconds':>8s} {'trial-steps/s':>14s} {'x baseline':>10s}")
-    for name, sec in rows:
-        rate = steps / sec if "writing" not in name else float("nan")
-        print(f"{name:58s} {sec:8.2f} {rate:14,.0f} {base / sec:10.1f}")
-    total, gaze = sizes
-    print(f"files: {total / 1e6:.1f} MB ({total / len(trials) / 1e3:.0f} KB per trial, "
-          f"{gaze / total:.0%} of it gaze)")
+    print(f"{'run':56s} {'wall s':>7s} {'CPU s':>7s} {'trial-steps/s':>14s} "
+          f"{'x numpy':>8s} {'x numpy CPU':>11s}")
+    for name, wall, cpu in rows:
+        writing = name.startswith("writing")
+        rate = f"{steps / wall:14,.0f}" if not writing else f"{'':14s}"
+        ratio = f"{base[1] / wall:8.2f} {base[2] / cpu:11.2f}" if not writing else ""
+        print(f"{name:56s} {wall:7.2f} {cpu:7.2f} {rate} {ratio}")
 
 
 if __name__ == "__main__":

@@ -283,6 +283,25 @@ class StanleyTracker:
         ``first`` is the truncation: the segment that holds the path's time stamp "now" (the
         first ``t_d`` of the path is already past). The path is not moved: Stanley measures the
         vehicle's real error against it."""
+        self.load_xy(rows, paths[..., 0], paths[..., 1], first)
+
+    def load_xy(self, rows: np.ndarray, xs: np.ndarray, ys: np.ndarray,
+                first: np.ndarray) -> None:
+        """:meth:`load` with the paths' x and y apart, (rows, m) each."""
+        if kernels.ENABLED:
+            xs, ys = np.ascontiguousarray(xs, dtype=float), np.ascontiguousarray(ys, dtype=float)
+            shape = (len(rows), self.m - 1)
+            dx, dy, seg = np.empty(shape), np.empty(shape), np.empty(shape)
+            kernels.path_segments(xs, ys, dx, dy, seg)
+            lk = np.empty(shape)
+            kernels.path_load(np.ascontiguousarray(rows, dtype=np.int64), xs, ys, dx, dy, seg,
+                              np.arctan2(dy, dx), np.ascontiguousarray(first, dtype=np.int64),
+                              max_curvature(self.cfg), self.cfg.wheelbase_m, self.ax, self.ay,
+                              self.ux, self.uy, self.length, self.heading, self.kappa, self.j,
+                              lk)
+            self.ff[rows] = np.arcsin(lk)
+            return
+        paths = np.stack([xs, ys], axis=-1)
         d = np.diff(paths, axis=1)
         seg = np.maximum(np.hypot(d[..., 0], d[..., 1]), 1e-6)
         h = np.unwrap(np.arctan2(d[..., 1], d[..., 0]), axis=1)

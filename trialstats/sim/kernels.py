@@ -283,6 +283,65 @@ def log_rows(log, ids, active, n_log, t, x, y, steer, speed, throttle, brake, sw
 
 
 @_jit
+def path_segments(xs, ys, dx, dy, seg):
+    """StanleyTracker.load, part 1: the segments of paths (rows, M): their components and
+    lengths (at least 1e-6)."""
+    for r in range(xs.shape[0]):
+        for q in range(xs.shape[1] - 1):
+            a = xs[r, q + 1] - xs[r, q]
+            b = ys[r, q + 1] - ys[r, q]
+            dx[r, q] = a
+            dy[r, q] = b
+            seg[r, q] = _maximum(np.hypot(a, b), 1e-6)
+
+
+@_jit
+def path_load(rows, xs, ys, dx, dy, seg, angle, first, k_max, wheelbase, ax, ay, ux, uy,
+              length, heading, kappa, j, lk):
+    """StanleyTracker.load, part 2 (after numpy's arctan2 of the segments): the headings
+    unwrapped as numpy.unwrap does, the curvature and its 3-tap mean, into the tracker's rows;
+    ``lk``: the clipped L * kappa, for numpy's arcsin."""
+    m1 = seg.shape[1]
+    two_pi = 2.0 * np.pi
+    h = np.empty(m1)
+    k = np.empty(m1)
+    for i in range(rows.size):
+        # numpy.unwrap(angle, axis=1): corrections by whole turns, summed along the path
+        h[0] = angle[i, 0]
+        correct = 0.0
+        for q in range(1, m1):
+            dd = angle[i, q] - angle[i, q - 1]
+            ddmod = np.mod(dd + np.pi, two_pi) - np.pi
+            if ddmod == -np.pi and dd > 0:
+                ddmod = np.pi
+            ph = ddmod - dd
+            if abs(dd) < np.pi:
+                ph = 0.0
+            correct = correct + ph
+            h[q] = angle[i, q] + correct
+        for q in range(1, m1):
+            k[q] = (h[q] - h[q - 1]) / (0.5 * (seg[i, q] + seg[i, q - 1]))
+        k[0] = k[1]
+        prev = k[0]
+        for q in range(1, m1 - 1):  # the 3-tap mean of the unsmoothed values
+            cur = k[q]
+            k[q] = (prev + cur + k[q + 1]) / 3.0
+            prev = cur
+        r = rows[i]
+        for q in range(m1):
+            kq = _clip(k[q], -k_max, k_max)
+            ax[r, q] = xs[i, q]
+            ay[r, q] = ys[i, q]
+            ux[r, q] = dx[i, q] / seg[i, q]
+            uy[r, q] = dy[i, q] / seg[i, q]
+            length[r, q] = seg[i, q]
+            heading[r, q] = h[q]
+            kappa[r, q] = kq
+            lk[i, q] = _clip(wheelbase * kq, -1.0, 1.0)
+        j[r] = min(max(first[i] - 1, 0), m1 - 1)
+
+
+@_jit
 def stanley_command(partial, at2, ratio, out):
     """StanleyTracker.steer, part 2 (after numpy's arctan2): steering-wheel degrees."""
     for r in range(partial.size):

@@ -181,7 +181,7 @@ class _Batch:
         n_pts = len(self.taus)
         self.up = FifoLink(n, int((d_up.max() + slack) / cfg.tick_s) + 8,
                            {"steer": (), "throttle": (), "brake": (), "t_seen": (),
-                            "traj": (n_pts, 2)})
+                            "traj_x": (n_pts,), "traj_y": (n_pts,)})
         x0, y0 = route.point_at(0.0)
         psi0 = float(route.heading_at(0.0))
         self.car = VehicleBatch(cfg, n, np.full(n, x0), np.full(n, y0), np.full(n, psi0),
@@ -315,7 +315,7 @@ class _Batch:
         lost = self.noise.uniform("uplink_loss")[:, 0] < cfg.loss if cfg.loss else False
         jitter = self.jitter * self.noise.normal("uplink_jitter")[:, 0] if self.jitter else None
         self.up.send(t, r.d_up, jitter, lost, steer=steer, throttle=throttle, brake=brake,
-                     t_seen=t_seen, traj=np.stack([xs, ys], axis=-1))
+                     t_seen=t_seen, traj_x=xs, traj_y=ys)
 
     def predict(self, seen: dict[str, np.ndarray], hist: np.ndarray,
                 t_seen: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -362,20 +362,19 @@ class _Batch:
         fresh = up.receive(t) & r.guided
         if fresh.any():
             f = np.flatnonzero(fresh)
-            path = up.latest("traj")[f]
+            path_x, path_y = up.latest("traj_x")[f], up.latest("traj_y")[f]
             # truncation: the first t_d of the path (time stamps before now) is past
             first = np.floor((t - up.latest("t_seen")[f]) / cfg.pred_dt_s + 1e-9)
             first = first.astype(np.int64)
             along = np.concatenate([np.zeros((len(f), 1)), np.cumsum(np.hypot(
-                *np.moveaxis(np.diff(path, axis=1), -1, 0)), axis=1)], axis=1)
+                np.diff(path_x, axis=1), np.diff(path_y, axis=1)), axis=1)], axis=1)
             # the vehicle's own LiDAR: the drivable area within its window, now
             s_guess = (r.s_car[f, None] + along
                        - np.take_along_axis(along, np.minimum(first, along.shape[1] - 1)[:, None],
                                             axis=1))
             pose = {"x": car.x[f], "y": car.y[f], "psi": car.psi[f]}
-            bx, by, _ = _bound_visible(self.road, path[..., 0], path[..., 1], s_guess, pose,
-                                       cfg)
-            self.tracker.load(f, np.stack([bx, by], axis=-1), first)
+            bx, by, _ = _bound_visible(self.road, path_x, path_y, s_guess, pose, cfg)
+            self.tracker.load_xy(f, bx, by, first)
         # tracked from the front axle, along the direction it moves in
         sw_guided = self.tracker.steer_vehicle(car)
         sw_cmd = np.where(r.guided, sw_guided, up.latest("steer"))
