@@ -329,6 +329,14 @@ class StanleyTracker:
             fx, fy = car.front_axle()
             wheels = car.psi + np.radians(car.sw / self.cfg.steering_ratio)
             return self._steer_numpy(fx, fy, wheels, car.v)
+        partial, at2 = self.errors(car)
+        out = np.empty(len(partial))
+        kernels.stanley_command(partial, at2, self.cfg.steering_ratio, out)
+        return out
+
+    def errors(self, car: VehicleBatch) -> tuple[np.ndarray, np.ndarray]:
+        """With numba: the step's feed-forward plus heading error, and the arctan2 term
+        (rad); the wheel angle is ``degrees(sum) * steering_ratio``."""
         cfg = self.cfg
         n = len(self.j)
         num, den, partial = np.empty(n), np.empty(n), np.empty(n)
@@ -337,9 +345,7 @@ class StanleyTracker:
                                        self.j, self.ax, self.ay, self.ux, self.uy, self.length,
                                        self.heading, self.kappa, self.ff, cfg.stanley_k,
                                        cfg.stanley_soft, self.m - 2, num, den, partial)
-        out = np.empty(n)
-        kernels.stanley_command(partial, np.arctan2(num, den), cfg.steering_ratio, out)
-        return out
+        return partial, np.arctan2(num, den)
 
     def steer(self, px: np.ndarray, py: np.ndarray, wheels: np.ndarray,
               v: np.ndarray) -> np.ndarray:

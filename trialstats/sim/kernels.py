@@ -348,6 +348,23 @@ def stanley_command(partial, at2, ratio, out):
         out[r] = ((partial[r] + at2[r]) * RAD2DEG) * ratio
 
 
+@_jit
+def vehicle_command(partial, at2, ratio, guided, good, steer, sw, sw_limit, lag, rate, sw_new,
+                    delta):
+    """_Batch.vehicle's command and VehicleBatch.step's actuator in one loop: Stanley's
+    wheel angle (after numpy's arctan2) where guided, else the operator's (``steer``), 0
+    before the first packet (``good`` < 0); then the actuator and the road-wheel angle."""
+    for r in range(sw.size):
+        cmd = ((partial[r] + at2[r]) * RAD2DEG) * ratio if guided[r] else steer[r]
+        if good[r] < 0:
+            cmd = 0.0
+        target = _clip(cmd, -sw_limit, sw_limit)
+        dsw = _clip((target - sw[r]) * lag, -rate, rate)
+        s = sw[r] + dsw
+        sw_new[r] = s
+        delta[r] = (s / ratio) * DEG2RAD
+
+
 # -- the FIFO queues ----------------------------------------------------------------------------
 @_jit
 def fifo_receive(arrival, lost, nxt, good, sent, t, sbuf, scur, vbuf, vcur, fresh):

@@ -375,6 +375,15 @@ class _Batch:
             pose = {"x": car.x[f], "y": car.y[f], "psi": car.psi[f]}
             bx, by, _ = _bound_visible(self.road, path_x, path_y, s_guess, pose, cfg)
             self.tracker.load_xy(f, bx, by, first)
+        if kernels.ENABLED:  # the same in fewer calls: the command and the actuator fused
+            partial, at2 = self.tracker.errors(car)
+            n = len(r.ids)
+            sw_new, delta = np.empty(n), np.empty(n)
+            kernels.vehicle_command(partial, at2, cfg.steering_ratio, r.guided, up.good,
+                                    up.latest("steer"), car.sw, car._sw_limit, car._lag,
+                                    car._rate, sw_new, delta)
+            car.integrate(sw_new, delta, up.latest("throttle"), up.latest("brake"), r.active)
+            return
         # tracked from the front axle, along the direction it moves in
         sw_guided = self.tracker.steer_vehicle(car)
         sw_cmd = np.where(r.guided, sw_guided, up.latest("steer"))

@@ -67,12 +67,18 @@ class VehicleBatch:
         if not kernels.ENABLED:
             self._step_numpy(sw_cmd, throttle, brake, active)
             return
-        cfg = self.cfg
         n = len(self.x)
         sw_new, delta = np.empty(n), np.empty(n)
         kernels.vehicle_actuate(np.ascontiguousarray(sw_cmd, dtype=float), self.sw,
-                                self._sw_limit, self._lag, self._rate, cfg.steering_ratio,
+                                self._sw_limit, self._lag, self._rate, self.cfg.steering_ratio,
                                 sw_new, delta)
+        self.integrate(sw_new, delta, throttle, brake, active)
+
+    def integrate(self, sw_new: np.ndarray, delta: np.ndarray, throttle: np.ndarray,
+                  brake: np.ndarray, active: np.ndarray) -> None:
+        """:meth:`step` after the actuator (numba only): the actuator's new angle ``sw_new``
+        (deg of the wheel) and the road wheels' ``delta`` (rad) given."""
+        cfg = self.cfg
         # tan and arctan stay numpy's (its SIMD code differs from the C library's in the last
         # bit on some CPUs; the kernels module says why that matters)
         tan_d = np.tan(delta)
