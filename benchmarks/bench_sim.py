@@ -53,14 +53,16 @@ def _children_cpu() -> float:
 
 def _command(out: Path, jobs: int | None, env: dict[str, str], repeat: int
              ) -> tuple[float, float]:
-    """Best wall time and the CPU seconds of that run, of ``trialstats simulate``."""
+    """Best wall time and the CPU seconds of that run, of ``trialstats simulate`` (run from
+    the output's folder: ``python -m`` puts the working folder first on the path, which would
+    shadow ``--against``)."""
     cmd = [sys.executable, "-m", "trialstats.cli", "simulate", "--out", str(out)]
     if jobs:
         cmd += ["--jobs", str(jobs)]
     best = (float("inf"), 0.0)
     for _ in range(repeat):
         c0, t0 = _children_cpu(), time.perf_counter()
-        subprocess.run(cmd, check=True, capture_output=True, env=env)
+        subprocess.run(cmd, check=True, capture_output=True, env=env, cwd=out.parent)
         best = min(best, (time.perf_counter() - t0, _children_cpu() - c0))
     return best
 
