@@ -51,7 +51,11 @@ RAD2DEG = 180.0 / math.pi  # and degrees(x) is x * (180 / pi)
 def _jit(func):
     if numba is None:  # pragma: no cover
         return func
-    return numba.njit(cache=True, nogil=True, error_model="numpy")(func)
+    try:
+        return numba.njit(cache=True, nogil=True, error_model="numpy")(func)
+    except RuntimeError:  # pragma: no cover - no writable cache folder anywhere: compile
+        # in memory, at every run (numba raises this when it finds no cache locator)
+        return numba.njit(nogil=True, error_model="numpy")(func)
 
 
 @_jit
