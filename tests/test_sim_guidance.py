@@ -13,6 +13,7 @@ from trialstats.route import Route
 from trialstats.sim import runner
 from trialstats.sim.config import SimConfig
 from trialstats.sim.design import schedule
+from trialstats.sim.guidance import state_message
 from trialstats.sim.probe import PAPER_TABLE_II, PredictionProbe
 
 
@@ -75,14 +76,11 @@ def prediction_errors():
     return probe.errors().set_index(["method", "horizon_s"])
 
 
-#: the cells of Table II the simulated predictors do not reach within 25 % (seed 0): at 1-2 s
-#: both predict the vehicle better than the paper's networks (they know its kinematics and
-#: start from the exact seen pose: the early error is about half the paper's), and ePTGC's
-#: 3-s FDE is half again the paper's (its early or wrong intentions and the 16 m of road ahead
-#: that the window shows); strict, so a model that reaches one must say so here
-MISSED = {("FDE", 1, "PTGC"), ("FDE", 2, "PTGC"), ("ADE", 1, "PTGC"), ("ADE", 2, "PTGC"),
-          ("ADE", 3, "PTGC"), ("FDE", 1, "ePTGC"), ("ADE", 1, "ePTGC"), ("ADE", 2, "ePTGC"),
-          ("FDE", 3, "ePTGC")}
+#: the cells of Table II the simulated predictors do not reach within 25 % (seed 0): ePTGC's
+#: 3-s FDE is about 1.6 times the paper's (as PTGC's: the speed the operators will drive is
+#: what both predict worst, and the gaze does not tell it); strict, so a model that reaches it
+#: must say so here
+MISSED = {("FDE", 3, "ePTGC")}
 
 
 def _cells() -> list:
@@ -109,3 +107,71 @@ def test_predictor_errors_grow_with_the_horizon(prediction_errors) -> None:
         e = prediction_errors.loc[method]
         assert (e["FDE"] > e["ADE"]).all()
         assert e["FDE"].is_monotonic_increasing and e["ADE"].is_monotonic_increasing
+
+
+@pytest.mark.parametrize("age", [0.01, 0.05, 0.1])
+def test_state_message_is_the_state_age_seconds_before_the_frame_with_its_yaw_rate(age) -> None:
+    # a vehicle on a circle (radius 25 m, 8 m/s, so 0.32 rad/s), seen at four 0.1 s ticks: the
+    # newest message is the state ``age`` before the newest tick's frame (closed form), and
+    # its yaw rate is the circle's
+    radius, v = 25.0, 8.0
+    rate = v / radius
+    t = np.arange(4) * 0.1
+    st = np.stack([radius * np.sin(rate * t), radius * (1 - np.cos(rate * t)), rate * t,
+                   np.full(4, v)], axis=-1)[None]
+    x, y, psi, speed, yaw = state_message(st, np.array([age]), 0.1)
+    t_msg = t[-1] - age
+    assert psi[0] == pytest.approx(rate * t_msg, abs=1e-12)
+    assert yaw[0] == pytest.approx(rate, rel=1e-9)
+    # the chord between ticks stands for the arc: within v^2 dt^2 / (8 R) of it
+    assert np.hypot(x[0] - radius * np.sin(rate * t_msg),
+                    y[0] - radius * (1 - np.cos(rate * t_msg))) < v * v * 0.01 / (8 * radius)
+    assert speed[0] == v
+
+
+@pytest.mark.slow
+def test_predictor_error_is_there_from_the_start_of_the_horizon(prediction_errors) -> None:
+    # the paper's Table II has ADE / FDE of 0.75 (C-model) and 0.82 (E+C-model) at 1 s: an
+    # error present from the first predicted point, not one growing from zero (a linear growth
+    # from zero gives 0.55 on points 0.1-1 s). The state messages' age produces it here
+    for method in ("PTGC", "ePTGC"):
+        e = prediction_errors.loc[(method, 1)]
+        assert e["ADE"] / e["FDE"] > 0.7, (method, e["ADE"], e["FDE"])
+
+
+def test_eptgc_lane_mode_follows_the_lane_through_a_curve() -> None:
+    # the lane-following mode in the 45 m curve, from 0.6 m left of the centreline with a path
+    # of the commands that veers off (a heading error the road's curvature alone would keep):
+    # measured by the route's own projection (trialstats.route, not the simulator's road
+    # table), each point lies at the start's offset times exp(-tau / lane_return_s)
+    from trialstats.sim.guidance import follow_lane
+    from trialstats.sim.road import RoadTable
+    proto = load_protocol(bundled_protocol_path())
+    route = Route.from_protocol(proto)
+    road = RoadTable(route)
+    cfg = SimConfig(command_weight=0.0, lane_return_s=3.0)
+    curve = route.curves[1]
+    s = curve.start_s + np.arange(31) * 0.8  # 3 s at 8 m/s
+    taus = np.arange(31) * 0.1
+    xy = route.point_at(s)
+    normal = np.stack([-np.sin(route.heading_at(s)), np.cos(route.heading_at(s))], axis=-1)
+    veer = 0.6 + 0.5 * taus  # the commands' path drifts outward
+    xs, ys = (xy + normal * veer[:, None]).T
+    bx, by = follow_lane(road, xs[None], ys[None], s[None], np.ones((1, 31), bool), taus, cfg)
+    _, off = route.project_near(bx[0], by[0], s - 2.0, s + 2.0)
+    np.testing.assert_allclose(np.abs(off), 0.6 * np.exp(-taus / 3.0), atol=0.02)
+
+
+def test_the_lane_mode_engages_only_for_a_turn_the_visible_road_makes() -> None:
+    from trialstats.sim.gaze import LEFT, RIGHT, STRAIGHT
+    from trialstats.sim.guidance import road_turns_as_intended
+    nan = np.nan
+    k_road = np.array([[0.0, 0.02, 0.02, nan],    # a left curve in view
+                       [0.0, 0.0, nan, nan],      # straight as far as the window shows
+                       [0.0, -0.02, nan, nan],    # a right curve in view
+                       [nan, nan, nan, nan]])     # nothing visible
+    intent = np.array([LEFT, LEFT, LEFT, RIGHT])
+    assert road_turns_as_intended(intent, k_road).tolist() == [True, False, False, False]
+    assert road_turns_as_intended(np.array([RIGHT] * 4), k_road).tolist() == [
+        False, False, True, False]
+    assert not road_turns_as_intended(np.array([STRAIGHT]), np.array([[0.001, 0.0015]]))[0]
