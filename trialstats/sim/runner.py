@@ -346,32 +346,44 @@ class _Batch:
         fresh = ~(r.states.any(axis=(1, 2)))  # before the first view: no history yet
         r.states = np.concatenate([r.states[:, 1:], now[:, None]], axis=1)
         r.states[fresh] = now[fresh, None]
-        x0, y0, psi0, v0, yaw_rate = state_message(r.states, r.state_age, cfg.tick_s)
+        n = len(r.guided)
+        xs_all, ys_all = np.zeros((n, len(taus))), np.zeros((n, len(taus)))
+        r.departs = np.zeros(n, dtype=bool)
+        r.shown = r.guided & self.down.has_packet
+        # only the guided rows: a DC trial's path is never drawn nor tracked, and predicting
+        # takes no random draws, so leaving DC's rows out changes no output
+        g = np.flatnonzero(r.guided)
+        if not len(g):
+            return xs_all, ys_all
+        seen = {key: value[g] for key, value in seen.items()}
+        hist, age, eptgc = hist[g], r.state_age[g], r.eptgc[g]
+        intent, aoi, on_road = eyes.intent[g], eyes.aoi[g], eyes.on_road[g]
+        x0, y0, psi0, v0, yaw_rate = state_message(r.states[g], age, cfg.tick_s)
         # the speed: the seen speed changed by the pedals' acceleration (the commands just
         # sent), held for ``pedal_hold_s``
-        acc = cfg.accel_max * r.throttle - cfg.brake_max * r.brake - cfg.rolling_decel
+        acc = cfg.accel_max * r.throttle[g] - cfg.brake_max * r.brake[g] - cfg.rolling_decel
         held = np.minimum(taus, cfg.pedal_hold_s)[None, :]
         v_pts = np.maximum(v0[:, None] + acc[:, None] * held, 2.0)
         k_pt = ptgc_curvature(hist, cfg, taus)
         ahead = np.concatenate([np.zeros((len(acc), 1)),
                                 np.cumsum(v_pts[:, :-1] * cfg.pred_dt_s, axis=1)], axis=1)
-        s_ahead = (op.s_seen - seen["v"] * r.state_age)[:, None] + self.lf + ahead
+        s_ahead = (op.s_seen[g] - seen["v"] * age)[:, None] + self.lf + ahead
         # the road the (delayed) LiDAR view shows: its window about the seen pose
         cx, cy = road.point(s_ahead)
         visible = in_window(cx, cy, x0, y0, psi0, cfg.lidar_window_m)
         k_road = np.where(visible, road.curvature(s_ahead), np.nan)
         if cfg.context_weight:
             k_pt = shape_by_context(k_pt, k_road, cfg)
-        fits = road_turns_as_intended(eyes.intent, k_road)
-        k_ep = eptgc_curvature(eyes.aoi, eyes.intent, k_pt, cfg, eyes.on_road, k_road, fits)
-        kappa = np.where(r.eptgc[:, None], k_ep, k_pt)
+        fits = road_turns_as_intended(intent, k_road)
+        k_ep = eptgc_curvature(aoi, intent, k_pt, cfg, on_road, k_road, fits)
+        kappa = np.where(eptgc[:, None], k_ep, k_pt)
         # from the front axle, along the direction it moves in: the heading plus the road
         # wheels' angle that turns the vehicle at the messages' yaw rate (kinematic bicycle)
         course = psi0 + np.arctan(cfg.wheelbase_m * yaw_rate / np.maximum(v0, 1.0))
         xs, ys = integrate_path(x0 + self.lf * np.cos(psi0), y0 + self.lf * np.sin(psi0),
                                 course, v_pts, kappa, cfg.pred_dt_s)
         # ePTGC in a turn the visible road makes: the intended manoeuvre's lane-following mode
-        mode = r.eptgc & eyes.on_road & ((eyes.intent == LEFT) | (eyes.intent == RIGHT)) & fits
+        mode = eptgc & on_road & ((intent == LEFT) | (intent == RIGHT)) & fits
         if mode.any():
             m = np.flatnonzero(mode)
             xs[m], ys[m] = follow_lane(road, xs[m], ys[m], s_ahead[m], visible[m], taus, cfg)
@@ -381,10 +393,10 @@ class _Batch:
         # what the station draws over the video: whether the path leaves the operator's band
         # where the vehicle will drive it (from the perceived delay on; the part before it is
         # past by the time a command arrives)
-        ahead_of_delay = taus[None, :] >= op.p["perceived_delay"][:, None]
-        r.departs = (np.where(ahead_of_delay, off, 0.0) > cfg.supervision_band_m).any(axis=1)
-        r.shown = r.guided & self.down.has_packet
-        return bx, by
+        ahead_of_delay = taus[None, :] >= op.p["perceived_delay"][g][:, None]
+        r.departs[g] = (np.where(ahead_of_delay, off, 0.0) > cfg.supervision_band_m).any(axis=1)
+        xs_all[g], ys_all[g] = bx, by
+        return xs_all, ys_all
 
     def vehicle(self, t: float) -> None:
         """The vehicle at 100 Hz: the uplink's newest packet; guided, the received path,
