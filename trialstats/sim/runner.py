@@ -23,6 +23,7 @@ the received path, the vehicle model).
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import partial
@@ -33,6 +34,7 @@ import numpy as np
 from trialstats.errors import UsageError
 from trialstats.protocol import Protocol
 from trialstats.route import Route
+from trialstats.sim import kernels
 from trialstats.sim.config import SimConfig
 from trialstats.sim.design import METHODS, Trial
 from trialstats.sim.gaze import LEFT, RIGHT, GazeBatch, gaze_targets
@@ -188,7 +190,7 @@ class _Batch:
         n_pts = len(self.taus)
         self.up = FifoLink(n, int((d_up.max() + slack) / cfg.tick_s) + 8,
                            {"steer": (), "throttle": (), "brake": (), "t_seen": (),
-                            "traj": (n_pts, 2)})
+                            "traj_x": (n_pts,), "traj_y": (n_pts,)})
         x0, y0 = route.point_at(0.0)
         psi0 = float(route.heading_at(0.0))
         self.car = VehicleBatch(cfg, n, np.full(n, x0), np.full(n, y0), np.full(n, psi0),
@@ -214,7 +216,10 @@ class _Batch:
         self.lf = cfg.wheelbase_m - cfg.cg_to_rear_m
         # the outputs, indexed by trial
         n_log = self.n_steps // cfg.log_every + 2
-        self.log = {c: np.zeros((n, n_log)) for c in LOG_COLUMNS}
+        # (trial, sample, column): one array, so the compiled log writes a sample's columns
+        # side by side in one call
+        self._log_store = np.zeros((n, n_log, len(LOG_COLUMNS)))
+        self.log = {c: self._log_store[:, :, i] for i, c in enumerate(LOG_COLUMNS)}
         self.n_log = np.zeros(n, dtype=np.int64)
         self.gaze_x = np.full((n, n_ticks, cfg.gaze_per_tick), np.nan, dtype=np.float32)
         self.gaze_y = np.full((n, n_ticks, cfg.gaze_per_tick), np.nan, dtype=np.float32)
@@ -241,12 +246,12 @@ class _Batch:
         t = step * cfg.dt_s
         r, car = self.rows, self.car
         sub = step % cfg.operator_every
+        # (no jitter, no loss: None and False, which the queue takes as zeros for every row)
         jitter = (self.jitter * self.noise.normal("downlink_jitter")[:, sub] if self.jitter
-                  else np.zeros(len(r.ids)))
-        lost = (self.noise.uniform("downlink_loss")[:, sub] < cfg.loss if cfg.loss
-                else np.zeros(len(r.ids), dtype=bool))
+                  else None)
+        lost = self.noise.uniform("downlink_loss")[:, sub] < cfg.loss if cfg.loss else False
         self.down.send(t, r.d_down, jitter, lost, x=car.x, y=car.y, psi=car.psi, v=car.v,
-                       yaw_rate=car.yaw_rate, sw=car.sw, t=np.full(len(r.ids), t))
+                       yaw_rate=car.yaw_rate, sw=car.sw, t=t)
         if step % cfg.operator_every == 0:
             self.station(step // cfg.operator_every, t)
         self.vehicle(t)
@@ -259,13 +264,18 @@ class _Batch:
         m_rows = len(r.ids)
         r.s_car = road.project(car.x, car.y, r.s_car + car.v * cfg.log_every * cfg.dt_s)[0]
         act = r.active
-        rows, j = r.ids[act], self.n_log[r.ids[act]]
-        for c, val in (("t", t), ("x", car.x), ("y", car.y), ("steer", self.op.steer),
-                       ("speed", car.v), ("throttle", r.throttle), ("brake", r.brake),
-                       ("steer_applied", car.sw), ("roll", car.roll),
-                       ("rollover", car.rolled.astype(float))):
-            self.log[c][rows, j] = np.broadcast_to(val, (m_rows,))[act]
-        self.n_log[rows] += 1
+        if kernels.ENABLED:
+            kernels.log_rows(self._log_store, r.ids, act, self.n_log, t, car.x, car.y,
+                             self.op.steer, car.v, r.throttle, r.brake, car.sw, car.roll,
+                             car.rolled)
+        else:
+            rows, j = r.ids[act], self.n_log[r.ids[act]]
+            for c, val in (("t", t), ("x", car.x), ("y", car.y), ("steer", self.op.steer),
+                           ("speed", car.v), ("throttle", r.throttle), ("brake", r.brake),
+                           ("steer_applied", car.sw), ("roll", car.roll),
+                           ("rollover", car.rolled.astype(float))):
+                self.log[c][rows, j] = np.broadcast_to(val, (m_rows,))[act]
+            self.n_log[rows] += 1
         done = act & (r.s_car >= self.route.length + cfg.overrun_m)
         self.finished[r.ids[done]] = True
         self.rolled[r.ids[act & car.rolled]] = True
@@ -314,12 +324,10 @@ class _Batch:
             fx, fy = self.car.front_axle()
             self.probe.record(k, r.ids, r.guided & r.active & down.has_packet, r.eptgc,
                               t, fx, fy, t_seen, xs, ys)
-        lost = (self.noise.uniform("uplink_loss")[:, 0] < cfg.loss if cfg.loss
-                else np.zeros(len(r.ids), dtype=bool))
-        jitter = (self.jitter * self.noise.normal("uplink_jitter")[:, 0] if self.jitter
-                  else np.zeros(len(r.ids)))
+        lost = self.noise.uniform("uplink_loss")[:, 0] < cfg.loss if cfg.loss else False
+        jitter = self.jitter * self.noise.normal("uplink_jitter")[:, 0] if self.jitter else None
         self.up.send(t, r.d_up, jitter, lost, steer=steer, throttle=throttle, brake=brake,
-                     t_seen=t_seen, traj=np.stack([xs, ys], axis=-1))
+                     t_seen=t_seen, traj_x=xs, traj_y=ys)
 
     def predict(self, seen: dict[str, np.ndarray], hist: np.ndarray,
                 t_seen: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -338,32 +346,44 @@ class _Batch:
         fresh = ~(r.states.any(axis=(1, 2)))  # before the first view: no history yet
         r.states = np.concatenate([r.states[:, 1:], now[:, None]], axis=1)
         r.states[fresh] = now[fresh, None]
-        x0, y0, psi0, v0, yaw_rate = state_message(r.states, r.state_age, cfg.tick_s)
+        n = len(r.guided)
+        xs_all, ys_all = np.zeros((n, len(taus))), np.zeros((n, len(taus)))
+        r.departs = np.zeros(n, dtype=bool)
+        r.shown = r.guided & self.down.has_packet
+        # only the guided rows: a DC trial's path is never drawn nor tracked, and predicting
+        # takes no random draws, so leaving DC's rows out changes no output
+        g = np.flatnonzero(r.guided)
+        if not len(g):
+            return xs_all, ys_all
+        seen = {key: value[g] for key, value in seen.items()}
+        hist, age, eptgc = hist[g], r.state_age[g], r.eptgc[g]
+        intent, aoi, on_road = eyes.intent[g], eyes.aoi[g], eyes.on_road[g]
+        x0, y0, psi0, v0, yaw_rate = state_message(r.states[g], age, cfg.tick_s)
         # the speed: the seen speed changed by the pedals' acceleration (the commands just
         # sent), held for ``pedal_hold_s``
-        acc = cfg.accel_max * r.throttle - cfg.brake_max * r.brake - cfg.rolling_decel
+        acc = cfg.accel_max * r.throttle[g] - cfg.brake_max * r.brake[g] - cfg.rolling_decel
         held = np.minimum(taus, cfg.pedal_hold_s)[None, :]
         v_pts = np.maximum(v0[:, None] + acc[:, None] * held, 2.0)
         k_pt = ptgc_curvature(hist, cfg, taus)
         ahead = np.concatenate([np.zeros((len(acc), 1)),
                                 np.cumsum(v_pts[:, :-1] * cfg.pred_dt_s, axis=1)], axis=1)
-        s_ahead = (op.s_seen - seen["v"] * r.state_age)[:, None] + self.lf + ahead
+        s_ahead = (op.s_seen[g] - seen["v"] * age)[:, None] + self.lf + ahead
         # the road the (delayed) LiDAR view shows: its window about the seen pose
         cx, cy = road.point(s_ahead)
         visible = in_window(cx, cy, x0, y0, psi0, cfg.lidar_window_m)
         k_road = np.where(visible, road.curvature(s_ahead), np.nan)
         if cfg.context_weight:
             k_pt = shape_by_context(k_pt, k_road, cfg)
-        fits = road_turns_as_intended(eyes.intent, k_road)
-        k_ep = eptgc_curvature(eyes.aoi, eyes.intent, k_pt, cfg, eyes.on_road, k_road, fits)
-        kappa = np.where(r.eptgc[:, None], k_ep, k_pt)
+        fits = road_turns_as_intended(intent, k_road)
+        k_ep = eptgc_curvature(aoi, intent, k_pt, cfg, on_road, k_road, fits)
+        kappa = np.where(eptgc[:, None], k_ep, k_pt)
         # from the front axle, along the direction it moves in: the heading plus the road
         # wheels' angle that turns the vehicle at the messages' yaw rate (kinematic bicycle)
         course = psi0 + np.arctan(cfg.wheelbase_m * yaw_rate / np.maximum(v0, 1.0))
         xs, ys = integrate_path(x0 + self.lf * np.cos(psi0), y0 + self.lf * np.sin(psi0),
                                 course, v_pts, kappa, cfg.pred_dt_s)
         # ePTGC in a turn the visible road makes: the intended manoeuvre's lane-following mode
-        mode = r.eptgc & eyes.on_road & ((eyes.intent == LEFT) | (eyes.intent == RIGHT)) & fits
+        mode = eptgc & on_road & ((intent == LEFT) | (intent == RIGHT)) & fits
         if mode.any():
             m = np.flatnonzero(mode)
             xs[m], ys[m] = follow_lane(road, xs[m], ys[m], s_ahead[m], visible[m], taus, cfg)
@@ -373,36 +393,42 @@ class _Batch:
         # what the station draws over the video: whether the path leaves the operator's band
         # where the vehicle will drive it (from the perceived delay on; the part before it is
         # past by the time a command arrives)
-        ahead_of_delay = taus[None, :] >= op.p["perceived_delay"][:, None]
-        r.departs = (np.where(ahead_of_delay, off, 0.0) > cfg.supervision_band_m).any(axis=1)
-        r.shown = r.guided & self.down.has_packet
-        return bx, by
+        ahead_of_delay = taus[None, :] >= op.p["perceived_delay"][g][:, None]
+        r.departs[g] = (np.where(ahead_of_delay, off, 0.0) > cfg.supervision_band_m).any(axis=1)
+        xs_all[g], ys_all[g] = bx, by
+        return xs_all, ys_all
 
     def vehicle(self, t: float) -> None:
         """The vehicle at 100 Hz: the uplink's newest packet; guided, the received path,
         truncated by its time stamps and tracked from the real pose; then the vehicle model."""
         cfg, r, car, up = self.cfg, self.rows, self.car, self.up
         fresh = up.receive(t) & r.guided
-        # the front axle and the direction it moves in: where the path is tracked
-        fx, fy = car.front_axle()
-        wheels = car.psi + np.radians(car.sw / cfg.steering_ratio)
         if fresh.any():
             f = np.flatnonzero(fresh)
-            path = up.latest("traj")[f]
+            path_x, path_y = up.latest("traj_x")[f], up.latest("traj_y")[f]
             # truncation: the first t_d of the path (time stamps before now) is past
             first = np.floor((t - up.latest("t_seen")[f]) / cfg.pred_dt_s + 1e-9)
             first = first.astype(np.int64)
             along = np.concatenate([np.zeros((len(f), 1)), np.cumsum(np.hypot(
-                *np.moveaxis(np.diff(path, axis=1), -1, 0)), axis=1)], axis=1)
+                np.diff(path_x, axis=1), np.diff(path_y, axis=1)), axis=1)], axis=1)
             # the vehicle's own LiDAR: the drivable area within its window, now
             s_guess = (r.s_car[f, None] + along
                        - np.take_along_axis(along, np.minimum(first, along.shape[1] - 1)[:, None],
                                             axis=1))
             pose = {"x": car.x[f], "y": car.y[f], "psi": car.psi[f]}
-            bx, by, _ = _bound_visible(self.road, path[..., 0], path[..., 1], s_guess, pose,
-                                       cfg)
-            self.tracker.load(f, np.stack([bx, by], axis=-1), first)
-        sw_guided = self.tracker.steer(fx, fy, wheels, car.v)
+            bx, by, _ = _bound_visible(self.road, path_x, path_y, s_guess, pose, cfg)
+            self.tracker.load_xy(f, bx, by, first)
+        if kernels.ENABLED:  # the same in fewer calls: the command and the actuator fused
+            partial, at2 = self.tracker.errors(car)
+            n = len(r.ids)
+            sw_new, delta = np.empty(n), np.empty(n)
+            kernels.vehicle_command(partial, at2, cfg.steering_ratio, r.guided, up.good,
+                                    up.latest("steer"), car.sw, car._sw_limit, car._lag,
+                                    car._rate, sw_new, delta)
+            car.integrate(sw_new, delta, up.latest("throttle"), up.latest("brake"), r.active)
+            return
+        # tracked from the front axle, along the direction it moves in
+        sw_guided = self.tracker.steer_vehicle(car)
         sw_cmd = np.where(r.guided, sw_guided, up.latest("steer"))
         sw_cmd = np.where(up.has_packet, sw_cmd, 0.0)
         car.step(sw_cmd, up.latest("throttle"), up.latest("brake"), r.active)
@@ -424,10 +450,14 @@ class _Batch:
 def simulate_batch(protocol: Protocol, trials: list[Trial], cfg: SimConfig | None = None,
                    route: Route | None = None,
                    progress: Callable[[int], None] | None = None,
-                   probe: PredictionProbe | None = None) -> list[TrialResult]:
+                   probe: PredictionProbe | None = None,
+                   clock: Callable[[int], None] | None = None) -> list[TrialResult]:
     """Simulate ``trials`` together; returns each trial's 20 Hz log and 90 Hz gaze.
 
-    ``progress`` is called with the number of trials that have just ended. ``probe`` (a
+    ``progress`` is called with the number of trials that have just ended; ``clock`` with 1
+    for every whole second of simulated time the batch has run, and once more with the
+    seconds left when it ends before the time limit, so its calls sum to
+    :func:`batch_seconds` (a progress bar that moves during the run). ``probe`` (a
     :class:`~trialstats.sim.probe.PredictionProbe`) records the predicted paths and the path
     driven, for measuring the predictor's error; it changes nothing in the simulation.
     """
@@ -436,13 +466,24 @@ def simulate_batch(protocol: Protocol, trials: list[Trial], cfg: SimConfig | Non
     if not trials:
         return []
     batch = _Batch(protocol, trials, cfg, route, probe)
+    per_second, seconds, told = round(1.0 / cfg.dt_s), batch_seconds(cfg), 0
     for step in range(batch.n_steps + 1):
+        if clock is not None and step and step % per_second == 0 and told < seconds:
+            clock(1)
+            told += 1
         if not batch.step(step, progress):
             break
     else:  # no break: the time limit ends the trials still running (each counted once)
         if progress is not None:
             progress(int(batch.rows.active.sum()))
+    if clock is not None and told < seconds:
+        clock(seconds - told)
     return batch.results()
+
+
+def batch_seconds(cfg: SimConfig) -> int:
+    """The whole seconds of simulated time a batch reports to ``clock`` (the time limit)."""
+    return math.ceil(cfg.time_limit_s)
 
 
 def _bound_visible(road: RoadTable, xs: np.ndarray, ys: np.ndarray, s_guess: np.ndarray,
@@ -458,10 +499,21 @@ def _bound_visible(road: RoadTable, xs: np.ndarray, ys: np.ndarray, s_guess: np.
     lane prior's shift along the normal is :func:`lane_return`'s, applied in the road frame.
     """
     s, e = road.project(xs, ys, s_guess, iterations=4)
+    lane = taus is not None and cfg.lane_return_s > 0
+    decay = (1.0 - np.exp(-taus / cfg.lane_return_s)) if lane else np.zeros(0)
+    if kernels.ENABLED:  # the rest in one compiled loop (the same bits)
+        out_x, out_y, off = np.empty(e.shape), np.empty(e.shape), np.empty(e.shape)
+        kernels.bound_visible(np.ascontiguousarray(xs), np.ascontiguousarray(ys), s, e, decay,
+                              np.ascontiguousarray(pose["x"]), np.ascontiguousarray(pose["y"]),
+                              np.ascontiguousarray(pose["psi"]), 0.5 * cfg.lidar_window_m,
+                              0.5 * road.width_m - cfg.road_margin_m, road.x, road.y,
+                              road.cos_h, road.sin_h, road.step, road.n, road.closed, out_x,
+                              out_y, off)
+        return out_x, out_y, off
     cx, cy, c, sn, _ = road.frame(s)
     moved = np.zeros(e.shape, dtype=bool)
-    if taus is not None and cfg.lane_return_s > 0:
-        e = e - e[:, :1] * (1.0 - np.exp(-taus / cfg.lane_return_s))[None, :]
+    if lane:
+        e = e - e[:, :1] * decay[None, :]
         moved[:] = True
     lim = 0.5 * road.width_m - cfg.road_margin_m
     visible = in_window(xs, ys, pose["x"], pose["y"], pose["psi"], cfg.lidar_window_m)
