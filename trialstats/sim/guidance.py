@@ -41,11 +41,17 @@ where Stanley measures. Throttle and brake stay the operator's.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
+from trialstats.sim import kernels
 from trialstats.sim.config import SimConfig
 from trialstats.sim.gaze import LEFT, RIGHT, screen_to_ground
 from trialstats.sim.road import RoadTable
+
+if TYPE_CHECKING:
+    from trialstats.sim.vehicle import VehicleBatch
 
 
 def steer_to_curvature(steer_deg: np.ndarray, cfg: SimConfig) -> np.ndarray:
@@ -257,7 +263,8 @@ def follow_lane(road: RoadTable, xs: np.ndarray, ys: np.ndarray, s_ahead: np.nda
     The mode of the multimodal module for a turn the road ahead makes is a path that follows
     the lane through it: within the LiDAR window, at each point's arc length ``s_ahead``, the
     centreline moved along its normal by the start's offset, decaying with ``lane_return_s``
-    (the lane prior), so the path is aligned with the road, not only shaped like it (a road
+    (the lane prior; ``lane_return_s`` 0: the offset is kept), so the path is aligned with the
+    road, not only shaped like it (a road
     curvature integrated from a heading that is off the road's keeps the heading error and
     drifts off the lane). Blended with the commands' path (``xs, ys``) by ``command_weight``;
     beyond the window the commands' path.
@@ -274,7 +281,11 @@ def follow_lane(road: RoadTable, xs: np.ndarray, ys: np.ndarray, s_ahead: np.nda
     """
     _, e0 = road.project(xs[:, 0], ys[:, 0], s_ahead[:, 0], iterations=4)
     cx, cy, c, sn, _ = road.frame(s_ahead)
-    e_lane = e0[:, None] * np.exp(-taus / max(cfg.lane_return_s, 1e-6))[None, :]
+    # lane_return_s 0 means no lane prior (as in the context's lane_return): the start's offset
+    # is kept, not returned at once
+    decay = (np.exp(-taus / cfg.lane_return_s) if cfg.lane_return_s > 0
+             else np.ones_like(taus, dtype=float))
+    e_lane = e0[:, None] * decay[None, :]
     w = cfg.command_weight
     lx = (1.0 - w) * (cx - sn * e_lane) + w * xs
     ly = (1.0 - w) * (cy + c * e_lane) + w * ys
@@ -290,9 +301,17 @@ def in_window(xs: np.ndarray, ys: np.ndarray, x: np.ndarray, y: np.ndarray, psi:
     ...           np.zeros(1), 32.0).tolist()
     [[True, True, False]]
     """
+    half = 0.5 * side
+    if kernels.ENABLED and xs.ndim == 2:
+        out = np.empty(xs.shape, dtype=bool)
+        xb, yb = np.broadcast_arrays(np.asarray(xs, dtype=float), np.asarray(ys, dtype=float))
+        kernels.in_window(np.ascontiguousarray(xb), np.ascontiguousarray(yb),
+                          np.ascontiguousarray(x, dtype=float),
+                          np.ascontiguousarray(y, dtype=float),
+                          np.ascontiguousarray(psi, dtype=float), half, out)
+        return out
     dx, dy = xs - x[:, None], ys - y[:, None]
     c, s_ = np.cos(psi)[:, None], np.sin(psi)[:, None]
-    half = 0.5 * side
     return (np.abs(dx * c + dy * s_) <= half) & (np.abs(-dx * s_ + dy * c) <= half)
 
 
@@ -318,11 +337,13 @@ class StanleyTracker:
         self.length = np.ones(shape)
         self.heading = np.zeros(shape)
         self.kappa = np.zeros(shape)
+        # the curvature's feed-forward, asin(L * kappa): per segment, so once per path
+        self.ff = np.zeros(shape)
         self.j = np.zeros(n, dtype=np.int64)  # current segment
         self._base = np.arange(n) * (m - 1)
 
     #: the per-trial state arrays (what :meth:`take` keeps)
-    STATE = ("ax", "ay", "ux", "uy", "length", "heading", "kappa", "j")
+    STATE = ("ax", "ay", "ux", "uy", "length", "heading", "kappa", "ff", "j")
 
     def take(self, keep: np.ndarray) -> None:
         """Keep only the batch rows ``keep`` (the runner drops trials that have ended)."""
@@ -336,6 +357,25 @@ class StanleyTracker:
         ``first`` is the truncation: the segment that holds the path's time stamp "now" (the
         first ``t_d`` of the path is already past). The path is not moved: Stanley measures the
         vehicle's real error against it."""
+        self.load_xy(rows, paths[..., 0], paths[..., 1], first)
+
+    def load_xy(self, rows: np.ndarray, xs: np.ndarray, ys: np.ndarray,
+                first: np.ndarray) -> None:
+        """:meth:`load` with the paths' x and y apart, (rows, m) each."""
+        if kernels.ENABLED:
+            xs, ys = np.ascontiguousarray(xs, dtype=float), np.ascontiguousarray(ys, dtype=float)
+            shape = (len(rows), self.m - 1)
+            dx, dy, seg = np.empty(shape), np.empty(shape), np.empty(shape)
+            kernels.path_segments(xs, ys, dx, dy, seg)
+            lk = np.empty(shape)
+            kernels.path_load(np.ascontiguousarray(rows, dtype=np.int64), xs, ys, dx, dy, seg,
+                              np.arctan2(dy, dx), np.ascontiguousarray(first, dtype=np.int64),
+                              max_curvature(self.cfg), self.cfg.wheelbase_m, self.ax, self.ay,
+                              self.ux, self.uy, self.length, self.heading, self.kappa, self.j,
+                              lk)
+            self.ff[rows] = np.arcsin(lk)
+            return
+        paths = np.stack([xs, ys], axis=-1)
         d = np.diff(paths, axis=1)
         seg = np.maximum(np.hypot(d[..., 0], d[..., 1]), 1e-6)
         h = np.unwrap(np.arctan2(d[..., 1], d[..., 0]), axis=1)
@@ -351,16 +391,60 @@ class StanleyTracker:
         self.length[rows] = seg
         self.heading[rows] = h
         self.kappa[rows] = k
+        self.ff[rows] = np.arcsin(np.clip(self.cfg.wheelbase_m * k, -1.0, 1.0))
         # one segment back: the vehicle may lag the time stamp (it then catches up, one
         # segment per step at most, in :meth:`steer`)
         self.j[rows] = np.clip(first - 1, 0, self.m - 2)
+
+    def steer_vehicle(self, car: VehicleBatch) -> np.ndarray:
+        """:meth:`steer` from the vehicles' front axles, along the direction each moves in
+        (heading plus road-wheel angle); with numba, worked out inside the compiled loop."""
+        if not kernels.ENABLED:
+            fx, fy = car.front_axle()
+            wheels = car.psi + np.radians(car.sw / self.cfg.steering_ratio)
+            return self._steer_numpy(fx, fy, wheels, car.v)
+        partial, at2 = self.errors(car)
+        out = np.empty(len(partial))
+        kernels.stanley_command(partial, at2, self.cfg.steering_ratio, out)
+        return out
+
+    def errors(self, car: VehicleBatch) -> tuple[np.ndarray, np.ndarray]:
+        """With numba: the step's feed-forward plus heading error, and the arctan2 term
+        (rad); the wheel angle is ``degrees(sum) * steering_ratio``."""
+        cfg = self.cfg
+        n = len(self.j)
+        num, den, partial = np.empty(n), np.empty(n), np.empty(n)
+        kernels.stanley_vehicle_errors(car.x, car.y, car.psi, car.sw, car.v,
+                                       cfg.wheelbase_m - cfg.cg_to_rear_m, cfg.steering_ratio,
+                                       self.j, self.ax, self.ay, self.ux, self.uy, self.length,
+                                       self.heading, self.kappa, self.ff, cfg.stanley_k,
+                                       cfg.stanley_soft, self.m - 2, num, den, partial)
+        return partial, np.arctan2(num, den)
 
     def steer(self, px: np.ndarray, py: np.ndarray, wheels: np.ndarray,
               v: np.ndarray) -> np.ndarray:
         """Steering-wheel command (deg) towards the current paths for front axles (px, py).
 
         ``wheels``: the direction the front axle moves in (heading plus road-wheel angle).
+        With numba, two compiled loops around numpy's ``arctan2`` (the same bits).
         """
+        if not kernels.ENABLED:
+            return self._steer_numpy(px, py, wheels, v)
+        cfg = self.cfg
+        n = len(self.j)
+        num, den, partial = np.empty(n), np.empty(n), np.empty(n)
+        kernels.stanley_errors(np.ascontiguousarray(px, dtype=float),
+                               np.ascontiguousarray(py, dtype=float),
+                               np.ascontiguousarray(wheels, dtype=float),
+                               np.ascontiguousarray(v, dtype=float), self.j, self.ax, self.ay,
+                               self.ux, self.uy, self.length, self.heading, self.kappa, self.ff,
+                               cfg.stanley_k, cfg.stanley_soft, self.m - 2, num, den, partial)
+        out = np.empty(n)
+        kernels.stanley_command(partial, np.arctan2(num, den), cfg.steering_ratio, out)
+        return out
+
+    def _steer_numpy(self, px: np.ndarray, py: np.ndarray, wheels: np.ndarray,
+                     v: np.ndarray) -> np.ndarray:
         cfg = self.cfg
         flat = self._base + self.j
         wx = px - self.ax.ravel()[flat]
@@ -377,8 +461,8 @@ class StanleyTracker:
         kappa, seg = self.kappa.ravel()[flat], self.length.ravel()[flat]
         tangent = self.heading.ravel()[flat] + kappa * (np.clip(along, 0.0, seg) - 0.5 * seg)
         heading_err = (tangent - wheels + np.pi) % (2.0 * np.pi) - np.pi
-        ff = np.arcsin(np.clip(cfg.wheelbase_m * kappa, -1.0, 1.0))
-        delta = ff + heading_err + np.arctan2(cfg.stanley_k * e, cfg.stanley_soft + v)
+        delta = (self.ff.ravel()[flat] + heading_err
+                 + np.arctan2(cfg.stanley_k * e, cfg.stanley_soft + v))
         # the front axle passed the segment's end: use the next one from the next step on
         self.j = np.minimum(self.j + (along > self.length.ravel()[flat]), self.m - 2)
         return np.degrees(delta) * cfg.steering_ratio

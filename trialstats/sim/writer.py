@@ -30,13 +30,16 @@ LOG_DECIMALS = {"x": 2, "y": 2, "steer": 1, "speed": 2, "throttle": 2, "brake": 
 GAZE_DECIMALS = 3
 #: columns with few distinct values: dictionary encoding beats byte-stream-split there
 DICTIONARY = ("throttle", "brake", "roll", "gaze_x", "gaze_y")
+#: zstd's own default level: level 12 made the files 2.7 % smaller but took 2.8 times as long
+#: (writing was a quarter of ``trialstats simulate``'s time)
+ZSTD_LEVEL = 3
 
 
 def _parquet_bytes(columns: dict[str, np.ndarray]) -> bytes:
     table = pa.table(columns)
     buf = io.BytesIO()
     floats = [k for k, v in columns.items() if np.asarray(v).dtype.kind == "f"]
-    pq.write_table(table, buf, compression="zstd", compression_level=12,
+    pq.write_table(table, buf, compression="zstd", compression_level=ZSTD_LEVEL,
                    use_dictionary=[k for k in columns if k in DICTIONARY] or False,
                    use_byte_stream_split=[k for k in floats if k not in DICTIONARY] or False,
                    write_statistics=False, store_schema=False)
@@ -72,14 +75,23 @@ def sidecar(result: TrialResult) -> dict[str, object]:
             "repetition": tr.repetition, "trial_order": tr.order, "sim_seed": tr.seed}
 
 
-def write_trial(folder: Path, result: TrialResult) -> None:
-    """Write one trial's three files into ``folder`` (each atomically)."""
+def trial_files(result: TrialResult) -> list[tuple[str, bytes]]:
+    """One trial's three files as (name, bytes): the log, the sidecar, the gaze."""
     stem = result.trial.stem
-    atomic_write_bytes(folder / f"{stem}.parquet", _parquet_bytes(log_columns(result.log)))
-    atomic_write_text(folder / f"{stem}.json",
-                      json.dumps(sidecar(result), indent=2) + "\n")
-    atomic_write_bytes(folder / f"{stem}.gaze.parquet",
-                       _parquet_bytes(gaze_columns(result.gaze)))
+    return [(f"{stem}.parquet", _parquet_bytes(log_columns(result.log))),
+            (f"{stem}.json", (json.dumps(sidecar(result), indent=2) + "\n").encode("utf-8")),
+            (f"{stem}.gaze.parquet", _parquet_bytes(gaze_columns(result.gaze)))]
+
+
+def write_trial(folder: Path, result: TrialResult, *, atomic: bool = True) -> None:
+    """Write one trial's three files into ``folder`` (each atomically, unless ``atomic`` is
+    False: for a folder nobody reads yet, such as the one :func:`~trialstats._atomic.atomic_dir`
+    builds, where a temporary file and a rename per file would only cost time)."""
+    for name, data in trial_files(result):
+        if atomic:
+            atomic_write_bytes(folder / name, data)
+        else:
+            (folder / name).write_bytes(data)
 
 
 def write_protocol(folder: Path, protocol: Protocol) -> None:
