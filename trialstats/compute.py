@@ -43,6 +43,22 @@ COMPUTE_KEYS = ("scheduler", "workers", "chunk_size")
 #: how long to try to reach a scheduler address before giving up
 CONNECT_TIMEOUT = "10s"
 INSTALL_HINT = "pip install 'trialstats[dask]' (or: pip install 'dask[distributed]')"
+#: dask settings of the local cluster ``--scheduler dask`` starts (a running scheduler keeps
+#: its own). dask's defaults poll more often than a cluster made for one command needs, with
+#: its dashboard off: the event-loop health tick every 20 ms, the system monitor every 0.5 s,
+#: the memory monitor every 0.1 s, and the workers' statistical profiler (every thread's stack
+#: 100 times a second). Slower polls cost ~0.3 s less CPU per study of a small sweep
+#: (bench_sweep.py's design, 20 studies on 2 workers: 37.4 s of CPU in two runs against 43-44 s
+#: with the defaults; the profiler alone made no difference). The nanny's MALLOC_TRIM_THRESHOLD_
+#: (hand freed memory back to the system at once) is unset too, as in that measurement.
+LOCAL_CLUSTER_CONFIG: dict[str, Any] = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.tick.interval": "200ms",
+    "distributed.admin.system-monitor.interval": "5s",
+    "distributed.admin.system-monitor.gil.enabled": False,
+    "distributed.worker.memory.monitor-interval": "1s",
+    "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
+}
 
 
 @dataclass(frozen=True)
@@ -372,10 +388,14 @@ class _client:
         if scheduler == "dask":
             import logging
 
+            import dask.config
+
             logging.getLogger("distributed").setLevel(logging.ERROR)
-            cluster = d.LocalCluster(n_workers=self.compute.workers or default_cores(),
-                                     threads_per_worker=1, processes=True,
-                                     dashboard_address=None)
+            # the workers are spawned with this configuration (the nanny hands it over)
+            with dask.config.set(LOCAL_CLUSTER_CONFIG):
+                cluster = d.LocalCluster(n_workers=self.compute.workers or default_cores(),
+                                         threads_per_worker=1, processes=True,
+                                         dashboard_address=None)
             self.owned.append(cluster)
             client = d.Client(cluster)
         else:

@@ -11,6 +11,7 @@ cannot be analyzed, an orphan sidecar or gaze file and a file of unknown kind ea
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Iterator, Sequence
 from functools import partial
 from pathlib import Path
@@ -27,7 +28,7 @@ from trialstats.logs import (
     read_gaze_arrays,
     read_sidecar,
     row_name,
-    scan_folder,
+    scan_folder_rel,
     sidecar_path,
     trial_stem,
 )
@@ -62,6 +63,10 @@ BASE_FINITE = ("D2C", "TCT", "SE", "avg_speed_kmh", "max_offroad_s")
 RESERVED_COLUMNS = frozenset({"file", *TAIL_COLUMNS})
 #: below this many trial files the work is done in this process (a pool costs more than it saves)
 PARALLEL_MIN_FILES = 64
+#: most trials per task by default: a worker holds a task's logs and projections at once (its
+#: peak memory grows with the chunk, ~0.35 MB per trial), and 64 cost no less CPU per trial than
+#: 32 (benchmarks/README.md, fleets)
+MAX_CHUNK = 32
 
 
 def _relative_message(message: str, full: Path, rel: str) -> str:
@@ -167,10 +172,10 @@ def _unforeseen(path: Path, exc: Exception) -> str:
 
 
 # -- the rows, in order, chunk by chunk, on any scheduler (trialstats.compute) ---------------
-def _analyze_chunk(context: tuple[Path, Protocol, Route], paths: Sequence[Path]
+def _analyze_chunk(context: tuple[Path, Protocol, Route], rels: Sequence[str]
                    ) -> list[dict[str, Any]]:
     logs_dir, protocol, route = context
-    return analyze_files(paths, logs_dir, protocol, route)
+    return analyze_files([logs_dir / rel for rel in rels], logs_dir, protocol, route)
 
 
 def _compute_of(protocol: Protocol, compute: Compute | None, jobs: int | None) -> Compute:
@@ -186,32 +191,45 @@ def _row_chunks(logs_dir: Path, protocol: Protocol, compute: Compute,
 
         require_rosbags()  # a usage error before any trial, not one error row per bag
     manifest = load_manifest(protocol)  # read here, so forked workers share it
-    trials, unmatched = scan_folder(logs_dir, protocol.logs)
+    # the trials as paths relative to the folder (a short string each, not a Path object)
+    # from the walk to the tasks: what a fleet's listing costs is most of what metrics holds
+    trials, unmatched = scan_folder_rel(logs_dir, protocol.logs)
     # the route's own files (map, centreline CSV) may sit beside the protocol in the folder
     route_files = {p.resolve() for p in protocol.route.input_files}
-    trials = [p for p in trials if p.resolve() not in route_files]
-    unmatched = [(p, why) for p, why in unmatched if p.resolve() not in route_files]
-    trials, shared = _split_shared_stems(trials)
+    names = {p.name for p in route_files}
+
+    def is_route_file(rel: str) -> bool:
+        # resolving every path of a fleet costs a system call per folder level (and a Path
+        # object): only a file of a route file's name or a symbolic link can resolve to one
+        return ((rel.rpartition("/")[2] in names or os.path.islink(os.path.join(logs_dir, rel)))
+                and (logs_dir / rel).resolve() in route_files)
+
+    # sorted (scan_folder_rel), so the rows can be written as they come (the table is sorted
+    # by file)
+    rels = [r for r in trials if not is_route_file(r)]
+    del trials
+    unmatched = [(p, why) for p, why in unmatched
+                 if not is_route_file(p.relative_to(logs_dir).as_posix())]
+    rels, shared = _split_shared_stems(rels, logs_dir)
 
     def rel(path: Path) -> str:
         return path.relative_to(logs_dir).as_posix()
 
-    # sorted up front, so the rows can be written as they come (the table is sorted by file)
-    trials.sort(key=rel)
     problems = [(rel(p), f"{rel(p)}: {reason}") for p, reason in [*unmatched, *shared]]
     if manifest is not None:  # listed twice, listed but missing, found but not listed
-        problems += manifest.problem_rows({rel(p) for p in trials}, logs_dir)
+        problems += manifest.problem_rows(set(rels), logs_dir)
     errors = sorted(problems, reverse=True)
     # built here, so a bad route or region is a usage error before any worker starts
     route = Route.from_protocol(protocol)
     MeasurePlan.from_protocol(protocol, route)
-    if compute.is_local and len(trials) < PARALLEL_MIN_FILES:
+    if compute.is_local and len(rels) < PARALLEL_MIN_FILES:
         compute = Compute("local", 1, compute.chunk_size)  # a pool costs more than it saves
     workers = compute.workers or default_cores()
     serial = compute.is_local and workers <= 1
     # several chunks per worker balance the load; the rows do not depend on the chunks
-    size = compute.chunk_size or (16 if serial else auto_chunk(len(trials), workers))
-    chunks = chunked(trials, size)
+    size = compute.chunk_size or (16 if serial else auto_chunk(len(rels), workers,
+                                                               hi=MAX_CHUNK))
+    chunks = chunked(rels, size)
     if not serial and compute.is_local:
         import pyarrow.parquet  # noqa: F401  (imported once, before the workers fork)
     results = map_ordered(_analyze_chunk, chunks, context=(logs_dir, protocol, route),
@@ -252,9 +270,10 @@ def metrics_table(logs_dir: str | Path, *, protocol: Protocol, jobs: int | None 
     for chunk in _row_chunks(logs_dir, protocol, _compute_of(protocol, compute, jobs),
                              show_progress):
         rows.extend(chunk)
+    # duplicates first: a trial marked as one is no valid baseline trial for the second pass
+    _mark_duplicate_trials(rows, protocol)
     # measures that need other trials (steering entropy's baseline alpha): a second pass
     MeasurePlan.from_protocol(protocol, Route.from_protocol(protocol)).finish_rows(rows)
-    _mark_duplicate_trials(rows, protocol)
     return _to_frame(rows, protocol)
 
 
@@ -269,11 +288,13 @@ def write_metrics(logs_dir: str | Path, protocol: Protocol, out: str | Path,
     :func:`table_to_csv` writes it, byte for byte, or ``.parquet``), atomically, without
     holding it in memory.
 
-    The rows are spooled to a temporary file as the chunks finish, with what the header and
-    the column types need (the extra sidecar keys, the types of the design keys) and the keys
-    that find duplicate trials; then they are written in blocks of ``WRITE_BLOCK`` rows. Memory
-    grows only with a few bytes per trial (its path and key). Returns the counts ``files``,
-    ``valid``, ``errors``.
+    First pass: the rows are spooled to a temporary file as the chunks finish, with what the
+    header and the column types need (the extra sidecar keys, the types of the design keys);
+    the keys that find duplicate trials and the baseline parts of measures that need other
+    trials (steering entropy's alpha) go to a temporary SQLite database. Between the passes
+    the duplicates are found and each subject's alpha is computed, one subject at a time.
+    Second pass: the spooled rows are completed and written in blocks of ``WRITE_BLOCK``
+    rows. Returns the counts ``files``, ``valid``, ``errors``.
     """
     import pickle
     import tempfile
@@ -282,35 +303,26 @@ def write_metrics(logs_dir: str | Path, protocol: Protocol, out: str | Path,
 
     logs_dir, out = Path(logs_dir), Path(out)
     plan = MeasurePlan.from_protocol(protocol, Route.from_protocol(protocol))
-    if any(it.measure.needs == "baseline" for it in plan.items):
-        # a measure that needs other trials' values (steering entropy's baseline alpha) needs
-        # every row before any is final: the table is built in memory, then written
-        table = metrics_table(logs_dir, protocol=protocol, jobs=jobs,
-                              show_progress=show_progress, compute=compute)
-        with atomic_file(out) as tmp:
-            writer = _TableWriter(tmp, out.suffix.lower() == ".parquet")
-            for i in range(0, max(1, len(table)), WRITE_BLOCK):
-                writer.write(table.iloc[i:i + WRITE_BLOCK].reset_index(drop=True))
-            writer.close()
-        return {"files": len(table), "valid": int(table["valid"].sum()),
-                "errors": int((table["exclusion"] == "error").sum())}
+    second = plan.second_pass_items()
     design = protocol.design
     keys = [design.subject, *design.factor_names, design.repetition]
     stats = _ColumnStats(keys, tail_columns(protocol))
-    seen: dict[tuple[Any, ...], list[tuple[int, str]]] = {}
     n = 0
-    with tempfile.TemporaryFile(prefix="trialstats-rows-") as spool:
+    with tempfile.TemporaryFile(prefix="trialstats-rows-") as spool, _Ledger() as ledger:
         for chunk in _row_chunks(logs_dir, protocol, _compute_of(protocol, compute, jobs),
                                  show_progress):
             for row in chunk:
                 stats.add(row)
                 if row.get("exclusion") != "error":  # keys as the table writes them
-                    key = tuple(id_text(row[k]) for k in keys)
-                    seen.setdefault(key, []).append((n, row["file"]))
+                    ledger.add_key(tuple(id_text(row[k]) for k in keys), n, row["file"])
+                for i, it in enumerate(second):
+                    part = plan.baseline_part(row, it)
+                    if part is not None:
+                        ledger.add_part(i, row.get(design.subject), n, part)
                 n += 1
             pickle.dump(chunk, spool, protocol=pickle.HIGHEST_PROTOCOL)
-        updates = _duplicate_updates(seen, keys)
-        del seen
+        updates = _duplicate_updates(ledger.duplicates(), keys)
+        alphas = {it.spec.name: ledger.alphas(i) for i, it in enumerate(second)}
         spool.seek(0)
         counts = {"files": n, "valid": 0, "errors": 0}
         with atomic_file(out) as tmp:
@@ -318,7 +330,9 @@ def write_metrics(logs_dir: str | Path, protocol: Protocol, out: str | Path,
             index = 0
             for block in _blocks(spool):
                 for row in block:
+                    # in metrics_table's order: the duplicate marks, then the second pass
                     row.update(updates.get(index, {}))
+                    plan.complete_row(row, alphas)
                     counts["valid"] += bool(row.get("valid"))
                     counts["errors"] += row.get("exclusion") == "error"
                     index += 1
@@ -327,6 +341,70 @@ def write_metrics(logs_dir: str | Path, protocol: Protocol, out: str | Path,
                 writer.write(_to_frame([], protocol, stats))
             writer.close()
     return counts
+
+
+class _Ledger:
+    """What :func:`write_metrics` must know about every row before it writes the first, on
+    disk (a temporary SQLite database, whose page cache is bounded) rather than in memory: each
+    analyzed row's trial key with its index and file, and the baseline parts of second-pass
+    measures by subject. What comes back is small: the duplicated keys only, and one alpha per
+    subject."""
+
+    def __init__(self) -> None:
+        import sqlite3
+
+        # "": a private temporary database on disk, deleted when it is closed
+        self.db = sqlite3.connect("")
+        self.db.execute("CREATE TABLE keys (key TEXT, n INTEGER, file TEXT)")
+        self.db.execute("CREATE TABLE parts (item INTEGER, subject BLOB, n INTEGER, part BLOB)")
+
+    def __enter__(self) -> _Ledger:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.db.close()
+
+    def add_key(self, key: tuple[str, ...], n: int, file: str) -> None:
+        import json
+
+        self.db.execute("INSERT INTO keys VALUES (?, ?, ?)", (json.dumps(key), n, file))
+
+    def add_part(self, item: int, subject: Any, n: int, part: np.ndarray) -> None:
+        import pickle
+
+        # a subject is a string or an integer (trialstats.logs.read_sidecar): equal subjects
+        # pickle to equal bytes, and 1 and "1" stay apart as they do in a dict
+        self.db.execute("INSERT INTO parts VALUES (?, ?, ?, ?)",
+                        (item, pickle.dumps(subject), n, pickle.dumps(part)))
+
+    def duplicates(self) -> dict[tuple[str, ...], list[tuple[int, str]]]:
+        """key -> [(row index, file)] of the keys more than one row has, rows in order."""
+        import json
+
+        self.db.execute("CREATE INDEX keys_key ON keys (key)")
+        self.db.execute("CREATE TABLE dups AS SELECT key, n, file FROM keys WHERE key IN "
+                        "(SELECT key FROM keys GROUP BY key HAVING COUNT(*) > 1)")
+        self.db.execute("CREATE INDEX dups_n ON dups (n)")
+        out: dict[tuple[str, ...], list[tuple[int, str]]] = {}
+        for key, n, file in self.db.execute("SELECT key, n, file FROM dups ORDER BY key, n"):
+            out.setdefault(tuple(json.loads(key)), []).append((n, file))
+        return out
+
+    def alphas(self, item: int) -> dict[Any, float]:
+        """subject -> alpha of the second-pass measure ``item``, from the subject's parts in
+        row order (as :meth:`MeasurePlan.finish_rows` pools them), one subject at a time;
+        after :meth:`duplicates`, whose rows (errors now) are left out."""
+        import itertools
+        import pickle
+
+        from trialstats.measures.core import entropy_alpha
+
+        self.db.execute("CREATE INDEX IF NOT EXISTS parts_order ON parts (item, subject, n)")
+        rows = self.db.execute("SELECT subject, part FROM parts WHERE item = ? AND n NOT IN "
+                               "(SELECT n FROM dups) ORDER BY subject, n", (item,))
+        return {pickle.loads(subject): entropy_alpha(np.concatenate(
+                    [pickle.loads(part) for _, part in group]))
+                for subject, group in itertools.groupby(rows, key=lambda r: r[0])}
 
 
 def _blocks(spool: Any) -> Iterator[list[dict[str, Any]]]:
@@ -373,8 +451,8 @@ class _ColumnStats:
             flags[1] = flags[1] and isinstance(v, int) and not isinstance(v, bool)
             flags[2] = flags[2] and all_numeric([v])
         for k, v in row.items():
-            if k in self.design or k == "file" or k in self.tail:
-                continue
+            if k in self.design or k == "file" or k in self.tail or k == PENDING:
+                continue  # (the pending parts are gone when the row is written)
             reps = self.extra.setdefault(k, {})
             self.extra_count[k] = self.extra_count.get(k, 0) + 1
             if isinstance(v, int) and not isinstance(v, bool):
@@ -430,21 +508,35 @@ class _TableWriter:
             self.pq.close()
 
 
-def _split_shared_stems(trials: list[Path]) -> tuple[list[Path], list[tuple[Path, str]]]:
-    """Trials that share a stem (``a.csv`` and ``a.parquet``) share a sidecar: which one is the
-    trial cannot be told, so neither is analyzed."""
-    by_stem: dict[tuple[Path, str], list[Path]] = {}
-    for p in trials:
-        by_stem.setdefault((p.parent, trial_stem(p)), []).append(p)
+def _split_shared_stems(trials: list[str], logs_dir: Path
+                        ) -> tuple[list[str], list[tuple[Path, str]]]:
+    """Trials (relative paths) that share a stem (``a.csv`` and ``a.parquet``) share a
+    sidecar: which one is the trial cannot be told, so neither is analyzed."""
+    def group_key(rel: str) -> tuple[str, str]:
+        folder, _, name = rel.rpartition("/")
+        return folder, trial_stem(name)
+
+    counts: dict[tuple[str, str], int] = {}
+    for r in trials:
+        key = group_key(r)
+        counts[key] = counts.get(key, 0) + 1
+    shared_keys = {k for k, c in counts.items() if c > 1}
+    del counts
+    if not shared_keys:
+        return trials, []
+    groups: dict[tuple[str, str], list[str]] = {}
+    for r in trials:
+        if group_key(r) in shared_keys:
+            groups.setdefault(group_key(r), []).append(r)
     keep, shared = [], []
-    for p in trials:
-        group = by_stem[(p.parent, trial_stem(p))]
-        if len(group) == 1:
-            keep.append(p)
+    for r in trials:
+        key = group_key(r)
+        if key not in shared_keys:
+            keep.append(r)
         else:
-            names = ", ".join(q.name for q in group)
-            shared.append((p, f"several trial logs share the sidecar {trial_stem(p)}.json "
-                              f"({names}); keep one"))
+            names = ", ".join(q.rpartition("/")[2] for q in groups[key])
+            shared.append((logs_dir / r, f"several trial logs share the sidecar {key[1]}.json "
+                                         f"({names}); keep one"))
     return keep, shared
 
 
@@ -453,7 +545,7 @@ def _mark_duplicate_trials(rows: list[dict[str, Any]], protocol: Protocol) -> No
     counted twice: both become errors naming the other."""
     design = protocol.design
     keys = [design.subject, *design.factor_names, design.repetition]
-    seen: dict[tuple[Any, ...], list[tuple[int, str]]] = {}
+    seen: dict[tuple[str, ...], list[tuple[int, str]]] = {}
     for i, row in enumerate(rows):
         if row.get("exclusion") != "error":
             # compared as the table writes them: 1 and "1" are one participant
@@ -462,7 +554,7 @@ def _mark_duplicate_trials(rows: list[dict[str, Any]], protocol: Protocol) -> No
         rows[i].update(update)
 
 
-def _duplicate_updates(seen: dict[tuple[Any, ...], list[tuple[int, str]]],
+def _duplicate_updates(seen: dict[tuple[str, ...], list[tuple[int, str]]],
                        keys: list[str]) -> dict[int, dict[str, Any]]:
     """Row index -> the error marks of a duplicate trial, from key -> [(index, file)]."""
     updates: dict[int, dict[str, Any]] = {}
