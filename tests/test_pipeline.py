@@ -440,3 +440,33 @@ def test_progress_counts_each_figure_once_up_to_the_total(csv_run, tmp_path,
     # from the figures done when the bar appears, one step per figure, never back
     assert seen[-1] == n_figures and seen == sorted(seen)
     assert sorted(set(seen)) == list(range(seen[0], n_figures + 1))
+
+
+def _worker_dies(job) -> None:
+    import os
+
+    os._exit(9)  # as a process the kernel kills would: no exception, no cleanup
+
+
+def test_a_figure_worker_that_dies_is_a_one_line_error(csv_run, tmp_path, monkeypatch) -> None:
+    """A worker killed outright (the out-of-memory killer) ends the run with a TrialstatsError
+    (one line at the command line), not a BrokenProcessPool traceback; no report is left."""
+    import trialstats.figures.report as figure_report
+    from trialstats.errors import TrialstatsError
+
+    monkeypatch.setattr(figure_report, "_draw", _worker_dies)
+    root, _, _ = csv_run
+    with pytest.raises(TrialstatsError, match="figure worker process ended abruptly"):
+        analyze(root / "metrics_in.csv", protocol=root / "proto" / "protocol.toml",
+                out=tmp_path / "out", jobs=2)
+    assert not (tmp_path / "out").exists()
+
+
+def test_figure_workers_are_never_more_than_the_figures(csv_run) -> None:
+    from trialstats.pipeline import _figure_workers
+
+    root, _, _ = csv_run
+    protocol = load_protocol(root / "proto" / "protocol.toml")
+    figures = 3 + 3 * len(protocol.metrics)
+    assert _figure_workers(protocol, None, 64) == figures
+    assert _figure_workers(protocol, None, 2) == 2

@@ -158,10 +158,14 @@ def _figure_workers(protocol: Protocol, scheduler: Any, jobs: int | None) -> int
 
     compute = protocol.compute.but(scheduler=scheduler, workers=jobs)
     if jobs is not None:
-        return jobs
-    if compute.is_local and compute.workers is not None:
-        return compute.workers
-    return default_cores()
+        workers = jobs
+    elif compute.is_local and compute.workers is not None:
+        workers = compute.workers
+    else:
+        workers = default_cores()
+    # never more processes than figures: route, steering, the overall score, and per metric
+    # its comparison, interaction and mixed-model plots
+    return min(workers, 3 + 3 * len(protocol.metrics))
 
 
 def protocol_analysis(valid: pd.DataFrame, protocol: Protocol) -> Any:

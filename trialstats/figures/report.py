@@ -7,14 +7,18 @@ figure (``stem``, ``kind``, ``metric``, ``caption``) for the report. The drawing
 
 from __future__ import annotations
 
+import os
+import signal
 import threading
 from collections.abc import Callable, Sequence
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import pandas as pd
 
+from trialstats.errors import TrialstatsError
 from trialstats.figures import draw as F
 from trialstats.protocol import level_text
 
@@ -263,6 +267,26 @@ def _draw(job: FigureJob) -> DrawnFigure:
     return job.draw()
 
 
+def _die_with_parent(parent: int) -> None:
+    """A figure worker's initializer: on Linux, be killed when the parent dies.
+
+    A worker whose parent is killed outright (SIGKILL, the out-of-memory killer) would wait on
+    its task queue forever; ``PR_SET_PDEATHSIG`` makes the kernel kill it instead."""
+    try:
+        import ctypes
+
+        ctypes.CDLL(None).prctl(1, signal.SIGKILL)  # 1: PR_SET_PDEATHSIG
+    except (OSError, AttributeError):  # not Linux: the queue's pipes end it when they can
+        return
+    if os.getppid() != parent:  # the parent died before the request took effect
+        os._exit(1)
+
+
+def _broken(exc: BaseException) -> TrialstatsError:
+    return TrialstatsError("a figure worker process ended abruptly (out of memory?); rerun "
+                           "with --jobs 1 to draw the figures in this process")
+
+
 def _warm_up() -> None:
     """What every process pays on its first figure (the PDF backend with fontTools, the PNG
     writer, the default font), paid once here before the workers are forked (0.13 s each)."""
@@ -340,9 +364,14 @@ class FigureDrawer:
             ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else None
             if ctx is not None:
                 _warm_up()
-            self._pool = ProcessPoolExecutor(self.workers, mp_context=ctx)
+            self._pool = ProcessPoolExecutor(self.workers, mp_context=ctx,
+                                             initializer=_die_with_parent,
+                                             initargs=(os.getpid(),))
         for job in jobs:
-            future = self._pool.submit(_draw, job)
+            try:
+                future = self._pool.submit(_draw, job)
+            except BrokenProcessPool as exc:
+                raise _broken(exc) from None
             future.add_done_callback(self._tick)
             self._futures.append(future)
 
@@ -357,7 +386,10 @@ class FigureDrawer:
         drawn = []
         for i, job in enumerate(self._jobs):
             if i < len(self._futures):
-                drawn.append(self._futures[i].result())
+                try:
+                    drawn.append(self._futures[i].result())
+                except BrokenProcessPool as exc:
+                    raise _broken(exc) from None
             else:
                 drawn.append(job.draw())
                 self._tick()
