@@ -117,6 +117,19 @@ def test_vehicle_steps_are_the_numpy_bits(monkeypatch) -> None:
     assert fast[-1].any()  # some stopped on the brake
 
 
+def _drive_scalar_pedals(cfg: SimConfig, n: int, steps: int) -> list[np.ndarray]:
+    """The same vehicle step with the pedals and the activity as scalars (numpy broadcasts)."""
+    car = VehicleBatch(cfg, n, np.zeros(n), np.zeros(n), np.zeros(n), np.linspace(5, 15, n))
+    for k in range(steps):
+        car.step(100.0 * np.sin(0.05 * k + np.arange(n)), 0.5, 0.0, True)
+    return [getattr(car, name) for name in VehicleBatch.STATE]
+
+
+def test_vehicle_steps_with_scalar_pedals_are_the_numpy_bits(monkeypatch) -> None:
+    fast, slow = _both(monkeypatch, lambda: _drive_scalar_pedals(SimConfig(), 4, 50))
+    _equal(fast, slow)
+
+
 def _track(cfg: SimConfig, n: int) -> list[np.ndarray]:
     """Trackers following curved paths from vehicles that start off them."""
     rng = np.random.default_rng(7)
@@ -185,3 +198,30 @@ def test_a_simulated_batch_is_the_same_with_and_without_numba(monkeypatch, tmp_p
                     + f"\n[simulator]\ntime_limit_s = 20.0\nrollover_roll_deg = 3.0\n{extra}")
     fast, slow = _both(monkeypatch, lambda: _study(path, 16))
     _equal(fast, slow)
+
+
+def test_scalar_and_broadcast_arguments_are_broadcast_as_numpy_does() -> None:
+    """The kernels read their arguments row by row without bounds checks: a scalar or a
+    broadcastable array is broadcast first (numpy's code would), a wrong shape is an error."""
+    from trialstats.sim.kernels import rows
+
+    assert rows(2.0, 3).tolist() == [2.0, 2.0, 2.0]
+    assert rows(np.array([[1.0, 2.0]])[0], 2).tolist() == [1.0, 2.0]
+    with pytest.raises(ValueError):
+        rows(np.zeros(2), 3)
+
+
+def test_in_window_broadcasts_its_path_arrays_like_the_numpy_code() -> None:
+    from trialstats.sim import guidance
+
+    xs = np.array([[1.0], [30.0]])  # (2, 1) against ys (2, 5)
+    ys = np.linspace(-20.0, 20.0, 10).reshape(2, 5)
+    pose = np.zeros(2), np.zeros(2), np.array([0.0, 0.3])
+    compiled = guidance.in_window(xs, ys, *pose, 32.0)
+    kernels.ENABLED = False
+    try:
+        plain = guidance.in_window(xs, ys, *pose, 32.0)
+    finally:
+        kernels.ENABLED = True
+    assert compiled.shape == plain.shape == (2, 5)
+    assert compiled.tolist() == plain.tolist()

@@ -303,12 +303,12 @@ def in_window(xs: np.ndarray, ys: np.ndarray, x: np.ndarray, y: np.ndarray, psi:
     """
     half = 0.5 * side
     if kernels.ENABLED and xs.ndim == 2:
-        out = np.empty(xs.shape, dtype=bool)
         xb, yb = np.broadcast_arrays(np.asarray(xs, dtype=float), np.asarray(ys, dtype=float))
+        out = np.empty(xb.shape, dtype=bool)
+        n = xb.shape[0]
         kernels.in_window(np.ascontiguousarray(xb), np.ascontiguousarray(yb),
-                          np.ascontiguousarray(x, dtype=float),
-                          np.ascontiguousarray(y, dtype=float),
-                          np.ascontiguousarray(psi, dtype=float), half, out)
+                          kernels.rows(x, n), kernels.rows(y, n), kernels.rows(psi, n), half,
+                          out)
         return out
     dx, dy = xs - x[:, None], ys - y[:, None]
     c, s_ = np.cos(psi)[:, None], np.sin(psi)[:, None]
@@ -433,11 +433,10 @@ class StanleyTracker:
         cfg = self.cfg
         n = len(self.j)
         num, den, partial = np.empty(n), np.empty(n), np.empty(n)
-        kernels.stanley_errors(np.ascontiguousarray(px, dtype=float),
-                               np.ascontiguousarray(py, dtype=float),
-                               np.ascontiguousarray(wheels, dtype=float),
-                               np.ascontiguousarray(v, dtype=float), self.j, self.ax, self.ay,
-                               self.ux, self.uy, self.length, self.heading, self.kappa, self.ff,
+        kernels.stanley_errors(kernels.rows(px, n), kernels.rows(py, n),
+                               kernels.rows(wheels, n), kernels.rows(v, n), self.j, self.ax,
+                               self.ay, self.ux, self.uy, self.length, self.heading, self.kappa,
+                               self.ff,
                                cfg.stanley_k, cfg.stanley_soft, self.m - 2, num, den, partial)
         out = np.empty(n)
         kernels.stanley_command(partial, np.arctan2(num, den), cfg.steering_ratio, out)

@@ -21,28 +21,56 @@ rules keep it so:
   model is numpy's (a division by zero gives inf or nan, as in numpy).
 
 numba is optional (``pip install 'trialstats[fast]'``). Without it, or with the environment
-variable ``TRIALSTATS_NUMBA=0``, :data:`ENABLED` is False and the callers run their numpy code:
-the same files, about three times slower. The compiled code is cached on disk
-(``cache=True``: beside this file, or numba's per-user cache folder where the package folder
-is read-only), so only the first run on a machine pays the compilation (a few seconds).
+variable ``TRIALSTATS_NUMBA`` set to ``0``, ``false``, ``no`` or ``off``, :data:`ENABLED` is
+False and the callers run their numpy code: the same files, slower. A numba that is installed
+but fails to load (e.g. llvmlite's library) gives a warning and the same fallback. The compiled
+code is cached on disk (``cache=True``: beside this file, or numba's per-user cache folder where
+the package folder is read-only), so only the first run on a machine pays the compilation (a
+few seconds).
 """
 
 from __future__ import annotations
 
 import math
 import os
+import warnings
+from typing import Any
 
 import numpy as np
 
-try:  # numba is an optional extra: without it the callers use their numpy code
-    if os.environ.get("TRIALSTATS_NUMBA", "1") == "0":
-        raise ImportError("disabled by TRIALSTATS_NUMBA=0")
-    import numba
-except ImportError:  # pragma: no cover - depends on the environment
-    numba = None
+#: the values of ``TRIALSTATS_NUMBA`` that switch the kernels off
+OFF_VALUES = ("0", "false", "no", "off")
+
+numba: Any = None
+if os.environ.get("TRIALSTATS_NUMBA", "1").strip().lower() not in OFF_VALUES:
+    try:  # numba is an optional extra: without it the callers use their numpy code
+        import numba
+    except ImportError:  # pragma: no cover - depends on the environment
+        numba = None
+    except Exception as exc:  # pragma: no cover - e.g. llvmlite's library fails to load
+        # (OSError): a broken install must not stop the simulator, which runs without it
+        warnings.warn(f"trialstats: numba could not be loaded ({type(exc).__name__}: {exc}); "
+                      "the simulator runs its numpy code (the same files, slower)",
+                      RuntimeWarning, stacklevel=2)
+        numba = None
 
 #: whether the compiled kernels are in use (tests switch it off to run the numpy code)
 ENABLED = numba is not None
+
+def rows(a: Any, n: int, dtype: Any = float) -> np.ndarray:
+    """``a`` as a contiguous ``(n,)`` array for a kernel that reads it row by row.
+
+    A scalar or a broadcastable array is broadcast as numpy's code would; a shape that does not
+    broadcast is numpy's ValueError (a kernel, which does not check bounds, would read past it).
+
+    >>> rows(0.5, 3).tolist(), rows([True], 2, bool).tolist()
+    ([0.5, 0.5, 0.5], [True, True])
+    """
+    a = np.ascontiguousarray(a, dtype=dtype)
+    if a.shape != (n,):
+        a = np.ascontiguousarray(np.broadcast_to(a, (n,)))
+    return a
+
 
 DEG2RAD = math.pi / 180.0  # numpy's radians(x) is x * (pi / 180), bit for bit
 RAD2DEG = 180.0 / math.pi  # and degrees(x) is x * (180 / pi)
@@ -60,11 +88,12 @@ def _jit(func):
 
 @_jit
 def _clip(a, lo, hi):
-    """numpy's clip for one float: NaN stays NaN, then max(a, lo), then min(., hi)."""
+    """numpy's clip for one float: NaN stays NaN, a bound only where ``a`` is beyond it (so
+    ``-0.0`` clipped to ``[0, 1]`` stays ``-0.0``, as in numpy)."""
     if a != a:
         return a
-    a = a if a > lo else lo
-    return a if a < hi else hi
+    a = a if a >= lo else lo
+    return a if a <= hi else hi
 
 
 @_jit

@@ -83,9 +83,9 @@ class FifoLink:
             raise RuntimeError("FifoLink capacity exceeded: raise it (a bug, not a user error)")
         if kernels.ENABLED:
             arrival = np.empty(self.n)
-            first = kernels.fifo_arrival(t_send, np.ascontiguousarray(delay, dtype=float),
+            first = kernels.fifo_arrival(t_send, kernels.rows(delay, self.n),
                                          _NO_JITTER if jitter is None
-                                         else np.ascontiguousarray(jitter, dtype=float),
+                                         else kernels.rows(jitter, self.n),
                                          self.last_arrival, arrival)
             self._due = min(self._due, first)
         else:

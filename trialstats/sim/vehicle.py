@@ -69,7 +69,7 @@ class VehicleBatch:
             return
         n = len(self.x)
         sw_new, delta = np.empty(n), np.empty(n)
-        kernels.vehicle_actuate(np.ascontiguousarray(sw_cmd, dtype=float), self.sw,
+        kernels.vehicle_actuate(kernels.rows(sw_cmd, n), self.sw,
                                 self._sw_limit, self._lag, self._rate, self.cfg.steering_ratio,
                                 sw_new, delta)
         self.integrate(sw_new, delta, throttle, brake, active)
@@ -78,16 +78,15 @@ class VehicleBatch:
                   brake: np.ndarray, active: np.ndarray) -> None:
         """:meth:`step` after the actuator (numba only): the actuator's new angle ``sw_new``
         (deg of the wheel) and the road wheels' ``delta`` (rad) given."""
-        cfg = self.cfg
+        cfg, n = self.cfg, len(self.x)
         # tan and arctan stay numpy's (its SIMD code differs from the C library's in the last
         # bit on some CPUs; the kernels module says why that matters)
         tan_d = np.tan(delta)
         beta = np.arctan(self._lr_over_l * tan_d)
         kernels.vehicle_integrate(self.x, self.y, self.psi, self.v, self.sw, self.ay, self.roll,
                                   self.roll_rate, self.yaw_rate, self.rolled, sw_new, tan_d,
-                                  beta, np.ascontiguousarray(throttle, dtype=float),
-                                  np.ascontiguousarray(brake, dtype=float),
-                                  np.ascontiguousarray(active, dtype=bool), cfg.accel_max,
+                                  beta, kernels.rows(throttle, n), kernels.rows(brake, n),
+                                  kernels.rows(active, n, bool), cfg.accel_max,
                                   cfg.brake_max, cfg.drag_coeff, cfg.rolling_decel, cfg.dt_s,
                                   cfg.wheelbase_m, cfg.friction_acc, self._w, cfg.roll_damping,
                                   cfg.roll_gain_deg, cfg.rollover_roll_deg)
