@@ -354,8 +354,11 @@ def _dask(func: Callable[[Any, Any], Any], items: list[Any], context: Any, compu
         topic = f"trialstats-progress-{os.getpid()}-{next(_TOPIC_COUNT)}"
         client.subscribe_topic(topic, lambda event: bar.add_event(*event[1]))
         try:
-            # a list of one: scatter would send the parts of a tuple as separate objects
-            shared = client.scatter([context], broadcast=True)[0]
+            # a list of one: scatter would send the parts of a tuple as separate objects;
+            # hash=False: a key of its own, not one named by the content, which a previous run
+            # with the same context may still be releasing on the scheduler (its tasks then
+            # fail with "lost dependencies")
+            shared = client.scatter([context], broadcast=True, hash=False)[0]
             n_workers = max(1, sum(client.nthreads().values()))
 
             def submit(index: int, item: Any) -> Any:
