@@ -211,17 +211,10 @@ def test_scalar_and_broadcast_arguments_are_broadcast_as_numpy_does() -> None:
         rows(np.zeros(2), 3)
 
 
-def test_in_window_broadcasts_its_path_arrays_like_the_numpy_code() -> None:
-    from trialstats.sim import guidance
-
+def test_in_window_broadcasts_its_path_arrays_like_the_numpy_code(monkeypatch) -> None:
     xs = np.array([[1.0], [30.0]])  # (2, 1) against ys (2, 5)
     ys = np.linspace(-20.0, 20.0, 10).reshape(2, 5)
     pose = np.zeros(2), np.zeros(2), np.array([0.0, 0.3])
-    compiled = guidance.in_window(xs, ys, *pose, 32.0)
-    kernels.ENABLED = False
-    try:
-        plain = guidance.in_window(xs, ys, *pose, 32.0)
-    finally:
-        kernels.ENABLED = True
+    compiled, plain = _both(monkeypatch, lambda: in_window(xs, ys, *pose, 32.0))
     assert compiled.shape == plain.shape == (2, 5)
     assert compiled.tolist() == plain.tolist()
