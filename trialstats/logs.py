@@ -188,10 +188,6 @@ def _rel(path: Path, logs_dir: Path) -> str:
     return os.path.relpath(path, logs_dir).replace(os.sep, "/")
 
 
-def _visible_files(logs_dir: Path) -> list[Path]:
-    return folder_files(logs_dir)[0]
-
-
 def scan_folder(logs_dir: str | Path, logs: LogsSpec | None = None,
                 ) -> tuple[list[Path], list[tuple[Path, str]]]:
     """:func:`discover_trials` and :func:`unmatched_files` from a single walk of the folder.
