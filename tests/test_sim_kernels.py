@@ -218,3 +218,81 @@ def test_in_window_broadcasts_its_path_arrays_like_the_numpy_code(monkeypatch) -
     compiled, plain = _both(monkeypatch, lambda: in_window(xs, ys, *pose, 32.0))
     assert compiled.shape == plain.shape == (2, 5)
     assert compiled.tolist() == plain.tolist()
+
+
+# -- numpy's inner loops and the fused vehicle tick --------------------------------------------
+needs_loops = pytest.mark.skipif(not kernels.FUSED, reason="numpy's inner loops not found")
+
+
+@needs_loops
+@pytest.mark.parametrize("n", [1, 7, 8, 9, 31, 1001])
+def test_numpys_inner_loops_give_the_ufuncs_bits(n) -> None:
+    # what the fused loop calls for tan, arctan, arctan2 and arcsin: numpy's own loops, so the
+    # same bits as the numpy calls they replace, at every length (SIMD lanes and remainder)
+    rng = np.random.default_rng(n)
+    x, y = rng.normal(0.0, 2.0, n), rng.normal(0.0, 2.0, n)
+    unit = np.clip(x / 3.0, -1.0, 1.0)
+    for k, ufunc, args in ((kernels.TAN, np.tan, (x,)), (kernels.ARCTAN, np.arctan, (x,)),
+                           (kernels.ARCTAN2, np.arctan2, (x, y)),
+                           (kernels.ARCSIN, np.arcsin, (unit,))):
+        out = np.empty(n)
+        if len(args) == 1:
+            kernels.np_unary(kernels.LOOPS[k], args[0], out)
+        else:
+            kernels.np_binary(kernels.LOOPS[k], *args, out)
+        np.testing.assert_array_equal(out.view(np.int64), ufunc(*args).view(np.int64))
+    grid, other = rng.normal(0.0, 2.0, (5, 6)), rng.normal(0.0, 2.0, (5, 6))
+    out = np.empty((5, 6))  # a 2-D array as one run of values (the path load's arctan2)
+    kernels.np_binary(kernels.LOOPS[kernels.ARCTAN2], grid, other, out)
+    np.testing.assert_array_equal(out, np.arctan2(grid, other))
+
+
+@needs_loops
+def test_the_inner_loops_are_not_simply_the_c_library() -> None:
+    # the point of calling numpy's loops: where numpy has its own SIMD code, its bits differ
+    # from the C library's (math.*) for some values, and the loops give numpy's
+    import math
+
+    x = np.random.default_rng(1).normal(0.0, 2.0, 20000)
+    ours, libm = np.empty(x.size), np.array([math.atan2(v, 1.0 + v * v) for v in x])
+    kernels.np_binary(kernels.LOOPS[kernels.ARCTAN2], x, 1.0 + x * x, ours)
+    np.testing.assert_array_equal(ours, np.arctan2(x, 1.0 + x * x))
+    if np.array_equal(np.arctan2(x, 1.0 + x * x), libm):
+        pytest.skip("this numpy's arctan2 is the C library's here: nothing to tell apart")
+    assert not np.array_equal(ours, libm)
+
+
+def _stepped(trials, cfg, fused_on: bool, one_at_a_time: bool, monkeypatch) -> list:
+    """A batch run for its whole time limit, by ticks (``advance``) or by single steps, with
+    or without the fused tick: the vehicles' state and the logs."""
+    from trialstats.sim import runner
+
+    monkeypatch.setattr(kernels, "FUSED", fused_on)
+    batch = runner._Batch(PROTO, trials, cfg, Route.from_protocol(PROTO), None)
+    step = 0
+    while 0 <= step <= batch.n_steps:
+        if one_at_a_time:
+            step = step + 1 if batch.step(step, None) else -1
+        else:
+            step = batch.advance(step, None)
+    monkeypatch.setattr(kernels, "FUSED", True)
+    return [*(getattr(batch.car, name) for name in VehicleBatch.STATE), batch._log_store,
+            batch.n_log, batch.tracker.j, batch.tracker.ff, batch.up.good, batch.down.good]
+
+
+@needs_loops
+@pytest.mark.parametrize("extra", [{}, {"jitter_ms": 25.0, "loss": 0.1,
+                                       "rollover_roll_deg": 3.0}])
+def test_the_fused_tick_is_the_split_kernels_bits(monkeypatch, extra) -> None:
+    # the fused call against the kernels it fuses (called one by one with numpy's calls
+    # between them), by ticks and by single steps (_Batch.step: a tick cut short); with
+    # jitter and loss the downlink's reordering and losses, and trials that roll over (and
+    # stop logging) in the middle of a tick
+    import dataclasses
+
+    cfg = dataclasses.replace(SimConfig.from_protocol(PROTO), time_limit_s=20.0, **extra)
+    trials = schedule(PROTO, 1, 1, seed=5)
+    split = _stepped(trials, cfg, False, False, monkeypatch)
+    _equal(_stepped(trials, cfg, True, False, monkeypatch), split)
+    _equal(_stepped(trials, cfg, True, True, monkeypatch), split)
+    assert split[VehicleBatch.STATE.index("rolled")].any() == bool(extra)

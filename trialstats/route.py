@@ -17,12 +17,16 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import cached_property
+from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from trialstats.errors import UsageError
 from trialstats.protocol import Protocol, RouteSpec
+
+if TYPE_CHECKING:
+    from scipy.spatial import cKDTree
 
 #: largest spacing of the dense polyline (m); the issue asks for at most 0.25 m on arcs
 MAX_STEP_M = 0.25
@@ -108,10 +112,9 @@ class Route:
         if curvature is None:
             curvature = _polyline_curvature(xy, self.s)
         self.curvature = np.asarray(curvature, dtype=float)  # per vertex, 1/m, left positive
-        self._tree = cKDTree(xy[:-1] if self.closed else xy)
         # the tree's vertices padded by LOCAL_HALF on both sides (wrapped on a closed loop,
         # repeated ends on an open route) for the local search of _nearest_vertex
-        nv = self._tree.n
+        nv = len(xy) - 1 if self.closed else len(xy)
         idx = np.arange(-LOCAL_HALF, nv + LOCAL_HALF)
         idx = idx % nv if self.closed else np.clip(idx, 0, nv - 1)
         self._padded = (xy[idx, 0].copy(), xy[idx, 1].copy(), idx)
@@ -120,6 +123,15 @@ class Route:
         self._seg_arrays = (xy[:-1, 0].copy(), xy[:-1, 1].copy(), d[:, 0].copy(),
                             d[:, 1].copy(), self._seglen ** 2)
         self._max_seglen = float(self._seglen.max())
+
+    @cached_property
+    def _tree(self) -> cKDTree:
+        """The k-d tree of the vertices (the last one of a closed loop is the first), built
+        when a projection first needs it: the simulator never does, and importing
+        scipy.spatial was a third of ``trialstats simulate``'s start-up."""
+        from scipy.spatial import cKDTree
+
+        return cKDTree(self.xy[:-1] if self.closed else self.xy)
 
     # -- construction -----------------------------------------------------------------------
     @classmethod

@@ -294,14 +294,14 @@ def stanley_vehicle_errors(x, y, psi, sw, v, lf, ratio, j, ax, ay, ux, uy, lengt
 @_jit
 def log_rows(log, ids, active, n_log, t, x, y, steer, speed, throttle, brake, sw, roll,
              rolled):
-    """_Batch._log's writes: one sample of the 20 Hz log (log: trial, sample, column) for
+    """_Batch._log's writes: one sample of the 20 Hz log (log: sample, trial, column) for
     every active row of the batch, in the order of runner.LOG_COLUMNS."""
     for r in range(ids.size):
         if not active[r]:
             continue
         i = ids[r]
         k = n_log[i]
-        row = log[i, k]
+        row = log[k, i]
         row[0] = t
         row[1] = x[r]
         row[2] = y[r]
@@ -443,3 +443,336 @@ def fifo_arrival(t_send, delay, jitter, last, out):
         last[r] = a
         first = min(first, a)
     return first
+
+
+# -- numpy's own transcendental loops, called from compiled code --------------------------------
+# ``tan``, ``arctan``, ``arctan2`` and ``arcsin`` must give numpy's bits (see the module's
+# docstring), which is why the kernels above leave them to numpy calls between two kernels. A
+# compiled loop can give the same bits by calling numpy's own inner loop of the ufunc -- the C
+# function numpy itself calls for a contiguous float64 array (its SIMD code where the CPU has
+# it) -- through its address, read from the ufunc object. :func:`ufunc_loops` finds the loops
+# and checks each against the ufunc on a few thousand values; where anything does not match
+# (another layout of the ufunc object, another numpy), it returns None and the callers keep
+# the numpy calls (:data:`FUSED` False).
+
+import ctypes  # noqa: E402  (the part of the module that needs it)
+
+
+class _UfuncHead(ctypes.Structure):
+    """The head of numpy's PyUFuncObject (numpy/ufuncobject.h), on a CPython whose object
+    header is a reference count and a type pointer."""
+
+    _fields_ = [("ob_refcnt", ctypes.c_ssize_t), ("ob_type", ctypes.c_void_p),
+                ("nin", ctypes.c_int), ("nout", ctypes.c_int), ("nargs", ctypes.c_int),
+                ("identity", ctypes.c_int), ("functions", ctypes.POINTER(ctypes.c_void_p)),
+                ("data", ctypes.POINTER(ctypes.c_void_p)), ("ntypes", ctypes.c_int),
+                ("reserved1", ctypes.c_int), ("name", ctypes.c_char_p),
+                ("types", ctypes.POINTER(ctypes.c_char))]
+
+
+_LOOP_TYPE = ctypes.CFUNCTYPE(None, ctypes.POINTER(ctypes.c_void_p),
+                              ctypes.POINTER(ctypes.c_ssize_t),
+                              ctypes.POINTER(ctypes.c_ssize_t), ctypes.c_void_p)
+#: the ufuncs the fused loop calls, in the order of :func:`ufunc_loops`' array
+LOOP_UFUNCS = ("tan", "arctan", "arctan2", "arcsin")
+TAN, ARCTAN, ARCTAN2, ARCSIN = range(4)
+
+
+def _float64_loop(ufunc: np.ufunc) -> int | None:
+    """The address of ``ufunc``'s all-float64 inner loop (None: not found as expected)."""
+    if type(ufunc) is not np.ufunc or object.__basicsize__ != 16:  # pragma: no cover
+        return None  # (a free-threaded or debug CPython has a larger object header)
+    head = _UfuncHead.from_address(id(ufunc))
+    nargs = ufunc.nin + ufunc.nout
+    if (head.name != ufunc.__name__.encode() or head.nin != ufunc.nin
+            or head.nout != ufunc.nout or head.ntypes != ufunc.ntypes):  # pragma: no cover
+        return None
+    double = bytes([np.dtype(np.float64).num])
+    for k in range(head.ntypes):
+        if all(head.types[k * nargs + i] == double for i in range(nargs)):
+            if head.data[k] is not None:  # pragma: no cover - a loop that needs its data
+                return None
+            return head.functions[k]
+    return None  # pragma: no cover
+
+
+def _call(address: int, arrays: list[np.ndarray]) -> None:
+    """Call an inner loop on contiguous float64 arrays (inputs, then the output)."""
+    n = arrays[-1].size
+    args = (ctypes.c_void_p * len(arrays))(*[a.ctypes.data for a in arrays])
+    dims = (ctypes.c_ssize_t * 1)(n)
+    steps = (ctypes.c_ssize_t * len(arrays))(*[8] * len(arrays))
+    _LOOP_TYPE(address)(args, dims, steps, None)
+
+
+def ufunc_loops() -> np.ndarray | None:
+    """The inner loops of :data:`LOOP_UFUNCS` (int64 addresses), each checked to give the
+    ufunc's bits on 4,099 values; None if any is missing or differs."""
+    rng = np.random.default_rng(20261215)
+    x = np.concatenate([rng.normal(0.0, 1.5, 4096), [0.0, -0.0, 1e-300]])
+    probes = {"tan": [x], "arctan": [x * 3.0], "arctan2": [x, rng.normal(0.0, 2.0, x.size)],
+              "arcsin": [np.clip(x * 0.5, -1.0, 1.0)]}
+    out = []
+    for name in LOOP_UFUNCS:
+        ufunc = getattr(np, name)
+        address = _float64_loop(ufunc)
+        if address is None:  # pragma: no cover
+            return None
+        ins = probes[name]
+        got = np.empty(x.size)
+        _call(address, [*ins, got])
+        if not np.array_equal(got.view(np.int64), ufunc(*ins).view(np.int64)):  # pragma: no cover
+            return None
+        out.append(address)
+    return np.array(out, dtype=np.int64)
+
+
+LOOPS: np.ndarray | None = None
+if numba is not None:
+    try:
+        LOOPS = ufunc_loops()
+    except Exception:  # pragma: no cover - anything unexpected: keep the numpy calls
+        LOOPS = None
+#: whether the vehicle's sub-steps between two operator ticks run as one compiled call
+#: (:func:`vehicle_tick`; needs numba and numpy's loops, :func:`ufunc_loops`)
+FUSED = ENABLED and LOOPS is not None
+
+
+if numba is not None:
+    from llvmlite import ir as _ir
+    from numba.extending import intrinsic as _intrinsic
+
+    @_intrinsic
+    def _call_loop(typingctx, fn, args, dims, steps):
+        """Call the C function at address ``fn`` as a numpy inner loop
+        ``loop(char **args, npy_intp *dims, npy_intp *steps, void *data)`` (data NULL)."""
+        sig = numba.types.void(numba.types.intp, numba.types.intp, numba.types.intp,
+                               numba.types.intp)
+
+        def codegen(context, builder, signature, values):
+            i8p = _ir.IntType(8).as_pointer()
+            i64p = _ir.IntType(64).as_pointer()
+            fnty = _ir.FunctionType(_ir.VoidType(), [i8p.as_pointer(), i64p, i64p, i8p])
+            func = builder.inttoptr(values[0], fnty.as_pointer())
+            builder.call(func, [builder.inttoptr(values[1], i8p.as_pointer()),
+                                builder.inttoptr(values[2], i64p),
+                                builder.inttoptr(values[3], i64p), _ir.Constant(i8p, None)])
+            return context.get_dummy_value()
+
+        return sig, codegen
+else:  # pragma: no cover
+    def _call_loop(fn, args, dims, steps):
+        raise RuntimeError("numba is not installed")
+
+
+@_jit
+def np_unary(fn, x, out):
+    """``out[...] = ufunc(x)`` through the ufunc's inner loop ``fn`` (contiguous float64)."""
+    buf = np.empty(5, np.intp)
+    buf[0] = x.ctypes.data
+    buf[1] = out.ctypes.data
+    buf[2] = x.size
+    buf[3] = 8
+    buf[4] = 8
+    base = buf.ctypes.data
+    _call_loop(fn, base, base + 16, base + 24)
+
+
+@_jit
+def np_binary(fn, a, b, out):
+    """``out[...] = ufunc(a, b)`` through the ufunc's inner loop ``fn`` (contiguous float64)."""
+    buf = np.empty(7, np.intp)
+    buf[0] = a.ctypes.data
+    buf[1] = b.ctypes.data
+    buf[2] = out.ctypes.data
+    buf[3] = a.size
+    buf[4] = 8
+    buf[5] = 8
+    buf[6] = 8
+    base = buf.ctypes.data
+    _call_loop(fn, base, base + 24, base + 32)
+
+
+# -- the vehicle between two operator ticks, fused ----------------------------------------------
+@_jit
+def _receive_paths(t, p, loops, car, trk, up, fresh, guided, s_car, road):
+    """_Batch.vehicle's path load for the rows where a packet came (``fresh``) and the
+    method is guided: the received path truncated by its time stamps, bounded to the drivable
+    area in the vehicle's LiDAR window, loaded into the tracker (StanleyTracker.load_xy)."""
+    x, y, psi = car[0], car[1], car[2]
+    tax, tay, tux, tuy, tlen, thead, tkap, tff, tj = trk
+    scur, vcur = up[5], up[7]
+    rx, ry, rc, rs, rk = road
+    n = fresh.size
+    rows = np.empty(n, np.int64)
+    cnt = 0
+    for r in range(n):
+        if fresh[r] and guided[r]:
+            rows[cnt] = r
+            cnt += 1
+    if cnt == 0:
+        return
+    rows = rows[:cnt]
+    m = p.n_pts
+    px, py = np.empty((cnt, m)), np.empty((cnt, m))
+    s_guess = np.empty((cnt, m))
+    first = np.empty(cnt, np.int64)
+    pose_x, pose_y, pose_psi = np.empty(cnt), np.empty(cnt), np.empty(cnt)
+    along = np.empty(m)
+    for i in range(cnt):
+        r = rows[i]
+        for q in range(m):
+            px[i, q] = vcur[r, p.traj_x + q]
+            py[i, q] = vcur[r, p.traj_y + q]
+        # truncation: the first t_d of the path (time stamps before now) is past
+        fi = int(np.floor((t - scur[p.f_t_seen, r]) / p.pred_dt + 1e-9))
+        first[i] = fi
+        along[0] = 0.0
+        for q in range(1, m):  # numpy's cumsum: a running sum from the first term
+            h = np.hypot(px[i, q] - px[i, q - 1], py[i, q] - py[i, q - 1])
+            along[q] = h if q == 1 else along[q - 1] + h
+        a0 = along[min(fi, m - 1)]
+        for q in range(m):
+            s_guess[i, q] = s_car[r] + along[q] - a0
+        pose_x[i], pose_y[i], pose_psi[i] = x[r], y[r], psi[r]
+    # runner._bound_visible without the lane prior (taus None)
+    s_out, e_out = np.empty((cnt, m)), np.empty((cnt, m))
+    road_project(px.reshape(cnt * m), py.reshape(cnt * m), s_guess.reshape(cnt * m), 4, rx,
+                 ry, rc, rs, rk, p.road_step, p.road_n, p.road_closed, s_out.reshape(cnt * m),
+                 e_out.reshape(cnt * m))
+    bx, by, off = np.empty((cnt, m)), np.empty((cnt, m)), np.empty((cnt, m))
+    bound_visible(px, py, s_out, e_out, np.empty(0), pose_x, pose_y, pose_psi, p.lidar_half,
+                  p.lim, rx, ry, rc, rs, p.road_step, p.road_n, p.road_closed, bx, by, off)
+    # StanleyTracker.load_xy
+    dx, dy, seg = np.empty((cnt, m - 1)), np.empty((cnt, m - 1)), np.empty((cnt, m - 1))
+    path_segments(bx, by, dx, dy, seg)
+    angle = np.empty((cnt, m - 1))
+    np_binary(loops[ARCTAN2], dy, dx, angle)
+    lk = np.empty((cnt, m - 1))
+    path_load(rows, bx, by, dx, dy, seg, angle, first, p.k_max, p.wheelbase, tax, tay, tux,
+              tuy, tlen, thead, tkap, tj, lk)
+    ff = np.empty((cnt, m - 1))
+    np_unary(loops[ARCSIN], lk, ff)
+    for i in range(cnt):
+        tff[rows[i]] = ff[i]
+
+
+@_jit
+def _vehicle_step(t, p, loops, car, trk, up, u_due, guided, active, s_car, road):
+    """_Batch.vehicle with the kernels (one 100 Hz step): the uplink's newest packet, the
+    guided rows' received paths, Stanley, the command and the actuator, the vehicle model.
+    Returns the uplink's next arrival time."""
+    x, y, psi, v, sw, ay, roll, roll_rate, yaw_rate, rolled = car
+    tax, tay, tux, tuy, tlen, thead, tkap, tff, tj = trk
+    u_arr, u_lost, u_next, u_good, u_sbuf, u_scur, u_vbuf, u_vcur, u_sent = up
+    n = x.size
+    if not t + 1e-9 < u_due:  # (FifoLink.receive's fast path: nothing can have arrived)
+        fresh = np.empty(n, np.bool_)
+        u_due = fifo_receive(u_arr, u_lost, u_next, u_good, u_sent, t, u_sbuf, u_scur, u_vbuf,
+                             u_vcur, fresh)
+        _receive_paths(t, p, loops, car, trk, up, fresh, guided, s_car, road)
+    # StanleyTracker.errors, then the command and the actuator (vehicle_command)
+    num, den, partial = np.empty(n), np.empty(n), np.empty(n)
+    stanley_vehicle_errors(x, y, psi, sw, v, p.lf, p.ratio, tj, tax, tay, tux, tuy, tlen,
+                           thead, tkap, tff, p.k_gain, p.soft, p.last_segment, num, den,
+                           partial)
+    at2 = np.empty(n)
+    np_binary(loops[ARCTAN2], num, den, at2)
+    sw_new, delta = np.empty(n), np.empty(n)
+    vehicle_command(partial, at2, p.ratio, guided, u_good, u_scur[p.f_steer], sw, p.sw_limit,
+                    p.lag, p.rate, sw_new, delta)
+    # VehicleBatch.integrate
+    tan_d = np.empty(n)
+    np_unary(loops[TAN], delta, tan_d)
+    arg = np.empty(n)
+    for r in range(n):
+        arg[r] = p.lr_over_l * tan_d[r]
+    beta = np.empty(n)
+    np_unary(loops[ARCTAN], arg, beta)
+    vehicle_integrate(x, y, psi, v, sw, ay, roll, roll_rate, yaw_rate, rolled, sw_new, tan_d,
+                      beta, u_scur[p.f_throttle], u_scur[p.f_brake], active, p.accel_max,
+                      p.brake_max, p.drag, p.rolling, p.dt, p.wheelbase, p.friction, p.roll_w,
+                      p.roll_z, p.roll_gain, p.rollover)
+    return u_due
+
+
+@_jit
+def vehicle_tick(s0, n_sub, p, loops, car, trk, up, u_due, down, d_due, rows, noise, out,
+                 road):
+    """``n_sub`` 100 Hz steps from step ``s0`` (all within one operator tick) in one call:
+    _Batch.step without the station. Step ``s0``'s log and downlink packet are the caller's
+    (the station reads them); from the next step on, each step's 20 Hz log (where due: the
+    finish and rollover checks, the trials that end), its downlink packet and the vehicle
+    (:func:`_vehicle_step`), in the same operations as the runner's code.
+
+    Returns (the step at which every trial had ended, else -1; the trials that ended; the
+    uplink's and the downlink's next arrival time, packets sent on the downlink; 1 if the
+    downlink's ring overflowed, else 0).
+    """
+    x, y, psi, v, sw, _ay, roll, _roll_rate, yaw_rate, rolled = car
+    d_arr, d_lost, d_next, d_last, d_sbuf, d_sent, d_fields = down
+    ids, active, s_car, throttle, brake, op_steer, guided, d_down = rows
+    normals, uniforms, k = noise
+    log, n_log, finished, rolled_out = out
+    rx, ry, rc, rs, rk = road
+    n = x.size
+    cap = d_arr.shape[1]
+    n_ended = 0
+    for j in range(n_sub):
+        s = s0 + j
+        t = s * p.dt
+        if j > 0:
+            if s % p.log_every == 0:  # _Batch._log (within a tick: no compaction)
+                guess = np.empty(n)
+                for r in range(n):
+                    guess[r] = s_car[r] + v[r] * p.log_every * p.dt
+                e_out = np.empty(n)
+                road_project(x, y, guess, 3, rx, ry, rc, rs, rk, p.road_step, p.road_n,
+                             p.road_closed, s_car, e_out)
+                log_rows(log, ids, active, n_log, t, x, y, op_steer, v, throttle, brake, sw,
+                         roll, rolled)
+                n_active = 0
+                for r in range(n):
+                    if not active[r]:
+                        continue
+                    done = s_car[r] >= p.finish_s
+                    if done:
+                        finished[ids[r]] = True
+                    if rolled[r]:
+                        rolled_out[ids[r]] = True
+                    if done or rolled[r]:
+                        active[r] = False
+                        n_ended += 1
+                    else:
+                        n_active += 1
+                if n_active == 0:
+                    return s, n_ended, u_due, d_due, d_sent, 0
+            # FifoLink.send of the downlink's packet (the vehicle's state, now)
+            if d_sent - d_next.min() >= cap:
+                return -1, n_ended, u_due, d_due, d_sent, 1
+            slot = d_sent % cap
+            sub = s % p.operator_every
+            first = np.inf
+            for r in range(n):
+                a = t + d_down[r]
+                if p.jitter > 0.0:
+                    a = a + abs(p.jitter * normals[r, k, p.jitter_col + sub])
+                a = _maximum(a, d_last[r])
+                d_arr[r, slot] = a
+                d_last[r] = a
+                first = min(first, a)
+                d_lost[r, slot] = (uniforms[r, k, p.loss_col + sub] < p.loss if p.loss > 0.0
+                                   else False)
+            if first < d_due:
+                d_due = first
+            for r in range(n):
+                d_sbuf[d_fields[0], r, slot] = x[r]
+                d_sbuf[d_fields[1], r, slot] = y[r]
+                d_sbuf[d_fields[2], r, slot] = psi[r]
+                d_sbuf[d_fields[3], r, slot] = v[r]
+                d_sbuf[d_fields[4], r, slot] = yaw_rate[r]
+                d_sbuf[d_fields[5], r, slot] = sw[r]
+                d_sbuf[d_fields[6], r, slot] = t
+            d_sent += 1
+        u_due = _vehicle_step(t, p, loops, car, trk, up, u_due, guided, active, s_car, road)
+    return -1, n_ended, u_due, d_due, d_sent, 0

@@ -63,7 +63,9 @@ class FifoLink:
 
     def take(self, keep: np.ndarray) -> None:
         """Keep only the queues ``keep`` (the runner drops trials that have ended)."""
-        self.sbuf, self.scur = self.sbuf[:, keep], self.scur[:, keep]
+        # (contiguous, as the compiled loops that read them are compiled for)
+        self.sbuf = np.ascontiguousarray(self.sbuf[:, keep])
+        self.scur = np.ascontiguousarray(self.scur[:, keep])
         self.vbuf, self.vcur = self.vbuf[keep], self.vcur[keep]
         self.arrival, self.lost = self.arrival[keep], self.lost[keep]
         self.last_arrival, self.next, self.good = (self.last_arrival[keep], self.next[keep],
@@ -141,6 +143,18 @@ class FifoLink:
             return self.scur[self._index[name]]
         lo, hi, shape = self._vector[name]
         return self.vcur[:, lo:hi].reshape(self.n, *shape)
+
+    def scalar_index(self, name: str) -> int:
+        """Where the scalar field ``name`` is in :attr:`sbuf` and :attr:`scur` (axis 0)."""
+        return self._index[name]
+
+    def vector_offset(self, name: str) -> int:
+        """Where the vector field ``name`` starts in :attr:`vbuf` and :attr:`vcur` (last axis)."""
+        return self._vector[name][0]
+
+    def field_indices(self, names: tuple[str, ...]) -> np.ndarray:
+        """:meth:`scalar_index` of each of ``names`` (int64)."""
+        return np.array([self._index[name] for name in names], dtype=np.int64)
 
     @property
     def has_packet(self) -> np.ndarray:

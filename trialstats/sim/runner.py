@@ -34,7 +34,7 @@ import numpy as np
 from trialstats.errors import UsageError
 from trialstats.protocol import Protocol
 from trialstats.route import Route
-from trialstats.sim import kernels
+from trialstats.sim import fused, kernels
 from trialstats.sim.config import SimConfig
 from trialstats.sim.design import METHODS, Trial
 from trialstats.sim.gaze import LEFT, RIGHT, GazeBatch, gaze_targets
@@ -216,16 +216,22 @@ class _Batch:
         self.lf = cfg.wheelbase_m - cfg.cg_to_rear_m
         # the outputs, indexed by trial
         n_log = self.n_steps // cfg.log_every + 2
-        # (trial, sample, column): one array, so the compiled log writes a sample's columns
-        # side by side in one call
-        self._log_store = np.zeros((n, n_log, len(LOG_COLUMNS)))
-        self.log = {c: self._log_store[:, :, i] for i, c in enumerate(LOG_COLUMNS)}
+        # (sample, trial, column): one array, so the compiled log writes a sample's columns
+        # side by side in one call, and the running trials' samples (all at the same index)
+        # lie together in memory (trial-major, each write was a page of its own); ``log[c]``
+        # and the gaze arrays are (trial, ...) views of such sample-major stores
+        self._log_store = np.zeros((n_log, n, len(LOG_COLUMNS)))
+        self.log = {c: self._log_store[:, :, i].T for i, c in enumerate(LOG_COLUMNS)}
         self.n_log = np.zeros(n, dtype=np.int64)
-        self.gaze_x = np.full((n, n_ticks, cfg.gaze_per_tick), np.nan, dtype=np.float32)
-        self.gaze_y = np.full((n, n_ticks, cfg.gaze_per_tick), np.nan, dtype=np.float32)
+        self.gaze_x = np.full((n_ticks, n, cfg.gaze_per_tick), np.nan,
+                              dtype=np.float32).transpose(1, 0, 2)
+        self.gaze_y = np.full((n_ticks, n, cfg.gaze_per_tick), np.nan,
+                              dtype=np.float32).transpose(1, 0, 2)
         self.n_tick = np.zeros(n, dtype=np.int64)
         self.finished = np.zeros(n, dtype=bool)
         self.rolled = np.zeros(n, dtype=bool)
+        # with numba: the steps between two ticks in one compiled call (trialstats.sim.fused)
+        self._tick = fused.params(self) if kernels.ENABLED and kernels.FUSED else None
 
     # -- the batch's rows ----------------------------------------------------------------------
     def take(self, keep: np.ndarray) -> None:
@@ -239,9 +245,18 @@ class _Batch:
     # -- one step ------------------------------------------------------------------------------
     def step(self, step: int, progress: Callable[[int], None] | None) -> bool:
         """Advance the batch by one 100 Hz step; False once every trial has ended."""
+        return self.advance(step, progress, stop=step + 1) >= 0
+
+    def advance(self, step: int, progress: Callable[[int], None] | None,
+                stop: int | None = None) -> int:
+        """Advance the batch from ``step`` up to the next operator tick (or ``stop``, at most
+        the time limit); returns the next step, or -1 once every trial has ended.
+
+        With numba (:data:`~trialstats.sim.kernels.FUSED`) the vehicle's steps run as one
+        compiled call (:mod:`trialstats.sim.fused`: the same operations); else one step."""
         cfg = self.cfg
         if step % cfg.log_every == 0 and not self._log(step, progress):
-            return False
+            return -1
         self.noise.at(step // cfg.operator_every)
         t = step * cfg.dt_s
         r, car = self.rows, self.car
@@ -254,8 +269,15 @@ class _Batch:
                        yaw_rate=car.yaw_rate, sw=car.sw, t=t)
         if step % cfg.operator_every == 0:
             self.station(step // cfg.operator_every, t)
-        self.vehicle(t)
-        return True
+        if self._tick is None:
+            self.vehicle(t)
+            return step + 1
+        end = min((step // cfg.operator_every + 1) * cfg.operator_every, self.n_steps + 1,
+                  stop if stop is not None else self.n_steps + 1)
+        ended_at, n_ended = fused.vehicle_tick(self, self._tick, step, end - step)
+        if progress is not None and n_ended:
+            progress(n_ended)
+        return -1 if ended_at >= 0 else end
 
     def _log(self, step: int, progress: Callable[[int], None] | None) -> bool:
         """The 20 Hz log; progress along the loop, finish and rollover are decided here."""
@@ -467,11 +489,14 @@ def simulate_batch(protocol: Protocol, trials: list[Trial], cfg: SimConfig | Non
         return []
     batch = _Batch(protocol, trials, cfg, route, probe)
     per_second, seconds, told = round(1.0 / cfg.dt_s), batch_seconds(cfg), 0
-    for step in range(batch.n_steps + 1):
-        if clock is not None and step and step % per_second == 0 and told < seconds:
+    step = 0
+    while step <= batch.n_steps:
+        # the whole seconds before this step (each once)
+        while clock is not None and told < min(step // per_second, seconds):
             clock(1)
             told += 1
-        if not batch.step(step, progress):
+        step = batch.advance(step, progress)
+        if step < 0:
             break
     else:  # no break: the time limit ends the trials still running (each counted once)
         if progress is not None:

@@ -1,0 +1,121 @@
+"""The vehicle's 100 Hz steps between two operator ticks as one compiled call (numba).
+
+Between two 10 Hz ticks of the operator station, :class:`~trialstats.sim.runner._Batch` runs
+ten vehicle steps -- the downlink's packet, the uplink's, a received path loaded into the
+tracker, Stanley, the actuator, the vehicle model -- and a 20 Hz log sample. Each is a handful
+of small kernel calls and numpy calls (``tan``, ``arctan``, ``arctan2``, ``arcsin``: numpy's
+bits, :mod:`trialstats.sim.kernels`), and at a few hundred rows the cost of a step was mostly
+the calls. :func:`vehicle_tick` runs them all in one call of
+:func:`~trialstats.sim.kernels.vehicle_tick`, which calls numpy's own inner loops for those
+four functions (:func:`~trialstats.sim.kernels.ufunc_loops`), so the results are the same bits
+as the runner's code (``tests/test_sim_kernels.py`` compares them). Used where
+:data:`~trialstats.sim.kernels.FUSED` is True; the runner's own code otherwise.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, NamedTuple
+
+from trialstats.sim import kernels
+from trialstats.sim.guidance import max_curvature
+
+if TYPE_CHECKING:
+    from trialstats.sim.runner import _Batch
+
+#: the downlink's fields in the order the compiled call writes them (the runner's send)
+DOWNLINK_FIELDS = ("x", "y", "psi", "v", "yaw_rate", "sw", "t")
+
+
+class TickParams(NamedTuple):
+    """A batch's constants for :func:`~trialstats.sim.kernels.vehicle_tick` (one argument)."""
+
+    dt: float
+    log_every: int
+    operator_every: int
+    pred_dt: float
+    finish_s: float
+    jitter: float
+    loss: float
+    jitter_col: int
+    loss_col: int
+    n_pts: int
+    traj_x: int
+    traj_y: int
+    f_t_seen: int
+    f_steer: int
+    f_throttle: int
+    f_brake: int
+    lidar_half: float
+    lim: float
+    road_step: float
+    road_n: int
+    road_closed: bool
+    lf: float
+    ratio: float
+    k_gain: float
+    soft: float
+    last_segment: int
+    k_max: float
+    wheelbase: float
+    sw_limit: float
+    lag: float
+    rate: float
+    lr_over_l: float
+    accel_max: float
+    brake_max: float
+    drag: float
+    rolling: float
+    friction: float
+    roll_w: float
+    roll_z: float
+    roll_gain: float
+    rollover: float
+
+
+def params(batch: _Batch) -> TickParams:
+    """The constants of ``batch``, computed as the runner's code computes them."""
+    cfg, road, car, up = batch.cfg, batch.road, batch.car, batch.up
+    return TickParams(
+        dt=cfg.dt_s, log_every=cfg.log_every, operator_every=cfg.operator_every,
+        pred_dt=cfg.pred_dt_s, finish_s=batch.route.length + cfg.overrun_m,
+        jitter=batch.jitter, loss=cfg.loss,
+        jitter_col=batch.noise.normal_cols["downlink_jitter"].start,
+        loss_col=batch.noise.uniform_cols["downlink_loss"].start,
+        n_pts=batch.tracker.m, traj_x=up.vector_offset("traj_x"),
+        traj_y=up.vector_offset("traj_y"), f_t_seen=up.scalar_index("t_seen"),
+        f_steer=up.scalar_index("steer"), f_throttle=up.scalar_index("throttle"),
+        f_brake=up.scalar_index("brake"), lidar_half=0.5 * cfg.lidar_window_m,
+        lim=0.5 * road.width_m - cfg.road_margin_m, road_step=road.step, road_n=road.n,
+        road_closed=bool(road.closed), lf=cfg.wheelbase_m - cfg.cg_to_rear_m,
+        ratio=cfg.steering_ratio, k_gain=cfg.stanley_k, soft=cfg.stanley_soft,
+        last_segment=batch.tracker.m - 2, k_max=max_curvature(cfg), wheelbase=cfg.wheelbase_m,
+        sw_limit=car._sw_limit, lag=car._lag, rate=car._rate, lr_over_l=car._lr_over_l,
+        accel_max=cfg.accel_max, brake_max=cfg.brake_max, drag=cfg.drag_coeff,
+        rolling=cfg.rolling_decel, friction=cfg.friction_acc, roll_w=car._w,
+        roll_z=cfg.roll_damping, roll_gain=cfg.roll_gain_deg, rollover=cfg.rollover_roll_deg)
+
+
+def vehicle_tick(batch: _Batch, p: TickParams, s0: int, n_sub: int) -> tuple[int, int]:
+    """Run ``n_sub`` steps of ``batch`` from step ``s0`` (within one operator tick; step
+    ``s0``'s log, downlink packet and station already done). Returns the step at which every
+    trial had ended (-1: none) and how many trials ended."""
+    car, trk, up, down, r, noise = (batch.car, batch.tracker, batch.up, batch.down, batch.rows,
+                                    batch.noise)
+    road = batch.road
+    ended_at, n_ended, up._due, down._due, down.sent, overflow = kernels.vehicle_tick(
+        s0, n_sub, p, kernels.LOOPS,
+        tuple(getattr(car, name) for name in car.STATE),
+        tuple(getattr(trk, name) for name in trk.STATE),
+        (up.arrival, up.lost, up.next, up.good, up.sbuf, up.scur, up.vbuf, up.vcur, up.sent),
+        up._due,
+        (down.arrival, down.lost, down.next, down.last_arrival, down.sbuf, down.sent,
+         down.field_indices(DOWNLINK_FIELDS)),
+        down._due,
+        (r.ids, r.active, r.s_car, r.throttle, r.brake, batch.op.steer, r.guided, r.d_down),
+        (noise.normals, noise.uniforms, noise.k),
+        (batch._log_store, batch.n_log, batch.finished, batch.rolled),
+        (road.x, road.y, road.cos_h, road.sin_h, road.kappa))
+    if overflow:
+        raise RuntimeError("FifoLink capacity exceeded: raise it (a bug, not a user error)")
+    return ended_at, n_ended
+
