@@ -296,3 +296,65 @@ def test_the_fused_tick_is_the_split_kernels_bits(monkeypatch, extra) -> None:
     _equal(_stepped(trials, cfg, True, False, monkeypatch), split)
     _equal(_stepped(trials, cfg, True, True, monkeypatch), split)
     assert split[VehicleBatch.STATE.index("rolled")].any() == bool(extra)
+
+
+@needs_loops
+def test_gaze_targets_are_the_numpy_bits(monkeypatch) -> None:
+    # poses along the whole loop (straights and curves, both directions of turn), some off
+    # the road and turned away (no tangent point in front), slow and fast
+    from trialstats.sim.gaze import gaze_targets
+
+    rng = np.random.default_rng(12)
+    n = 400
+    s = rng.uniform(-20.0, ROAD.length + 20.0, n)
+    x, y = ROAD.point(s)
+    _, _, c, sn, _ = ROAD.frame(s)
+    psi = np.arctan2(sn, c) + rng.normal(0.0, 0.3, n) + np.pi * (rng.random(n) < 0.05)
+    v, ahead = rng.uniform(0.0, 20.0, n), rng.uniform(0.8, 2.5, n)
+    args = (ROAD, x + rng.normal(0, 1.5, n), y + rng.normal(0, 1.5, n), psi, v, s, ahead,
+            SimConfig())
+    fast, slow = _both(monkeypatch, lambda: gaze_targets(*args))
+    _equal([*fast[0], fast[1]], [*slow[0], slow[1]])
+    assert 0 < fast[1].sum() < n  # tangent points and look-ahead points both
+
+
+def _eyes(cfg: SimConfig, n: int, ticks: int, cut: int) -> list[np.ndarray]:
+    """A batch of eyes over many ticks: random targets, curves, noise (lost samples, blinks,
+    glances, distractions the operators sometimes allow), the batch cut to half its rows."""
+    from trialstats.sim.gaze import GazeBatch
+
+    rng = np.random.default_rng(13)
+    draws = np.stack([rng.random((n, ticks)) * 0.2, rng.standard_normal((n, ticks))], axis=-1)
+    eyes = GazeBatch(cfg, n, rng.uniform(0.005, 0.03, n), draws)
+    out = []
+    for k in range(ticks):
+        rows = len(eyes.intent)
+        target = (rng.uniform(0.2, 0.8, rows), rng.uniform(0.45, 0.9, rows))
+        normals = rng.standard_normal((rows, 4, 18))[:, 1]  # a strided view, as the runner's
+        uniforms = rng.random((rows, 3, 14))[:, 2]
+        gx, gy = eyes.tick(target, rng.random(rows) < 0.3, normals, uniforms,
+                           lambda r, secs: rng.random(len(r)) < 0.5 + 0.0 * secs)
+        out += [gx, gy, eyes.aoi.copy(), eyes.intent.copy(), eyes.candidate.copy(),
+                eyes.on_road.copy(), eyes.distracted.copy(), eyes.glance_left.copy(),
+                eyes.lapse_left.copy(), eyes.hist_x.copy()]
+        if k == cut:
+            eyes.take(np.arange(0, rows, 2))
+    return out
+
+
+@needs_loops
+def test_the_gaze_tick_and_the_aoi_fit_are_the_numpy_bits(monkeypatch) -> None:
+    cfg = SimConfig()
+    fast, slow = _both(monkeypatch, lambda: _eyes(cfg, 40, 120, 60))
+    _equal(fast, slow)
+    intents = np.concatenate(fast[3::10])
+    assert {-1, 0, 1} <= set(intents.tolist())  # every class was told
+    assert np.concatenate(fast[6::10]).any()  # and some distractions were allowed
+
+
+@pytest.mark.parametrize("n", [1, 5, 7, 8, 9, 16, 27, 100, 129, 300])
+def test_the_row_sum_is_numpys_pairwise_sum(n) -> None:
+    rng = np.random.default_rng(n)
+    a = rng.normal(0.0, 1.0, (50, n)) * 10.0 ** rng.integers(-4, 5, (50, n))
+    got = np.array([kernels._row_sum(row) for row in a])
+    np.testing.assert_array_equal(got, a.sum(axis=1))

@@ -32,6 +32,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from trialstats.sim import kernels
 from trialstats.sim.config import SimConfig
 from trialstats.sim.operator import to_vehicle_frame
 from trialstats.sim.road import RoadTable
@@ -67,10 +68,12 @@ def screen_to_ground(gx: np.ndarray, gy: np.ndarray, cfg: SimConfig) -> tuple[np
 def gaze_targets(road: RoadTable, x: np.ndarray, y: np.ndarray, psi: np.ndarray, v: np.ndarray,
                  s: np.ndarray, look_ahead: np.ndarray, cfg: SimConfig) -> tuple[np.ndarray, ...]:
     """Where each operator looks in the delayed image: ((gx, gy), looking at a tangent point)."""
+    if kernels.ENABLED and kernels.FUSED:  # one compiled loop (the same bits)
+        return _gaze_targets_compiled(road, x, y, psi, v, s, look_ahead, cfg)
     preview = np.maximum(v * look_ahead, 6.0)
     reach = preview * 1.3 + 5.0
     # a curve within the preview (or the one being driven): look at its tangent point
-    u = np.linspace(0.0, 1.0, 12)[None, :]
+    u = _CURVE_GRID[None, :]
     k_ahead = road.curvature(s[:, None] + u * reach[:, None])
     in_curve = np.abs(k_ahead) > CURVE_KAPPA
     has_curve = in_curve.any(axis=1)
@@ -79,7 +82,7 @@ def gaze_targets(road: RoadTable, x: np.ndarray, y: np.ndarray, psi: np.ndarray,
     # the tangent point: the inner-edge point whose bearing is the least towards the inside
     # (nearer edge points lie further inside, those beyond it are hidden behind it)
     # (looked for within the preview, where the operator's attention is)
-    s_edge = s[:, None] + np.linspace(0.05, 1.0, 40)[None, :] * reach[:, None]
+    s_edge = s[:, None] + _EDGE_GRID[None, :] * reach[:, None]
     cx, cy, ch, sh, _ = road.frame(s_edge)
     half = 0.5 * road.width_m
     ex = cx - sh * half * side[:, None]
@@ -94,6 +97,25 @@ def gaze_targets(road: RoadTable, x: np.ndarray, y: np.ndarray, psi: np.ndarray,
     tX = np.where(tp_ok, X[rows, j], gX)
     tY = np.where(tp_ok, Y[rows, j], gY)
     return project_to_screen(tX, tY, cfg), tp_ok
+
+
+def _gaze_targets_compiled(road: RoadTable, x: np.ndarray, y: np.ndarray, psi: np.ndarray,
+                           v: np.ndarray, s: np.ndarray, look_ahead: np.ndarray,
+                           cfg: SimConfig) -> tuple[tuple[np.ndarray, np.ndarray], np.ndarray]:
+    n = len(s)
+    gx, gy, tp_ok = np.empty(n), np.empty(n), np.empty(n, dtype=bool)
+    span_x, span_y = _screen_span(cfg)
+    kernels.gaze_targets(kernels.LOOPS, *(kernels.rows(a, n) for a in (x, y, psi, v, s,
+                                                                        look_ahead)),
+                         _CURVE_GRID, _EDGE_GRID, 0.5 * road.width_m, CURVE_KAPPA,
+                         cfg.camera_height_m, span_x, span_y, road.x, road.y, road.cos_h,
+                         road.sin_h, road.kappa, road.step, road.n, road.closed, gx, gy, tp_ok)
+    return (gx, gy), tp_ok
+
+
+_CURVE_GRID = np.linspace(0.0, 1.0, 12)  # gaze_targets' two grids along the reach
+_EDGE_GRID = np.linspace(0.05, 1.0, 40)
+_NONE = np.zeros(0)  # the compiled tick's "no previous target"
 
 
 class GazeBatch:
@@ -149,6 +171,8 @@ class GazeBatch:
         (:meth:`~trialstats.sim.operator.OperatorBatch.may_look_away`); without it, no
         distractions.
         """
+        if kernels.ENABLED and kernels.FUSED:  # two compiled loops (the same bits)
+            return self._tick_compiled(target, on_curve, normals, uniforms, may_look_away)
         cfg, m = self.cfg, self.m
         tx, ty = target
         # glances away from the road: a few ticks on a random spot of the upper screen
@@ -194,6 +218,47 @@ class GazeBatch:
         self.hist_x = np.concatenate([self.hist_x[:, m:], gx], axis=1)
         self.hist_y = np.concatenate([self.hist_y[:, m:], gy], axis=1)
         self._fit_aoi()
+        return gx, gy
+
+    def _tick_compiled(self, target: tuple[np.ndarray, np.ndarray], on_curve: np.ndarray,
+                       normals: np.ndarray, uniforms: np.ndarray,
+                       may_look_away: Callable[[np.ndarray, np.ndarray], np.ndarray] | None,
+                       ) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`tick` and :meth:`_fit_aoi` as two compiled loops around the operators'
+        judgement (:mod:`trialstats.sim.kernels`: the same operations)."""
+        cfg, m = self.cfg, self.m
+        n = len(self.glance_left)
+        tx, ty = (kernels.rows(a, n) for a in target)
+        on_curve = kernels.rows(on_curve, n, bool)
+        draws = self.lapse_draws[:, min(self.k, self.lapse_draws.shape[1] - 1)]
+        self.k += 1
+        left, at = np.empty(n, dtype=np.int64), np.empty((n, 2))
+        glancing, begin = np.empty(n, dtype=bool), np.empty(n, dtype=bool)
+        ticks = np.empty(n, dtype=np.int64)
+        kernels.gaze_glances(kernels.LOOPS, self.glance_left, self.glance_at, self.lapse_left,
+                             on_curve, uniforms, draws, m, cfg.glance_prob, cfg.lapse_median_s,
+                             cfg.lapse_sd, cfg.tick_s, cfg.lapse_per_min * cfg.tick_s / 60.0,
+                             left, at, glancing, begin, ticks)
+        self.glance_left, self.glance_at = left, at
+        if begin.any() and may_look_away is not None:
+            r = np.flatnonzero(begin)
+            begin[r] = may_look_away(r, (ticks[r] + 1) * cfg.tick_s + cfg.lapse_margin_s)
+        else:
+            begin[:] = False
+        px, py = self.prev if self.prev is not None else (_NONE, _NONE)
+        out = [np.empty(n, dtype=np.int64), np.empty(n, dtype=bool), np.empty(n), np.empty(n),
+               np.empty((n, m)), np.empty((n, m)), np.empty(self.hist_x.shape),
+               np.empty(self.hist_y.shape), np.empty((n, 4)), np.empty(n, dtype=bool),
+               np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64)]
+        kernels.gaze_samples(kernels.LOOPS, begin, ticks, self.lapse_left, glancing, at, tx, ty,
+                             px, py, self.ramp[0], self.fix_noise, normals, uniforms,
+                             cfg.dropout_prob, cfg.blink_prob, self.hist_x, self.hist_y,
+                             self.aoi, self.intent, self.candidate, _screen_span(cfg)[0],
+                             math.radians(cfg.intention_deg), 0.5 + HORIZON_MARGIN,
+                             cfg.intention_sd_max, *out)
+        (self.lapse_left, self.distracted, ntx, nty, gx, gy, self.hist_x, self.hist_y,
+         self.aoi, self.on_road, self.intent, self.candidate) = out
+        self.prev = (ntx, nty)
         return gx, gy
 
     def _fit_aoi(self) -> None:

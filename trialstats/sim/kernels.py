@@ -474,8 +474,8 @@ _LOOP_TYPE = ctypes.CFUNCTYPE(None, ctypes.POINTER(ctypes.c_void_p),
                               ctypes.POINTER(ctypes.c_ssize_t),
                               ctypes.POINTER(ctypes.c_ssize_t), ctypes.c_void_p)
 #: the ufuncs the fused loop calls, in the order of :func:`ufunc_loops`' array
-LOOP_UFUNCS = ("tan", "arctan", "arctan2", "arcsin")
-TAN, ARCTAN, ARCTAN2, ARCSIN = range(4)
+LOOP_UFUNCS = ("tan", "arctan", "arctan2", "arcsin", "exp")
+TAN, ARCTAN, ARCTAN2, ARCSIN, EXP = range(5)
 
 
 def _float64_loop(ufunc: np.ufunc) -> int | None:
@@ -511,7 +511,7 @@ def ufunc_loops() -> np.ndarray | None:
     rng = np.random.default_rng(20261215)
     x = np.concatenate([rng.normal(0.0, 1.5, 4096), [0.0, -0.0, 1e-300]])
     probes = {"tan": [x], "arctan": [x * 3.0], "arctan2": [x, rng.normal(0.0, 2.0, x.size)],
-              "arcsin": [np.clip(x * 0.5, -1.0, 1.0)]}
+              "arcsin": [np.clip(x * 0.5, -1.0, 1.0)], "exp": [x * 2.0]}
     out = []
     for name in LOOP_UFUNCS:
         ufunc = getattr(np, name)
@@ -776,3 +776,228 @@ def vehicle_tick(s0, n_sub, p, loops, car, trk, up, u_due, down, d_due, rows, no
             d_sent += 1
         u_due = _vehicle_step(t, p, loops, car, trk, up, u_due, guided, active, s_car, road)
     return -1, n_ended, u_due, d_due, d_sent, 0
+
+
+# -- the gaze's targets -------------------------------------------------------------------------
+@_jit
+def gaze_targets(loops, x, y, psi, v, s, look_ahead, u_curve, u_edge, half, curve_kappa,
+                 cam_h, span_x, span_y, rx, ry, rc, rs, rk, step, n, closed, gx, gy, tp_ok):
+    """gaze.gaze_targets (with numpy's arctan2 through its loop): each row's look-ahead
+    point, or the tangent point of a curve within the preview, on the screen (``gx``, ``gy``)
+    and whether it is a tangent point (``tp_ok``). ``u_curve``, ``u_edge``: the numpy code's
+    two linspace grids; ``span_x``, ``span_y``: gaze._screen_span."""
+    rows = x.size
+    m = u_edge.size
+    ex_x, ex_y = np.empty((rows, m)), np.empty((rows, m))
+    side = np.empty(rows)
+    has_curve = np.empty(rows, np.bool_)
+    preview = np.empty(rows)
+    for r in range(rows):
+        pv = _maximum(v[r] * look_ahead[r], 6.0)
+        preview[r] = pv
+        reach = pv * 1.3 + 5.0
+        # a curve within the preview (or the one being driven): its first point, its side
+        first_k = 0.0
+        found = False
+        for q in range(u_curve.size):
+            i, _ = _road_cell(s[r] + u_curve[q] * reach, step, n, closed)
+            k = rk[i]
+            if q == 0:
+                first_k = k
+            if abs(k) > curve_kappa:
+                first_k = k
+                found = True
+                break
+        has_curve[r] = found
+        sd = 1.0 if first_k > 0 else (-1.0 if first_k < 0 else 0.0)  # numpy's sign (0 for 0)
+        side[r] = sd
+        # the inner edge's points in the vehicle frame (operator.to_vehicle_frame)
+        c_p, s_p = math.cos(psi[r]), math.sin(psi[r])
+        for q in range(m):
+            i, f = _road_cell(s[r] + u_edge[q] * reach, step, n, closed)
+            cx = rx[i] + f * (rx[i + 1] - rx[i])
+            cy = ry[i] + f * (ry[i + 1] - ry[i])
+            ex = cx - rs[i] * half * sd
+            ey = cy + rc[i] * half * sd
+            dx, dy = ex - x[r], ey - y[r]
+            ex_x[r, q] = dx * c_p + dy * s_p
+            ex_y[r, q] = -dx * s_p + dy * c_p
+    angle = np.empty((rows, m))
+    np_binary(loops[ARCTAN2], ex_y, ex_x, angle)
+    for r in range(rows):
+        # the least bearing towards the inside (the first of equal ones, as argmin)
+        j = 0
+        best = np.inf
+        for q in range(m):
+            b = side[r] * angle[r, q] if ex_x[r, q] > 2.0 else np.inf
+            if q == 0 or b < best:
+                best = b
+                j = q
+        ok = has_curve[r] and math.isfinite(best)
+        tp_ok[r] = ok
+        if ok:
+            tx, ty = ex_x[r, j], ex_y[r, j]
+        else:  # the look-ahead point on the centreline
+            i, f = _road_cell(s[r] + preview[r], step, n, closed)
+            px = rx[i] + f * (rx[i + 1] - rx[i])
+            py = ry[i] + f * (ry[i + 1] - ry[i])
+            c_p, s_p = math.cos(psi[r]), math.sin(psi[r])
+            dx, dy = px - x[r], py - y[r]
+            tx, ty = dx * c_p + dy * s_p, -dx * s_p + dy * c_p
+        # gaze.project_to_screen
+        tx = _maximum(tx, 1.0)
+        gx[r] = _clip(0.5 - (ty / tx) / span_x, 0.0, 1.0)
+        gy[r] = _clip(0.5 + (cam_h / tx) / span_y, 0.0, 1.0)
+
+
+# -- the gaze's tick ----------------------------------------------------------------------------
+@_jit
+def _sum(a):
+    """numpy's ``a.sum()`` along a contiguous row: its pairwise summation (8 accumulators up
+    to 128 values, halves beyond), added to the reduction's initial 0.0."""
+    n = a.size
+    if n < 8:
+        res = -0.0
+        for i in range(n):
+            res = res + a[i]
+    elif n <= 128:
+        r0, r1, r2, r3, r4, r5, r6, r7 = a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7]
+        i = 8
+        while i < n - n % 8:
+            r0 += a[i]
+            r1 += a[i + 1]
+            r2 += a[i + 2]
+            r3 += a[i + 3]
+            r4 += a[i + 4]
+            r5 += a[i + 5]
+            r6 += a[i + 6]
+            r7 += a[i + 7]
+            i += 8
+        res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+        while i < n:
+            res += a[i]
+            i += 1
+    else:
+        n2 = n // 2
+        n2 -= n2 % 8
+        res = _sum(a[:n2]) + _sum(a[n2:])
+    return res
+
+
+@_jit
+def _row_sum(a):
+    return 0.0 + _sum(a)
+
+
+@_jit
+def gaze_glances(loops, glance_left, glance_at, lapse_left, on_curve, uniforms, draws, m,
+                 glance_prob, lapse_median, lapse_sd, tick_s, p_lapse, new_left, new_at,
+                 glancing, begin, ticks):
+    """GazeBatch.tick, part 1 (with numpy's exp through its loop): glances that start or go
+    on, and the rows where an urge to look away may begin (``begin``, before the operator's
+    judgement) with its length in ticks."""
+    n = glance_left.size
+    arg = np.empty(n)
+    for r in range(n):
+        arg[r] = lapse_sd * draws[r, 1]
+    e = np.empty(n)
+    np_unary(loops[EXP], arg, e)
+    for r in range(n):
+        start = glance_left[r] == 0 and not on_curve[r] and uniforms[r, m] < glance_prob
+        if start:
+            new_left[r] = 2 + int(uniforms[r, m + 1] * 4)
+            new_at[r, 0] = 0.1 + 0.8 * uniforms[r, m + 2]
+            new_at[r, 1] = 0.15 + 0.3 * uniforms[r, m + 3]
+        else:
+            new_left[r] = max(glance_left[r] - 1, 0)
+            new_at[r, 0] = glance_at[r, 0]
+            new_at[r, 1] = glance_at[r, 1]
+        g = new_left[r] > 0
+        glancing[r] = g
+        # numpy's round (half to even) of a positive time, at least one tick
+        u = (lapse_median * e[r]) / tick_s
+        f = math.floor(u)
+        d = u - f
+        if d > 0.5 or (d == 0.5 and f % 2.0 == 1.0):
+            f = f + 1.0
+        ticks[r] = int(_maximum(f, 1.0))
+        begin[r] = (lapse_left[r] == 0 and not on_curve[r] and not g
+                    and draws[r, 0] < p_lapse)
+
+
+@_jit
+def gaze_samples(loops, begin, ticks, lapse_left, glancing, glance_at, tx, ty, px, py, ramp,
+                 fix_noise, normals, uniforms, dropout_prob, blink_prob, hist_x, hist_y, aoi,
+                 intent, candidate, span_x, thr, horizon, sd_max, new_lapse, distracted, ntx,
+                 nty, gx, gy, nhx, nhy, naoi, on_road, nintent, ncandidate):
+    """GazeBatch.tick, part 2 (after the operators' judgement on ``begin``) and _fit_aoi
+    (numpy's arctan through its loop, numpy's pairwise sums): the distractions, the tick's
+    samples, the history, the AOI and the intention, into the new arrays."""
+    n, m = gx.shape
+    w = hist_x.shape[1]
+    has = np.empty(n, np.bool_)
+    hx, hy, dx, dy = np.empty(w), np.empty(w), np.empty(w), np.empty(w)
+    for r in range(n):
+        left = ticks[r] if begin[r] else max(lapse_left[r] - 1, 0)
+        new_lapse[r] = left
+        dist = left > 0
+        distracted[r] = dist
+        t_x = glance_at[r, 0] if glancing[r] else tx[r]
+        t_y = glance_at[r, 1] if glancing[r] else ty[r]
+        ntx[r], nty[r] = t_x, t_y
+        p_x = t_x if px.size == 0 else px[r]
+        p_y = t_y if py.size == 0 else py[r]
+        sd = fix_noise[r]
+        blink = uniforms[r, m + 4] < blink_prob or dist
+        for q in range(m):
+            a = (p_x + (t_x - p_x) * ramp[q]) + sd * normals[r, q]
+            b = (p_y + (t_y - p_y) * ramp[q]) + sd * normals[r, m + q]
+            if uniforms[r, q] < dropout_prob or blink:
+                a, b = np.nan, np.nan
+            else:
+                a, b = _clip(a, 0.0, 1.0), _clip(b, 0.0, 1.0)
+            gx[r, q], gy[r, q] = a, b
+        for q in range(w - m):
+            nhx[r, q] = hist_x[r, q + m]
+            nhy[r, q] = hist_y[r, q + m]
+        for q in range(m):
+            nhx[r, w - m + q] = gx[r, q]
+            nhy[r, w - m + q] = gy[r, q]
+        # _fit_aoi: the valid samples' mean and sd (numpy's sums of the zero-filled rows)
+        cnt = 0
+        for q in range(w):
+            ok = math.isfinite(nhx[r, q])
+            cnt += ok
+            hx[q] = nhx[r, q] if ok else 0.0
+            hy[q] = nhy[r, q] if ok else 0.0
+        has[r] = cnt >= 3
+        c = max(cnt, 1)
+        mx = _row_sum(hx) / c
+        my = _row_sum(hy) / c
+        for q in range(w):
+            ok = math.isfinite(nhx[r, q])
+            u = hx[q] - mx
+            v = hy[q] - my
+            dx[q] = u * u if ok else 0.0
+            dy[q] = v * v if ok else 0.0
+        sx = math.sqrt(_row_sum(dx) / c)
+        sy = math.sqrt(_row_sum(dy) / c)
+        if has[r]:
+            naoi[r, 0], naoi[r, 1], naoi[r, 2], naoi[r, 3] = mx, my, sx, sy
+        else:
+            for q in range(4):
+                naoi[r, q] = aoi[r, q]
+    # the classifier: the AOI centre's bearing (GazeBatch.aoi_bearing)
+    arg = np.empty(n)
+    for r in range(n):
+        arg[r] = (0.5 - naoi[r, 0]) * span_x
+    bearing = np.empty(n)
+    np_unary(loops[ARCTAN], arg, bearing)
+    for r in range(n):
+        cls = 1 if bearing[r] > thr else (-1 if bearing[r] < -thr else 0)  # LEFT, RIGHT
+        road = naoi[r, 1] > horizon
+        on_road[r] = road
+        if not (has[r] and road and naoi[r, 2] <= sd_max):
+            cls = intent[r]
+        nintent[r] = cls if cls == candidate[r] else intent[r]
+        ncandidate[r] = cls
