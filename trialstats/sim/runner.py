@@ -93,13 +93,23 @@ class _Noise:
         self.start = -NOISE_BLOCK
         self._n = sum(c for _, c in NORMALS)
         self._u = sum(c for _, c in UNIFORMS)
+        self.normals = np.empty((0, NOISE_BLOCK, self._n))
+        self.uniforms = np.empty((0, NOISE_BLOCK, self._u))
 
     def at(self, tick: int) -> None:
         """Make ``tick``'s draws current."""
         if tick >= self.start + NOISE_BLOCK:
             self.start = tick
-            self.normals = np.stack([r.standard_normal((NOISE_BLOCK, self._n)) for r in self.rngs])
-            self.uniforms = np.stack([r.random((NOISE_BLOCK, self._u)) for r in self.rngs])
+            # drawn into the last block's arrays (the same values as drawing new arrays and
+            # stacking them; a fresh 20 MB per block was a third of a batch's page faults)
+            n = len(self.rngs)
+            if len(self.normals) != n:
+                self.normals = np.empty((n, NOISE_BLOCK, self._n))
+                self.uniforms = np.empty((n, NOISE_BLOCK, self._u))
+            for r, out in zip(self.rngs, self.normals, strict=True):
+                r.standard_normal(out=out)
+            for r, out in zip(self.rngs, self.uniforms, strict=True):
+                r.random(out=out)
         self.k = tick - self.start
 
     def normal(self, stream: str) -> np.ndarray:
