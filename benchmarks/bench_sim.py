@@ -13,8 +13,10 @@ inflated much less by other jobs than the wall time):
 * ``--against TREE``: the same command from another source tree (``PYTHONPATH=TREE``), for
   example a checkout of an earlier release;
 * ``--jobs 1``, with and without numba;
-* in this process: one batch of all 432 trials (simulation only), with and without numba, and
-  writing the 1,296 files alone.
+* in this process: one batch of all 432 trials (simulation only), with numba, with numba but
+  ``kernels.FUSED`` off (the kernels called one by one with numpy's ``tan``, ``arctan``,
+  ``arctan2`` calls between them, as before the fused tick; no gaze kernels), without numba,
+  and writing the 1,296 files alone.
 
 The figure is trial-steps per second: 100 Hz vehicle steps summed over the trials, as simulated
 (each trial runs until it ends). Goal (issue 17): the design in at most 4 s. Usage::
@@ -110,6 +112,14 @@ def main() -> None:
         rows.append(("`trialstats simulate --jobs 1`, numpy", *_command(out, 1, numpy_env, 1)))
         wall, cpu, results = _in_process(lambda: simulate_batch(proto, trials, cfg), 1)
         rows.append(("one batch of 432 in-process, numba, no files", wall, cpu))
+        if kernels.FUSED:  # the kernels one by one, numpy's calls between them
+            kernels.FUSED = False
+            try:
+                wall, cpu, _ = _in_process(lambda: simulate_batch(proto, trials, cfg), 1)
+            finally:
+                kernels.FUSED = True
+            rows.append(("the same, kernels.FUSED off (no fused tick, no gaze kernels)", wall,
+                         cpu))
         kernels.ENABLED = False
         try:
             wall, cpu, _ = _in_process(lambda: simulate_batch(proto, trials, cfg), 1)
@@ -132,13 +142,13 @@ def main() -> None:
     print(f"Python {sys.version.split()[0]}, {os.cpu_count()} cores, best of {args.repeat}; "
           f"load average {load_before[0]:.1f} before, {load_after[0]:.1f} after")
     print(f"design: 432 trials, {steps:,} trial-steps at 100 Hz")
-    print(f"{'run':56s} {'wall s':>7s} {'CPU s':>7s} {'trial-steps/s':>14s} "
+    print(f"{'run':62s} {'wall s':>7s} {'CPU s':>7s} {'trial-steps/s':>14s} "
           f"{'x numpy':>8s} {'x numpy CPU':>11s}")
     for name, wall, cpu in rows:
         writing = name.startswith("writing")
         rate = f"{steps / wall:14,.0f}" if not writing else f"{'':14s}"
         ratio = f"{base[1] / wall:8.2f} {base[2] / cpu:11.2f}" if not writing else ""
-        print(f"{name:56s} {wall:7.2f} {cpu:7.2f} {rate} {ratio}")
+        print(f"{name:62s} {wall:7.2f} {cpu:7.2f} {rate} {ratio}")
 
 
 if __name__ == "__main__":

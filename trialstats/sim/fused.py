@@ -95,13 +95,33 @@ def params(batch: _Batch) -> TickParams:
         roll_z=cfg.roll_damping, roll_gain=cfg.roll_gain_deg, rollover=cfg.rollover_roll_deg)
 
 
+def _rows(batch: _Batch) -> tuple:
+    r = batch.rows
+    return (r.ids, r.active, r.s_car, r.throttle, r.brake, batch.op.steer, r.guided, r.d_down)
+
+
+def _outputs(batch: _Batch) -> tuple:
+    return (batch._log_store, batch.n_log, batch.finished, batch.rolled)
+
+
+def _road(batch: _Batch) -> tuple:
+    road = batch.road
+    return (road.x, road.y, road.cos_h, road.sin_h, road.kappa)
+
+
+def log_sample(batch: _Batch, p: TickParams, step: int) -> tuple[int, int]:
+    """_Batch._log's sample at ``step`` in one compiled call
+    (:func:`~trialstats.sim.kernels.log_sample`): how many trials ended, how many run on."""
+    car = batch.car
+    return kernels.log_sample(step * p.dt, p, tuple(getattr(car, name) for name in car.STATE),
+                              _rows(batch), _outputs(batch), _road(batch))
+
+
 def vehicle_tick(batch: _Batch, p: TickParams, s0: int, n_sub: int) -> tuple[int, int]:
     """Run ``n_sub`` steps of ``batch`` from step ``s0`` (within one operator tick; step
     ``s0``'s log, downlink packet and station already done). Returns the step at which every
     trial had ended (-1: none) and how many trials ended."""
-    car, trk, up, down, r, noise = (batch.car, batch.tracker, batch.up, batch.down, batch.rows,
-                                    batch.noise)
-    road = batch.road
+    car, trk, up, down, noise = batch.car, batch.tracker, batch.up, batch.down, batch.noise
     ended_at, n_ended, up._due, down._due, down.sent, overflow = kernels.vehicle_tick(
         s0, n_sub, p, kernels.LOOPS,
         tuple(getattr(car, name) for name in car.STATE),
@@ -111,10 +131,7 @@ def vehicle_tick(batch: _Batch, p: TickParams, s0: int, n_sub: int) -> tuple[int
         (down.arrival, down.lost, down.next, down.last_arrival, down.sbuf, down.sent,
          down.field_indices(DOWNLINK_FIELDS)),
         down._due,
-        (r.ids, r.active, r.s_car, r.throttle, r.brake, batch.op.steer, r.guided, r.d_down),
-        (noise.normals, noise.uniforms, noise.k),
-        (batch._log_store, batch.n_log, batch.finished, batch.rolled),
-        (road.x, road.y, road.cos_h, road.sin_h, road.kappa))
+        _rows(batch), (noise.normals, noise.uniforms, noise.k), _outputs(batch), _road(batch))
     if overflow:
         raise RuntimeError("FifoLink capacity exceeded: raise it (a bug, not a user error)")
     return ended_at, n_ended

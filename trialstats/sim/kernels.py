@@ -5,8 +5,10 @@ size a numpy call costs a few microseconds whatever it computes, and a step made
 of them is mostly call overhead. These kernels fuse the hottest ones -- the projection onto
 the road table (:class:`~trialstats.sim.road.RoadTable`), the vehicle model
 (:class:`~trialstats.sim.vehicle.VehicleBatch`), the Stanley tracker's step
-(:class:`~trialstats.sim.guidance.StanleyTracker`) and the FIFO queues
-(:class:`~trialstats.sim.network.FifoLink`) -- into one loop each over the trials.
+(:class:`~trialstats.sim.guidance.StanleyTracker`), the FIFO queues
+(:class:`~trialstats.sim.network.FifoLink`), the gaze (:mod:`trialstats.sim.gaze`) -- into one
+loop each over the trials, and the vehicle's ten steps between two operator ticks into one
+call (:func:`vehicle_tick`, used by :mod:`trialstats.sim.fused`).
 
 Each kernel does the same IEEE arithmetic in the same order as the numpy code it replaces, so
 the seeded outputs are the same bytes with or without numba (``tests/test_sim_kernels.py``
@@ -15,8 +17,11 @@ rules keep it so:
 
 * no transcendental function whose numpy result can differ in the last bit from the C
   library's: numpy has its own SIMD code for ``tan``, ``arctan``, ``arcsin``, ``arctan2``,
-  ``exp`` and ``log`` on CPUs with AVX-512, so those stay numpy calls between two kernels
-  (``sin``, ``cos``, ``sqrt``, ``hypot`` and ``%`` agree and are used inside);
+  ``exp`` and ``log`` on CPUs with AVX-512, so those are either numpy calls between two
+  kernels, or, in the larger kernels (:func:`vehicle_tick`, the gaze's), calls of numpy's own
+  inner loop of the ufunc through its address (:func:`ufunc_loops`, :data:`FUSED`); ``sin``,
+  ``cos``, ``sqrt``, ``hypot`` and ``%`` agree and are used inside;
+* sums as numpy sums: its pairwise summation (:func:`_row_sum`);
 * no fused multiply-add or reordering: numba compiles without fast-math, and the error
   model is numpy's (a division by zero gives inf or nan, as in numpy).
 
@@ -697,6 +702,40 @@ def _vehicle_step(t, p, loops, car, trk, up, u_due, guided, active, s_car, road)
 
 
 @_jit
+def log_sample(t, p, car, rows, out, road):
+    """_Batch._log's sample at time ``t``: the progress along the road, the log's row of every
+    active trial, the trials that finish or roll over (no longer active). Returns how many
+    ended and how many are still active."""
+    x, y, v, sw, roll, rolled = car[0], car[1], car[3], car[4], car[6], car[9]
+    ids, active, s_car, throttle, brake, op_steer = rows[:6]
+    log, n_log, finished, rolled_out = out
+    rx, ry, rc, rs, rk = road
+    n = x.size
+    guess = np.empty(n)
+    for r in range(n):
+        guess[r] = s_car[r] + v[r] * p.log_every * p.dt
+    e_out = np.empty(n)
+    road_project(x, y, guess, 3, rx, ry, rc, rs, rk, p.road_step, p.road_n, p.road_closed,
+                 s_car, e_out)
+    log_rows(log, ids, active, n_log, t, x, y, op_steer, v, throttle, brake, sw, roll, rolled)
+    n_ended, n_active = 0, 0
+    for r in range(n):
+        if not active[r]:
+            continue
+        done = s_car[r] >= p.finish_s
+        if done:
+            finished[ids[r]] = True
+        if rolled[r]:
+            rolled_out[ids[r]] = True
+        if done or rolled[r]:
+            active[r] = False
+            n_ended += 1
+        else:
+            n_active += 1
+    return n_ended, n_active
+
+
+@_jit
 def vehicle_tick(s0, n_sub, p, loops, car, trk, up, u_due, down, d_due, rows, noise, out,
                  road):
     """``n_sub`` 100 Hz steps from step ``s0`` (all within one operator tick) in one call:
@@ -709,12 +748,10 @@ def vehicle_tick(s0, n_sub, p, loops, car, trk, up, u_due, down, d_due, rows, no
     uplink's and the downlink's next arrival time, packets sent on the downlink; 1 if the
     downlink's ring overflowed, else 0).
     """
-    x, y, psi, v, sw, _ay, roll, _roll_rate, yaw_rate, rolled = car
+    x, y, psi, v, sw, yaw_rate = car[0], car[1], car[2], car[3], car[4], car[8]
     d_arr, d_lost, d_next, d_last, d_sbuf, d_sent, d_fields = down
-    ids, active, s_car, throttle, brake, op_steer, guided, d_down = rows
+    active, s_car, guided, d_down = rows[1], rows[2], rows[6], rows[7]
     normals, uniforms, k = noise
-    log, n_log, finished, rolled_out = out
-    rx, ry, rc, rs, rk = road
     n = x.size
     cap = d_arr.shape[1]
     n_ended = 0
@@ -723,28 +760,8 @@ def vehicle_tick(s0, n_sub, p, loops, car, trk, up, u_due, down, d_due, rows, no
         t = s * p.dt
         if j > 0:
             if s % p.log_every == 0:  # _Batch._log (within a tick: no compaction)
-                guess = np.empty(n)
-                for r in range(n):
-                    guess[r] = s_car[r] + v[r] * p.log_every * p.dt
-                e_out = np.empty(n)
-                road_project(x, y, guess, 3, rx, ry, rc, rs, rk, p.road_step, p.road_n,
-                             p.road_closed, s_car, e_out)
-                log_rows(log, ids, active, n_log, t, x, y, op_steer, v, throttle, brake, sw,
-                         roll, rolled)
-                n_active = 0
-                for r in range(n):
-                    if not active[r]:
-                        continue
-                    done = s_car[r] >= p.finish_s
-                    if done:
-                        finished[ids[r]] = True
-                    if rolled[r]:
-                        rolled_out[ids[r]] = True
-                    if done or rolled[r]:
-                        active[r] = False
-                        n_ended += 1
-                    else:
-                        n_active += 1
+                ended, n_active = log_sample(t, p, car, rows, out, road)
+                n_ended += ended
                 if n_active == 0:
                     return s, n_ended, u_due, d_due, d_sent, 0
             # FifoLink.send of the downlink's packet (the vehicle's state, now)

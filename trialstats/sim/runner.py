@@ -292,8 +292,17 @@ class _Batch:
     def _log(self, step: int, progress: Callable[[int], None] | None) -> bool:
         """The 20 Hz log; progress along the loop, finish and rollover are decided here."""
         cfg, r, car, road = self.cfg, self.rows, self.car, self.road
-        t = step * cfg.dt_s
         m_rows = len(r.ids)
+        if self._tick is not None:  # in one compiled call (the same operations)
+            n_ended, n_active = fused.log_sample(self, self._tick, step)
+            if progress is not None and n_ended:
+                progress(n_ended)
+            if n_active == 0:
+                return False
+            if n_active <= 0.7 * m_rows and step % cfg.operator_every == 0:
+                self.take(np.flatnonzero(r.active))
+            return True
+        t = step * cfg.dt_s
         r.s_car = road.project(car.x, car.y, r.s_car + car.v * cfg.log_every * cfg.dt_s)[0]
         act = r.active
         if kernels.ENABLED:
