@@ -4,7 +4,8 @@ It stages the study's human-in-the-loop experiment in software and writes trial 
 format ``trialstats metrics`` reads; it talks to the rest of the toolkit only through those
 files. Mechanisms and parameters: ``docs/simulator.md``. Modules: ``design`` (the schedule),
 ``runner`` (the batch loop), ``parallel`` (processes and files), ``vehicle``, ``network``,
-``operator``, ``gaze``, ``guidance``, ``road``, ``writer``, ``config``.
+``operator``, ``gaze``, ``guidance``, ``road``, ``writer``, ``config``; with numba, ``kernels``
+(the compiled drop-ins) and ``fused`` (the vehicle's steps between two ticks in one call).
 
 >>> from trialstats.protocol import load_protocol, bundled_protocol_path
 >>> from trialstats.sim import simulate_to_dir
