@@ -25,18 +25,20 @@ from trialstats.sim.gaze import LEFT, RIGHT, STRAIGHT
 def classes_and_truth(proto, route: Route, trial) -> tuple[list[int], list[int]]:
     """One trial simulated alone: the classifier's class at each 10 Hz fit from 2 s on, and
     the truth at the same fits (used by ``tests/test_sim_output.py`` too)."""
-    original = runner.GazeBatch._fit_aoi
+    original = runner.GazeBatch.tick
     captured: list[int] = []
 
-    def spy(self) -> None:  # the classifier's class after each fit (a batch of one row)
-        original(self)
+    def spy(self, *args, **kwargs):  # the class after each tick's fit (a batch of one row;
+        # the fit ends the tick, in the numpy code and in the compiled one)
+        out = original(self, *args, **kwargs)
         captured.append(int(self.intent[0]))
+        return out
 
-    runner.GazeBatch._fit_aoi = spy
+    runner.GazeBatch.tick = spy
     try:
         res = runner.simulate_batch(proto, [trial])[0]
     finally:
-        runner.GazeBatch._fit_aoi = original
+        runner.GazeBatch.tick = original
     t, x, y = res.log["t"], res.log["x"], res.log["y"]
     s, _ = route.project_path(x, y)
     heading = np.unwrap(route.heading_at(s))

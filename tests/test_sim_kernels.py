@@ -358,3 +358,17 @@ def test_the_row_sum_is_numpys_pairwise_sum(n) -> None:
     a = rng.normal(0.0, 1.0, (50, n)) * 10.0 ** rng.integers(-4, 5, (50, n))
     got = np.array([kernels._row_sum(row) for row in a])
     np.testing.assert_array_equal(got, a.sum(axis=1))
+
+
+@needs_loops
+def test_a_loop_that_does_not_give_the_ufuncs_bits_is_refused(monkeypatch) -> None:
+    # the check at import: a wrong address (here arctan's loop offered as tan's) fails it, and
+    # then no loop is used (kernels.FUSED would be False: the numpy calls between kernels)
+    real = kernels._float64_loop
+    monkeypatch.setattr(kernels, "_float64_loop",
+                        lambda ufunc: real(np.arctan) if ufunc is np.tan else real(ufunc))
+    assert kernels.ufunc_loops() is None
+    monkeypatch.setattr(kernels, "_float64_loop", lambda ufunc: None)
+    assert kernels.ufunc_loops() is None
+    monkeypatch.setattr(kernels, "_float64_loop", real)
+    assert kernels.ufunc_loops() is not None
