@@ -490,7 +490,8 @@ def _float64_loop(ufunc: np.ufunc) -> int | None:
     head = _UfuncHead.from_address(id(ufunc))
     nargs = ufunc.nin + ufunc.nout
     if (head.name != ufunc.__name__.encode() or head.nin != ufunc.nin
-            or head.nout != ufunc.nout or head.ntypes != ufunc.ntypes):  # pragma: no cover
+            or head.nout != ufunc.nout or head.nargs != nargs
+            or head.ntypes != ufunc.ntypes):  # pragma: no cover
         return None
     double = bytes([np.dtype(np.float64).num])
     for k in range(head.ntypes):
