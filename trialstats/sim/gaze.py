@@ -73,7 +73,7 @@ def gaze_targets(road: RoadTable, x: np.ndarray, y: np.ndarray, psi: np.ndarray,
     preview = np.maximum(v * look_ahead, 6.0)
     reach = preview * 1.3 + 5.0
     # a curve within the preview (or the one being driven): look at its tangent point
-    u = _CURVE_GRID[None, :]
+    u = np.linspace(0.0, 1.0, 12)[None, :]
     k_ahead = road.curvature(s[:, None] + u * reach[:, None])
     in_curve = np.abs(k_ahead) > CURVE_KAPPA
     has_curve = in_curve.any(axis=1)
@@ -82,7 +82,7 @@ def gaze_targets(road: RoadTable, x: np.ndarray, y: np.ndarray, psi: np.ndarray,
     # the tangent point: the inner-edge point whose bearing is the least towards the inside
     # (nearer edge points lie further inside, those beyond it are hidden behind it)
     # (looked for within the preview, where the operator's attention is)
-    s_edge = s[:, None] + _EDGE_GRID[None, :] * reach[:, None]
+    s_edge = s[:, None] + np.linspace(0.05, 1.0, 40)[None, :] * reach[:, None]
     cx, cy, ch, sh, _ = road.frame(s_edge)
     half = 0.5 * road.width_m
     ex = cx - sh * half * side[:, None]
@@ -102,6 +102,8 @@ def gaze_targets(road: RoadTable, x: np.ndarray, y: np.ndarray, psi: np.ndarray,
 def _gaze_targets_compiled(road: RoadTable, x: np.ndarray, y: np.ndarray, psi: np.ndarray,
                            v: np.ndarray, s: np.ndarray, look_ahead: np.ndarray,
                            cfg: SimConfig) -> tuple[tuple[np.ndarray, np.ndarray], np.ndarray]:
+    """:func:`gaze_targets` as one compiled loop (:func:`trialstats.sim.kernels.gaze_targets`:
+    the same operations, numpy's arctan2)."""
     n = len(s)
     gx, gy, tp_ok = np.empty(n), np.empty(n), np.empty(n, dtype=bool)
     span_x, span_y = _screen_span(cfg)
@@ -113,7 +115,8 @@ def _gaze_targets_compiled(road: RoadTable, x: np.ndarray, y: np.ndarray, psi: n
     return (gx, gy), tp_ok
 
 
-_CURVE_GRID = np.linspace(0.0, 1.0, 12)  # gaze_targets' two grids along the reach
+# gaze_targets' two grids along the reach (the numpy code's linspace calls)
+_CURVE_GRID = np.linspace(0.0, 1.0, 12)
 _EDGE_GRID = np.linspace(0.05, 1.0, 40)
 _NONE = np.zeros(0)  # the compiled tick's "no previous target"
 
