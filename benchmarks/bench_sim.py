@@ -13,7 +13,10 @@ inflated much less by other jobs than the wall time):
 * ``--against TREE``: the same command from another source tree (``PYTHONPATH=TREE``), for
   example a checkout of an earlier release;
 * ``--jobs 1``, with and without numba;
-* in this process: one batch of all 432 trials (simulation only), with numba, with numba but
+* the command's start-up and exit alone: a fresh interpreter's imports and the kernels' load
+  (``parallel._warm_up``), what runs before the workers fork;
+* in this process: one worker's share of the default split (216 trials, simulation only); one
+  batch of all 432 trials (simulation only), with numba, with numba but
   ``kernels.FUSED`` off (the kernels called one by one with numpy's ``tan``, ``arctan``,
   ``arctan2`` calls between them, as before the fused tick; no gaze kernels), without numba,
   and writing the 1,296 files alone.
@@ -69,6 +72,29 @@ def _command(out: Path, jobs: int | None, env: dict[str, str], repeat: int
     return best
 
 
+START_UP = """
+from trialstats.protocol import bundled_protocol_path, load_protocol
+from trialstats.sim import parallel
+from trialstats.sim.config import SimConfig
+from trialstats.sim.design import schedule
+import trialstats.cli, trialstats.sim.writer
+proto = load_protocol(bundled_protocol_path())
+parallel._warm_up(proto, SimConfig.from_protocol(proto), schedule(proto, 9, 3, 0))
+"""
+
+
+def _start_up(env: dict[str, str], repeat: int, cwd: Path) -> tuple[float, float]:
+    """What the command does before its workers start: a fresh interpreter's imports and the
+    kernels' load (``parallel._warm_up``), and its exit."""
+    best = (float("inf"), 0.0)
+    for _ in range(repeat):
+        c0, t0 = _children_cpu(), time.perf_counter()
+        subprocess.run([sys.executable, "-c", START_UP], check=True, capture_output=True,
+                       env=env, cwd=cwd)
+        best = min(best, (time.perf_counter() - t0, _children_cpu() - c0))
+    return best
+
+
 def _in_process(func, repeat: int) -> tuple[float, float, object]:
     best = (float("inf"), 0.0, None)
     for _ in range(repeat):
@@ -110,6 +136,11 @@ def main() -> None:
                          *_command(out, None, tree, args.repeat)))
         rows.append(("`trialstats simulate --jobs 1`, numba", *_command(out, 1, env, 1)))
         rows.append(("`trialstats simulate --jobs 1`, numpy", *_command(out, 1, numpy_env, 1)))
+        rows.append(("start-up and exit (imports, the kernels' load), numba",
+                     *_start_up(env, args.repeat, work)))
+        wall, cpu, _ = _in_process(lambda: simulate_batch(proto, trials[0::2], cfg),
+                                   args.repeat)
+        rows.append(("one worker's share (216 trials) in-process, numba, no files", wall, cpu))
         wall, cpu, results = _in_process(lambda: simulate_batch(proto, trials, cfg), 1)
         rows.append(("one batch of 432 in-process, numba, no files", wall, cpu))
         if kernels.FUSED:  # the kernels one by one, numpy's calls between them
@@ -145,7 +176,8 @@ def main() -> None:
     print(f"{'run':62s} {'wall s':>7s} {'CPU s':>7s} {'trial-steps/s':>14s} "
           f"{'x numpy':>8s} {'x numpy CPU':>11s}")
     for name, wall, cpu in rows:
-        writing = name.startswith("writing")
+        # (rows that are a part of the design's work: no rate, no ratio)
+        writing = name.startswith(("writing", "start-up", "one worker's"))
         rate = f"{steps / wall:14,.0f}" if not writing else f"{'':14s}"
         ratio = f"{base[1] / wall:8.2f} {base[2] / cpu:11.2f}" if not writing else ""
         print(f"{name:62s} {wall:7.2f} {cpu:7.2f} {rate} {ratio}")
