@@ -233,7 +233,11 @@ class GazeBatch:
         n = len(self.glance_left)
         tx, ty = (kernels.rows(a, n) for a in target)
         on_curve = kernels.rows(on_curve, n, bool)
-        draws = self.lapse_draws[:, min(self.k, self.lapse_draws.shape[1] - 1)]
+        # the noise and the draws as contiguous copies (small): the runner's are views, which
+        # numpy flags contiguous when the batch has one row, and each layout is compiled apart
+        normals, uniforms = np.ascontiguousarray(normals), np.ascontiguousarray(uniforms)
+        draws = np.ascontiguousarray(
+            self.lapse_draws[:, min(self.k, self.lapse_draws.shape[1] - 1)])
         self.k += 1
         left, at = np.empty(n, dtype=np.int64), np.empty((n, 2))
         glancing, begin = np.empty(n, dtype=bool), np.empty(n, dtype=bool)
