@@ -72,6 +72,37 @@ def test_progress_counts_every_unit_once(monkeypatch, cluster, where) -> None:
     assert seen[-1] == 18 and seen == sorted(seen)
 
 
+@pytest.mark.parametrize("where", ["process", "local", "dask"])
+def test_alongside_runs_once_in_a_thread_while_the_workers_work(cluster, where) -> None:
+    """``alongside`` runs once, in another thread of this process, after the local workers
+    are forked (so no worker is forked while it holds a lock), and is over when the results
+    are; with this process as the only worker it is not run; its errors are ignored."""
+    import multiprocessing as mp
+    import threading
+
+    calls: list[tuple[str, int]] = []
+
+    def alongside() -> None:
+        import time
+
+        time.sleep(0.05)  # still running while results come in: waited for at the end
+        calls.append((threading.current_thread().name, len(mp.active_children())))
+        raise RuntimeError("a head start only")
+
+    compute = {"process": Compute("local", 1), "local": Compute("local", 2),
+               "dask": Compute(cluster)}[where]
+    want = [i * i for i in range(8)]
+    got = list(map_ordered(_slow_square, range(8), context=0, compute=compute,
+                           alongside=alongside))
+    assert got == want
+    if where == "process":
+        assert calls == []
+    else:
+        assert len(calls) == 1 and calls[0][0] != threading.main_thread().name
+        if where == "local":
+            assert calls[0][1] >= 2  # both workers existed when it ran
+
+
 def test_the_dask_scheduler_without_dask_says_how_to_install_it(monkeypatch) -> None:
     monkeypatch.setitem(sys.modules, "distributed", None)
     with pytest.raises(UsageError, match=r"pip install 'trialstats\[dask\]'"):

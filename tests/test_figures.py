@@ -133,6 +133,68 @@ def test_save_figure_is_byte_identical(tmp_path) -> None:
     assert b"CreationDate" not in outs[0][0]
 
 
+def _comparison() -> object:
+    return F.comparison_figure(_cells(), pairs=pd.DataFrame({"at": [200], "a": ["DC"],
+                                                             "b": ["PTGC"], "p_adj": [0.01]}),
+                               method="method", delay="delay_ms", method_levels=METHODS,
+                               delay_levels=DELAYS, ylabel="D2C (m²)")
+
+
+def test_the_png_is_the_figure_as_matplotlib_draws_it() -> None:
+    """The PNG (the figure's PDF rasterized by Typst) has the figure's size at PNG_DPI and
+    shows what matplotlib's own raster backend (Agg, the oracle) draws of the same figure:
+    the same pixels to within anti-aliasing, the same inked area."""
+    import io
+
+    from PIL import Image
+
+    fig = _comparison()
+    png = Image.open(io.BytesIO(F.figure_bytes(fig)["png"])).convert("L")
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=F.PNG_DPI)  # the layout is the one the PDF used
+    agg = Image.open(buf).convert("L")
+    assert png.size == agg.size == (round(F.WIDTH_IN * F.PNG_DPI), round(2.75 * F.PNG_DPI))
+    a = np.asarray(png, dtype=float) / 255
+    b = np.asarray(agg, dtype=float) / 255
+    ink_a, ink_b = (a < 0.5).mean(), (b < 0.5).mean()
+    assert 0.01 < ink_b and abs(ink_a - ink_b) < 0.1 * ink_b
+    assert np.abs(a - b).mean() < 0.012  # 0.006 here; 0.018 with Agg's shifted by 3 px
+    # the difference blurred over 9 px is small everywhere: nothing is missing or moved (the
+    # text differs most, hinted by Agg and not by Typst: 0.23; one star more in a bracket's
+    # label gives 0.38, the y label's text changed 0.53)
+    k = 9
+    kernel = np.ones(k) / k
+    blur = np.abs(np.apply_along_axis(np.convolve, 0, np.apply_along_axis(
+        np.convolve, 1, a - b, kernel, "same"), kernel, "same"))
+    assert blur.max() < 0.3
+
+
+def test_the_png_is_drawn_in_a_process_forked_after_typst_ran_here(tmp_path) -> None:
+    """Figure workers are forked from a process that may have typeset a report with Typst
+    before (a second analyze in one session); Typst's PDF export would hang in such a child
+    (it waits on threads a fork does not copy), its PNG export, which the figures use, not."""
+    import subprocess
+    import sys
+
+    code = (
+        "import multiprocessing as mp\n"
+        "from trialstats import figures as F\n"
+        "from trialstats.report.render import render_pdf\n"
+        "fig = F.new_figure(1.0)\n"
+        "fig.add_subplot().plot([0, 1])\n"
+        "pdf = F.figure_bytes(fig)['pdf']\n"
+        f"open({str(tmp_path / 'f.pdf')!r}, 'wb').write(pdf)\n"
+        "import typst\n"
+        "typst.compile(b'= Report', format='pdf')\n"  # this process has run Typst's PDF export
+        "with mp.get_context('fork').Pool(2) as pool:\n"
+        "    pngs = pool.map(F.draw.pdf_to_png, [pdf, pdf, pdf])\n"
+        "print(len(set(pngs)), pngs[0][:4] == b'\\x89PNG')\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=120, check=False)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.split() == ["1", "True"]
+
+
 def _jobs(route: Route) -> list:
     """Three figure jobs of the report, submitted out of report order below."""
     from trialstats.figures.report import FigureJob

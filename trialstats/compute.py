@@ -236,7 +236,8 @@ class _Bar:
 def map_ordered(func: Callable[[Any, T], R], items: Iterable[T], *, context: Any = None,
                 compute: Compute | None = None, default_workers: int | None = None,
                 units: Callable[[T], int] | None = None, total: int | None = None,
-                description: str = "", show_progress: bool = False) -> Iterator[R]:
+                description: str = "", show_progress: bool = False,
+                alongside: Callable[[], object] | None = None) -> Iterator[R]:
     """``func(context, item)`` for every item, yielded in the items' order as soon as ready.
 
     ``context`` is sent to every worker once (the route, the protocol). ``compute`` says where
@@ -246,6 +247,13 @@ def map_ordered(func: Callable[[Any, T], R], items: Iterable[T], *, context: Any
     counts when an item's task finishes and tasks may report more with :func:`tick`; the bar
     (total ``total``, default the sum of the units) is drawn on a terminal's stderr.
     ``func`` must be a module-level function (it is pickled to the workers).
+
+    ``alongside``: work of this process that needs none of the results (``analyze`` imports
+    its later stages there), run once in a thread of this process while the workers run:
+    started when the first task is submitted (the local workers are forked by then, so no
+    fork copies a lock the thread holds, such as a module's import lock) and waited for
+    before the iteration ends. With one worker (this process) it is not run. Its errors are
+    ignored: it is a head start, and whoever needs its result does the work again.
     """
     from trialstats._progress import progress_bar
 
@@ -255,17 +263,47 @@ def map_ordered(func: Callable[[Any, T], R], items: Iterable[T], *, context: Any
     if total is None:
         total = sum(weight(it) for it in items)
     bar_cm = progress_bar(total, description) if show_progress else contextlib.nullcontext()
+    side = _Alongside(alongside)
     with bar_cm as set_done:
         bar = _Bar(set_done)
-        if compute.is_local:
-            workers = compute.workers or default_workers or default_cores()
-            if workers <= 1 or len(items) <= 1:
-                yield from _in_process(func, items, context, weight, bar)
+        try:
+            if compute.is_local:
+                workers = compute.workers or default_workers or default_cores()
+                if workers <= 1 or len(items) <= 1:
+                    yield from _in_process(func, items, context, weight, bar)
+                else:
+                    yield from _local_pool(func, items, context, min(workers, len(items)),
+                                           weight, bar, side)
             else:
-                yield from _local_pool(func, items, context, min(workers, len(items)),
-                                       weight, bar)
-        else:
-            yield from _dask(func, items, context, compute, weight, bar)
+                yield from _dask(func, items, context, compute, weight, bar, side)
+        finally:
+            side.join()
+
+
+class _Alongside:
+    """A function run once in a thread of this process (:func:`map_ordered`'s
+    ``alongside``), from :meth:`start` until :meth:`join`."""
+
+    def __init__(self, func: Callable[[], object] | None) -> None:
+        self.func = func
+        self.thread: threading.Thread | None = None
+
+    def start(self) -> None:
+        if self.func is not None and self.thread is None:
+            self.thread = threading.Thread(target=self._run, name="trialstats-alongside",
+                                           daemon=True)
+            self.thread.start()
+
+    def _run(self) -> None:
+        assert self.func is not None
+        try:
+            self.func()
+        except Exception:  # a head start only: whoever needs the result does it again
+            pass
+
+    def join(self) -> None:
+        if self.thread is not None:
+            self.thread.join()
 
 
 def _in_process(func: Callable[[Any, Any], Any], items: list[Any], context: Any,
@@ -287,7 +325,7 @@ def _in_process(func: Callable[[Any, Any], Any], items: list[Any], context: Any,
 
 
 def _local_pool(func: Callable[[Any, Any], Any], items: list[Any], context: Any, workers: int,
-                weight: Callable[[Any], int], bar: _Bar) -> Iterator[Any]:
+                weight: Callable[[Any], int], bar: _Bar, side: _Alongside) -> Iterator[Any]:
     import multiprocessing as mp
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
@@ -300,9 +338,10 @@ def _local_pool(func: Callable[[Any, Any], Any], items: list[Any], context: Any,
     with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_local,
                              initargs=(context, counter)) as pool:
         try:
+            # with fork every worker is forked at the first submit (concurrent.futures)
             yield from _ordered(lambda _i, item: pool.submit(_run_local, func, item), items,
                                 workers, weight, bar, lambda fs: wait(fs, 0.1, FIRST_COMPLETED),
-                                lambda: counter.value)
+                                lambda: counter.value, started=side.start)
         except BaseException:  # SIGTERM reaches only this process: end the workers now
             stop_pool(pool)
             raise
@@ -310,9 +349,11 @@ def _local_pool(func: Callable[[Any, Any], Any], items: list[Any], context: Any,
 
 def _ordered(submit: Callable[[int, Any], Any], items: list[Any], workers: int,
              weight: Callable[[Any], int], bar: _Bar, wait_some: Callable[[list[Any]], Any],
-             running_ticks: Callable[[], int], with_ticks: bool = False) -> Iterator[Any]:
+             running_ticks: Callable[[], int], with_ticks: bool = False,
+             started: Callable[[], None] | None = None) -> Iterator[Any]:
     """Keep ``3 * workers`` tasks in flight, yield their results in order. ``with_ticks``:
-    a task's result is (result, units it ticked)."""
+    a task's result is (result, units it ticked). ``started`` is called once the first
+    tasks are submitted."""
     window = 3 * workers
     pending: collections.deque[tuple[int, Any, Any]] = collections.deque()
     todo = iter(enumerate(items))
@@ -320,6 +361,8 @@ def _ordered(submit: Callable[[int, Any], Any], items: list[Any], workers: int,
         pending.append((index, item, submit(index, item)))
         if len(pending) >= window:
             break
+    if started is not None:
+        started()
     while pending:
         index, item, future = pending[0]
         while not future.done():
@@ -344,7 +387,7 @@ _TOPIC_COUNT = iter(range(1 << 62))
 
 
 def _dask(func: Callable[[Any, Any], Any], items: list[Any], context: Any, compute: Compute,
-          weight: Callable[[Any], int], bar: _Bar) -> Iterator[Any]:
+          weight: Callable[[Any], int], bar: _Bar, side: _Alongside) -> Iterator[Any]:
     try:
         import distributed
     except ImportError:
@@ -372,7 +415,7 @@ def _dask(func: Callable[[Any, Any], Any], items: list[Any], context: Any, compu
                     pass
 
             yield from _ordered(submit, items, n_workers, weight, bar, wait_some,
-                                lambda: 0, with_ticks=True)
+                                lambda: 0, with_ticks=True, started=side.start)
         finally:
             client.unsubscribe_topic(topic)
 

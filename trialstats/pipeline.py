@@ -18,40 +18,93 @@ trialstats.errors.UsageError: ... no such protocol file (give one with --protoco
 
 from __future__ import annotations
 
+import importlib
 import re
 import sys
 from collections.abc import Mapping
 from contextlib import nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pandas as pd
 
 from trialstats._atomic import atomic_dir, atomic_write_text
 from trialstats._progress import progress_bar
 from trialstats.errors import InputError
-from trialstats.figures.report import (
-    FigureDrawer,
-    analysis_figures,
-    lmm_figures,
-    sample_figures,
-    score_figures,
-)
-from trialstats.inputs import Source, check_out, resolve_input
-from trialstats.metrics_csv import read_metrics_csv
+from trialstats.inputs import GENERATOR, Source, check_out, resolve_input
 from trialstats.protocol import Protocol, load_protocol
-from trialstats.report import build_report_data, render_pdf
-from trialstats.report.accounting import Samples, accounting, sample_trials
-from trialstats.report.outputs import GENERATOR, build_summary, dumps, write_tables
-from trialstats.stats import run_analysis
 from trialstats.table import metrics_table
+
+if TYPE_CHECKING:
+    import pandas as pd
+
+    from trialstats.figures.report import (
+        FigureDrawer,
+        analysis_figures,
+        lmm_figures,
+        sample_figures,
+        score_figures,
+    )
+    from trialstats.metrics_csv import read_metrics_csv
+    from trialstats.report import build_report_data, render_pdf
+    from trialstats.report.accounting import Samples, accounting, sample_trials
+    from trialstats.report.outputs import build_summary, dumps, write_tables
+    from trialstats.stats import run_analysis
 
 __all__ = ["GENERATOR", "AnalyzeResult", "Samples", "Source", "accounting", "analyze",
            "check_out", "protocol_analysis", "read_metrics_csv", "resolve_input",
            "sample_trials"]
 
+#: the later stages' names (statistics, figures, report) and their modules. They are not
+#: imported with this module (pandas, scipy.stats, matplotlib and Typst cost ~0.8 s): on a
+#: logs folder analyze imports them while the metrics workers read (_import_later_stages),
+#: then binds them here (_later); a name already bound, e.g. replaced by a test, is kept.
+_LATER = {
+    "FigureDrawer": "trialstats.figures.report",
+    "analysis_figures": "trialstats.figures.report",
+    "lmm_figures": "trialstats.figures.report",
+    "sample_figures": "trialstats.figures.report",
+    "score_figures": "trialstats.figures.report",
+    "read_metrics_csv": "trialstats.metrics_csv",
+    "build_report_data": "trialstats.report",
+    "render_pdf": "trialstats.report",
+    "Samples": "trialstats.report.accounting",
+    "accounting": "trialstats.report.accounting",
+    "sample_trials": "trialstats.report.accounting",
+    "build_summary": "trialstats.report.outputs",
+    "dumps": "trialstats.report.outputs",
+    "write_tables": "trialstats.report.outputs",
+    "run_analysis": "trialstats.stats",
+}
+
+
+def _later() -> None:
+    """Bind the names of :data:`_LATER` in this module (importing what is not yet)."""
+    g = globals()
+    for name, module in _LATER.items():
+        if name not in g:
+            g[name] = getattr(importlib.import_module(module), name)
+
+
+def __getattr__(name: str) -> Any:  # the later stages' names, on first use
+    if name in _LATER:
+        _later()
+        return globals()[name]
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def _import_later_stages() -> None:
+    """Import what analyze needs after the metrics table and warm the figures' drawing up;
+    run in a thread while the metrics workers read (``metrics_table(alongside=...)``)."""
+    import trialstats.report  # the figures too
+    import trialstats.report.accounting
+    import trialstats.report.outputs
+    import trialstats.stats
+    import trialstats.stats.lmm_analysis  # noqa: F401
+    from trialstats.figures.report import warm_up
+
+    warm_up()
 
 
 # -- the run ----------------------------------------------------------------------------------
@@ -105,12 +158,20 @@ def analyze(input_path: str | Path, protocol: str | Path | None = None,
     proto = load_protocol(source.protocol_path)
     if source.kind == "logs":
         _say(show_progress, f"reading the trial logs in {source.path}")
+        # pandas before the metrics workers fork: their reading imports it (pyarrow does, on
+        # its first array), 0.18 s in each worker otherwise; the later stages are imported
+        # while the workers read
+        import pandas  # noqa: F401
+
         table = metrics_table(source.path, protocol=proto, show_progress=show_progress,
-                              compute=proto.compute.but(scheduler=scheduler, workers=jobs))
+                              compute=proto.compute.but(scheduler=scheduler, workers=jobs),
+                              alongside=_import_later_stages)
+        _later()
         if table.empty:
             raise InputError(f"{source.path}: no trial logs found (.csv, .csv.gz or .parquet "
                              "with a sidecar .json)")
     else:
+        _later()
         table = read_metrics_csv(source.path, proto)
     counts = accounting(table, proto)
     samples = sample_trials(table, proto, source.path) if source.kind == "logs" else None
@@ -174,6 +235,7 @@ def protocol_analysis(valid: pd.DataFrame, protocol: Protocol) -> Any:
     adjustment, aggregate and homogeneity test. Returns the ``AnalysisResult``. A metric
     value that is not finite, and any other error in the data, is an InputError naming the
     file."""
+    _later()
     _check_finite(valid, list(protocol.metrics))
     design, an = protocol.design, protocol.analysis
     reference = design.factor(an.method_factor).reference if an.method_factor else None
@@ -192,6 +254,8 @@ def protocol_analysis(valid: pd.DataFrame, protocol: Protocol) -> Any:
 def _check_finite(valid: pd.DataFrame, metrics: list[str]) -> None:
     """The statistics take finite values only: a valid trial's NaN would silently become a
     missing cell and an inf one change every mean; refuse them naming the file."""
+    import pandas as pd
+
     for name in metrics:
         if name not in valid.columns:
             continue
@@ -263,6 +327,8 @@ def _scores_from_lmm(analysis: Any, mixed: Any, protocol: Protocol) -> Any:
 def _ordered(table: pd.DataFrame, protocol: Protocol) -> pd.DataFrame:
     """The factor columns as categoricals in the protocol's level order (the statistics keep
     a categorical's order), so tables and figures list levels as the protocol does."""
+    import pandas as pd
+
     out = table.copy()
     for f in protocol.design.factors:
         levels = list(protocol.design.allowed_levels(f.name))

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from functools import partial
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -183,7 +183,8 @@ def _compute_of(protocol: Protocol, compute: Compute | None, jobs: int | None) -
 
 
 def _row_chunks(logs_dir: Path, protocol: Protocol, compute: Compute,
-                show_progress: bool) -> Iterator[list[dict[str, Any]]]:
+                show_progress: bool, alongside: Callable[[], object] | None = None
+                ) -> Iterator[list[dict[str, Any]]]:
     """Every row of the table but the duplicate marks, sorted by ``file``, chunk by chunk as
     the trials are analyzed (never all of them in memory)."""
     if protocol.logs.kind == "bag":
@@ -234,7 +235,8 @@ def _row_chunks(logs_dir: Path, protocol: Protocol, compute: Compute,
         import pyarrow.parquet  # noqa: F401  (imported once, before the workers fork)
     results = map_ordered(_analyze_chunk, chunks, context=(logs_dir, protocol, route),
                           compute=compute, default_workers=workers, units=len,
-                          description="reading trials", show_progress=show_progress)
+                          description="reading trials", show_progress=show_progress,
+                          alongside=alongside)
     for chunk_rows in results:
         out: list[dict[str, Any]] = []
         for row in chunk_rows:
@@ -251,13 +253,16 @@ def _error_row(rel: str, message: str) -> dict[str, Any]:
 
 
 def metrics_table(logs_dir: str | Path, *, protocol: Protocol, jobs: int | None = None,
-                  show_progress: bool = False, compute: Compute | None = None) -> pd.DataFrame:
+                  show_progress: bool = False, compute: Compute | None = None,
+                  alongside: Callable[[], object] | None = None) -> pd.DataFrame:
     """The metrics of every trial under ``logs_dir``, one row per file found.
 
     ``compute`` (default: the protocol's ``[compute]``) says where the trials are read, in
     chunks (:mod:`trialstats.compute`); ``jobs`` overrides its number of workers (default: all
     cores for folders of at least ``PARALLEL_MIN_FILES`` trials, else this process). The table
     does not depend on either. :func:`write_metrics` writes the same table without holding it.
+    ``alongside``: work for this process while worker processes read the trials (run in a
+    thread, see :func:`trialstats.compute.map_ordered`; not run when this process reads them).
 
     >>> import tempfile
     >>> from trialstats.protocol import load_protocol, bundled_protocol_path
@@ -268,7 +273,7 @@ def metrics_table(logs_dir: str | Path, *, protocol: Protocol, jobs: int | None 
     logs_dir = Path(logs_dir)
     rows: list[dict[str, Any]] = []
     for chunk in _row_chunks(logs_dir, protocol, _compute_of(protocol, compute, jobs),
-                             show_progress):
+                             show_progress, alongside):
         rows.extend(chunk)
     # duplicates first: a trial marked as one is no valid baseline trial for the second pass
     _mark_duplicate_trials(rows, protocol)

@@ -122,29 +122,60 @@ def _lean_font_subsets() -> Iterator[None]:
 
 def figure_bytes(fig: Figure) -> dict[str, bytes]:
     """``fig`` encoded as PDF and PNG: ``{"pdf": ..., "png": ...}``, with fixed metadata (PDF
-    without creation date, PNG without software tag), so the same figure gives the same
-    bytes.
+    without creation date), so the same figure gives the same bytes.
 
-    The layout (constrained) is computed once, while drawing the PDF, and the PNG reuses it:
-    both files show the same layout, and a second pass cost a tenth of the drawing. The
-    figure keeps its layout engine afterwards.
+    matplotlib draws the figure once, into the PDF; the PNG is that PDF rasterized at
+    :data:`PNG_DPI` (:func:`pdf_to_png`), so both files show exactly the same drawing and the
+    figure is not drawn a second time (the second pass, Agg, cost 40 % of every figure).
     """
-    out = {}
-    engine = fig.get_layout_engine()
     with matplotlib.rc_context(STYLE):
-        try:
-            for ext, meta in (("pdf", {"CreationDate": None}), ("png", {"Software": None})):
-                buf = io.BytesIO()
-                if ext == "pdf":
-                    with _lean_font_subsets():
-                        fig.savefig(buf, format="pdf", metadata=meta)
-                    fig.set_layout_engine("none")  # keep the positions just computed
-                else:
-                    fig.savefig(buf, format="png", metadata=meta, dpi=PNG_DPI)
-                out[ext] = buf.getvalue()
-        finally:
-            fig.set_layout_engine(engine)
-    return out
+        buf = io.BytesIO()
+        with _lean_font_subsets():
+            fig.savefig(buf, format="pdf", metadata={"CreationDate": None})
+    pdf = buf.getvalue()
+    return {"pdf": pdf, "png": pdf_to_png(pdf, PNG_DPI)}
+
+
+#: a page of exactly the figure's size holding nothing but the figure's PDF
+_PNG_PAGE = """#set page(width: {w}pt, height: {h}pt, margin: 0pt, fill: white)
+#place(top + left, image("figure.pdf", width: 100%, height: 100%))
+"""
+
+
+def pdf_to_png(pdf: bytes, dpi: float = PNG_DPI) -> bytes:
+    """The first page of a one-page PDF (a figure's) as PNG at ``dpi``, by Typst (a core
+    dependency: it typesets the report, whose figures are these PDFs).
+
+    Typst renders a PDF in a fifth of the time matplotlib's Agg takes to draw the figure
+    again, and deterministically (same PDF, same PNG bytes). The page size is the PDF's
+    MediaBox. Only Typst's PNG export is used here: it is safe in a process forked from one
+    that has used Typst (its PDF export is not: it waits for threads a fork does not copy)."""
+    import tempfile
+
+    import typst
+
+    w, h = _media_box(pdf)
+    with tempfile.TemporaryDirectory(prefix="trialstats-png-") as tmp:
+        (Path(tmp) / "figure.pdf").write_bytes(pdf)
+        page = _PNG_PAGE.format(w=f"{w:g}", h=f"{h:g}").encode()
+        png = typst.Compiler(page, root=tmp, ignore_system_fonts=True).compile(
+            format="png", ppi=dpi)
+    page_png = png[0] if isinstance(png, list) else png
+    if not isinstance(page_png, bytes):
+        raise RuntimeError("typst returned no PNG for a figure")
+    return page_png
+
+
+def _media_box(pdf: bytes) -> tuple[float, float]:
+    """Width and height (pt) of a PDF's first ``/MediaBox`` (matplotlib writes one page)."""
+    import re
+
+    m = re.search(rb"/MediaBox\s*\[\s*([-\d.]+)\s+([-\d.]+)\s+([-\d.]+)\s+([-\d.]+)\s*\]",
+                  pdf)
+    if m is None:
+        raise ValueError("not a PDF with a /MediaBox")
+    x0, y0, x1, y1 = (float(v) for v in m.groups())
+    return x1 - x0, y1 - y0
 
 
 def write_figure(files: dict[str, bytes], folder: str | Path, stem: str) -> list[Path]:

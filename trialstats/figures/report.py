@@ -287,11 +287,13 @@ def _broken(exc: BaseException) -> TrialstatsError:
                            "with --jobs 1 to draw the figures in this process")
 
 
-def _warm_up() -> None:
-    """What every process pays on its first figure (the PDF backend with fontTools, the PNG
-    writer, the default font), paid once here before the workers are forked (0.13 s each)."""
+def warm_up() -> None:
+    """What every process pays on its first figure (the PDF backend with fontTools, Typst for
+    the PNG, the default font), paid once in the parent before the workers are forked (0.13 s
+    each otherwise)."""
+    import fontTools.subset  # noqa: F401
     import matplotlib.backends.backend_pdf  # noqa: F401
-    import PIL.PngImagePlugin  # noqa: F401
+    import typst  # noqa: F401
     from matplotlib import font_manager
 
     font_manager.get_font(font_manager.findfont(font_manager.FontProperties()))
@@ -363,7 +365,7 @@ class FigureDrawer:
             # started at the first submit, so threads started later here are not copied
             ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else None
             if ctx is not None:
-                _warm_up()
+                warm_up()
             self._pool = ProcessPoolExecutor(self.workers, mp_context=ctx,
                                              initializer=_die_with_parent,
                                              initargs=(os.getpid(),))
