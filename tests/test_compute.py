@@ -85,8 +85,9 @@ def test_alongside_runs_once_in_a_thread_while_the_workers_work(cluster, where) 
     def alongside() -> None:
         import time
 
-        time.sleep(0.05)  # still running while results come in: waited for at the end
         calls.append((threading.current_thread().name, len(mp.active_children())))
+        time.sleep(0.05)  # still running while results come in: waited for at the end
+        calls.append(("done", 0))
         raise RuntimeError("a head start only")
 
     compute = {"process": Compute("local", 1), "local": Compute("local", 2),
@@ -98,9 +99,38 @@ def test_alongside_runs_once_in_a_thread_while_the_workers_work(cluster, where) 
     if where == "process":
         assert calls == []
     else:
-        assert len(calls) == 1 and calls[0][0] != threading.main_thread().name
+        assert len(calls) == 2 and calls[0][0] != threading.main_thread().name
         if where == "local":
             assert calls[0][1] >= 2  # both workers existed when it ran
+
+
+def test_long_lived_heap_freezes_at_settle_and_leaves_a_callers_freeze_alone() -> None:
+    import gc
+
+    from trialstats._pool import long_lived_heap
+
+    assert gc.get_freeze_count() == 0
+    with long_lived_heap() as settle:
+        assert gc.get_freeze_count() == 0
+        kept = [[] for _ in range(100)]
+        settle()
+        frozen = gc.get_freeze_count()
+        assert frozen >= len(kept)
+        # nested: the outer block owns the freeze (the count only falls, as frozen objects
+        # of other threads are freed, unless someone freezes more)
+        with long_lived_heap() as inner:
+            inner()
+            assert 0 < gc.get_freeze_count() <= frozen
+        assert 0 < gc.get_freeze_count() <= frozen
+    assert gc.get_freeze_count() == 0
+    gc.freeze()  # a caller's own
+    try:
+        mine = gc.get_freeze_count()
+        with long_lived_heap() as settle:
+            settle()
+        assert 0 < gc.get_freeze_count() <= mine
+    finally:
+        gc.unfreeze()
 
 
 def test_the_dask_scheduler_without_dask_says_how_to_install_it(monkeypatch) -> None:

@@ -21,7 +21,7 @@ from __future__ import annotations
 import importlib
 import re
 import sys
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from contextlib import nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -30,6 +30,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from trialstats._atomic import atomic_dir, atomic_write_text
+from trialstats._pool import long_lived_heap
 from trialstats._progress import progress_bar
 from trialstats.errors import InputError
 from trialstats.inputs import GENERATOR, Source, check_out, resolve_input
@@ -156,6 +157,14 @@ def analyze(input_path: str | Path, protocol: str | Path | None = None,
     out = Path(out)
     check_out(out, source)
     proto = load_protocol(source.protocol_path)
+    # the modules' objects are kept out of garbage collection from where they are imported
+    # on (settle): in this process and in the forked workers (trialstats._pool)
+    with long_lived_heap() as settle:
+        return _analyze(source, proto, out, jobs, show_progress, scheduler, settle)
+
+
+def _analyze(source: Source, proto: Protocol, out: Path, jobs: int | None,
+             show_progress: bool, scheduler: Any, settle: Callable[[], None]) -> AnalyzeResult:
     if source.kind == "logs":
         _say(show_progress, f"reading the trial logs in {source.path}")
         # pandas before the metrics workers fork: their reading imports it (pyarrow does, on
@@ -163,15 +172,18 @@ def analyze(input_path: str | Path, protocol: str | Path | None = None,
         # while the workers read
         import pandas  # noqa: F401
 
+        settle()
         table = metrics_table(source.path, protocol=proto, show_progress=show_progress,
                               compute=proto.compute.but(scheduler=scheduler, workers=jobs),
                               alongside=_import_later_stages)
         _later()
+        settle()
         if table.empty:
             raise InputError(f"{source.path}: no trial logs found (.csv, .csv.gz or .parquet "
                              "with a sidecar .json)")
     else:
         _later()
+        settle()
         table = read_metrics_csv(source.path, proto)
     counts = accounting(table, proto)
     samples = sample_trials(table, proto, source.path) if source.kind == "logs" else None

@@ -12,6 +12,7 @@ import signal
 import threading
 from collections.abc import Callable, Sequence
 from concurrent.futures.process import BrokenProcessPool
+from contextlib import nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -369,13 +370,19 @@ class FigureDrawer:
             self._pool = ProcessPoolExecutor(self.workers, mp_context=ctx,
                                              initializer=_die_with_parent,
                                              initargs=(os.getpid(),))
-        for job in jobs:
-            try:
-                future = self._pool.submit(_draw, job)
-            except BrokenProcessPool as exc:
-                raise _broken(exc) from None
-            future.add_done_callback(self._tick)
-            self._futures.append(future)
+        from trialstats._pool import long_lived_heap
+
+        # the workers are forked at the first submit: what exists then stays out of their
+        # garbage collections (unless the caller froze a heap of its own, analyze does)
+        with long_lived_heap() if not self._futures else nullcontext(lambda: None) as settle:
+            settle()
+            for job in jobs:
+                try:
+                    future = self._pool.submit(_draw, job)
+                except BrokenProcessPool as exc:
+                    raise _broken(exc) from None
+                future.add_done_callback(self._tick)
+                self._futures.append(future)
 
     def planned(self) -> list[dict[str, Any]]:
         """The records of the submitted figures in report order, before they are drawn
