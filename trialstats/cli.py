@@ -9,6 +9,7 @@ Ctrl-C exits 130 and SIGTERM 143, both after the same clean-up (no half-written 
 from __future__ import annotations
 
 import argparse
+import gc
 import importlib
 import os
 import signal
@@ -124,5 +125,18 @@ def main(argv: Sequence[str] | None = None) -> int:
             sys.unraisablehook = hook
 
 
+def console() -> NoReturn:
+    """The ``trialstats`` program (and ``python -m trialstats.cli``): :func:`main`, then exit.
+
+    The process ends right after the command, and the interpreter's last garbage collection
+    would walk every object its imports made (after ``analyze``, with pandas, scipy.stats and
+    matplotlib: 0.3 s, a tenth of the run); ``gc.freeze`` leaves them out of it. They are freed
+    with the process all the same, and the output files were closed by the command already.
+    """
+    status = main()
+    gc.freeze()
+    raise SystemExit(status)
+
+
 if __name__ == "__main__":  # pragma: no cover
-    raise SystemExit(main())
+    console()
