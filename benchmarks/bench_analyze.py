@@ -2,7 +2,7 @@
 
 Times, as a user would see them (a fresh ``python -m trialstats.cli`` process each, imports
 included): ``trialstats metrics LOGS -o metrics.csv`` (the bare metrics step, the baseline) and
-``trialstats analyze LOGS --out DIR`` (metrics, statistics, every CSV, summary.json, 9 figures
+``trialstats analyze LOGS --out DIR`` (metrics, statistics, every CSV, summary.json, 12 figures
 as PDF + PNG, report.pdf). Also, in-process: reading every trial file with ``read_log`` (the
 floor any analysis pays). The logs are ``sample_logs/`` when it holds a protocol, else a study
 simulated once into ``benchmarks/_work/logs`` (9 participants x 16 conditions x 3 repetitions).
@@ -50,10 +50,11 @@ def _digest(folder: Path) -> str:
     return h.hexdigest()
 
 
-def _import_cost(module: str) -> tuple[float, float]:
-    """Wall and CPU seconds of importing ``module`` in a fresh interpreter (best of 3)."""
-    code = ("import time; t = time.perf_counter(); c = time.process_time(); import " + module
-            + "; print(time.perf_counter() - t, time.process_time() - c)")
+def _import_cost(module: str, before: str = "", then: str = "") -> tuple[float, float]:
+    """Wall and CPU seconds of importing ``module`` (after ``before``, timed with ``then``) in
+    a fresh interpreter (best of 3)."""
+    code = (before + "import time; t = time.perf_counter(); c = time.process_time(); import "
+            + module + "; " + then + "print(time.perf_counter() - t, time.process_time() - c)")
     runs = [subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                            check=True, cwd=ROOT).stdout.split() for _ in range(3)]
     wall, cpu = min((float(a), float(b)) for a, b in runs)
@@ -71,6 +72,12 @@ def stages(logs: Path, jobs: int) -> list[tuple[str, float, float]]:
     out: list[tuple[str, float, float]] = [
         (f"import {m} (fresh process)", *_import_cost(m))
         for m in ("trialstats.table", "trialstats.pipeline")]
+    out.append(("import pandas (fresh process, after trialstats.table; analyze: before the "
+                "metrics workers fork)", *_import_cost("pandas", "import trialstats.table; ")))
+    out.append(("import the later stages (fresh process, after pandas; analyze: in a thread "
+                "while the metrics workers read)",
+                *_import_cost("trialstats.pipeline", "import trialstats.table, pandas; ",
+                              "trialstats.pipeline._import_later_stages(); ")))
 
     def timed(mod: object, name: str, label: str) -> None:
         func = getattr(mod, name)

@@ -137,14 +137,17 @@ def test_importing_trialstats_does_not_import_matplotlib_or_switch_its_backend()
 
 def test_the_pipeline_imports_its_later_stages_only_when_it_runs() -> None:
     """``import trialstats.pipeline`` costs no pandas, scipy.stats, matplotlib or Typst
-    (``analyze`` imports them while its metrics workers read); their names are there on use."""
+    (``analyze`` imports them while its metrics workers read); the statistics alone do not
+    bring the figures (simulate-sweep's workers run them); the names are there on use."""
     code = ("import sys\n"
             "import trialstats.pipeline as P\n"
             "heavy = ('pandas', 'scipy.stats', 'matplotlib', 'typst')\n"
             "print(any(m in sys.modules for m in heavy))\n"
+            "P._later('run_analysis')\n"
+            "print('matplotlib' in sys.modules, 'scipy.stats' in sys.modules)\n"
             "print(P.render_pdf.__module__, P.FigureDrawer.__module__)\n"
             "print(all(m in sys.modules for m in heavy[:3]))\n")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           timeout=120, check=True)
-    assert proc.stdout.split() == ["False", "trialstats.report.render",
+    assert proc.stdout.split() == ["False", "False", "True", "trialstats.report.render",
                                    "trialstats.figures.report", "True"]

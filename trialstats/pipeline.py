@@ -80,17 +80,18 @@ _LATER = {
 }
 
 
-def _later() -> None:
-    """Bind the names of :data:`_LATER` in this module (importing what is not yet)."""
+def _later(*names: str) -> None:
+    """Bind ``names`` (default: all) of :data:`_LATER` in this module, importing their modules
+    if not yet."""
     g = globals()
-    for name, module in _LATER.items():
+    for name in names or _LATER:
         if name not in g:
-            g[name] = getattr(importlib.import_module(module), name)
+            g[name] = getattr(importlib.import_module(_LATER[name]), name)
 
 
 def __getattr__(name: str) -> Any:  # the later stages' names, on first use
     if name in _LATER:
-        _later()
+        _later(name)
         return globals()[name]
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
@@ -247,7 +248,7 @@ def protocol_analysis(valid: pd.DataFrame, protocol: Protocol) -> Any:
     adjustment, aggregate and homogeneity test. Returns the ``AnalysisResult``. A metric
     value that is not finite, and any other error in the data, is an InputError naming the
     file."""
-    _later()
+    _later("run_analysis")  # only it: simulate-sweep's workers run this, and draw nothing
     _check_finite(valid, list(protocol.metrics))
     design, an = protocol.design, protocol.analysis
     reference = design.factor(an.method_factor).reference if an.method_factor else None
