@@ -151,7 +151,8 @@ def test_the_png_is_the_figure_as_matplotlib_draws_it() -> None:
     fig = _comparison()
     png = Image.open(io.BytesIO(F.figure_bytes(fig)["png"])).convert("L")
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=F.PNG_DPI)  # the layout is the one the PDF used
+    fig.set_layout_engine("none")  # Agg keeps the positions the PDF's layout gave
+    fig.savefig(buf, format="png", dpi=F.PNG_DPI)
     agg = Image.open(buf).convert("L")
     assert png.size == agg.size == (round(F.WIDTH_IN * F.PNG_DPI), round(2.75 * F.PNG_DPI))
     a = np.asarray(png, dtype=float) / 255
