@@ -141,15 +141,18 @@ def _comparison() -> object:
 
 
 def test_the_png_is_the_figure_as_matplotlib_draws_it() -> None:
-    """The PNG (the figure's PDF rasterized by Typst) has the figure's size at PNG_DPI and
-    shows what matplotlib's own raster backend (Agg, the oracle) draws of the same figure:
-    the same pixels to within anti-aliasing, the same inked area."""
+    """The PNG (the figure's PDF rasterized by Typst) has the figure's size at PNG_DPI, says
+    that resolution, and shows what matplotlib's own raster backend (Agg, the oracle) draws
+    of the same figure: the same pixels to within anti-aliasing, the same inked area."""
     import io
 
     from PIL import Image
 
     fig = _comparison()
-    png = Image.open(io.BytesIO(F.figure_bytes(fig)["png"])).convert("L")
+    encoded = Image.open(io.BytesIO(F.figure_bytes(fig)["png"]))
+    # it says its resolution, so a word processor shows it at the figure's size
+    assert [round(v) for v in encoded.info["dpi"]] == [F.PNG_DPI, F.PNG_DPI]
+    png = encoded.convert("L")
     buf = io.BytesIO()
     fig.set_layout_engine("none")  # Agg keeps the positions the PDF's layout gave
     fig.savefig(buf, format="png", dpi=F.PNG_DPI)

@@ -163,7 +163,39 @@ def pdf_to_png(pdf: bytes, dpi: float = PNG_DPI) -> bytes:
     page_png = png[0] if isinstance(png, list) else png
     if not isinstance(page_png, bytes):
         raise RuntimeError("typst returned no PNG for a figure")
-    return page_png
+    return _with_dpi(page_png, dpi)
+
+
+def _with_dpi(png: bytes, dpi: float) -> bytes:
+    """``png`` with a ``pHYs`` chunk saying ``dpi`` (after the header): Typst writes none, and
+    without it a word processor would show a 200 dpi figure at 72 or 96 dpi, 2-3 times too big.
+
+    >>> import io
+    >>> from PIL import Image
+    >>> plain = io.BytesIO()
+    >>> Image.new("RGB", (2, 1)).save(plain, "PNG")  # no pHYs chunk
+    >>> [round(v) for v in Image.open(io.BytesIO(_with_dpi(plain.getvalue(), 200))).info["dpi"]]
+    [200, 200]
+    """
+    import struct
+    import zlib
+
+    ihdr_end = 8 + 4 + 4 + 13 + 4  # signature, then the header chunk (13 bytes of data)
+    if png[12:16] != b"IHDR":
+        return png
+    at = 8
+    while at + 8 <= len(png):  # the chunks before the image data: is there one already?
+        size, kind = struct.unpack(">I", png[at:at + 4])[0], png[at + 4:at + 8]
+        if kind == b"pHYs":
+            return png
+        if kind in (b"IDAT", b"IEND"):
+            break
+        at += 12 + size
+    per_metre = round(dpi / 0.0254)
+    data = struct.pack(">IIB", per_metre, per_metre, 1)  # unit 1: the metre
+    chunk = (struct.pack(">I", len(data)) + b"pHYs" + data
+             + struct.pack(">I", zlib.crc32(b"pHYs" + data)))
+    return png[:ihdr_end] + chunk + png[ihdr_end:]
 
 
 def _media_box(pdf: bytes) -> tuple[float, float]:
