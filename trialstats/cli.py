@@ -133,6 +133,11 @@ def console() -> NoReturn:
     matplotlib: 0.3 s, a tenth of the run); ``gc.freeze`` leaves them out of it. They are freed
     with the process all the same, and the output files were closed by the command already.
     """
+    # one OpenBLAS thread (numpy's and scipy's, unless the user set a number): trialstats runs
+    # in processes, one per core, on small matrices, where OpenBLAS's own threads only spin
+    # beside them (the mixed model of analyze took twice the CPU, importing numpy and scipy
+    # 0.17 CPU-s more); set before they are imported, the results are the same bytes
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     status = main()
     gc.freeze()
     raise SystemExit(status)
