@@ -96,3 +96,25 @@ def test_data_too_thin_exits_1_but_writes_the_accounting(tmp_path, capsys) -> No
     assert len(errors) == 1 and err.splitlines()[-1] == errors[0] and "Traceback" not in err
     assert "cannot run the analysis" in errors[0] and "report.pdf" in errors[0]
     assert (tmp_path / "out" / "report.pdf").is_file()
+
+
+@pytest.mark.parametrize("preset", [None, "3"])
+def test_the_program_runs_with_one_blas_thread_unless_told_and_keeps_the_status(
+        tmp_path, preset) -> None:
+    """``trialstats`` (cli.console) sets OPENBLAS_NUM_THREADS=1 before numpy is imported,
+    leaves a user's value alone, and exits with the command's status."""
+    import os
+
+    code = ("import os, sys\n"
+            "import trialstats.cli as cli\n"
+            "sys.argv = ['trialstats', 'analyze', sys.argv[1]]\n"
+            "try:\n"
+            "    cli.console()\n"
+            "except SystemExit as exc:\n"
+            "    print(exc.code, os.environ.get('OPENBLAS_NUM_THREADS'))\n")
+    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
+    if preset is not None:
+        env["OPENBLAS_NUM_THREADS"] = preset
+    proc = subprocess.run([sys.executable, "-c", code, str(tmp_path / "missing")],
+                          capture_output=True, text=True, env=env, timeout=120, check=False)
+    assert proc.stdout.split() == ["2", preset or "1"], proc.stderr
