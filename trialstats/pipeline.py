@@ -89,7 +89,7 @@ def _later(*names: str) -> None:
             g[name] = getattr(importlib.import_module(_LATER[name]), name)
 
 
-def __getattr__(name: str) -> Any:  # the later stages' names, on first use
+def __getattr__(name: str) -> Any:  # the later stages' names, on first use (PEP 562)
     if name in _LATER:
         _later(name)
         return globals()[name]
@@ -168,8 +168,8 @@ def _analyze(source: Source, proto: Protocol, out: Path, jobs: int | None,
              show_progress: bool, scheduler: Any, settle: Callable[[], None]) -> AnalyzeResult:
     if source.kind == "logs":
         _say(show_progress, f"reading the trial logs in {source.path}")
-        # pandas before the metrics workers fork: their reading imports it (pyarrow does, on
-        # its first array), 0.18 s in each worker otherwise; the later stages are imported
+        # pandas before the metrics workers fork: their reading imports it (pyarrow.parquet's
+        # read_table does), 0.18 s in each worker otherwise; the later stages are imported
         # while the workers read
         import pandas  # noqa: F401
 
