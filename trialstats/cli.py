@@ -136,7 +136,8 @@ def console() -> NoReturn:
     # one OpenBLAS thread (numpy's and scipy's, unless the user set a number): trialstats runs
     # in processes, one per core, on small matrices, where OpenBLAS's own threads only spin
     # beside them (the mixed model of analyze took twice the CPU, importing numpy and scipy
-    # 0.17 CPU-s more); set before they are imported, the results are the same bytes
+    # 0.17 CPU-s more); set before they are imported (analyze's and simulate's files: the
+    # same bytes either way)
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     status = main()
     gc.freeze()
