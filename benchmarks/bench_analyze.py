@@ -24,6 +24,10 @@ import sys
 import time
 from pathlib import Path
 
+# as the trialstats program runs (trialstats.cli.console), so the in-process stages (--stages)
+# are timed as the command runs them; before numpy is imported
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 ROOT = Path(__file__).resolve().parent.parent
 WORK = ROOT / "benchmarks" / "_work"
 
