@@ -9,6 +9,7 @@ Ctrl-C exits 130 and SIGTERM 143, both after the same clean-up (no half-written 
 from __future__ import annotations
 
 import argparse
+import gc
 import importlib
 import os
 import signal
@@ -124,5 +125,24 @@ def main(argv: Sequence[str] | None = None) -> int:
             sys.unraisablehook = hook
 
 
+def console() -> NoReturn:
+    """The ``trialstats`` program (and ``python -m trialstats.cli``): :func:`main`, then exit.
+
+    The process ends right after the command, and the interpreter's last garbage collection
+    would walk every object its imports made (after ``analyze``, with pandas, scipy.stats and
+    matplotlib: 0.3 s, a tenth of the run); ``gc.freeze`` leaves them out of it. They are freed
+    with the process all the same, and the output files were closed by the command already.
+    """
+    # one OpenBLAS thread (numpy's and scipy's, unless the user set a number): trialstats runs
+    # in processes, one per core, on small matrices, where OpenBLAS's own threads only spin
+    # beside them (the mixed model of analyze took twice the CPU, importing numpy and scipy
+    # 0.17 CPU-s more); set before they are imported (analyze's and simulate's files: the
+    # same bytes either way)
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    status = main()
+    gc.freeze()
+    raise SystemExit(status)
+
+
 if __name__ == "__main__":  # pragma: no cover
-    raise SystemExit(main())
+    console()
