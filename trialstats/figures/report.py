@@ -12,6 +12,7 @@ import signal
 import threading
 from collections.abc import Callable, Sequence
 from concurrent.futures.process import BrokenProcessPool
+from contextlib import nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -287,11 +288,13 @@ def _broken(exc: BaseException) -> TrialstatsError:
                            "with --jobs 1 to draw the figures in this process")
 
 
-def _warm_up() -> None:
-    """What every process pays on its first figure (the PDF backend with fontTools, the PNG
-    writer, the default font), paid once here before the workers are forked (0.13 s each)."""
+def warm_up() -> None:
+    """What every process pays on its first figure (the PDF backend with fontTools, Typst for
+    the PNG, the default font), paid once in the parent before the workers are forked (0.13 s
+    each otherwise)."""
+    import fontTools.subset  # noqa: F401
     import matplotlib.backends.backend_pdf  # noqa: F401
-    import PIL.PngImagePlugin  # noqa: F401
+    import typst  # noqa: F401
     from matplotlib import font_manager
 
     font_manager.get_font(font_manager.findfont(font_manager.FontProperties()))
@@ -363,17 +366,23 @@ class FigureDrawer:
             # started at the first submit, so threads started later here are not copied
             ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else None
             if ctx is not None:
-                _warm_up()
+                warm_up()
             self._pool = ProcessPoolExecutor(self.workers, mp_context=ctx,
                                              initializer=_die_with_parent,
                                              initargs=(os.getpid(),))
-        for job in jobs:
-            try:
-                future = self._pool.submit(_draw, job)
-            except BrokenProcessPool as exc:
-                raise _broken(exc) from None
-            future.add_done_callback(self._tick)
-            self._futures.append(future)
+        from trialstats._pool import long_lived_heap
+
+        # the workers are forked at the first submit: what exists then stays out of their
+        # garbage collections (unless the caller froze a heap of its own, analyze does)
+        with long_lived_heap() if not self._futures else nullcontext(lambda: None) as settle:
+            settle()
+            for job in jobs:
+                try:
+                    future = self._pool.submit(_draw, job)
+                except BrokenProcessPool as exc:
+                    raise _broken(exc) from None
+                future.add_done_callback(self._tick)
+                self._futures.append(future)
 
     def planned(self) -> list[dict[str, Any]]:
         """The records of the submitted figures in report order, before they are drawn
