@@ -218,3 +218,157 @@ def test_in_window_broadcasts_its_path_arrays_like_the_numpy_code(monkeypatch) -
     compiled, plain = _both(monkeypatch, lambda: in_window(xs, ys, *pose, 32.0))
     assert compiled.shape == plain.shape == (2, 5)
     assert compiled.tolist() == plain.tolist()
+
+
+# -- numpy's inner loops and the fused vehicle tick --------------------------------------------
+needs_loops = pytest.mark.skipif(not kernels.FUSED, reason="numpy's inner loops not found")
+
+
+@needs_loops
+@pytest.mark.parametrize("n", [1, 7, 8, 9, 31, 1001])
+def test_numpys_inner_loops_give_the_ufuncs_bits(n) -> None:
+    # what the fused loop calls for tan, arctan, arctan2 and arcsin: numpy's own loops, so the
+    # same bits as the numpy calls they replace, at every length (SIMD lanes and remainder)
+    rng = np.random.default_rng(n)
+    x, y = rng.normal(0.0, 2.0, n), rng.normal(0.0, 2.0, n)
+    unit = np.clip(x / 3.0, -1.0, 1.0)
+    for k, ufunc, args in ((kernels.TAN, np.tan, (x,)), (kernels.ARCTAN, np.arctan, (x,)),
+                           (kernels.ARCTAN2, np.arctan2, (x, y)),
+                           (kernels.ARCSIN, np.arcsin, (unit,))):
+        out = np.empty(n)
+        if len(args) == 1:
+            kernels.np_unary(kernels.LOOPS[k], args[0], out)
+        else:
+            kernels.np_binary(kernels.LOOPS[k], *args, out)
+        np.testing.assert_array_equal(out.view(np.int64), ufunc(*args).view(np.int64))
+    grid, other = rng.normal(0.0, 2.0, (5, 6)), rng.normal(0.0, 2.0, (5, 6))
+    out = np.empty((5, 6))  # a 2-D array as one run of values (the path load's arctan2)
+    kernels.np_binary(kernels.LOOPS[kernels.ARCTAN2], grid, other, out)
+    np.testing.assert_array_equal(out, np.arctan2(grid, other))
+
+
+@needs_loops
+def test_the_inner_loops_are_not_simply_the_c_library() -> None:
+    # the point of calling numpy's loops: where numpy has its own SIMD code, its bits differ
+    # from the C library's (math.*) for some values, and the loops give numpy's
+    import math
+
+    x = np.random.default_rng(1).normal(0.0, 2.0, 20000)
+    ours, libm = np.empty(x.size), np.array([math.atan2(v, 1.0 + v * v) for v in x])
+    kernels.np_binary(kernels.LOOPS[kernels.ARCTAN2], x, 1.0 + x * x, ours)
+    np.testing.assert_array_equal(ours, np.arctan2(x, 1.0 + x * x))
+    if np.array_equal(np.arctan2(x, 1.0 + x * x), libm):
+        pytest.skip("this numpy's arctan2 is the C library's here: nothing to tell apart")
+    assert not np.array_equal(ours, libm)
+
+
+def _stepped(trials, cfg, fused_on: bool, one_at_a_time: bool, monkeypatch) -> list:
+    """A batch run for its whole time limit, by ticks (``advance``) or by single steps, with
+    or without the fused tick: the vehicles' state and the logs."""
+    from trialstats.sim import runner
+
+    monkeypatch.setattr(kernels, "FUSED", fused_on)
+    batch = runner._Batch(PROTO, trials, cfg, Route.from_protocol(PROTO), None)
+    step = 0
+    while 0 <= step <= batch.n_steps:
+        if one_at_a_time:
+            step = step + 1 if batch.step(step, None) else -1
+        else:
+            step = batch.advance(step, None)
+    monkeypatch.setattr(kernels, "FUSED", True)
+    return [*(getattr(batch.car, name) for name in VehicleBatch.STATE), batch._log_store,
+            batch.n_log, batch.tracker.j, batch.tracker.ff, batch.up.good, batch.down.good]
+
+
+@needs_loops
+@pytest.mark.parametrize("extra", [{}, {"jitter_ms": 25.0, "loss": 0.1,
+                                       "rollover_roll_deg": 3.0}])
+def test_the_fused_tick_is_the_split_kernels_bits(monkeypatch, extra) -> None:
+    # the fused call against the kernels it fuses (called one by one with numpy's calls
+    # between them), by ticks and by single steps (_Batch.step: a tick cut short); with
+    # jitter and loss the downlink's reordering and losses, and trials that roll over (and
+    # stop logging) in the middle of a tick
+    import dataclasses
+
+    cfg = dataclasses.replace(SimConfig.from_protocol(PROTO), time_limit_s=20.0, **extra)
+    trials = schedule(PROTO, 1, 1, seed=5)
+    split = _stepped(trials, cfg, False, False, monkeypatch)
+    _equal(_stepped(trials, cfg, True, False, monkeypatch), split)
+    _equal(_stepped(trials, cfg, True, True, monkeypatch), split)
+    assert split[VehicleBatch.STATE.index("rolled")].any() == bool(extra)
+
+
+@needs_loops
+def test_gaze_targets_are_the_numpy_bits(monkeypatch) -> None:
+    # poses along the whole loop (straights and curves, both directions of turn), some off
+    # the road and turned away (no tangent point in front), slow and fast
+    from trialstats.sim.gaze import gaze_targets
+
+    rng = np.random.default_rng(12)
+    n = 400
+    s = rng.uniform(-20.0, ROAD.length + 20.0, n)
+    x, y = ROAD.point(s)
+    _, _, c, sn, _ = ROAD.frame(s)
+    psi = np.arctan2(sn, c) + rng.normal(0.0, 0.3, n) + np.pi * (rng.random(n) < 0.05)
+    v, ahead = rng.uniform(0.0, 20.0, n), rng.uniform(0.8, 2.5, n)
+    args = (ROAD, x + rng.normal(0, 1.5, n), y + rng.normal(0, 1.5, n), psi, v, s, ahead,
+            SimConfig())
+    fast, slow = _both(monkeypatch, lambda: gaze_targets(*args))
+    _equal([*fast[0], fast[1]], [*slow[0], slow[1]])
+    assert 0 < fast[1].sum() < n  # tangent points and look-ahead points both
+
+
+def _eyes(cfg: SimConfig, n: int, ticks: int, cut: int) -> list[np.ndarray]:
+    """A batch of eyes over many ticks: random targets, curves, noise (lost samples, blinks,
+    glances, distractions the operators sometimes allow), the batch cut to half its rows."""
+    from trialstats.sim.gaze import GazeBatch
+
+    rng = np.random.default_rng(13)
+    draws = np.stack([rng.random((n, ticks)) * 0.2, rng.standard_normal((n, ticks))], axis=-1)
+    eyes = GazeBatch(cfg, n, rng.uniform(0.005, 0.03, n), draws)
+    out = []
+    for k in range(ticks):
+        rows = len(eyes.intent)
+        target = (rng.uniform(0.2, 0.8, rows), rng.uniform(0.45, 0.9, rows))
+        normals = rng.standard_normal((rows, 4, 18))[:, 1]  # a strided view, as the runner's
+        uniforms = rng.random((rows, 3, 14))[:, 2]
+        gx, gy = eyes.tick(target, rng.random(rows) < 0.3, normals, uniforms,
+                           lambda r, secs: rng.random(len(r)) < 0.5 + 0.0 * secs)
+        out += [gx, gy, eyes.aoi.copy(), eyes.intent.copy(), eyes.candidate.copy(),
+                eyes.on_road.copy(), eyes.distracted.copy(), eyes.glance_left.copy(),
+                eyes.lapse_left.copy(), eyes.hist_x.copy()]
+        if k == cut:
+            eyes.take(np.arange(0, rows, 2))
+    return out
+
+
+@needs_loops
+def test_the_gaze_tick_and_the_aoi_fit_are_the_numpy_bits(monkeypatch) -> None:
+    cfg = SimConfig()
+    fast, slow = _both(monkeypatch, lambda: _eyes(cfg, 40, 120, 60))
+    _equal(fast, slow)
+    intents = np.concatenate(fast[3::10])
+    assert {-1, 0, 1} <= set(intents.tolist())  # every class was told
+    assert np.concatenate(fast[6::10]).any()  # and some distractions were allowed
+
+
+@pytest.mark.parametrize("n", [1, 5, 7, 8, 9, 16, 27, 100, 129, 300])
+def test_the_row_sum_is_numpys_pairwise_sum(n) -> None:
+    rng = np.random.default_rng(n)
+    a = rng.normal(0.0, 1.0, (50, n)) * 10.0 ** rng.integers(-4, 5, (50, n))
+    got = np.array([kernels._row_sum(row) for row in a])
+    np.testing.assert_array_equal(got, a.sum(axis=1))
+
+
+@needs_loops
+def test_a_loop_that_does_not_give_the_ufuncs_bits_is_refused(monkeypatch) -> None:
+    # the check at import: a wrong address (here arctan's loop offered as tan's) fails it, and
+    # then no loop is used (kernels.FUSED would be False: the numpy calls between kernels)
+    real = kernels._float64_loop
+    monkeypatch.setattr(kernels, "_float64_loop",
+                        lambda ufunc: real(np.arctan) if ufunc is np.tan else real(ufunc))
+    assert kernels.ufunc_loops() is None
+    monkeypatch.setattr(kernels, "_float64_loop", lambda ufunc: None)
+    assert kernels.ufunc_loops() is None
+    monkeypatch.setattr(kernels, "_float64_loop", real)
+    assert kernels.ufunc_loops() is not None
