@@ -1,12 +1,13 @@
 """Fidelity on the evaluation seeds: the study's claims on simulated studies never used to tune.
 
-Seeds 300-304 were fixed before the second issue-13 rework (the predictor's inputs) and run
-once, after its model was frozen (docs/dev/simulator-seeds.md; ``benchmarks/sim_fidelity.py
---seeds 300 301 302 303 304`` prints the table docs/simulator.md quotes). Of the 59 claims, 45
-held on all five; those must hold on each seed checked here (300 and 301), and no seed may fail
-more than 11 (the most any of the five failed: 7, 7, 10, 9, 11). The bounds were read off that
-one run, so this is a guard against a change that loses claims, not a second estimate. Each
-seed is a whole study simulated and analyzed by the real pipeline.
+Seeds 400-404 were fixed before the fourth issue-13 pass (the lane prior learnt from zero-delay
+drives) and run once, after its model was frozen (docs/dev/simulator-seeds.md;
+``benchmarks/sim_fidelity.py --seeds 400 401 402 403 404`` prints the table docs/simulator.md
+quotes). Of the 59 claims, 40 held on all five; those must hold on each seed checked here (400
+and 401), and no seed may fail more than 11 (the most any of the five failed: 10, 7, 11, 8,
+10). The bounds were read off that one run, so this is a guard against a change that loses
+claims, not a second estimate. Each seed is a whole study simulated and analyzed by the real
+pipeline.
 """
 
 from __future__ import annotations
@@ -19,18 +20,19 @@ pytestmark = pytest.mark.slow
 
 #: claims that did not hold on all five evaluation seeds (holds on how many of the 5)
 NOT_EVERY_SEED = {
-    "DC D2C grows": 4,
-    "D2C method:delay_ms p_gg < .05": 0, "TCT method:delay_ms p_gg < .05": 0,
-    "SE method:delay_ms p_gg < .05": 2,
-    "Delay within PTGC SE p_gg < .05": 3, "Delay within ePTGC SE p_gg < .05": 1,
-    "Table V PTGC 400 within 15 (30)": 0, "Table V PTGC 600 within 15 (49)": 1,
-    "Table V PTGC 800 within 15 (41)": 2, "Table V PTGC 1000 within 15 (27)": 4,
+    "85-98 % valid": 4, "DC D2C grows": 4, "DC SE grows": 4,
+    "PTGC < DC D2C 200": 2, "PTGC < DC D2C 400": 2, "PTGC < DC D2C 600": 4,
+    "ePTGC < DC D2C 400": 4, "ePTGC overall > PTGC 1000": 4,
+    "D2C method:delay_ms p_gg < .05": 2, "SE method:delay_ms p_gg < .05": 0,
+    "Delay within ePTGC SE p_gg < .05": 4,
+    "Table V PTGC 400 within 15 (30)": 0, "Table V PTGC 600 within 15 (49)": 3,
+    "Table V PTGC 800 within 15 (41)": 2, "Table V PTGC 1000 within 15 (27)": 3,
     "Table V ePTGC 400 within 15 (60)": 0, "Table V ePTGC 600 within 15 (71)": 1,
-    "Table V ePTGC 800 within 15 (61)": 4, "Table V ePTGC 1000 within 15 (41)": 4,
+    "Table V ePTGC 800 within 15 (61)": 4, "Table V ePTGC 1000 within 15 (41)": 2,
 }
 
 
-@pytest.fixture(scope="module", params=[300, 301])
+@pytest.fixture(scope="module", params=[400, 401])
 def seed_checks(request, tmp_path_factory, fidelity) -> tuple[int, list[tuple[str, bool, bool]]]:
     proto = load_protocol(bundled_protocol_path())
     folder = tmp_path_factory.mktemp(f"seed{request.param}") / "logs"

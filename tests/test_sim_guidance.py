@@ -143,13 +143,13 @@ def test_eptgc_lane_mode_follows_the_lane_through_a_curve() -> None:
     # the lane-following mode in the 45 m curve, from 0.6 m left of the centreline with a path
     # of the commands that veers off (a heading error the road's curvature alone would keep):
     # measured by the route's own projection (trialstats.route, not the simulator's road
-    # table), each point lies at the start's offset times exp(-tau / lane_return_s)
+    # table), each point lies at the start's offset times 1 / (1 + (tau / prior_offset_s)^4)
     from trialstats.sim.guidance import follow_lane
     from trialstats.sim.road import RoadTable
     proto = load_protocol(bundled_protocol_path())
     route = Route.from_protocol(proto)
     road = RoadTable(route)
-    cfg = SimConfig(command_weight=0.0, lane_return_s=3.0)
+    cfg = SimConfig(command_weight=0.0, prior_offset_s=2.0)
     curve = route.curves[1]
     s = curve.start_s + np.arange(31) * 0.8  # 3 s at 8 m/s
     taus = np.arange(31) * 0.1
@@ -159,10 +159,10 @@ def test_eptgc_lane_mode_follows_the_lane_through_a_curve() -> None:
     xs, ys = (xy + normal * veer[:, None]).T
     bx, by = follow_lane(road, xs[None], ys[None], s[None], np.ones((1, 31), bool), taus, cfg)
     _, off = route.project_near(bx[0], by[0], s - 2.0, s + 2.0)
-    np.testing.assert_allclose(np.abs(off), 0.6 * np.exp(-taus / 3.0), atol=0.02)
-    # lane_return_s 0 is no lane prior (docs/simulator.md): the start's offset is kept along
-    # the lane, as the context's lane_return leaves it (before, 0 returned it at once)
-    cfg0 = SimConfig(command_weight=0.0, lane_return_s=0.0)
+    np.testing.assert_allclose(np.abs(off), 0.6 / (1 + (taus / 2.0) ** 4), atol=0.02)
+    # prior_offset_s 0 is no lane prior (docs/simulator.md): the start's offset is kept along
+    # the lane
+    cfg0 = SimConfig(command_weight=0.0, prior_offset_s=0.0)
     bx, by = follow_lane(road, xs[None], ys[None], s[None], np.ones((1, 31), bool), taus, cfg0)
     _, off = route.project_near(bx[0], by[0], s - 2.0, s + 2.0)
     np.testing.assert_allclose(np.abs(off), 0.6, atol=0.02)

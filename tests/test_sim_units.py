@@ -17,7 +17,7 @@ from trialstats.sim.gaze import GazeBatch, gaze_targets, project_to_screen, scre
 from trialstats.sim.guidance import (
     StanleyTracker,
     integrate_path,
-    lane_return,
+    lane_prior,
     shape_by_context,
     steer_to_curvature,
 )
@@ -247,37 +247,53 @@ def test_truncation_starts_tracking_at_the_segment_of_now_and_keeps_the_path_in_
     assert tracker.ax[0, 0] == 0.0 and tracker.ay[0, 0] == 0.0  # where it was predicted
 
 
-def test_lane_prior_returns_only_the_starting_offset(route: Route) -> None:
+def test_lane_prior_keeps_the_start_and_trusts_the_drift_less_further_ahead(route: Route) -> None:
     # on the route's first straight, a path 1.5 m left of the centreline with a 0.5 m drift
-    # further left: the prior removes the start's offset with exp(-tau / tau_s) and keeps the
-    # drift (the path's own shape)
+    # further left: each point keeps 1 / (1 + (tau / T_o)^4) of the start's 1.5 m and
+    # exp(-tau / T_d) of the drift (the forms of docs/simulator.md, written out here)
     road = RoadTable(route)
     s = np.linspace(5.0, 25.0, 11)[None]
     x, y = road.point(s)
     _, _, c, sn, _ = road.frame(s)
-    e = 1.5 + np.linspace(0.0, 0.5, 11)[None]
+    drift = np.linspace(0.0, 0.5, 11)
+    e = 1.5 + drift[None]
     taus = np.linspace(0.0, 2.0, 11)
-    bx, by = lane_return(road, x - sn * e, y + c * e, s, taus, 1.0)
+    cfg = SimConfig(prior_offset_s=1.5, prior_drift_s=0.8)
+    bx, by = lane_prior(road, x - sn * e, y + c * e, s, taus, cfg)
     _, e_after = road.project(bx, by, s)
-    np.testing.assert_allclose(e_after[0], e[0] - 1.5 * (1 - np.exp(-taus)), atol=1e-6)
+    expected = 1.5 / (1 + (taus / 1.5) ** 4) + drift * np.exp(-taus / 0.8)
+    np.testing.assert_allclose(e_after[0], expected, atol=1e-6)
+    # both horizons 0: no prior
+    bx, by = lane_prior(road, x - sn * e, y + c * e, s, taus,
+                        SimConfig(prior_offset_s=0.0, prior_drift_s=0.0))
+    np.testing.assert_allclose(road.project(bx, by, s)[1][0], e[0], atol=1e-6)
 
 
 def test_guided_operator_relaxes_compensatory_steering_only_inside_the_band(route: Route) -> None:
-    # the same view and noise: a supervising operator (path shown, inside the band) turns the
-    # wheel by the near-point terms x supervisory_gain; once the path departs, in full
-    cfg = SimConfig()
+    # the same view and noise at a 0.8 s delay: a supervising operator (path shown, inside the
+    # band) turns the wheel by the far-point terms plus the near-point terms x
+    # exp(-perceived delay / prior_drift_s) (the share of the commands' drift the vehicle
+    # follows); once the path departs, in full
+    inside = {"shown": np.ones(1, bool), "departs": np.zeros(1, bool)}
     turns = {}
-    for case, display in (("DC", None),
-                          ("inside", {"shown": np.ones(1, bool), "departs": np.zeros(1, bool)}),
-                          ("departs", {"shown": np.ones(1, bool), "departs": np.ones(1, bool)})):
-        op, seen = _operator(cfg, route)
+    for case, cfg, display in (
+            ("DC", SimConfig(), None),
+            ("inside", SimConfig(), inside),
+            ("departs", SimConfig(), {"shown": np.ones(1, bool), "departs": np.ones(1, bool)}),
+            # the drift trusted for no time at all: none of the near-point terms kept
+            ("far only", SimConfig(prior_drift_s=1e-9), inside)):
+        op, seen = _operator(cfg, route, delay_s=0.8)
         seen["y"] = seen["y"] + 0.8  # off the centreline: the near point asks for a correction
         op.theta_near[:], op.theta_far[:] = 0.0, 0.0
         steer, _, _ = op.tick(seen, np.zeros((1, 3)), display=display)
         turns[case] = float(steer[0])
+        perceived = float(op.p["perceived_delay"][0])
+    kept = math.exp(-perceived / SimConfig().prior_drift_s)
+    assert 0.2 < kept < 0.8
     assert turns["departs"] == pytest.approx(turns["DC"])
-    assert abs(turns["inside"]) < abs(turns["DC"])
-    assert abs(turns["inside"]) > 0.0
+    assert turns["inside"] == pytest.approx(turns["far only"]
+                                            + kept * (turns["DC"] - turns["far only"]))
+    assert abs(turns["far only"]) < abs(turns["inside"]) < abs(turns["DC"])
 
 
 def test_context_shapes_a_turn_the_commands_began_and_never_starts_one() -> None:
@@ -310,10 +326,11 @@ def test_context_weights_above_one_are_refused() -> None:
         SimConfig.from_mapping({"context_weight": 1.5}, "x.toml")
 
 
-def _operator(cfg: SimConfig, route: Route) -> tuple[OperatorBatch, dict[str, np.ndarray]]:
+def _operator(cfg: SimConfig, route: Route,
+              delay_s: float = 0.0) -> tuple[OperatorBatch, dict[str, np.ndarray]]:
     """One operator, and a view of the vehicle at 10 m/s on the first straight."""
     person = draw_participant(np.random.default_rng(3), cfg)
-    q = trial_parameters(np.random.default_rng(4), cfg, person, 0.0, 0.0)
+    q = trial_parameters(np.random.default_rng(4), cfg, person, delay_s, 0.0)
     op = OperatorBatch(cfg, RoadTable(route), {k: np.array([v]) for k, v in q.items()})
     x0, y0 = route.point_at(10.0)
     seen = {"x": np.array([x0]), "y": np.array([y0]), "psi": np.array([route.heading_at(10.0)]),
@@ -494,3 +511,50 @@ def test_simulator_table_keys_are_validated(tmp_path) -> None:
         SimConfig.from_mapping({"k_far": "high"}, "x.toml")
     with pytest.raises(UsageError, match=r"'simulator\.loss'"):
         SimConfig.from_mapping({"loss": 0.95}, "x.toml")
+
+
+def test_lane_prior_acts_only_on_the_straight_the_lidar_shows(route: Route) -> None:
+    # a straight path 1 m left of the centreline, drifting 0.02 m per point, from 40 m on the
+    # first straight into the 11 m curve at 80 m: the points the window (about a pose at the
+    # path's start) shows on the straight get the prior's offset; from the curve on (and
+    # beyond the window) the points move by the same vector as the last such point, so the
+    # prior bends nothing into the curve (nor after it, on the next straight)
+    from trialstats.sim.runner import _bound_visible
+    road = RoadTable(route)
+    cfg = SimConfig(prior_offset_s=1.0, prior_drift_s=0.5, lidar_window_m=200.0)
+    n = 31
+    s = 40.0 + np.arange(n) * 2.0  # 40-100 m: the curve starts at 80 m
+    x0, y0 = route.point_at(40.0)
+    psi = float(route.heading_at(40.0))
+    along = np.arange(n) * 2.0
+    side = 1.0 + 0.02 * np.arange(n)
+    xs = (x0 + along * np.cos(psi) - side * np.sin(psi))[None]
+    ys = (y0 + along * np.sin(psi) + side * np.cos(psi))[None]
+    taus = np.arange(n) * 0.1
+    pose = {"x": np.array([x0]), "y": np.array([y0]), "psi": np.array([psi])}
+    bx, by, _ = _bound_visible(road, xs, ys, s[None], pose, cfg, taus)
+    # the points on the straight (the road's curvature below 1/500 m: the curve's transition
+    # begins a few metres before 80 m); all are in this window
+    straight = np.logical_and.accumulate(np.abs(road.curvature(s)) < 2e-3)
+    last = int(np.flatnonzero(straight)[-1])
+    assert 10 < last < n - 5
+    # on the straight: the closed form of the prior
+    drift = side - side[0]
+    expected = side[0] / (1 + (taus / 1.0) ** 4) + drift * np.exp(-taus / 0.5)
+    _, e_after = road.project(bx, by, s[None])
+    np.testing.assert_allclose(e_after[0, straight], expected[straight], atol=1e-5)
+    # past it: the last straight point's shift, a vector the same for every point (until the
+    # straight path leaves the road in the curve, where the drivable-area bound takes over)
+    lim = 0.5 * road.width_m - cfg.road_margin_m
+    on_road = np.abs(e_after[0]) < lim - 1e-6
+    held = np.arange(n) >= last
+    assert (held & on_road).sum() >= 3 and (held & ~on_road).any()
+    dx, dy = bx[0] - xs[0], by[0] - ys[0]
+    np.testing.assert_allclose(dx[held & on_road], dx[last], atol=1e-9)
+    np.testing.assert_allclose(dy[held & on_road], dy[last], atol=1e-9)
+    # a window that shows only the first 16 m: the same from its edge on
+    small = SimConfig(prior_offset_s=1.0, prior_drift_s=0.5, lidar_window_m=32.0)
+    bx, by, _ = _bound_visible(road, xs, ys, s[None], pose, small, taus)
+    edge = int(np.flatnonzero(along <= 16.0)[-1])
+    np.testing.assert_allclose((bx - xs)[0, edge:], (bx - xs)[0, edge], atol=1e-9)
+    np.testing.assert_allclose((by - ys)[0, edge:], (by - ys)[0, edge], atol=1e-9)

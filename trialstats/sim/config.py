@@ -123,15 +123,20 @@ class SimConfig:
     lidar_window_m: float = 32.0  # the LiDAR's square window around the vehicle (side, m):
     # the road known to the context (shaping and the drivable-area bound) lies within it
     road_margin_m: float = 1.0  # predicted path kept this far inside the road edges
-    lane_return_s: float = 3.0  # the context's lane prior: the path's start offset decays
-    # with this time constant over the horizon (0: no lane prior)
+    # the context's lane prior (a least-squares fit to zero-delay drives, measured by
+    # benchmarks/sim_lane_prior.py): a path point tau ahead keeps 1 / (1 + (tau / T)^4) of the
+    # path start's offset from the centreline, T = prior_offset_s, and exp(-tau / T) of the
+    # offset the commands' path adds to it, T = prior_drift_s (0: all of it)
+    prior_offset_s: float = 2.15
+    prior_drift_s: float = 1.07
     intention_deg: float = 15.0  # ePTGC: AOI bearing beyond which a turn is classified
     intention_sd_max: float = 0.06  # ... AOI sd x above which the last class is kept
     tp_offset_m: float = 3.5  # ePTGC: the path passes a tangent point this far out (half road)
     tp_tighten: float = 0.5  # ePTGC: 0 the aim-point arc, 1 the tighter of it and sin(th)/D
     command_weight: float = 0.7  # ePTGC: share of the commands' curvature in the path
-    supervisory_gain: float = 0.4  # guided operator: share of compensatory steering kept
-    # while the predicted path stays within this of the centreline (1 where it departs):
+    # guided operator: the compensatory steering is relaxed (to the share of the commands' drift
+    # the vehicle follows at the delay perceived) while the predicted path stays within this
+    # of the centreline
     supervision_band_m: float = 0.75
     stanley_k: float = 1.5  # Stanley gain (Hoffmann et al. 2007)
     stanley_soft: float = 1.0  # softening speed (m/s)

@@ -48,10 +48,15 @@ import numpy as np
 from trialstats.sim import kernels
 from trialstats.sim.config import SimConfig
 from trialstats.sim.gaze import LEFT, RIGHT, screen_to_ground
+from trialstats.sim.prior import drift_kept, offset_kept
 from trialstats.sim.road import RoadTable
 
 if TYPE_CHECKING:
     from trialstats.sim.vehicle import VehicleBatch
+
+
+#: the road is straight where its curvature is below this (1/m: radii above 500 m)
+STRAIGHT_KAPPA = 2e-3
 
 
 def steer_to_curvature(steer_deg: np.ndarray, cfg: SimConfig) -> np.ndarray:
@@ -103,28 +108,33 @@ def bound_to_road(road: RoadTable, xs: np.ndarray, ys: np.ndarray, s_guess: np.n
     return np.where(out, cx - sn * e_cl, xs), np.where(out, cy + c * e_cl, ys)
 
 
-def lane_return(road: RoadTable, xs: np.ndarray, ys: np.ndarray, s_guess: np.ndarray,
-                taus: np.ndarray, tau_s: float) -> tuple[np.ndarray, np.ndarray]:
-    """The context's lane prior: the path's offset from the centreline at its start decays
-    over the horizon with time constant ``tau_s`` (n, M).
+def lane_prior(road: RoadTable, xs: np.ndarray, ys: np.ndarray, s_guess: np.ndarray,
+               taus: np.ndarray, cfg: SimConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The context's lane prior on paths (n, M) along a straight: each point's offset from
+    the centreline becomes ``offset_kept * e_0 + drift_kept * (e - e_0)``, ``e_0`` the start's
+    (:func:`offset_kept`, :func:`drift_kept`), moved along the road normal.
 
-    Each point moves along the road normal by ``-e_0 (1 - exp(-tau / tau_s))``, ``e_0`` the
-    start's offset: a predictor trained on drives that keep to the lane expects a vehicle that
-    is off the centreline to return to it. Only the start's offset is returned: the shape of the
-    path (a turn the commands or the intention ask for, or its absence) is kept, so the prior
-    never starts a turn.
+    What a predictor fitted to zero-delay drives by least squares expects of the lateral
+    position: the commands' extrapolation is trusted for the near part of the path and ever
+    less further on, the start's offset is kept for a while. The simulation applies it where
+    the LiDAR window shows a straight road (``runner._bound_visible``; in curves and beyond the
+    window each point moves as the last such point did, so the prior starts no turn).
 
     >>> from trialstats.route import Route
     >>> from trialstats.protocol import load_protocol, bundled_protocol_path
     >>> road = RoadTable(Route.from_protocol(load_protocol(bundled_protocol_path())))
-    >>> xs, ys = np.array([[0.0, 5.0, 10.0]]), np.full((1, 3), 1.0)  # 1 m left, straight
-    >>> bx, by = lane_return(road, xs, ys, xs, np.array([0.0, 1.0, 100.0]), 1.0)
+    >>> xs, ys = np.array([[0.0, 5.0, 10.0]]), np.array([[1.0, 1.5, 2.0]])  # veering left
+    >>> cfg = SimConfig(prior_offset_s=2.0, prior_drift_s=1.0)
+    >>> bx, by = lane_prior(road, xs, ys, xs, np.array([0.0, 1.0, 2.0]), cfg)
     >>> [round(float(v), 3) for v in by[0]]
-    [1.0, 0.368, 0.0]
+    [1.0, 1.125, 0.635]
     """
     s, e = road.project(xs, ys, s_guess, iterations=4)
     _, _, c, sn, _ = road.frame(s)
-    shift = e[:, :1] * (1.0 - np.exp(-taus / tau_s))[None, :]
+    e0 = e[:, :1]
+    e_new = (offset_kept(taus, cfg.prior_offset_s)[None, :] * e0
+             + drift_kept(taus, cfg.prior_drift_s)[None, :] * (e - e0))
+    shift = e - e_new
     return xs + sn * shift, ys - c * shift
 
 
@@ -196,7 +206,7 @@ def shape_by_context(k_commands: np.ndarray, k_road: np.ndarray, cfg: SimConfig)
     w = cfg.context_weight
     if w == 0:
         return k_commands
-    straight = np.abs(k_road) < 2e-3
+    straight = np.abs(k_road) < STRAIGHT_KAPPA
     with np.errstate(divide="ignore", invalid="ignore"):
         agree = np.clip(cfg.context_commit * k_commands / k_road, 0.0, 1.0)
     agree = np.where(straight, cfg.context_straight, agree)
@@ -253,7 +263,7 @@ def road_turns_as_intended(intent: np.ndarray, k_road: np.ndarray) -> np.ndarray
     """Whether the visible road (curvature ``k_road`` (n, M), NaN beyond the LiDAR window) has a
     curve the way a "left" or "right" intention says (n,)."""
     k = np.nan_to_num(k_road) * np.where(intent == LEFT, 1.0, -1.0)[:, None]
-    return (k > 2e-3).any(axis=1)  # NaN (not visible) is 0 here: no curve
+    return (k > STRAIGHT_KAPPA).any(axis=1)  # NaN (not visible) is 0 here: no curve
 
 
 def follow_lane(road: RoadTable, xs: np.ndarray, ys: np.ndarray, s_ahead: np.ndarray,
@@ -262,8 +272,8 @@ def follow_lane(road: RoadTable, xs: np.ndarray, ys: np.ndarray, s_ahead: np.nda
 
     The mode of the multimodal module for a turn the road ahead makes is a path that follows
     the lane through it: within the LiDAR window, at each point's arc length ``s_ahead``, the
-    centreline moved along its normal by the start's offset, decaying with ``lane_return_s``
-    (the lane prior; ``lane_return_s`` 0: the offset is kept), so the path is aligned with the
+    centreline moved along its normal by the start's offset, kept by the lane prior
+    (:func:`offset_kept`; ``prior_offset_s`` 0: all of it), so the path is aligned with the
     road, not only shaped like it (a road
     curvature integrated from a heading that is off the road's keeps the heading error and
     drifts off the lane). Blended with the commands' path (``xs, ys``) by ``command_weight``;
@@ -272,20 +282,16 @@ def follow_lane(road: RoadTable, xs: np.ndarray, ys: np.ndarray, s_ahead: np.nda
     >>> from trialstats.route import Route
     >>> from trialstats.protocol import load_protocol, bundled_protocol_path
     >>> road = RoadTable(Route.from_protocol(load_protocol(bundled_protocol_path())))
-    >>> cfg = SimConfig(command_weight=0.0, lane_return_s=1.0)
+    >>> cfg = SimConfig(command_weight=0.0, prior_offset_s=1.0)
     >>> xs, ys = np.array([[0.0, 5.0, 10.0]]), np.array([[1.0, 2.0, 3.0]])  # 1 m left, veering
     >>> vis, taus = np.ones((1, 3), bool), np.array([0.0, 1.0, 100.0])
     >>> bx, by = follow_lane(road, xs, ys, xs, vis, taus, cfg)
     >>> [round(float(v), 3) for v in by[0]]
-    [1.0, 0.368, 0.0]
+    [1.0, 0.5, 0.0]
     """
     _, e0 = road.project(xs[:, 0], ys[:, 0], s_ahead[:, 0], iterations=4)
     cx, cy, c, sn, _ = road.frame(s_ahead)
-    # lane_return_s 0 means no lane prior (as in the context's lane_return): the start's offset
-    # is kept, not returned at once
-    decay = (np.exp(-taus / cfg.lane_return_s) if cfg.lane_return_s > 0
-             else np.ones_like(taus, dtype=float))
-    e_lane = e0[:, None] * decay[None, :]
+    e_lane = e0[:, None] * offset_kept(taus, cfg.prior_offset_s)[None, :]
     w = cfg.command_weight
     lx = (1.0 - w) * (cx - sn * e_lane) + w * xs
     ly = (1.0 - w) * (cy + c * e_lane) + w * ys

@@ -177,34 +177,54 @@ def in_window(xs, ys, x, y, psi, half, out):
 
 
 @_jit
-def bound_visible(xs, ys, s, e, decay, x, y, psi, half, lim, rx, ry, rc, rs, step, n, closed,
-                  ox, oy, ooff):
+def bound_visible(xs, ys, s, e, kept, kept_drift, x, y, psi, half, lim, rx, ry, rc, rs, rk,
+                  straight, step, n, closed, ox, oy, ooff):
     """runner._bound_visible after the projection (s, e of every point): the lane prior
-    (``decay``: 1 - exp(-tau / lane_return_s) per point; empty: none), then the points inside
-    the window about the poses moved into ``|e| <= lim`` along the road normal."""
-    lane = decay.size > 0
+    (``kept``, ``kept_drift``: the shares of the start's offset and of the drift kept per
+    point, trialstats.sim.prior; empty: none) on the points up to the first one out of the
+    window about the pose or off a straight (``|curvature| < straight``), every later point
+    moved by the shift of the last of them; then the points inside the window moved into
+    ``|e| <= lim`` along the road normal."""
+    lane = kept.size > 0
     for r in range(xs.shape[0]):
         c_p, s_p = math.cos(psi[r]), math.sin(psi[r])
-        e0 = e[r, 0]
+        shift_x, shift_y = 0.0, 0.0
+        held = False
         for q in range(xs.shape[1]):
+            dx, dy = xs[r, q] - x[r], ys[r, q] - y[r]
+            visible = abs(dx * c_p + dy * s_p) <= half and abs(-dx * s_p + dy * c_p) <= half
+            if not visible:
+                held = True
+                ox[r, q] = xs[r, q] + shift_x if lane else xs[r, q]
+                oy[r, q] = ys[r, q] + shift_y if lane else ys[r, q]
+                ooff[r, q] = 0.0
+                continue
             i, f = _road_cell(s[r, q], step, n, closed)
             cx = rx[i] + f * (rx[i + 1] - rx[i])
             cy = ry[i] + f * (ry[i + 1] - ry[i])
             c, sn = rc[i], rs[i]
             eq = e[r, q]
-            if lane:
-                eq = eq - e0 * decay[q]
-            dx, dy = xs[r, q] - x[r], ys[r, q] - y[r]
-            visible = abs(dx * c_p + dy * s_p) <= half and abs(-dx * s_p + dy * c_p) <= half
-            out = visible and abs(eq) > lim
-            e_b = _clip(eq, -lim, lim) if out else eq
-            if lane or out:
+            held = held or abs(rk[i]) >= straight
+            if lane and not held:
+                eq = kept[q] * e[r, 0] + kept_drift[q] * (eq - e[r, 0])
+                shift_x = (cx - sn * eq) - xs[r, q]
+                shift_y = (cy + c * eq) - ys[r, q]
+                px, py = cx - sn * eq, cy + c * eq
+            elif lane:
+                # from a curve on: the last straight point's shift (the prior starts no turn)
+                px, py = xs[r, q] + shift_x, ys[r, q] + shift_y
+                eq = e[r, q] + (-sn * shift_x + c * shift_y)
+            else:
+                px, py = xs[r, q], ys[r, q]
+            out = abs(eq) > lim
+            if out:
+                e_b = _clip(eq, -lim, lim)
                 ox[r, q] = cx - sn * e_b
                 oy[r, q] = cy + c * e_b
             else:
-                ox[r, q] = xs[r, q]
-                oy[r, q] = ys[r, q]
-            ooff[r, q] = abs(eq) if visible else 0.0
+                ox[r, q] = px
+                oy[r, q] = py
+            ooff[r, q] = abs(eq)
 
 
 # -- the vehicle --------------------------------------------------------------------------------

@@ -31,6 +31,7 @@ from __future__ import annotations
 import numpy as np
 
 from trialstats.sim.config import SimConfig
+from trialstats.sim.prior import drift_kept
 from trialstats.sim.road import RoadTable
 
 
@@ -166,14 +167,18 @@ class OperatorBatch:
         Under guidance the vehicle keeps its own path, so the operator's task changes from
         closing the lateral loop to supervising it (Sheridan 1992): the guidance (far-point,
         anticipatory) level of the two-level steering model (Donges 1978) stays, while the
-        compensatory level is relaxed to ``supervisory_gain`` as long as the predicted path
-        stays within ``supervision_band_m`` of the centreline, and returns in full when it
-        departs (satisficing:
-        correcting only outside a band of acceptable states, Goodrich and Boer 1998; the
-        lowered compensatory control of a driver sharing control with an automation, Abbink
-        et al. 2012).
+        compensatory level is relaxed as long as the predicted path stays within
+        ``supervision_band_m`` of the centreline, and returns in full when it departs
+        (satisficing: correcting only outside a band of acceptable states, Goodrich and Boer
+        1998). It is relaxed to the operator's authority over where the vehicle goes: the
+        vehicle follows the path from the delay on, and there the lane prior keeps only
+        :func:`~trialstats.sim.guidance.drift_kept` of what the commands add, so a correction
+        moves the vehicle that much; a driver sharing control lowers their own compensatory
+        effort by the share the automation takes (Abbink et al. 2012). With the delay the
+        operator perceives: little relaxation at 200 ms, about 40 % kept at 1 s.
         """
-        return np.where(shown & ~departs, self.cfg.supervisory_gain, 1.0)
+        kept = drift_kept(self.p["perceived_delay"], self.cfg.prior_drift_s)
+        return np.where(shown & ~departs, kept, 1.0)
 
     def tick(self, seen: dict[str, np.ndarray], noise: np.ndarray,
              hold: np.ndarray | None = None,

@@ -39,6 +39,7 @@ from trialstats.sim.config import SimConfig
 from trialstats.sim.design import METHODS, Trial
 from trialstats.sim.gaze import LEFT, RIGHT, GazeBatch, gaze_targets
 from trialstats.sim.guidance import (
+    STRAIGHT_KAPPA,
     StanleyTracker,
     eptgc_curvature,
     follow_lane,
@@ -51,6 +52,7 @@ from trialstats.sim.guidance import (
 )
 from trialstats.sim.network import FifoLink
 from trialstats.sim.operator import OperatorBatch, draw_participant, trial_parameters
+from trialstats.sim.prior import drift_kept, offset_kept
 from trialstats.sim.road import RoadTable
 from trialstats.sim.vehicle import VehicleBatch
 
@@ -490,37 +492,54 @@ def _bound_visible(road: RoadTable, xs: np.ndarray, ys: np.ndarray, s_guess: np.
                    pose: dict[str, np.ndarray], cfg: SimConfig,
                    taus: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The road context on paths (n, M): with ``taus``, first the lane prior
-    (:func:`~trialstats.sim.guidance.lane_return`, ``lane_return_s``); then the points within
-    the LiDAR window about ``pose`` moved into the drivable area (``|e| <= width/2 -
-    road_margin_m``, along the road normal). Also returns each point's distance from the
-    centreline after the prior and before the bound, where visible (0 elsewhere).
+    (:func:`~trialstats.sim.guidance.lane_prior`: ``prior_offset_s``, ``prior_drift_s``) on
+    the points the LiDAR window about ``pose`` shows on a straight, the other points moved as
+    the last such point was; then the points within the window moved into the drivable area
+    (``|e| <= width/2 - road_margin_m``, along the road normal). Also returns each point's
+    distance from the centreline after the prior and before the bound, where visible (0
+    elsewhere).
 
     One projection onto the centreline serves both (the inner loop's costliest step); the
-    lane prior's shift along the normal is :func:`lane_return`'s, applied in the road frame.
+    lane prior's shift along the normal is :func:`lane_prior`'s, applied in the road frame.
     """
     s, e = road.project(xs, ys, s_guess, iterations=4)
-    lane = taus is not None and cfg.lane_return_s > 0
-    decay = (1.0 - np.exp(-taus / cfg.lane_return_s)) if lane else np.zeros(0)
+    lane = taus is not None and (cfg.prior_offset_s > 0 or cfg.prior_drift_s > 0)
+    kept = offset_kept(taus, cfg.prior_offset_s) if lane else np.zeros(0)
+    kept_drift = drift_kept(taus, cfg.prior_drift_s) if lane else np.zeros(0)
     if kernels.ENABLED:  # the rest in one compiled loop (the same bits)
         out_x, out_y, off = np.empty(e.shape), np.empty(e.shape), np.empty(e.shape)
-        kernels.bound_visible(np.ascontiguousarray(xs), np.ascontiguousarray(ys), s, e, decay,
+        kernels.bound_visible(np.ascontiguousarray(xs), np.ascontiguousarray(ys), s, e, kept,
+                              kept_drift,
                               np.ascontiguousarray(pose["x"]), np.ascontiguousarray(pose["y"]),
                               np.ascontiguousarray(pose["psi"]), 0.5 * cfg.lidar_window_m,
                               0.5 * road.width_m - cfg.road_margin_m, road.x, road.y,
-                              road.cos_h, road.sin_h, road.step, road.n, road.closed, out_x,
+                              road.cos_h, road.sin_h, road.kappa, STRAIGHT_KAPPA, road.step,
+                              road.n, road.closed, out_x,
                               out_y, off)
         return out_x, out_y, off
-    cx, cy, c, sn, _ = road.frame(s)
-    moved = np.zeros(e.shape, dtype=bool)
-    if lane:
-        e = e - e[:, :1] * decay[None, :]
-        moved[:] = True
-    lim = 0.5 * road.width_m - cfg.road_margin_m
+    cx, cy, c, sn, k_road = road.frame(s)
     visible = in_window(xs, ys, pose["x"], pose["y"], pose["psi"], cfg.lidar_window_m)
+    px, py = xs, ys
+    if lane:
+        # the prior up to the first point out of the window or in a curve; from there on the
+        # points move as the last point before it did (none: not at all), so the prior never
+        # starts a turn and uses no road the LiDAR does not show
+        straight = np.logical_and.accumulate(visible & (np.abs(k_road) < STRAIGHT_KAPPA),
+                                             axis=1)
+        e_kept = kept[None, :] * e[:, :1] + kept_drift[None, :] * (e - e[:, :1])
+        at_x, at_y = cx - sn * e_kept, cy + c * e_kept
+        cols = np.arange(e.shape[1])[None, :]
+        last = np.maximum.accumulate(np.where(straight, cols, -1), axis=1)
+        since = np.maximum(last, 0)
+        shift_x = np.where(last >= 0, np.take_along_axis(at_x - xs, since, axis=1), 0.0)
+        shift_y = np.where(last >= 0, np.take_along_axis(at_y - ys, since, axis=1), 0.0)
+        px = np.where(straight, at_x, xs + shift_x)
+        py = np.where(straight, at_y, ys + shift_y)
+        e = np.where(straight, e_kept, e + (-sn * shift_x + c * shift_y))
+    lim = 0.5 * road.width_m - cfg.road_margin_m
     out = visible & (np.abs(e) > lim)
-    e_b = np.where(out, np.clip(e, -lim, lim), e)
-    moved |= out
-    return (np.where(moved, cx - sn * e_b, xs), np.where(moved, cy + c * e_b, ys),
+    e_b = np.clip(e, -lim, lim)
+    return (np.where(out, cx - sn * e_b, px), np.where(out, cy + c * e_b, py),
             np.where(visible, np.abs(e), 0.0))
 
 

@@ -1,0 +1,130 @@
+"""The lane prior's horizons ``prior_offset_s`` and ``prior_drift_s`` measured on zero-delay
+drives, as a predictor trained on such drives would learn them (paper III-B: its training data
+were simulator drives).
+
+A predictor fitted by least squares to drives learns, per horizon ``tau``, the regression of
+the offset from the centreline really reached ``tau`` later on two parts of the offset the
+commands' path predicts: its start's offset ``e_0`` and the change the path adds to it,
+``e(tau) - e_0``. The guidance keeps ``offset_kept(tau) * e_0 + drift_kept(tau) * (e - e_0)``
+(``trialstats.sim.prior``), ``1 / (1 + (tau / T_o)^4)`` and ``exp(-tau / T_d)``.
+
+This script simulates the zero-delay DC trials of the study's design for the given seeds (no
+prediction steers them: the operator drives directly), and on their 20 Hz logs, every 0.5 s of
+every lap, builds the commands' path as the predictor does (``ptgc_curvature`` of the last
+commands, ``shape_by_context`` with the road in the LiDAR window, integrated from the front
+axle at the logged speed), projects it and the front axle's position ``tau`` later onto the
+centreline, and, over the points where the prior acts (shown by the LiDAR window on a
+straight), prints the two least-squares coefficients per horizon, the horizons ``T_o`` and
+``T_d`` of the two forms fitted to them (least squares over 0.1-3 s), and the forms' values.
+Usage::
+
+    python benchmarks/sim_lane_prior.py [--seeds 0 1 2 3 4]
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Callable
+
+import numpy as np
+from scipy.optimize import minimize_scalar
+
+from trialstats.protocol import bundled_protocol_path, load_protocol
+from trialstats.route import Route
+from trialstats.sim.config import SimConfig
+from trialstats.sim.design import schedule
+from trialstats.sim.guidance import (
+    STRAIGHT_KAPPA,
+    in_window,
+    integrate_path,
+    ptgc_curvature,
+    shape_by_context,
+)
+from trialstats.sim.prior import drift_kept, offset_kept
+from trialstats.sim.road import RoadTable
+from trialstats.sim.runner import simulate_batch
+
+LOG_DT = 0.05  # the log's 20 Hz
+EVERY = 10  # a path every 0.5 s
+
+
+def path_offsets(log: dict[str, np.ndarray], road: RoadTable,
+                 cfg: SimConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(the commands' path's offsets, the offsets really reached, whether the prior acts on
+    the point: the LiDAR window shows it on a straight), (starts, horizons) each, for one
+    trial's log."""
+    x, y, v, steer = (np.asarray(log[k], dtype=float) for k in ("x", "y", "speed", "steer"))
+    taus = np.arange(round(cfg.horizon_s / cfg.pred_dt_s) + 1) * cfg.pred_dt_s
+    lags = np.round(taus / LOG_DT).astype(int)
+    step = round(cfg.tick_s / LOG_DT)
+    n_hist = max(2, round(cfg.trend_s / cfg.tick_s) + 1)
+    psi = np.unwrap(np.arctan2(np.gradient(y), np.gradient(x)))
+    lf = cfg.wheelbase_m - cfg.cg_to_rear_m
+    fx, fy = x + lf * np.cos(psi), y + lf * np.sin(psi)
+    s, _ = road.project(x, y, np.cumsum(np.concatenate([[0.0], np.hypot(np.diff(x),
+                                                                         np.diff(y))])))
+    _, e_front = road.project(fx, fy, s + lf)
+    first = step * (n_hist - 1) + 40  # after the start-up and a full command history
+    starts = np.arange(first, len(x) - lags[-1] - 1, EVERY)
+    starts = starts[v[starts] > 2.0]
+    hist = steer[starts[:, None] - step * np.arange(n_hist - 1, -1, -1)[None, :]]
+    k_cmd = ptgc_curvature(hist, cfg, taus)
+    s_ahead = s[starts, None] + lf + v[starts, None] * taus[None, :]
+    cx, cy = road.point(s_ahead)
+    visible = in_window(cx, cy, x[starts], y[starts], psi[starts], cfg.lidar_window_m)
+    k_road = np.where(visible, road.curvature(s_ahead), np.nan)
+    kappa = shape_by_context(k_cmd, k_road, cfg)
+    yaw_rate = np.gradient(psi, LOG_DT)[starts]
+    course = psi[starts] + np.arctan(cfg.wheelbase_m * yaw_rate / np.maximum(v[starts], 1.0))
+    px, py = integrate_path(fx[starts], fy[starts], course, v[starts], kappa, cfg.pred_dt_s)
+    s_path, e_path = road.project(px, py, s_ahead)
+    prior = (in_window(px, py, x[starts], y[starts], psi[starts], cfg.lidar_window_m)
+             & (np.abs(road.curvature(s_path)) < STRAIGHT_KAPPA))
+    return e_path, e_front[starts[:, None] + lags[None, :]], prior
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
+    args = parser.parse_args()
+    proto = load_protocol(bundled_protocol_path())
+    cfg = SimConfig.from_protocol(proto)
+    route = Route.from_protocol(proto)
+    road = RoadTable(route)
+    paths, truths, masks = [], [], []
+    n_trials = 0
+    for seed in args.seeds:
+        trials = [t for t in schedule(proto, seed=seed) if t.delay_ms == 0]
+        for res in simulate_batch(proto, trials, cfg, route):
+            e_path, e_true, prior = path_offsets(res.log, road, cfg)
+            paths.append(e_path)
+            truths.append(e_true)
+            masks.append(prior)
+            n_trials += 1
+    e_path, e_true, prior = np.concatenate(paths), np.concatenate(truths), np.concatenate(masks)
+    taus = np.arange(e_path.shape[1]) * cfg.pred_dt_s
+    coef = np.full((len(taus), 2), np.nan)
+    for i in range(1, len(taus)):
+        m = prior[:, i]
+        e0, drift = e_path[m, 0], e_path[m, i] - e_path[m, 0]
+        coef[i] = np.linalg.lstsq(np.stack([e0, drift], axis=1), e_true[m, i], rcond=None)[0]
+    use = taus > 0
+
+    def fit(form: Callable[[np.ndarray, float], np.ndarray], col: int) -> float:
+        res = minimize_scalar(lambda t: float(((form(taus[use], t) - coef[use, col]) ** 2).sum()),
+                              bounds=(0.1, 10.0), method="bounded")
+        return float(res.x)
+
+    t_o, t_d = fit(offset_kept, 0), fit(drift_kept, 1)
+    print(f"zero-delay DC trials: {n_trials} (seeds {args.seeds}); paths: {len(e_path)}")
+    print("tau s   offset: coefficient  form    drift: coefficient  form    points")
+    form_o, form_d = offset_kept(taus, t_o), drift_kept(taus, t_d)
+    for i in range(2, len(taus), 2):
+        print(f"{taus[i]:5.1f}          {coef[i, 0]:6.3f}  {form_o[i]:6.3f}"
+              f"            {coef[i, 1]:6.3f}  {form_d[i]:6.3f}    {prior[:, i].sum()}")
+    print(f"least-squares horizons (0.1-{taus[-1]:.0f} s): prior_offset_s = {t_o:.2f} s, "
+          f"prior_drift_s = {t_d:.2f} s")
+
+
+if __name__ == "__main__":
+    main()
