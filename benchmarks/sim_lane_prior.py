@@ -34,13 +34,12 @@ from trialstats.route import Route
 from trialstats.sim.config import SimConfig
 from trialstats.sim.design import schedule
 from trialstats.sim.guidance import (
-    STRAIGHT_KAPPA,
     in_window,
     integrate_path,
     ptgc_curvature,
     shape_by_context,
 )
-from trialstats.sim.prior import drift_kept, offset_kept
+from trialstats.sim.prior import STRAIGHT_KAPPA, drift_kept, offset_kept
 from trialstats.sim.road import RoadTable
 from trialstats.sim.runner import simulate_batch
 
@@ -58,7 +57,11 @@ def path_offsets(log: dict[str, np.ndarray], road: RoadTable,
     lags = np.round(taus / LOG_DT).astype(int)
     step = round(cfg.tick_s / LOG_DT)
     n_hist = max(2, round(cfg.trend_s / cfg.tick_s) + 1)
-    psi = np.unwrap(np.arctan2(np.gradient(y), np.gradient(x)))
+    # the log has no heading: the centre of gravity moves at the slip angle beta off it (the
+    # vehicle model's kinematic bicycle), beta from the road wheels' logged angle
+    course_cg = np.unwrap(np.arctan2(np.gradient(y), np.gradient(x)))
+    delta = np.radians(np.asarray(log["steer_applied"], dtype=float) / cfg.steering_ratio)
+    psi = course_cg - np.arctan(cfg.cg_to_rear_m / cfg.wheelbase_m * np.tan(delta))
     lf = cfg.wheelbase_m - cfg.cg_to_rear_m
     fx, fy = x + lf * np.cos(psi), y + lf * np.sin(psi)
     s, _ = road.project(x, y, np.cumsum(np.concatenate([[0.0], np.hypot(np.diff(x),
@@ -78,8 +81,11 @@ def path_offsets(log: dict[str, np.ndarray], road: RoadTable,
     course = psi[starts] + np.arctan(cfg.wheelbase_m * yaw_rate / np.maximum(v[starts], 1.0))
     px, py = integrate_path(fx[starts], fy[starts], course, v[starts], kappa, cfg.pred_dt_s)
     s_path, e_path = road.project(px, py, s_ahead)
-    prior = (in_window(px, py, x[starts], y[starts], psi[starts], cfg.lidar_window_m)
-             & (np.abs(road.curvature(s_path)) < STRAIGHT_KAPPA))
+    # as in the simulator (runner._bound_visible): up to the first point out of the window or
+    # in a curve
+    prior = np.logical_and.accumulate(
+        in_window(px, py, x[starts], y[starts], psi[starts], cfg.lidar_window_m)
+        & (np.abs(road.curvature(s_path)) < STRAIGHT_KAPPA), axis=1)
     return e_path, e_front[starts[:, None] + lags[None, :]], prior
 
 
@@ -110,10 +116,13 @@ def main() -> None:
         coef[i] = np.linalg.lstsq(np.stack([e0, drift], axis=1), e_true[m, i], rcond=None)[0]
     use = taus > 0
 
+    weight = prior.sum(axis=0)[use]  # the points behind each coefficient
+
     def fit(form: Callable[[np.ndarray, float], np.ndarray], col: int) -> float:
-        res = minimize_scalar(lambda t: float(((form(taus[use], t) - coef[use, col]) ** 2).sum()),
-                              bounds=(0.1, 10.0), method="bounded")
-        return float(res.x)
+        def loss(t: float) -> float:
+            return float((weight * (form(taus[use], t) - coef[use, col]) ** 2).sum())
+
+        return float(minimize_scalar(loss, bounds=(0.1, 10.0), method="bounded").x)
 
     t_o, t_d = fit(offset_kept, 0), fit(drift_kept, 1)
     print(f"zero-delay DC trials: {n_trials} (seeds {args.seeds}); paths: {len(e_path)}")
@@ -122,8 +131,10 @@ def main() -> None:
     for i in range(2, len(taus), 2):
         print(f"{taus[i]:5.1f}          {coef[i, 0]:6.3f}  {form_o[i]:6.3f}"
               f"            {coef[i, 1]:6.3f}  {form_d[i]:6.3f}    {prior[:, i].sum()}")
-    print(f"least-squares horizons (0.1-{taus[-1]:.0f} s): prior_offset_s = {t_o:.2f} s, "
-          f"prior_drift_s = {t_d:.2f} s")
+    print(f"least-squares horizons (0.1-{taus[-1]:.0f} s, weighted by the points): "
+          f"prior_offset_s = {t_o:.2f} s, prior_drift_s = {t_d:.2f} s; largest deviation of "
+          f"the forms from the coefficients: {np.abs(form_o - coef[:, 0])[use].max():.3f}, "
+          f"{np.abs(form_d - coef[:, 1])[use].max():.3f}")
 
 
 if __name__ == "__main__":

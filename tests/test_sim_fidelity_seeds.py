@@ -1,13 +1,13 @@
 """Fidelity on the evaluation seeds: the study's claims on simulated studies never used to tune.
 
-Seeds 400-404 were fixed before the fourth issue-13 pass (the lane prior learnt from zero-delay
-drives) and run once, after its model was frozen (docs/dev/simulator-seeds.md;
-``benchmarks/sim_fidelity.py --seeds 400 401 402 403 404`` prints the table docs/simulator.md
-quotes). Of the 59 claims, 40 held on all five; those must hold on each seed checked here (400
-and 401), and no seed may fail more than 11 (the most any of the five failed: 10, 7, 11, 8,
-10). The bounds were read off that one run, so this is a guard against a change that loses
-claims, not a second estimate. Each seed is a whole study simulated and analyzed by the real
-pipeline.
+Seeds 500-504 were fixed before the fifth issue-13 pass (the lane prior measured on zero-delay
+drives, its measurement corrected) and run once, after its model was frozen
+(docs/dev/simulator-seeds.md; ``benchmarks/sim_fidelity.py --seeds 500 501 502 503 504``
+prints the table docs/simulator.md quotes). Of the 59 claims, 46 held on all five; those must
+hold on each seed checked here (500 and 501), and no seed may fail more than 11 (the most any
+of the five failed: 9, 9, 9, 11, 7). The bounds were read off that one run, so this is a guard
+against a change that loses claims, not a second estimate. Each seed is a whole study
+simulated and analyzed by the real pipeline.
 """
 
 from __future__ import annotations
@@ -20,19 +20,16 @@ pytestmark = pytest.mark.slow
 
 #: claims that did not hold on all five evaluation seeds (holds on how many of the 5)
 NOT_EVERY_SEED = {
-    "85-98 % valid": 4, "DC D2C grows": 4, "DC SE grows": 4,
-    "PTGC < DC D2C 200": 2, "PTGC < DC D2C 400": 2, "PTGC < DC D2C 600": 4,
-    "ePTGC < DC D2C 400": 4, "ePTGC overall > PTGC 1000": 4,
-    "D2C method:delay_ms p_gg < .05": 2, "SE method:delay_ms p_gg < .05": 0,
-    "Delay within ePTGC SE p_gg < .05": 4,
+    "DC D2C grows": 4, "DC SE grows": 3, "PTGC < DC D2C 400": 4,
+    "D2C method:delay_ms p_gg < .05": 0, "SE method:delay_ms p_gg < .05": 1,
     "Table V PTGC 400 within 15 (30)": 0, "Table V PTGC 600 within 15 (49)": 3,
-    "Table V PTGC 800 within 15 (41)": 2, "Table V PTGC 1000 within 15 (27)": 3,
-    "Table V ePTGC 400 within 15 (60)": 0, "Table V ePTGC 600 within 15 (71)": 1,
-    "Table V ePTGC 800 within 15 (61)": 4, "Table V ePTGC 1000 within 15 (41)": 2,
+    "Table V PTGC 800 within 15 (41)": 1, "Table V PTGC 1000 within 15 (27)": 0,
+    "Table V ePTGC 400 within 15 (60)": 0, "Table V ePTGC 600 within 15 (71)": 2,
+    "Table V ePTGC 800 within 15 (61)": 1, "Table V ePTGC 1000 within 15 (41)": 1,
 }
 
 
-@pytest.fixture(scope="module", params=[400, 401])
+@pytest.fixture(scope="module", params=[500, 501])
 def seed_checks(request, tmp_path_factory, fidelity) -> tuple[int, list[tuple[str, bool, bool]]]:
     proto = load_protocol(bundled_protocol_path())
     folder = tmp_path_factory.mktemp(f"seed{request.param}") / "logs"

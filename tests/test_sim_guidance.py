@@ -77,10 +77,11 @@ def prediction_errors():
 
 
 #: the cells of Table II the simulated predictors do not reach within 25 % (seed 0): ePTGC's
-#: 3-s FDE is about 1.6 times the paper's (as PTGC's: the speed the operators will drive is
-#: what both predict worst, and the gaze does not tell it); strict, so a model that reaches it
-#: must say so here
-MISSED = {("FDE", 3, "ePTGC")}
+#: 3-s FDE is about 1.5 times the paper's (as PTGC's: the speed the operators will drive is
+#: what both predict worst, and the gaze does not tell it), and PTGC's 2-s FDE 0.74 times the
+#: paper's (the lane prior keeps PTGC's path nearer where the vehicle goes); strict, so a
+#: model that reaches them must say so here
+MISSED = {("FDE", 3, "ePTGC"), ("FDE", 2, "PTGC")}
 
 
 def _cells() -> list:
@@ -143,7 +144,7 @@ def test_eptgc_lane_mode_follows_the_lane_through_a_curve() -> None:
     # the lane-following mode in the 45 m curve, from 0.6 m left of the centreline with a path
     # of the commands that veers off (a heading error the road's curvature alone would keep):
     # measured by the route's own projection (trialstats.route, not the simulator's road
-    # table), each point lies at the start's offset times 1 / (1 + (tau / prior_offset_s)^4)
+    # table), each point lies at the start's offset times 1 / (1 + (tau / prior_offset_s)^2)
     from trialstats.sim.guidance import follow_lane
     from trialstats.sim.road import RoadTable
     proto = load_protocol(bundled_protocol_path())
@@ -159,7 +160,7 @@ def test_eptgc_lane_mode_follows_the_lane_through_a_curve() -> None:
     xs, ys = (xy + normal * veer[:, None]).T
     bx, by = follow_lane(road, xs[None], ys[None], s[None], np.ones((1, 31), bool), taus, cfg)
     _, off = route.project_near(bx[0], by[0], s - 2.0, s + 2.0)
-    np.testing.assert_allclose(np.abs(off), 0.6 / (1 + (taus / 2.0) ** 4), atol=0.02)
+    np.testing.assert_allclose(np.abs(off), 0.6 / (1 + (taus / 2.0) ** 2), atol=0.02)
     # prior_offset_s 0 is no lane prior (docs/simulator.md): the start's offset is kept along
     # the lane
     cfg0 = SimConfig(command_weight=0.0, prior_offset_s=0.0)

@@ -92,6 +92,33 @@ def test_in_window_and_the_road_bound_are_the_numpy_bits(monkeypatch) -> None:
         assert (fast[2] > 0).any() and (fast[2] == 0).any()  # both branches were taken
 
 
+def test_the_lane_prior_s_held_shift_is_the_numpy_bits(monkeypatch) -> None:
+    # structured paths the random ones above rarely make: straight paths from the first
+    # straight into the 11 m curve at 80 m (the prior, then its shift held from the curve on,
+    # then the drivable-area bound once the path leaves the road), and poses whose window
+    # misses the path's first points (held from the start: no shift at all)
+    cfg = SimConfig()
+    n, m = 12, 31
+    start = np.linspace(30.0, 70.0, n)
+    x0, y0 = ROAD.point(start)
+    psi = np.zeros(n)  # the first straight runs along +x
+    along = np.arange(m) * 2.0
+    side = np.linspace(-1.5, 1.5, n)[:, None] + 0.03 * np.arange(m)[None, :]
+    xs = x0[:, None] + along[None, :]
+    ys = y0[:, None] + side
+    s = start[:, None] + along[None, :]
+    taus = np.arange(m) * cfg.pred_dt_s
+    pose = {"x": x0.copy(), "y": y0.copy(), "psi": psi}
+    pose["x"][-3:] += 40.0  # these windows begin beyond the paths' first points
+    fast, slow = _both(monkeypatch, lambda: _bound_visible(ROAD, xs, ys, s, pose, cfg, taus))
+    _equal(fast, slow)
+    _, e_after = ROAD.project(fast[0], fast[1], s)
+    lim = 0.5 * ROAD.width_m - cfg.road_margin_m
+    assert (np.abs(e_after) > lim - 1e-6).any()  # the bound took some points
+    shift = np.hypot(fast[0] - xs, fast[1] - ys)
+    assert (shift[-3:, 0] == 0.0).all()  # first point out of the window: nothing moved there
+
+
 def _drive(cfg: SimConfig, n: int, steps: int) -> list[np.ndarray]:
     """A few vehicles steered hard and pedalled at random: the friction cap, the actuator's
     rate limit, braking to a stop and a rollover all happen."""

@@ -249,8 +249,8 @@ def test_truncation_starts_tracking_at_the_segment_of_now_and_keeps_the_path_in_
 
 def test_lane_prior_keeps_the_start_and_trusts_the_drift_less_further_ahead(route: Route) -> None:
     # on the route's first straight, a path 1.5 m left of the centreline with a 0.5 m drift
-    # further left: each point keeps 1 / (1 + (tau / T_o)^4) of the start's 1.5 m and
-    # exp(-tau / T_d) of the drift (the forms of docs/simulator.md, written out here)
+    # further left: each point keeps 1 / (1 + (tau / T_o)^2) of the start's 1.5 m and
+    # 1 / (1 + (tau / T_d)^2) of the drift (the forms of docs/simulator.md, written out here)
     road = RoadTable(route)
     s = np.linspace(5.0, 25.0, 11)[None]
     x, y = road.point(s)
@@ -261,7 +261,7 @@ def test_lane_prior_keeps_the_start_and_trusts_the_drift_less_further_ahead(rout
     cfg = SimConfig(prior_offset_s=1.5, prior_drift_s=0.8)
     bx, by = lane_prior(road, x - sn * e, y + c * e, s, taus, cfg)
     _, e_after = road.project(bx, by, s)
-    expected = 1.5 / (1 + (taus / 1.5) ** 4) + drift * np.exp(-taus / 0.8)
+    expected = 1.5 / (1 + (taus / 1.5) ** 2) + drift / (1 + (taus / 0.8) ** 2)
     np.testing.assert_allclose(e_after[0], expected, atol=1e-6)
     # both horizons 0: no prior
     bx, by = lane_prior(road, x - sn * e, y + c * e, s, taus,
@@ -270,10 +270,10 @@ def test_lane_prior_keeps_the_start_and_trusts_the_drift_less_further_ahead(rout
 
 
 def test_guided_operator_relaxes_compensatory_steering_only_inside_the_band(route: Route) -> None:
-    # the same view and noise at a 0.8 s delay: a supervising operator (path shown, inside the
-    # band) turns the wheel by the far-point terms plus the near-point terms x
-    # exp(-perceived delay / prior_drift_s) (the share of the commands' drift the vehicle
-    # follows); once the path departs, in full
+    # the same view and noise at a 0.8 s delay on the first straight: a supervising operator
+    # (path shown, inside the band) turns the wheel by the far-point terms plus the near-point
+    # terms x 1 / (1 + (perceived delay / prior_drift_s)^2) (the share of the commands' drift
+    # the vehicle follows); once the path departs, in full
     inside = {"shown": np.ones(1, bool), "departs": np.zeros(1, bool)}
     turns = {}
     for case, cfg, display in (
@@ -288,12 +288,29 @@ def test_guided_operator_relaxes_compensatory_steering_only_inside_the_band(rout
         steer, _, _ = op.tick(seen, np.zeros((1, 3)), display=display)
         turns[case] = float(steer[0])
         perceived = float(op.p["perceived_delay"][0])
-    kept = math.exp(-perceived / SimConfig().prior_drift_s)
-    assert 0.2 < kept < 0.8
+    kept = 1.0 / (1.0 + (perceived / SimConfig().prior_drift_s) ** 2)
+    assert 0.2 < kept < 0.9
     assert turns["departs"] == pytest.approx(turns["DC"])
     assert turns["inside"] == pytest.approx(turns["far only"]
                                             + kept * (turns["DC"] - turns["far only"]))
     assert abs(turns["far only"]) < abs(turns["inside"]) < abs(turns["DC"])
+
+
+def test_guided_operator_keeps_compensatory_steering_where_the_road_curves(route: Route) -> None:
+    # where the vehicle will be when the command takes effect is in a curve, where the lane
+    # prior does not act: the supervising operator steers as under DC
+    inside = {"shown": np.ones(1, bool), "departs": np.zeros(1, bool)}
+    turns = {}
+    for case, display in (("DC", None), ("inside", inside)):
+        op, seen = _operator(SimConfig(), route, delay_s=0.8)
+        x0, y0 = route.point_at(85.0)  # in the 11 m curve (80-97 m)
+        seen.update(x=np.array([x0]), y=np.array([y0 + 0.8]),
+                    psi=np.array([route.heading_at(85.0)]), v=np.array([5.0]))
+        op.s_seen[:] = 84.5
+        op.theta_near[:], op.theta_far[:] = 0.0, 0.0
+        steer, _, _ = op.tick(seen, np.zeros((1, 3)), display=display)
+        turns[case] = float(steer[0])
+    assert turns["inside"] == pytest.approx(turns["DC"])
 
 
 def test_context_shapes_a_turn_the_commands_began_and_never_starts_one() -> None:
@@ -540,7 +557,7 @@ def test_lane_prior_acts_only_on_the_straight_the_lidar_shows(route: Route) -> N
     assert 10 < last < n - 5
     # on the straight: the closed form of the prior
     drift = side - side[0]
-    expected = side[0] / (1 + (taus / 1.0) ** 4) + drift * np.exp(-taus / 0.5)
+    expected = side[0] / (1 + (taus / 1.0) ** 2) + drift / (1 + (taus / 0.5) ** 2)
     _, e_after = road.project(bx, by, s[None])
     np.testing.assert_allclose(e_after[0, straight], expected[straight], atol=1e-5)
     # past it: the last straight point's shift, a vector the same for every point (until the

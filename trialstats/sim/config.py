@@ -124,11 +124,11 @@ class SimConfig:
     # the road known to the context (shaping and the drivable-area bound) lies within it
     road_margin_m: float = 1.0  # predicted path kept this far inside the road edges
     # the context's lane prior (a least-squares fit to zero-delay drives, measured by
-    # benchmarks/sim_lane_prior.py): a path point tau ahead keeps 1 / (1 + (tau / T)^4) of the
-    # path start's offset from the centreline, T = prior_offset_s, and exp(-tau / T) of the
-    # offset the commands' path adds to it, T = prior_drift_s (0: all of it)
-    prior_offset_s: float = 2.15
-    prior_drift_s: float = 1.07
+    # benchmarks/sim_lane_prior.py): a path point tau ahead keeps 1 / (1 + (tau / T)^2) of the
+    # path start's offset from the centreline, T = prior_offset_s, and of the offset the
+    # commands' path adds to it, T = prior_drift_s (0: all of it)
+    prior_offset_s: float = 3.01
+    prior_drift_s: float = 1.18
     intention_deg: float = 15.0  # ePTGC: AOI bearing beyond which a turn is classified
     intention_sd_max: float = 0.06  # ... AOI sd x above which the last class is kept
     tp_offset_m: float = 3.5  # ePTGC: the path passes a tangent point this far out (half road)

@@ -48,15 +48,11 @@ import numpy as np
 from trialstats.sim import kernels
 from trialstats.sim.config import SimConfig
 from trialstats.sim.gaze import LEFT, RIGHT, screen_to_ground
-from trialstats.sim.prior import drift_kept, offset_kept
+from trialstats.sim.prior import STRAIGHT_KAPPA, drift_kept, offset_kept
 from trialstats.sim.road import RoadTable
 
 if TYPE_CHECKING:
     from trialstats.sim.vehicle import VehicleBatch
-
-
-#: the road is straight where its curvature is below this (1/m: radii above 500 m)
-STRAIGHT_KAPPA = 2e-3
 
 
 def steer_to_curvature(steer_deg: np.ndarray, cfg: SimConfig) -> np.ndarray:
@@ -127,7 +123,7 @@ def lane_prior(road: RoadTable, xs: np.ndarray, ys: np.ndarray, s_guess: np.ndar
     >>> cfg = SimConfig(prior_offset_s=2.0, prior_drift_s=1.0)
     >>> bx, by = lane_prior(road, xs, ys, xs, np.array([0.0, 1.0, 2.0]), cfg)
     >>> [round(float(v), 3) for v in by[0]]
-    [1.0, 1.125, 0.635]
+    [1.0, 1.05, 0.7]
     """
     s, e = road.project(xs, ys, s_guess, iterations=4)
     _, _, c, sn, _ = road.frame(s)

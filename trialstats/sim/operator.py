@@ -31,7 +31,7 @@ from __future__ import annotations
 import numpy as np
 
 from trialstats.sim.config import SimConfig
-from trialstats.sim.prior import drift_kept
+from trialstats.sim.prior import STRAIGHT_KAPPA, drift_kept
 from trialstats.sim.road import RoadTable
 
 
@@ -161,7 +161,8 @@ class OperatorBatch:
                                             self.steer[rows], acc, seconds)
         return stays & (v_end <= self.allowed_speed(s_end, self.p["lat_acc"][rows]))
 
-    def supervise(self, shown: np.ndarray, departs: np.ndarray) -> np.ndarray:
+    def supervise(self, shown: np.ndarray, departs: np.ndarray,
+                  s_ahead: np.ndarray) -> np.ndarray:
         """The share of the compensatory (near-point) steering an operator keeps (n,).
 
         Under guidance the vehicle keeps its own path, so the operator's task changes from
@@ -171,14 +172,18 @@ class OperatorBatch:
         ``supervision_band_m`` of the centreline, and returns in full when it departs
         (satisficing: correcting only outside a band of acceptable states, Goodrich and Boer
         1998). It is relaxed to the operator's authority over where the vehicle goes: the
-        vehicle follows the path from the delay on, and there the lane prior keeps only
-        :func:`~trialstats.sim.guidance.drift_kept` of what the commands add, so a correction
-        moves the vehicle that much; a driver sharing control lowers their own compensatory
-        effort by the share the automation takes (Abbink et al. 2012). With the delay the
-        operator perceives: little relaxation at 200 ms, about 40 % kept at 1 s.
+        vehicle follows the path from the delay on, and on a straight the lane prior keeps only
+        :func:`~trialstats.sim.prior.drift_kept` of what the commands add there, so a
+        correction moves the vehicle that much; a driver sharing control lowers their own
+        compensatory effort by the share the automation takes (Abbink et al. 2012). Where the
+        road at ``s_ahead`` (where the vehicle will be when the command takes effect: the seen
+        arc length plus the perceived delay's travel) curves, the prior does not act and the
+        operator keeps it all. With the delay the operator perceives: about 0.97 kept at
+        200 ms, 0.58 at 1 s.
         """
         kept = drift_kept(self.p["perceived_delay"], self.cfg.prior_drift_s)
-        return np.where(shown & ~departs, kept, 1.0)
+        straight = np.abs(self.road.curvature(s_ahead)) < STRAIGHT_KAPPA
+        return np.where(shown & ~departs & straight, kept, 1.0)
 
     def tick(self, seen: dict[str, np.ndarray], noise: np.ndarray,
              hold: np.ndarray | None = None,
@@ -201,7 +206,8 @@ class OperatorBatch:
         yp = y + v * tau * np.sin(psi + 0.5 * yr * tau)
         compensatory = np.ones(len(x))
         if display is not None:
-            compensatory = self.supervise(display["shown"], display["departs"])
+            compensatory = self.supervise(display["shown"], display["departs"],
+                                          self.s_seen + v * p["perceived_delay"])
         self.s_pred, _ = road.project(xp, yp, self.s_seen + v * tau)
         # two-point visual control (Salvucci and Gray 2004)
         # with delay the operator looks further ahead (a longer preview offsets part of the lag)

@@ -15,35 +15,44 @@ from __future__ import annotations
 
 import numpy as np
 
+#: the road is straight where its curvature is below this (1/m: radii above 500 m); the prior
+#: acts on straights only
+STRAIGHT_KAPPA = 2e-3
+
 
 def offset_kept(taus: np.ndarray, hold_s: float) -> np.ndarray:
     """The lane prior's share of the path start's offset from the centreline kept ``tau``
-    ahead: ``1 / (1 + (tau / T)^4)``, ``T = hold_s`` (0: all of it).
+    ahead: ``1 / (1 + (tau / T)^2)``, ``T = hold_s`` (0: all of it).
 
     The least-squares coefficient of the offset a zero-delay drive reaches ``tau`` later on
     the offset it has now (``benchmarks/sim_lane_prior.py``): a driver off the centreline
-    stays about there for a second or two, then drifts back.
+    stays about there for a while, then drifts back. The form is the precision-weighted
+    fusion of an estimate whose error grows in proportion to the horizon with one (the lane)
+    whose error does not; they weigh the same at ``T``.
 
-    >>> [round(float(v), 3) for v in offset_kept(np.array([0.0, 1.0, 2.0, 3.0]), 2.0)]
-    [1.0, 0.941, 0.5, 0.165]
+    >>> [round(float(v), 3) for v in offset_kept(np.array([0.0, 1.0, 3.0, 6.0]), 3.0)]
+    [1.0, 0.9, 0.5, 0.2]
     """
-    if hold_s <= 0:
-        return np.ones_like(taus, dtype=float)
-    return 1.0 / (1.0 + (taus / hold_s) ** 4)
+    return _fused(taus, hold_s)
 
 
 def drift_kept(taus: np.ndarray, trust_s: float) -> np.ndarray:
     """The lane prior's share of the offset the commands' path adds to its start's, kept
-    ``tau`` ahead: ``exp(-tau / T)``, ``T = trust_s`` (0: all of it).
+    ``tau`` ahead: ``1 / (1 + (tau / T)^2)``, ``T = trust_s`` (0: all of it).
 
     The least-squares coefficient of the offset change a zero-delay drive makes ``tau``
     later on the change the commands' path predicts (``benchmarks/sim_lane_prior.py``): the
     commands held (and their trend) foretell the next few tenths of a second, and ever less
     after, because a driver keeps correcting.
 
-    >>> [round(float(v), 3) for v in drift_kept(np.array([0.0, 1.1, 2.2]), 1.1)]
-    [1.0, 0.368, 0.135]
+    >>> [round(float(v), 3) for v in drift_kept(np.array([0.0, 0.6, 1.2, 2.4]), 1.2)]
+    [1.0, 0.8, 0.5, 0.2]
     """
-    if trust_s <= 0:
-        return np.ones_like(taus, dtype=float)
-    return np.exp(-np.asarray(taus, dtype=float) / trust_s)
+    return _fused(taus, trust_s)
+
+
+def _fused(taus: np.ndarray, horizon_s: float) -> np.ndarray:
+    if horizon_s <= 0:
+        return np.ones_like(np.asarray(taus), dtype=float)
+    q = np.asarray(taus, dtype=float) / horizon_s
+    return 1.0 / (1.0 + q * q)

@@ -39,7 +39,6 @@ from trialstats.sim.config import SimConfig
 from trialstats.sim.design import METHODS, Trial
 from trialstats.sim.gaze import LEFT, RIGHT, GazeBatch, gaze_targets
 from trialstats.sim.guidance import (
-    STRAIGHT_KAPPA,
     StanleyTracker,
     eptgc_curvature,
     follow_lane,
@@ -52,7 +51,7 @@ from trialstats.sim.guidance import (
 )
 from trialstats.sim.network import FifoLink
 from trialstats.sim.operator import OperatorBatch, draw_participant, trial_parameters
-from trialstats.sim.prior import drift_kept, offset_kept
+from trialstats.sim.prior import STRAIGHT_KAPPA, drift_kept, offset_kept
 from trialstats.sim.road import RoadTable
 from trialstats.sim.vehicle import VehicleBatch
 
