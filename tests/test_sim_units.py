@@ -17,7 +17,6 @@ from trialstats.sim.gaze import GazeBatch, gaze_targets, project_to_screen, scre
 from trialstats.sim.guidance import (
     StanleyTracker,
     integrate_path,
-    lane_prior,
     shape_by_context,
     steer_to_curvature,
 )
@@ -258,14 +257,17 @@ def test_lane_prior_keeps_the_start_and_trusts_the_drift_less_further_ahead(rout
     drift = np.linspace(0.0, 0.5, 11)
     e = 1.5 + drift[None]
     taus = np.linspace(0.0, 2.0, 11)
-    cfg = SimConfig(prior_offset_s=1.5, prior_drift_s=0.8)
-    bx, by = lane_prior(road, x - sn * e, y + c * e, s, taus, cfg)
+    from trialstats.sim.runner import _bound_visible
+    pose = {"x": x[:, 0], "y": y[:, 0], "psi": np.zeros(1)}
+    cfg = SimConfig(prior_offset_s=1.5, prior_drift_s=0.8, lidar_window_m=100.0)  # all seen
+    bx, by, _ = _bound_visible(road, x - sn * e, y + c * e, s, pose, cfg, taus)
     _, e_after = road.project(bx, by, s)
     expected = 1.5 / (1 + (taus / 1.5) ** 2) + drift / (1 + (taus / 0.8) ** 2)
     np.testing.assert_allclose(e_after[0], expected, atol=1e-6)
     # both horizons 0: no prior
-    bx, by = lane_prior(road, x - sn * e, y + c * e, s, taus,
-                        SimConfig(prior_offset_s=0.0, prior_drift_s=0.0))
+    bx, by, _ = _bound_visible(road, x - sn * e, y + c * e, s, pose,
+                               SimConfig(prior_offset_s=0.0, prior_drift_s=0.0,
+                                         lidar_window_m=100.0), taus)
     np.testing.assert_allclose(road.project(bx, by, s)[1][0], e[0], atol=1e-6)
 
 

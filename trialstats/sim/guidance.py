@@ -48,7 +48,7 @@ import numpy as np
 from trialstats.sim import kernels
 from trialstats.sim.config import SimConfig
 from trialstats.sim.gaze import LEFT, RIGHT, screen_to_ground
-from trialstats.sim.prior import STRAIGHT_KAPPA, drift_kept, offset_kept
+from trialstats.sim.prior import STRAIGHT_KAPPA, offset_kept
 from trialstats.sim.road import RoadTable
 
 if TYPE_CHECKING:
@@ -102,36 +102,6 @@ def bound_to_road(road: RoadTable, xs: np.ndarray, ys: np.ndarray, s_guess: np.n
     out = np.abs(e) > lim
     e_cl = np.clip(e, -lim, lim)
     return np.where(out, cx - sn * e_cl, xs), np.where(out, cy + c * e_cl, ys)
-
-
-def lane_prior(road: RoadTable, xs: np.ndarray, ys: np.ndarray, s_guess: np.ndarray,
-               taus: np.ndarray, cfg: SimConfig) -> tuple[np.ndarray, np.ndarray]:
-    """The context's lane prior on paths (n, M) along a straight: each point's offset from
-    the centreline becomes ``offset_kept * e_0 + drift_kept * (e - e_0)``, ``e_0`` the start's
-    (:func:`offset_kept`, :func:`drift_kept`), moved along the road normal.
-
-    What a predictor fitted to zero-delay drives by least squares expects of the lateral
-    position: the commands' extrapolation is trusted for the near part of the path and ever
-    less further on, the start's offset is kept for a while. The simulation applies it where
-    the LiDAR window shows a straight road (``runner._bound_visible``; in curves and beyond the
-    window each point moves as the last such point did, so the prior starts no turn).
-
-    >>> from trialstats.route import Route
-    >>> from trialstats.protocol import load_protocol, bundled_protocol_path
-    >>> road = RoadTable(Route.from_protocol(load_protocol(bundled_protocol_path())))
-    >>> xs, ys = np.array([[0.0, 5.0, 10.0]]), np.array([[1.0, 1.5, 2.0]])  # veering left
-    >>> cfg = SimConfig(prior_offset_s=2.0, prior_drift_s=1.0)
-    >>> bx, by = lane_prior(road, xs, ys, xs, np.array([0.0, 1.0, 2.0]), cfg)
-    >>> [round(float(v), 3) for v in by[0]]
-    [1.0, 1.05, 0.7]
-    """
-    s, e = road.project(xs, ys, s_guess, iterations=4)
-    _, _, c, sn, _ = road.frame(s)
-    e0 = e[:, :1]
-    e_new = (offset_kept(taus, cfg.prior_offset_s)[None, :] * e0
-             + drift_kept(taus, cfg.prior_drift_s)[None, :] * (e - e0))
-    shift = e - e_new
-    return xs + sn * shift, ys - c * shift
 
 
 def state_message(states: np.ndarray, age: np.ndarray,

@@ -7,7 +7,7 @@ drive reaches ``tau`` later is about :func:`offset_kept` times the offset it has
 :func:`drift_kept` times the change the commands' path predicts. ``benchmarks/sim_lane_prior.py``
 measures both on the simulator's zero-delay DC trials and fits their horizons
 (``prior_offset_s``, ``prior_drift_s``); the guidance applies them
-(:func:`trialstats.sim.guidance.lane_prior`), and the supervising operator's relaxation uses the
+(``trialstats.sim.runner._bound_visible``), and the supervising operator's relaxation uses the
 second (:meth:`trialstats.sim.operator.OperatorBatch.supervise`).
 """
 

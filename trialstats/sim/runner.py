@@ -535,15 +535,16 @@ def _bound_visible(road: RoadTable, xs: np.ndarray, ys: np.ndarray, s_guess: np.
                    pose: dict[str, np.ndarray], cfg: SimConfig,
                    taus: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The road context on paths (n, M): with ``taus``, first the lane prior
-    (:func:`~trialstats.sim.guidance.lane_prior`: ``prior_offset_s``, ``prior_drift_s``) on
+    (:mod:`trialstats.sim.prior`: ``prior_offset_s``, ``prior_drift_s``; each point's offset
+    from the centreline becomes ``offset_kept * e_0 + drift_kept * (e - e_0)``, ``e_0`` the
+    path start's) on
     the points the LiDAR window about ``pose`` shows on a straight, the other points moved as
     the last such point was; then the points within the window moved into the drivable area
     (``|e| <= width/2 - road_margin_m``, along the road normal). Also returns each point's
     distance from the centreline after the prior and before the bound, where visible (0
     elsewhere).
 
-    One projection onto the centreline serves both (the inner loop's costliest step); the
-    lane prior's shift along the normal is :func:`lane_prior`'s, applied in the road frame.
+    One projection onto the centreline serves both (the inner loop's costliest step).
     """
     s, e = road.project(xs, ys, s_guess, iterations=4)
     lane = taus is not None and (cfg.prior_offset_s > 0 or cfg.prior_drift_s > 0)
