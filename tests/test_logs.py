@@ -246,3 +246,37 @@ def test_validate_log_checks_a_frame_and_names_its_row() -> None:
     df.loc[1, "t"] = 0.0  # index 1 repeats the time of index 0
     with pytest.raises(InputError, match=r"^frame: row 1: t repeats"):
         validate_log(df, "frame")
+
+
+def test_arrow_numbers_are_pyarrows_own_conversion() -> None:
+    # the buffer read gives what pyarrow's to_numpy gives: every numeric type, sliced arrays
+    # (a non-zero offset), several chunks, an empty chunk, no chunks at all
+    import pyarrow as pa
+
+    from trialstats.logs import _arrow_numbers
+
+    rng = np.random.default_rng(0)
+    for dtype in (np.float32, np.float64, np.int8, np.int32, np.int64, np.uint16, np.uint64):
+        data = (rng.normal(0, 50, 40) if np.dtype(dtype).kind == "f"
+                else rng.integers(0, 100, 40)).astype(dtype)
+        whole = pa.array(data)
+        for arr in (whole, whole.slice(7, 20), pa.chunked_array([whole.slice(3, 5),
+                                                                 whole.slice(0, 0),
+                                                                 whole.slice(11)]),
+                    pa.chunked_array([], type=whole.type)):
+            got = _arrow_numbers(arr)
+            assert got.dtype == np.dtype(dtype)
+            np.testing.assert_array_equal(got, arr.to_numpy())
+
+
+def test_reading_a_log_does_not_import_pandas(tmp_path: Path) -> None:
+    # a metrics worker reads logs only: pyarrow's to_numpy would import pandas (~0.2 CPU-s)
+    import subprocess
+    import sys
+
+    path = write_trial(tmp_path, "t", small_log().assign(speed=10.0, rollover=0), None)
+    code = ("import sys\nfrom trialstats.logs import read_log_arrays\n"
+            f"read_log_arrays({str(path)!r})\nprint('pandas' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True)
+    assert out.stdout.strip() == "False"

@@ -378,6 +378,23 @@ def _is_arrow(values: Any) -> bool:
     return type(values).__module__.startswith("pyarrow")
 
 
+def _arrow_numbers(values: Any) -> np.ndarray:
+    """A numeric Arrow array or chunked array without nulls as numpy, read from its data
+    buffers. (pyarrow's own ``to_numpy`` and ``np.asarray`` import pandas, about 0.2 CPU-s in
+    every metrics worker, which never needs it otherwise.)"""
+    parts = []
+    for chunk in getattr(values, "chunks", [values]):
+        dtype = np.dtype(chunk.type.to_pandas_dtype())
+        if len(chunk) == 0:
+            parts.append(np.empty(0, dtype=dtype))
+            continue
+        parts.append(np.frombuffer(chunk.buffers()[1], dtype=dtype, count=len(chunk),
+                                   offset=chunk.offset * dtype.itemsize))
+    if not parts:
+        return np.empty(0, dtype=np.dtype(values.type.to_pandas_dtype()))
+    return parts[0] if len(parts) == 1 else np.concatenate(parts)
+
+
 def first_line(exc: BaseException) -> str:
     """The first line of an exception's message (messages in the table are one line), at most
     :data:`EXCERPT_CHARS` characters of it (a parser's message may quote the file)."""
@@ -492,7 +509,7 @@ def _float_column(values: Any, col: str, path: Path, allow_missing: bool,
         numeric = pa.types.is_floating(t) or pa.types.is_integer(t)
         if numeric and values.null_count == 0:
             # no copy for float64; numpy's astype is cheaper than an Arrow cast
-            num = np.asarray(values.to_numpy(), dtype=np.float64)
+            num = np.asarray(_arrow_numbers(values), dtype=np.float64)
         elif numeric or pa.types.is_boolean(t):
             num = values.cast(pa.float64()).to_numpy()  # nulls become NaN
         elif pa.types.is_string(t) or pa.types.is_large_string(t) or pa.types.is_null(t):
