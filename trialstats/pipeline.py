@@ -168,9 +168,9 @@ def _analyze(source: Source, proto: Protocol, out: Path, jobs: int | None,
              show_progress: bool, scheduler: Any, settle: Callable[[], None]) -> AnalyzeResult:
     if source.kind == "logs":
         _say(show_progress, f"reading the trial logs in {source.path}")
-        # pandas before the metrics workers fork: their reading imports it (pyarrow.parquet's
-        # read_table does), 0.18 s in each worker otherwise; the later stages are imported
-        # while the workers read
+        # pandas before the metrics workers fork (their Parquet reading no longer imports it,
+        # but CSV logs do; importing it in the thread instead was timed no faster, 3.35
+        # against 3.27 s); the later stages are imported while the workers read
         import pandas  # noqa: F401
 
         settle()
