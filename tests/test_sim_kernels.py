@@ -399,3 +399,29 @@ def test_a_loop_that_does_not_give_the_ufuncs_bits_is_refused(monkeypatch) -> No
     assert kernels.ufunc_loops() is None
     monkeypatch.setattr(kernels, "_float64_loop", real)
     assert kernels.ufunc_loops() is not None
+
+
+def test_no_writable_cache_folder_is_said_once(monkeypatch) -> None:
+    # numba raises RuntimeError when it finds no folder to cache in: the kernel is compiled
+    # in memory (and still works), and one warning says why every run compiles again
+    real = kernels.numba.njit
+
+    def njit(*args, **kw):
+        if kw.get("cache"):
+            raise RuntimeError("cannot cache function: no locator available")
+        return real(*args, **kw)
+
+    monkeypatch.setattr(kernels.numba, "njit", njit)
+    monkeypatch.setattr(kernels, "_UNCACHED", [])
+
+    def twice(a):
+        return 2.0 * a
+
+    def thrice(a):
+        return 3.0 * a
+
+    with pytest.warns(RuntimeWarning, match="NUMBA_CACHE_DIR") as record:
+        f, g = kernels._jit(twice), kernels._jit(thrice)
+    assert len(record) == 1
+    assert f(1.5) == 3.0 and g(1.5) == 4.5
+    assert kernels._UNCACHED == ["twice", "thrice"]

@@ -30,8 +30,8 @@ variable ``TRIALSTATS_NUMBA`` set to ``0``, ``false``, ``no`` or ``off``, :data:
 False and the callers run their numpy code: the same files, slower. A numba that is installed
 but fails to load (e.g. llvmlite's library) gives a warning and the same fallback. The compiled
 code is cached on disk (``cache=True``: beside this file, or numba's per-user cache folder where
-the package folder is read-only), so only the first run on a machine pays the compilation (a
-few seconds).
+the package folder is read-only), so only the first run on a machine pays the compilation
+(15-25 s of CPU); with no writable cache folder at all, a warning says that every run pays it.
 """
 
 from __future__ import annotations
@@ -81,13 +81,24 @@ DEG2RAD = math.pi / 180.0  # numpy's radians(x) is x * (pi / 180), bit for bit
 RAD2DEG = 180.0 / math.pi  # and degrees(x) is x * (180 / pi)
 
 
+_UNCACHED: list[str] = []  # the kernels compiled without a disk cache (warned once)
+
+
 def _jit(func):
     if numba is None:  # pragma: no cover
         return func
     try:
         return numba.njit(cache=True, nogil=True, error_model="numpy")(func)
-    except RuntimeError:  # pragma: no cover - no writable cache folder anywhere: compile
-        # in memory, at every run (numba raises this when it finds no cache locator)
+    except RuntimeError:
+        # no writable cache folder anywhere (numba raises this when it finds no cache
+        # locator): compile in memory, at every run; say so once, since it costs every run
+        # the first run's compilation
+        if not _UNCACHED:
+            warnings.warn("trialstats: numba finds no writable folder to cache the simulator's "
+                          "compiled kernels in, so every run compiles them again (15-25 s of "
+                          "CPU); set NUMBA_CACHE_DIR to a writable folder", RuntimeWarning,
+                          stacklevel=2)
+        _UNCACHED.append(func.__name__)
         return numba.njit(nogil=True, error_model="numpy")(func)
 
 
