@@ -11,7 +11,7 @@ are the runs of missing gaze of at least ``DISTRACTION_S`` (a blink loses 0.1 s)
 their number per minute of driving, their mean duration and the share of the time they take
 (of the cell, and in the trial where it is largest). Usage::
 
-    python benchmarks/sim_cells.py [--set context_weight=0 ...]
+    python benchmarks/sim_cells.py [--set context_curve_s=0 ...]
     python benchmarks/sim_cells.py --logs sample_logs
 """
 

@@ -1,24 +1,25 @@
-"""How much a predictor fitted to zero-delay drives would let the road context shape PTGC's
-path, per horizon, against the simulator's constant pull (``context_weight``).
+"""How much a predictor fitted to zero-delay drives lets the road context shape PTGC's path, per
+horizon: the measurement behind ``context_curve_s`` and ``context_straight_s``.
 
 The simulator's context (``trialstats.sim.guidance.shape_by_context``) moves the commands'
-curvature towards the road's by ``context_weight`` times the commands' agreement, at every
-horizon alike. A predictor fitted by least squares to drives learns instead, per horizon
-``tau``, how far the curvature really driven ``tau`` later lies from the commands' towards the
-road's. This script simulates the zero-delay DC trials of the study's design for the given
-seeds (no prediction steers them), and on their 20 Hz logs, every 0.5 s, reads the commands'
-curvature as the predictor does (``ptgc_curvature`` of the last commands) and the road's
-curvature where each point of the path will be (within the LiDAR window), and regresses the
-curvature of the road wheels' logged angle ``tau`` later:
+curvature at a point ``tau`` ahead towards the road's by ``context_taken(tau)``
+(``trialstats.sim.prior``). A predictor fitted by least squares to drives learns that weight
+per horizon: how far the curvature really steered ``tau`` later lies from the commands'
+towards the road's. This script simulates the zero-delay DC trials of the study's design for
+the given seeds (no prediction steers them), and on their 20 Hz logs, every 0.5 s, reads the
+commands' curvature as the predictor does (``ptgc_curvature`` of the last commands) and the
+road's curvature where each point of the path will be (within the LiDAR window), and regresses
+the curvature of the road wheels' logged angle ``tau`` later (what the operator will be
+steering then, in the commands' own measure):
 
 * in a curve the commands turn into (:func:`curve_gate`): ``k_true - k_cmd = w (k_road - k_cmd)``,
   and, unconstrained, ``k_true = a k_cmd + b k_road``;
 * on a straight: ``k_true - k_cmd = w (0 - k_cmd)``.
 
-It prints the weights per horizon, the horizon ``T`` of the fusion form
+It prints the weights per horizon and the horizon ``T`` of the fusion form
 ``(tau / T)^2 / (1 + (tau / T)^2)`` fitted to each (least squares over 0.1-3 s, weighted by
-the points), and the simulator's weight for comparison. With a delay ``d`` the vehicle tracks
-the path from ``tau = d`` on, so the weight near ``d`` is what the context adds at that delay.
+the points): the defaults. With a delay ``d`` the vehicle tracks the path from ``tau = d`` on,
+so the weight near ``d`` is what the context adds at that delay.
 Usage::
 
     python benchmarks/sim_context.py [--seeds 0 1 2 3 4]
@@ -71,6 +72,8 @@ def curvatures(log: dict[str, np.ndarray], road: RoadTable,
     cx, cy = road.point(s_ahead)
     visible = in_window(cx, cy, x[starts], y[starts], psi[starts], cfg.lidar_window_m)
     k_road = np.where(visible, road.curvature(s_ahead), np.nan)
+    # what the operator will be steering then: the curvature of the road wheels' logged angle
+    # (the commands' own measure; the path built from it is then the tracker's to follow)
     k_true = steer_to_curvature(applied[starts[:, None] + lags[None, :]], cfg)
     return k_cmd, k_road, k_true
 
@@ -124,9 +127,8 @@ def main() -> None:
 
         horizons.append(float(minimize_scalar(loss, bounds=(0.1, 10.0), method="bounded").x))
     print(f"zero-delay DC trials of seeds {args.seeds}: {len(k_cmd)} paths")
-    print(f"simulator: context_weight {cfg.context_weight:g} in a curve once the commands ask "
-          f"1/{cfg.context_commit:g} of it, {cfg.context_weight * cfg.context_straight:g} on a "
-          "straight, at every horizon")
+    print(f"simulator: context_curve_s {cfg.context_curve_s:g} s, context_straight_s "
+          f"{cfg.context_straight_s:g} s")
     print("tau s   curve: w   form    a      b      points   straight: w   form    points")
     form_c, form_s = fusion(taus, horizons[0]), fusion(taus, horizons[1])
     for i in range(2, len(taus), 2):

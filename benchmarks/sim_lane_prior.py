@@ -76,7 +76,7 @@ def path_offsets(log: dict[str, np.ndarray], road: RoadTable,
     cx, cy = road.point(s_ahead)
     visible = in_window(cx, cy, x[starts], y[starts], psi[starts], cfg.lidar_window_m)
     k_road = np.where(visible, road.curvature(s_ahead), np.nan)
-    kappa = shape_by_context(k_cmd, k_road, cfg)
+    kappa = shape_by_context(k_cmd, k_road, taus, cfg)
     yaw_rate = np.gradient(psi, LOG_DT)[starts]
     course = psi[starts] + np.arctan(cfg.wheelbase_m * yaw_rate / np.maximum(v[starts], 1.0))
     px, py = integrate_path(fx[starts], fy[starts], course, v[starts], kappa, cfg.pred_dt_s)

@@ -271,9 +271,9 @@ def test_power_on_dask_is_the_same_table(cluster) -> None:
 @pytest.mark.slow
 def test_a_tiny_sweep_on_a_dask_cluster_is_the_local_sweep_byte_for_byte(tmp_path,
                                                                           cluster) -> None:
-    # seed 4: one study analysed (caution 0.5) and one a row with the reason (since the
-    # simulator's issue-13 changes; seed 1 had been analysed at 0.5 before)
-    args = ["simulate-sweep", "--set", "caution=0.5,1", "--seeds", "4:5", "--participants", "3",
+    # seed 1: one study analysed (caution 0.5) and one a row with the reason (with the
+    # vehicle's yaw response of issue 13's sixth pass; seed 4 before it)
+    args = ["simulate-sweep", "--set", "caution=0.5,1", "--seeds", "1:2", "--participants", "3",
             "--repetitions", "1"]
     local, dask = tmp_path / "local", tmp_path / "dask"
     assert main([*args, "--out", str(local), "-j", "1"]) == 0
@@ -281,7 +281,7 @@ def test_a_tiny_sweep_on_a_dask_cluster_is_the_local_sweep_byte_for_byte(tmp_pat
     text = (local / "sweep.csv").read_bytes()
     assert text == (dask / "sweep.csv").read_bytes()
     table = pd.read_csv(local / "sweep.csv")
-    assert list(table["caution"]) == [0.5, 1.0] and list(table["seed"]) == [4, 4]
+    assert list(table["caution"]) == [0.5, 1.0] and list(table["seed"]) == [1, 1]
     # with 3 participants and 1 repetition an invalid trial can leave too few complete
     # participants: such a study is a row with the reason and no statistics
     analysed = table["error"].isna()
@@ -296,7 +296,9 @@ def test_a_sweep_study_is_what_simulate_and_analyze_give(tmp_path) -> None:
     from trialstats.pipeline import protocol_analysis
 
     sweep_dir, logs = tmp_path / "sweep", tmp_path / "logs"
-    common = ["--participants", "3", "--repetitions", "1", "-j", "1"]
+    # two repetitions: a study with one has a subject without a cell wherever a trial is
+    # invalid, too few subjects left for the analysis
+    common = ["--participants", "3", "--repetitions", "2", "-j", "1"]
     assert main(["simulate-sweep", "--seeds", "1", "--out", str(sweep_dir), "--logs",
                  *common]) == 0
     assert main(["simulate", "--seed", "1", "--out", str(logs), *common]) == 0
@@ -307,7 +309,7 @@ def test_a_sweep_study_is_what_simulate_and_analyze_give(tmp_path) -> None:
     metrics = metrics_table(logs, protocol=STUDY, jobs=1)
     res = protocol_analysis(metrics[metrics["valid"]].reset_index(drop=True), STUDY)
     row = pd.read_csv(sweep_dir / "sweep.csv").iloc[0]
-    assert row["trials"] == len(metrics) == 48
+    assert row["trials"] == len(metrics) == 96
     assert row["valid_share"] == metrics["valid"].mean()
     aov = res.anova.set_index(["metric", "source"])
     for metric in ("D2C", "TCT", "SE"):

@@ -29,6 +29,13 @@ from trialstats.protocol import bundled_protocol_path, load_protocol
 from trialstats.route import Route
 from trialstats.table import metrics_table
 
+
+def _sigint_default() -> None:
+    """In a child about to receive SIGINT: the default disposition. A shell starts background
+    jobs with SIGINT ignored, and a Python started so installs no KeyboardInterrupt handler,
+    so these tests failed whenever pytest itself ran in the background."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
 STUDY = load_protocol(bundled_protocol_path())
 ROUTE = Route.from_protocol(STUDY)
 GOOD = lap_log(ROUTE, speed_mps=10.0, offset=0.5)
@@ -443,7 +450,7 @@ def test_sigterm_cleans_up_like_sigint(tmp_path: Path) -> None:
         sys.exit(main(["analyze", {str(logs)!r}, "--out", {str(tmp_path / "out")!r}]))
         """)
     proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+                            stderr=subprocess.PIPE, text=True, preexec_fn=_sigint_default)
     assert proc.stdout.readline().strip() == "building"
     assert any(p.name.startswith(".out.building") for p in tmp_path.iterdir())
     proc.send_signal(signal.SIGTERM)
@@ -478,7 +485,7 @@ def test_a_signal_while_plotting_stops_the_run(tmp_path: Path, sig: int) -> None
         sys.exit(main(["analyze", {str(logs)!r}, "--out", {str(tmp_path / "out")!r}]))
         """)
     proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+                            stderr=subprocess.PIPE, text=True, preexec_fn=_sigint_default)
     assert proc.stdout.readline().strip() == "plotting"
     import time
 
@@ -509,7 +516,7 @@ def test_sigterm_while_figure_workers_draw_ends_them_too(tmp_path: Path) -> None
                        "--jobs", "2"]))
         """)
     proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+                            stderr=subprocess.PIPE, text=True, preexec_fn=_sigint_default)
     line = proc.stdout.readline().split()
     assert line[0] == "drawing"
     worker = int(line[1])
@@ -564,7 +571,8 @@ def test_sigterm_ends_the_simulators_workers_at_once(tmp_path: Path) -> None:
     out = tmp_path / "sim"
     proc = subprocess.Popen([sys.executable, "-m", "trialstats.cli", "simulate", "--out",
                              str(out), "--participants", "9", "--repetitions", "3", "--jobs",
-                             "2"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                             "2"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=_sigint_default)
     deadline = time.monotonic() + 60
     while not any(p.name.startswith(".sim.building") for p in tmp_path.iterdir()):
         assert time.monotonic() < deadline and proc.poll() is None
@@ -612,9 +620,9 @@ def test_a_signal_inside_a_weakref_callback_is_not_swallowed(sig: str) -> None:
     lost and the run went on. The CLI delivers it again."""
     script = _CALLBACK_SCRIPT.replace("{sig}", sig)
     without = subprocess.run([sys.executable, "-c", script, "without"], capture_output=True,
-                             text=True, timeout=120)
+                             text=True, timeout=120, preexec_fn=_sigint_default)
     assert without.returncode == 0 and "not interrupted" in without.stdout  # the bug
     res = subprocess.run([sys.executable, "-c", script, "with"], capture_output=True,
-                         text=True, timeout=120)
+                         text=True, timeout=120, preexec_fn=_sigint_default)
     assert res.returncode == (130 if sig == "SIGINT" else 143), res.stderr
     assert "not interrupted" not in res.stdout and "Traceback" not in res.stderr

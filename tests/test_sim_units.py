@@ -45,21 +45,56 @@ def _drive(cfg: SimConfig, sw: float, v: float, steps: int) -> tuple[VehicleBatc
     return car, np.array(xy)
 
 
+def _fitted_radius(pts: np.ndarray) -> float:
+    # algebraic circle fit: x^2 + y^2 = 2 a x + 2 b y + c
+    A = np.column_stack([2 * pts[:, 0], 2 * pts[:, 1], np.ones(len(pts))])
+    a, b, c = np.linalg.lstsq(A, (pts ** 2).sum(axis=1), rcond=None)[0]
+    return math.sqrt(c + a * a + b * b)
+
+
 def test_kinematic_bicycle_drives_the_closed_form_circle() -> None:
-    # no drag, no rolling resistance: constant speed; the CG circles with R = l_r / sin(beta)
+    # no drag, no rolling resistance: constant speed; without understeer or yaw lag the CG
+    # circles with R = l_r / sin(beta)
     cfg = SimConfig.from_mapping({"drag_coeff": 0.0, "rolling_decel": 0.0,
-                                  "actuator_rate_deg_s": 1e6})
+                                  "actuator_rate_deg_s": 1e6, "understeer_gradient": 0.0,
+                                  "yaw_lag_s": 0.0})
     sw = 90.0
     _, xy = _drive(cfg, sw, v=5.0, steps=3000)
     delta = math.radians(sw / cfg.steering_ratio)
     beta = math.atan(cfg.cg_to_rear_m / cfg.wheelbase_m * math.tan(delta))
     radius = cfg.cg_to_rear_m / math.sin(beta)
-    pts = xy[1000:]  # the actuator has settled
-    # algebraic circle fit: x^2 + y^2 = 2 a x + 2 b y + c
-    A = np.column_stack([2 * pts[:, 0], 2 * pts[:, 1], np.ones(len(pts))])
-    a, b, c = np.linalg.lstsq(A, (pts ** 2).sum(axis=1), rcond=None)[0]
-    fitted = math.sqrt(c + a * a + b * b)
-    assert fitted == pytest.approx(radius, rel=2e-3)
+    assert _fitted_radius(xy[1000:]) == pytest.approx(radius, rel=2e-3)  # actuator settled
+
+
+@pytest.mark.parametrize("v", [5.0, 12.0])
+def test_understeer_widens_the_circle_by_the_gradient(v) -> None:
+    # steady state: yaw rate v cos(beta) tan(delta) / (L + K v^2), the CG moving at v, so the
+    # radius is (L + K v^2) / (cos(beta) tan(delta)) (Gillespie 1992, the understeer gradient)
+    cfg = SimConfig.from_mapping({"drag_coeff": 0.0, "rolling_decel": 0.0,
+                                  "actuator_rate_deg_s": 1e6})
+    sw = 60.0
+    _, xy = _drive(cfg, sw, v=v, steps=3000)
+    delta = math.radians(sw / cfg.steering_ratio)
+    beta = math.atan(cfg.cg_to_rear_m / cfg.wheelbase_m * math.tan(delta))
+    radius = ((cfg.wheelbase_m + cfg.understeer_gradient * v * v)
+              / (math.cos(beta) * math.tan(delta)))
+    assert _fitted_radius(xy[1000:]) == pytest.approx(radius, rel=2e-3)
+    kinematic = cfg.wheelbase_m / (math.cos(beta) * math.tan(delta))
+    assert radius > kinematic * (1.0 + 0.5 * cfg.understeer_gradient * v * v / cfg.wheelbase_m)
+
+
+def test_yaw_rate_is_a_first_order_lag_of_the_steady_one() -> None:
+    # an actuator that follows at once, constant speed: after yaw_lag_s the yaw rate has
+    # covered 1 - 1/e of the way to its steady value
+    cfg = SimConfig.from_mapping({"drag_coeff": 0.0, "rolling_decel": 0.0,
+                                  "actuator_rate_deg_s": 1e6, "actuator_tau_s": 1e-9})
+    v, sw = 8.0, 45.0
+    car, _ = _drive(cfg, sw, v=v, steps=round(cfg.yaw_lag_s / cfg.dt_s))
+    delta = math.radians(sw / cfg.steering_ratio)
+    beta = math.atan(cfg.cg_to_rear_m / cfg.wheelbase_m * math.tan(delta))
+    steady = v * math.cos(beta) * math.tan(delta) / (cfg.wheelbase_m
+                                                    + cfg.understeer_gradient * v * v)
+    assert car.yaw_rate[0] == pytest.approx(steady * (1.0 - math.exp(-1.0)), rel=1e-9)
 
 
 def test_actuator_is_a_first_order_lag() -> None:
@@ -191,9 +226,11 @@ def test_path_integration_follows_the_circle() -> None:
 
 
 def test_front_axle_curvature_matches_the_simulated_vehicle() -> None:
-    # the predictors' curvature of a steering angle is the one the front axle really drives
+    # the predictors' curvature of a steering angle is the one the front axle of the kinematic
+    # bicycle drives (the vehicle's understeer and yaw lag are not in the predictors' model)
     cfg = SimConfig.from_mapping({"drag_coeff": 0.0, "rolling_decel": 0.0,
-                                  "actuator_rate_deg_s": 1e6})
+                                  "actuator_rate_deg_s": 1e6, "understeer_gradient": 0.0,
+                                  "yaw_lag_s": 0.0})
     car = VehicleBatch(cfg, 1, np.zeros(1), np.zeros(1), np.zeros(1), np.full(1, 5.0))
     pts = []
     for i in range(3000):
@@ -316,33 +353,29 @@ def test_guided_operator_keeps_compensatory_steering_where_the_road_curves(route
 
 
 def test_context_shapes_a_turn_the_commands_began_and_never_starts_one() -> None:
-    cfg = SimConfig(context_weight=0.5, context_commit=3.0, context_straight=0.6)
-    k_road = np.array([[0.1, 0.1, 0.1, 0.0, np.nan]])  # a left curve, then straight, then unseen
-    # commands a sixth of the way into the turn: agreement 3 * 1/6 = 0.5, pulled by 0.25
-    shaped = shape_by_context(np.full((1, 5), 0.1 / 6), k_road, cfg)
-    np.testing.assert_allclose(shaped[0, :3], 0.1 / 6 + 0.25 * (0.1 - 0.1 / 6))
-    # on the straight: pulled towards 0 by weight x context_straight; beyond the LiDAR: as sent
-    np.testing.assert_allclose(shaped[0, 3:], [0.1 / 6 * (1 - 0.3), 0.1 / 6])
-    # past a third of the turn the pull is the full weight: an oversteer is halved towards it
-    np.testing.assert_allclose(shape_by_context(np.full((1, 5), 0.3), k_road, cfg)[0, :3], 0.2)
-    # straight commands before the curve, or commands against it: the context adds nothing
-    assert np.all(shape_by_context(np.zeros((1, 5)), k_road, cfg)[0, :3] == 0.0)
-    np.testing.assert_allclose(shape_by_context(np.full((1, 5), -0.05), k_road, cfg)[0, :3],
-                               -0.05)
-    # context_weight 0: the commands' path unchanged
-    k = np.full((1, 5), 0.07)
-    assert shape_by_context(k, k_road, SimConfig(context_weight=0.0)) is k
+    cfg = SimConfig(context_curve_s=1.0, context_straight_s=2.0)
+    taus = np.array([0.0, 1.0, 1.0, 2.0, 1.0])
+    k_road = np.array([[0.1, 0.1, 0.0, 0.0, np.nan]])  # a left curve, straight, then unseen
+    k = np.full((1, 5), 0.04)
+    shaped = shape_by_context(k, k_road, taus, cfg)[0]
+    # in the curve: towards the road's by (tau / T)^2 / (1 + (tau / T)^2): 0 at 0 s, 1/2 at 1 s
+    assert shaped[0] == 0.04
+    assert shaped[1] == pytest.approx(0.04 + 0.5 * (0.1 - 0.04))
+    # on the straight, towards 0: 1/5 at 1 s and 1/2 at 2 s with T = 2 s; unseen: as sent
+    np.testing.assert_allclose(shaped[2:], [0.04 * 0.8, 0.04 * 0.5, 0.04])
+    # straight commands before the curve, commands against it, or commands of a radius over
+    # 500 m: the context starts no turn
+    for commands in (0.0, -0.05, 1 / 600):
+        out = shape_by_context(np.full((1, 5), commands), k_road, taus, cfg)[0, :2]
+        np.testing.assert_array_equal(out, [commands, commands])
     # mirrored (a right curve): the same, with the signs turned
-    np.testing.assert_allclose(shape_by_context(np.full((1, 5), -0.1 / 6), -k_road, cfg),
-                               -shaped)
-    np.testing.assert_allclose(shape_by_context(np.full((1, 5), 0.05), -k_road, cfg)[0, :3], 0.05)
+    np.testing.assert_allclose(shape_by_context(-k, -k_road, taus, cfg)[0], -shaped)
+    # no context at all (both horizons 0): the commands' path
+    off = SimConfig(context_curve_s=0.0, context_straight_s=0.0)
+    np.testing.assert_array_equal(shape_by_context(k, k_road, taus, off), k)
     # a gentle curve (1/400 m) is a curve, not a straight: straight commands stay straight
-    assert np.all(shape_by_context(np.zeros((1, 3)), np.full((1, 3), 1 / 400), cfg) == 0.0)
-
-
-def test_context_weights_above_one_are_refused() -> None:
-    with pytest.raises(UsageError, match=r"'simulator\.context_weight': expected a number in"):
-        SimConfig.from_mapping({"context_weight": 1.5}, "x.toml")
+    assert np.all(shape_by_context(np.zeros((1, 3)), np.full((1, 3), 1 / 400), taus[:3],
+                                   cfg) == 0.0)
 
 
 def _operator(cfg: SimConfig, route: Route,
@@ -403,7 +436,8 @@ def test_time_to_line_crossing_with_the_wheel_held_is_the_closed_form(route: Rou
     wheel = 15.0  # 1 deg at the road wheels
     tan_d = math.tan(math.radians(wheel / cfg.steering_ratio))
     beta = math.atan(cfg.cg_to_rear_m / cfg.wheelbase_m * tan_d)
-    radius = cfg.wheelbase_m / (math.cos(beta) * tan_d)  # about 160 m
+    # about 170 m: the understeer of 10 m/s widens the kinematic 160 m
+    radius = (cfg.wheelbase_m + cfg.understeer_gradient * 100.0) / (math.cos(beta) * tan_d)
     # the centre of gravity starts at beta off the road's heading, on a circle of that radius:
     # its offset is R (cos(beta) - cos(beta + d / R)); the body leaves the 7 m road at 2.6 m
     edge = 0.5 * route.width_m - cfg.half_width_m
@@ -435,7 +469,11 @@ def test_held_course_is_the_course_the_vehicle_drives() -> None:
     pose = {"x": np.zeros(1), "y": np.zeros(1), "psi": np.zeros(1), "v": np.full(1, 10.0)}
     for wheel in (30.0, 90.0):
         car = VehicleBatch(cfg, 1, np.zeros(1), np.zeros(1), np.zeros(1), np.full(1, 10.0))
-        car.sw[:] = wheel  # the actuator already there
+        car.sw[:] = wheel  # the actuator already there, and the yaw rate steady
+        tan_d = math.tan(math.radians(wheel / cfg.steering_ratio))
+        beta = math.atan(cfg.cg_to_rear_m / cfg.wheelbase_m * tan_d)
+        car.yaw_rate[:] = 10.0 * math.cos(beta) * tan_d / (cfg.wheelbase_m
+                                                           + cfg.understeer_gradient * 100.0)
         for _ in range(125):  # 1.25 s
             car.step(np.full(1, wheel), np.zeros(1), np.zeros(1), np.ones(1, bool))
         # a straight road along x through the origin (s = 50 m there), its edge exactly where

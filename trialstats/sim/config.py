@@ -54,6 +54,11 @@ class SimConfig:
     drag_coeff: float = 4.0e-4  # aerodynamic drag per unit mass (1/m): a = -c v^2
     rolling_decel: float = 0.15  # rolling resistance (m/s^2)
     friction_acc: float = 8.5  # the tyres' limit of lateral acceleration (m/s^2, mu = 0.87)
+    # the yaw response: the yaw rate follows v cos(beta) tan(delta) / (L + K v^2) (K: the
+    # understeer gradient, rad of road-wheel angle per m/s^2 of lateral acceleration) with a
+    # first-order lag (0: the kinematic bicycle)
+    understeer_gradient: float = 0.003
+    yaw_lag_s: float = 0.12
     roll_gain_deg: float = 0.6  # steady body roll per m/s^2 of lateral acceleration
     roll_freq_hz: float = 1.0  # natural frequency of the body roll
     roll_damping: float = 0.3  # damping ratio of the body roll
@@ -117,9 +122,8 @@ class SimConfig:
     # most the tick; 0: the exact state of the video frame)
     trend_s: float = 0.3  # PTGC: commands' trend measured over this window ...
     trend_hold_s: float = 0.1  # ... and extrapolated for this long
-    context_weight: float = 0.6  # PTGC: pull of the road's curvature on the commands' ...
-    context_commit: float = 3.0  # ... in full once the commands ask 1/c of the road's curve
-    context_straight: float = 0.6  # ... and its agreement on straights
+    context_curve_s: float = 0.89
+    context_straight_s: float = 1.11
     lidar_window_m: float = 32.0  # the LiDAR's square window around the vehicle (side, m):
     # the road known to the context (shaping and the drivable-area bound) lies within it
     road_margin_m: float = 1.0  # predicted path kept this far inside the road edges
@@ -127,8 +131,8 @@ class SimConfig:
     # benchmarks/sim_lane_prior.py): a path point tau ahead keeps 1 / (1 + (tau / T)^2) of the
     # path start's offset from the centreline, T = prior_offset_s, and of the offset the
     # commands' path adds to it, T = prior_drift_s (0: all of it)
-    prior_offset_s: float = 3.01
-    prior_drift_s: float = 1.18
+    prior_offset_s: float = 3.34
+    prior_drift_s: float = 1.15
     intention_deg: float = 15.0  # ePTGC: AOI bearing beyond which a turn is classified
     intention_sd_max: float = 0.06  # ... AOI sd x above which the last class is kept
     tp_offset_m: float = 3.5  # ePTGC: the path passes a tangent point this far out (half road)
@@ -176,8 +180,7 @@ class SimConfig:
             if getattr(self, key) <= 0:
                 raise UsageError(f"{where}: key 'simulator.{key}': expected a number > 0")
         # context weights above 1 would turn the path past the road's curvature
-        for key, upper in (("uplink_share", 1.0), ("loss", 0.9), ("context_weight", 1.0),
-                           ("context_straight", 1.0), ("state_period_s", 0.1)):
+        for key, upper in (("uplink_share", 1.0), ("loss", 0.9), ("state_period_s", 0.1)):
             if not 0 <= getattr(self, key) <= upper:
                 raise UsageError(f"{where}: key 'simulator.{key}': expected a number in "
                                  f"[0, {upper:g}]")

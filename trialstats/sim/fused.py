@@ -65,6 +65,9 @@ class TickParams(NamedTuple):
     brake_max: float
     drag: float
     rolling: float
+    understeer: float
+    yaw_lag: float
+    lagged: bool
     friction: float
     roll_w: float
     roll_z: float
@@ -91,7 +94,8 @@ def params(batch: _Batch) -> TickParams:
         last_segment=batch.tracker.m - 2, k_max=max_curvature(cfg), wheelbase=cfg.wheelbase_m,
         sw_limit=car._sw_limit, lag=car._lag, rate=car._rate, lr_over_l=car._lr_over_l,
         accel_max=cfg.accel_max, brake_max=cfg.brake_max, drag=cfg.drag_coeff,
-        rolling=cfg.rolling_decel, friction=cfg.friction_acc, roll_w=car._w,
+        rolling=cfg.rolling_decel, understeer=cfg.understeer_gradient, yaw_lag=car._yaw_lag,
+        lagged=cfg.yaw_lag_s > 0, friction=cfg.friction_acc, roll_w=car._w,
         roll_z=cfg.roll_damping, roll_gain=cfg.roll_gain_deg, rollover=cfg.rollover_roll_deg)
 
 

@@ -48,7 +48,7 @@ import numpy as np
 from trialstats.sim import kernels
 from trialstats.sim.config import SimConfig
 from trialstats.sim.gaze import LEFT, RIGHT, screen_to_ground
-from trialstats.sim.prior import STRAIGHT_KAPPA, offset_kept
+from trialstats.sim.prior import STRAIGHT_KAPPA, context_taken, offset_kept
 from trialstats.sim.road import RoadTable
 
 if TYPE_CHECKING:
@@ -155,30 +155,35 @@ def ptgc_curvature(steer_hist: np.ndarray, cfg: SimConfig, taus: np.ndarray) -> 
     return np.clip(kappa, -max_curvature(cfg), max_curvature(cfg))
 
 
-def shape_by_context(k_commands: np.ndarray, k_road: np.ndarray, cfg: SimConfig) -> np.ndarray:
+def shape_by_context(k_commands: np.ndarray, k_road: np.ndarray, taus: np.ndarray,
+                     cfg: SimConfig) -> np.ndarray:
     """PTGC's context: the commands' curvature pulled towards the road's where they agree (n, M).
 
     ``k_road`` is the centreline's curvature where each predicted point will be (the LiDAR
-    view, within its window ``lidar_window_m``; NaN beyond it). The predictor, like one trained
-    on drives
-    that stay on the road, expects the path to follow the road the commands head into: at
-    each point the commands' curvature moves towards the road's by ``context_weight`` times
-    their agreement, ``clip(context_commit * k_commands / k_road, 0, 1)``. So the context
-    shapes a turn the commands have begun (its start, its exit, its radius) but never starts
-    one: with straight commands before a curve, or commands turning against it, the path is
-    the commands'. Where the road is straight (|k_road| below 1/500 m) the context agrees with
-    any command and pulls the path towards straight.
+    view, within its window ``lidar_window_m``; NaN beyond it), ``taus`` (M,) the points'
+    horizons. The predictor, like one fitted to zero-delay drives that stay on the road
+    (``benchmarks/sim_context.py``), trusts the commands for the next few tenths of a second
+    and the road ever more after: a point ``tau`` ahead moves from the commands' curvature
+    towards the road's by :func:`~trialstats.sim.prior.context_taken` (``context_curve_s``)
+    in a curve the commands are turning into (commands of a radius under 500 m, the road's
+    way), and towards straight by ``context_straight_s``'s share where the road is straight.
+    So the context shapes a turn the commands have begun (its radius, its exit) but never
+    starts one: with straight commands before a curve, or commands turning against it, the
+    path is the commands'.
+
+    >>> cfg = SimConfig(context_curve_s=1.0)
+    >>> k = shape_by_context(np.full((1, 3), 0.05), np.full((1, 3), 0.1),
+    ...                      np.array([0.0, 1.0, 3.0]), cfg)
+    >>> [round(float(v), 3) for v in k[0]]
+    [0.05, 0.075, 0.095]
     """
-    w = cfg.context_weight
-    if w == 0:
-        return k_commands
-    straight = np.abs(k_road) < STRAIGHT_KAPPA
-    with np.errstate(divide="ignore", invalid="ignore"):
-        agree = np.clip(cfg.context_commit * k_commands / k_road, 0.0, 1.0)
-    agree = np.where(straight, cfg.context_straight, agree)
-    agree = np.where(np.isnan(k_road), 0.0, agree)
-    k_target = np.where(straight, 0.0, np.nan_to_num(k_road))
-    return k_commands + w * agree * (k_target - k_commands)
+    straight = np.abs(k_road) < STRAIGHT_KAPPA  # NaN (beyond the window): neither
+    turning = ((np.abs(k_road) >= STRAIGHT_KAPPA) & (k_commands * k_road > 0)
+               & (np.abs(k_commands) >= STRAIGHT_KAPPA))
+    w_curve = context_taken(taus, cfg.context_curve_s)[None, :]
+    w_straight = context_taken(taus, cfg.context_straight_s)[None, :]
+    return np.where(turning, k_commands + w_curve * (np.nan_to_num(k_road) - k_commands),
+                    np.where(straight, (1.0 - w_straight) * k_commands, k_commands))
 
 
 def eptgc_curvature(aoi: np.ndarray, intent: np.ndarray, k_commands: np.ndarray,

@@ -258,7 +258,8 @@ def vehicle_actuate(sw_cmd, sw, sw_limit, lag, rate, ratio, sw_new, delta):
 @_jit
 def vehicle_integrate(x, y, psi, v, sw, ay, roll, roll_rate, yaw_rate, rolled, sw_new, tan_d,
                       beta, throttle, brake, active, accel_max, brake_max, drag, rolling, dt,
-                      wheelbase, friction, w, z, roll_gain, rollover):
+                      wheelbase, understeer, yaw_lag, lagged, friction, w, z, roll_gain,
+                      rollover):
     """VehicleBatch.step, part 2 (after numpy's tan and arctan): the state, in place."""
     ww = w * w
     zw2 = 2.0 * z * w
@@ -268,7 +269,9 @@ def vehicle_integrate(x, y, psi, v, sw, ay, roll, roll_rate, yaw_rate, rolled, s
                - rolling * (1.0 if vr > 0 else 0.0))
         v_new = _maximum(vr + acc * dt, 0.0)
         b = beta[r]
-        yr = vr * math.cos(b) * tan_d[r] / wheelbase
+        yr = vr * math.cos(b) * tan_d[r] / (wheelbase + understeer * vr * vr)
+        if lagged:
+            yr = yaw_rate[r] + (yr - yaw_rate[r]) * yaw_lag
         cap = friction / _maximum(vr, 0.1)
         yr = _clip(yr, -cap, cap)
         a_y = vr * yr
@@ -730,8 +733,9 @@ def _vehicle_step(t, p, loops, car, trk, up, u_due, guided, active, s_car, road)
     np_unary(loops[ARCTAN], arg, beta)
     vehicle_integrate(x, y, psi, v, sw, ay, roll, roll_rate, yaw_rate, rolled, sw_new, tan_d,
                       beta, u_scur[p.f_throttle], u_scur[p.f_brake], active, p.accel_max,
-                      p.brake_max, p.drag, p.rolling, p.dt, p.wheelbase, p.friction, p.roll_w,
-                      p.roll_z, p.roll_gain, p.rollover)
+                      p.brake_max, p.drag, p.rolling, p.dt, p.wheelbase, p.understeer,
+                      p.yaw_lag, p.lagged, p.friction, p.roll_w, p.roll_z, p.roll_gain,
+                      p.rollover)
     return u_due
 
 

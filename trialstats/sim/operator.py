@@ -80,9 +80,10 @@ def stays_on_road(road: RoadTable, cfg: SimConfig, pose: dict[str, np.ndarray], 
     the road for ``horizon`` seconds (a time to line crossing longer than the horizon, Godthelp
     1984). Returns (stays, arc length reached, speed reached).
 
-    The course is the vehicle model's (:class:`~trialstats.sim.vehicle.VehicleBatch`): the
-    centre of gravity moves at the slip angle beta off the heading, on a circle of curvature
-    cos(beta) tan(delta) / L; a braking vehicle stops and stays.
+    The course is the vehicle model's (:class:`~trialstats.sim.vehicle.VehicleBatch`) once its
+    yaw rate has settled: the centre of gravity moves at the slip angle beta off the heading,
+    on a circle of curvature cos(beta) tan(delta) / (L + K v^2) (K the understeer gradient);
+    a braking vehicle stops and stays.
     """
     tau = np.linspace(0.0, 1.0, 16)[None, :] * horizon[:, None]
     v, acc = pose["v"][:, None], acc[:, None]
@@ -91,7 +92,7 @@ def stays_on_road(road: RoadTable, cfg: SimConfig, pose: dict[str, np.ndarray], 
     dist = v * t + 0.5 * acc * t * t
     tan_d = np.tan(np.radians(wheel / cfg.steering_ratio))[:, None]
     beta = np.arctan(cfg.cg_to_rear_m / cfg.wheelbase_m * tan_d)
-    kappa = np.cos(beta) * tan_d / cfg.wheelbase_m
+    kappa = np.cos(beta) * tan_d / (cfg.wheelbase_m + cfg.understeer_gradient * v * v)
     # points of the arc: the chord 2 sin(a) / kappa = d sin(a) / a, at the course + a
     a = 0.5 * kappa * dist
     chord = dist * np.sinc(a / np.pi)
@@ -179,7 +180,7 @@ class OperatorBatch:
         road at ``s_ahead`` (where the vehicle will be when the command takes effect: the seen
         arc length plus the perceived delay's travel) curves, the prior does not act and the
         operator keeps it all. With the delay the operator perceives: about 0.97 kept at
-        200 ms, 0.58 at 1 s.
+        200 ms, 0.57 at 1 s.
         """
         kept = drift_kept(self.p["perceived_delay"], self.cfg.prior_drift_s)
         straight = np.abs(self.road.curvature(s_ahead)) < STRAIGHT_KAPPA

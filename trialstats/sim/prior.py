@@ -8,7 +8,9 @@ drive reaches ``tau`` later is about :func:`offset_kept` times the offset it has
 measures both on the simulator's zero-delay DC trials and fits their horizons
 (``prior_offset_s``, ``prior_drift_s``); the guidance applies them
 (``trialstats.sim.runner._bound_visible``), and the supervising operator's relaxation uses the
-second (:meth:`trialstats.sim.operator.OperatorBatch.supervise`).
+second (:meth:`trialstats.sim.operator.OperatorBatch.supervise`). The context's pull on
+the path's curvature, :func:`context_taken`, is measured the same way
+(``benchmarks/sim_context.py``) and applied by :func:`trialstats.sim.guidance.shape_by_context`.
 """
 
 from __future__ import annotations
@@ -49,6 +51,23 @@ def drift_kept(taus: np.ndarray, trust_s: float) -> np.ndarray:
     [1.0, 0.8, 0.5, 0.2]
     """
     return _fused(taus, trust_s)
+
+
+def context_taken(taus: np.ndarray, trust_s: float) -> np.ndarray:
+    """The context's share of the path's curvature ``tau`` ahead: ``(tau / T)^2 / (1 + (tau /
+    T)^2)``, ``T = trust_s`` (0: none).
+
+    The least-squares weight of the road's curvature (or of straight, on a straight) against
+    the commands' in the curvature a zero-delay drive has ``tau`` later
+    (``benchmarks/sim_context.py``): the commands foretell the next few tenths of a second,
+    the road what the driver will be steering a second or two on. The same fusion as
+    :func:`drift_kept`, from the road's side.
+
+    >>> [round(float(v), 3) for v in context_taken(np.array([0.0, 0.5, 1.0, 2.0]), 1.0)]
+    [0.0, 0.2, 0.5, 0.8]
+    """
+    return 1.0 - _fused(taus, trust_s) if trust_s > 0 else np.zeros_like(
+        np.asarray(taus), dtype=float)
 
 
 def _fused(taus: np.ndarray, horizon_s: float) -> np.ndarray:

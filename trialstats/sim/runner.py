@@ -414,8 +414,7 @@ class _Batch:
         cx, cy = road.point(s_ahead)
         visible = in_window(cx, cy, x0, y0, psi0, cfg.lidar_window_m)
         k_road = np.where(visible, road.curvature(s_ahead), np.nan)
-        if cfg.context_weight:
-            k_pt = shape_by_context(k_pt, k_road, cfg)
+        k_pt = shape_by_context(k_pt, k_road, taus, cfg)
         fits = road_turns_as_intended(intent, k_road)
         k_ep = eptgc_curvature(aoi, intent, k_pt, cfg, on_road, k_road, fits)
         kappa = np.where(eptgc[:, None], k_ep, k_pt)

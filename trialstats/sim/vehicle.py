@@ -1,9 +1,13 @@
-"""The vehicle: a kinematic bicycle with a lagged steering actuator, vectorized over trials.
+"""The vehicle: a bicycle model with a lagged steering actuator, vectorized over trials.
 
 State per trial: position of the centre of gravity ``x, y`` (m), heading ``psi`` (rad), speed
 ``v`` (m/s), the steering-wheel angle that reached the actuator ``sw`` (deg) and the body roll
-(deg). The tyres limit the lateral acceleration to ``friction_acc`` (beyond it the vehicle slides
-wide of the kinematic path); the body rolls as a damped second-order system driven by the lateral
+(deg). The centre of gravity moves at the kinematic slip angle off the heading; the yaw rate
+follows the bicycle's steady yaw rate with understeer, ``v cos(beta) tan(delta) / (L + K v^2)``
+(``understeer_gradient`` K; Gillespie 1992), through a first-order lag (``yaw_lag_s``: the yaw
+response of a car's tyres and inertia; 0 gives the kinematic bicycle). The tyres limit the
+lateral acceleration to ``friction_acc`` (beyond it the vehicle slides wide of the path); the
+body rolls as a damped second-order system driven by the lateral
 acceleration, so a quick steering reversal near the roll resonance overshoots (the fishhook
 manoeuvre of rollover tests), and a roll beyond ``rollover_roll_deg`` is a rollover. One call
 of :meth:`VehicleBatch.step` advances every trial by ``dt`` (with numba, as two compiled loops
@@ -48,6 +52,9 @@ class VehicleBatch:
         self._rate = cfg.actuator_rate_deg_s * cfg.dt_s
         self._lag = 1.0 - math.exp(-cfg.dt_s / cfg.actuator_tau_s)
         self._w = 2.0 * math.pi * cfg.roll_freq_hz
+        # the share of the gap to the steady yaw rate closed per step (an exact first-order
+        # lag, as the actuator's); 1 without a lag
+        self._yaw_lag = 1.0 - math.exp(-cfg.dt_s / cfg.yaw_lag_s) if cfg.yaw_lag_s > 0 else 1.0
 
     #: the per-trial state arrays (what :meth:`take` keeps)
     STATE = ("x", "y", "psi", "v", "sw", "ay", "roll", "roll_rate", "yaw_rate", "rolled")
@@ -88,8 +95,9 @@ class VehicleBatch:
                                   beta, kernels.rows(throttle, n), kernels.rows(brake, n),
                                   kernels.rows(active, n, bool), cfg.accel_max,
                                   cfg.brake_max, cfg.drag_coeff, cfg.rolling_decel, cfg.dt_s,
-                                  cfg.wheelbase_m, cfg.friction_acc, self._w, cfg.roll_damping,
-                                  cfg.roll_gain_deg, cfg.rollover_roll_deg)
+                                  cfg.wheelbase_m, cfg.understeer_gradient, self._yaw_lag,
+                                  cfg.yaw_lag_s > 0, cfg.friction_acc, self._w,
+                                  cfg.roll_damping, cfg.roll_gain_deg, cfg.rollover_roll_deg)
 
     def _step_numpy(self, sw_cmd: np.ndarray, throttle: np.ndarray, brake: np.ndarray,
                     active: np.ndarray) -> None:
@@ -107,7 +115,10 @@ class VehicleBatch:
         # kinematic bicycle about the centre of gravity (slip angle beta)
         tan_d = np.tan(delta)
         beta = np.arctan(self._lr_over_l * tan_d)
-        yaw_rate = v * np.cos(beta) * tan_d / cfg.wheelbase_m
+        # the steady yaw rate of the bicycle with understeer, reached with the yaw lag
+        steady = v * np.cos(beta) * tan_d / (cfg.wheelbase_m + cfg.understeer_gradient * v * v)
+        yaw_rate = (steady if cfg.yaw_lag_s <= 0
+                    else self.yaw_rate + (steady - self.yaw_rate) * self._yaw_lag)
         # the tyres' limit: no more lateral acceleration than friction gives (the car slides)
         cap = cfg.friction_acc / np.maximum(v, 0.1)
         yaw_rate = np.clip(yaw_rate, -cap, cap)
