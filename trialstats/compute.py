@@ -436,6 +436,12 @@ class _client:
 
             import dask.config
 
+            from trialstats._scratch import scratch_folder
+
+            # the workers keep their files in the scratch folder (dask's default: $TMPDIR):
+            # one that cannot be used is a usage error here, not a worker failing to start
+            scratch_folder()
+
             logging.getLogger("distributed").setLevel(logging.ERROR)
             # the workers are spawned with this configuration (the nanny hands it over)
             with dask.config.set(LOCAL_CLUSTER_CONFIG):

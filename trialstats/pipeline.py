@@ -154,9 +154,14 @@ def analyze(input_path: str | Path, protocol: str | Path | None = None,
     processes of this machine (default: the protocol's local workers, else every core) while
     the statistics run. The outputs do not depend on either.
     """
+    from trialstats._scratch import scratch_folder
+
     source = resolve_input(input_path, protocol)
     out = Path(out)
     check_out(out, source)
+    # the figures' PNGs are made in the scratch folder: a TMPDIR that cannot be used is a
+    # usage error now, before any work (not after the statistics, from a figure worker)
+    scratch_folder()
     proto = load_protocol(source.protocol_path)
     # the modules' objects are kept out of garbage collection from where they are imported
     # on (settle): in this process and in the forked workers (trialstats._pool)

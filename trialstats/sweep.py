@@ -23,6 +23,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from trialstats._scratch import scratch, scratch_folder
 from trialstats.compute import Compute
 from trialstats.errors import InputError, UsageError
 from trialstats.protocol import Protocol
@@ -131,18 +132,29 @@ def _study(context: tuple[Protocol, int, int, Path | None],
     proto = protocol_with(base, overrides)
     head: dict[str, Any] = {"study": index, **overrides, "seed": seed,
                             "participants": participants, "repetitions": repetitions}
-    with tempfile.TemporaryDirectory(prefix="trialstats-study-") as tmp:
-        folder = Path(tmp) / "logs"
-        # one process per study: the studies are the parallel tasks
-        try:
-            table, res = simulate_study(proto, seed, folder, participants, repetitions, jobs=1)
-            error = ""
-        except InputError as exc:  # the data cannot support the analysis: say so in the row
-            from trialstats.table import metrics_table
+    # the study's logs live in the scratch folder ($TMPDIR) while it is analysed: the machine
+    # failing it (full, unwritable) is a one-line usage error naming it, not a traceback
+    what = "a sweep study's temporary logs folder"
+    with scratch(what) as where:
+        holder = tempfile.TemporaryDirectory(prefix="trialstats-study-", dir=where)
+    try:
+        folder = Path(holder.name) / "logs"
+        with scratch(what):
+            # one process per study: the studies are the parallel tasks
+            try:
+                table, res = simulate_study(proto, seed, folder, participants, repetitions,
+                                            jobs=1)
+                error = ""
+            except InputError as exc:  # the data cannot support the analysis: say so
+                from trialstats.table import metrics_table
 
-            table, res, error = metrics_table(folder, protocol=proto, jobs=1), None, str(exc)
-        if logs_root is not None:
+                table, res = metrics_table(folder, protocol=proto, jobs=1), None
+                error = str(exc)
+        if logs_root is not None:  # (the output folder: not the scratch folder's fault)
             shutil.copytree(folder, logs_root / f"study_{index:05d}")
+    finally:
+        with scratch(what):
+            holder.cleanup()
     return {**head, **summary_row(table, res, proto), "error": error}
 
 
@@ -159,6 +171,7 @@ def run_sweep(protocol: Protocol, grid: Mapping[str, Sequence[float]], seeds: Se
     from trialstats.compute import map_ordered
     from trialstats.sim.config import SimConfig
 
+    scratch_folder()  # an unusable TMPDIR is a usage error before any study runs
     keys = list(grid)
     combos = [dict(zip(keys, values, strict=True))
               for values in itertools.product(*(grid[k] for k in keys))]

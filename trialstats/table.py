@@ -10,6 +10,7 @@ cannot be analyzed, an orphan sidecar or gaze file and a file of unknown kind ea
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 from collections.abc import Callable, Iterator, Sequence
@@ -301,9 +302,6 @@ def write_metrics(logs_dir: str | Path, protocol: Protocol, out: str | Path,
     Second pass: the spooled rows are completed and written in blocks of ``WRITE_BLOCK``
     rows. Returns the counts ``files``, ``valid``, ``errors``.
     """
-    import pickle
-    import tempfile
-
     from trialstats._atomic import atomic_file
 
     logs_dir, out = Path(logs_dir), Path(out)
@@ -313,7 +311,7 @@ def write_metrics(logs_dir: str | Path, protocol: Protocol, out: str | Path,
     keys = [design.subject, *design.factor_names, design.repetition]
     stats = _ColumnStats(keys, tail_columns(protocol))
     n = 0
-    with tempfile.TemporaryFile(prefix="trialstats-rows-") as spool, _Ledger() as ledger:
+    with _Spool() as spool, _Ledger() as ledger:
         for chunk in _row_chunks(logs_dir, protocol, _compute_of(protocol, compute, jobs),
                                  show_progress):
             for row in chunk:
@@ -325,15 +323,14 @@ def write_metrics(logs_dir: str | Path, protocol: Protocol, out: str | Path,
                     if part is not None:
                         ledger.add_part(i, row.get(design.subject), n, part)
                 n += 1
-            pickle.dump(chunk, spool, protocol=pickle.HIGHEST_PROTOCOL)
+            spool.add(chunk)
         updates = _duplicate_updates(ledger.duplicates(), keys)
         alphas = {it.spec.name: ledger.alphas(i) for i, it in enumerate(second)}
-        spool.seek(0)
         counts = {"files": n, "valid": 0, "errors": 0}
         with atomic_file(out) as tmp:
             writer = _TableWriter(tmp, out.suffix.lower() == ".parquet")
             index = 0
-            for block in _blocks(spool):
+            for block in spool.blocks():
                 for row in block:
                     # in metrics_table's order: the duplicate marks, then the second pass
                     row.update(updates.get(index, {}))
@@ -348,6 +345,65 @@ def write_metrics(logs_dir: str | Path, protocol: Protocol, out: str | Path,
     return counts
 
 
+class _Spool:
+    """The rows of :func:`write_metrics`' first pass, pickled chunk by chunk to a temporary
+    file in the scratch folder (``$TMPDIR``), read back in blocks of ``WRITE_BLOCK`` rows.
+
+    The machine failing the file (disk full, no writable folder) is a one-line usage error
+    (:mod:`trialstats._scratch`), not a traceback; the output is not written then."""
+
+    WHAT = "the temporary file of metrics rows"
+
+    def __init__(self) -> None:
+        import tempfile
+
+        from trialstats._scratch import scratch
+
+        with scratch(self.WHAT) as folder:
+            self.folder = folder
+            self.file = tempfile.TemporaryFile(prefix="trialstats-rows-", dir=folder)
+
+    def __enter__(self) -> _Spool:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        from trialstats._scratch import scratch_error
+
+        try:
+            self.file.close()
+        except OSError as err:  # the buffer's last bytes could not be written
+            if exc[0] is None:
+                raise scratch_error(self.WHAT, err, self.folder) from None
+
+    def add(self, chunk: list[dict[str, Any]]) -> None:
+        import pickle
+
+        from trialstats._scratch import scratch_error
+
+        try:
+            pickle.dump(chunk, self.file, protocol=pickle.HIGHEST_PROTOCOL)
+        except OSError as err:
+            raise scratch_error(self.WHAT, err, self.folder) from None
+
+    def blocks(self) -> Iterator[list[dict[str, Any]]]:
+        """The spooled rows again, from the first, in blocks of ``WRITE_BLOCK``."""
+        from trialstats._scratch import scratch_error
+
+        try:
+            self.file.seek(0)  # (writes what is still buffered: a full disk says so here)
+        except OSError as err:
+            raise scratch_error(self.WHAT, err, self.folder) from None
+        chunks = _chunks_of(self.file)
+        while True:
+            try:
+                block = next(chunks)
+            except StopIteration:
+                return
+            except OSError as err:
+                raise scratch_error(self.WHAT, err, self.folder) from None
+            yield block
+
+
 class _Ledger:
     """What :func:`write_metrics` must know about every row before it writes the first, on
     disk (a temporary SQLite database, whose page cache is bounded) rather than in memory: each
@@ -355,13 +411,38 @@ class _Ledger:
     measures by subject. What comes back is small: the duplicated keys only, and one alpha per
     subject."""
 
+    WHAT = "the temporary SQLite database of trial keys"
+
     def __init__(self) -> None:
         import sqlite3
 
-        # "": a private temporary database on disk, deleted when it is closed
-        self.db = sqlite3.connect("")
-        self.db.execute("CREATE TABLE keys (key TEXT, n INTEGER, file TEXT)")
-        self.db.execute("CREATE TABLE parts (item INTEGER, subject BLOB, n INTEGER, part BLOB)")
+        from trialstats._scratch import scratch
+
+        # "": a private temporary database on disk, deleted when it is closed; SQLite puts
+        # it (and its sort files) in $TMPDIR, which scratch() checked (else SQLite would fall
+        # back to /tmp without a word)
+        with scratch(self.WHAT) as folder:
+            self.folder = folder
+            self.db = sqlite3.connect("")
+            with self._machine_errors():
+                self.db.execute("CREATE TABLE keys (key TEXT, n INTEGER, file TEXT)")
+                self.db.execute("CREATE TABLE parts (item INTEGER, subject BLOB, n INTEGER, "
+                                "part BLOB)")
+
+    @contextlib.contextmanager
+    def _machine_errors(self) -> Iterator[None]:
+        """SQLite failing for the machine (disk full, I/O error, locked, corrupt) -> the
+        one-line usage error of :mod:`trialstats._scratch`; a bug stays a traceback."""
+        import sqlite3
+
+        from trialstats._scratch import is_machine_error, scratch_error
+
+        try:
+            yield
+        except sqlite3.Error as exc:
+            if not is_machine_error(exc):
+                raise
+            raise scratch_error(self.WHAT, exc, self.folder) from None
 
     def __enter__(self) -> _Ledger:
         return self
@@ -372,18 +453,24 @@ class _Ledger:
     def add_key(self, key: tuple[str, ...], n: int, file: str) -> None:
         import json
 
-        self.db.execute("INSERT INTO keys VALUES (?, ?, ?)", (json.dumps(key), n, file))
+        with self._machine_errors():
+            self.db.execute("INSERT INTO keys VALUES (?, ?, ?)", (json.dumps(key), n, file))
 
     def add_part(self, item: int, subject: Any, n: int, part: np.ndarray) -> None:
         import pickle
 
         # a subject is a string or an integer (trialstats.logs.read_sidecar): equal subjects
         # pickle to equal bytes, and 1 and "1" stay apart as they do in a dict
-        self.db.execute("INSERT INTO parts VALUES (?, ?, ?, ?)",
-                        (item, pickle.dumps(subject), n, pickle.dumps(part)))
+        with self._machine_errors():
+            self.db.execute("INSERT INTO parts VALUES (?, ?, ?, ?)",
+                            (item, pickle.dumps(subject), n, pickle.dumps(part)))
 
     def duplicates(self) -> dict[tuple[str, ...], list[tuple[int, str]]]:
         """key -> [(row index, file)] of the keys more than one row has, rows in order."""
+        with self._machine_errors():
+            return self._duplicates()
+
+    def _duplicates(self) -> dict[tuple[str, ...], list[tuple[int, str]]]:
         import json
 
         self.db.execute("CREATE INDEX keys_key ON keys (key)")
@@ -399,6 +486,10 @@ class _Ledger:
         """subject -> alpha of the second-pass measure ``item``, from the subject's parts in
         row order (as :meth:`MeasurePlan.finish_rows` pools them), one subject at a time;
         after :meth:`duplicates`, whose rows (errors now) are left out."""
+        with self._machine_errors():
+            return self._alphas(item)
+
+    def _alphas(self, item: int) -> dict[Any, float]:
         import itertools
         import pickle
 
@@ -412,8 +503,8 @@ class _Ledger:
                 for subject, group in itertools.groupby(rows, key=lambda r: r[0])}
 
 
-def _blocks(spool: Any) -> Iterator[list[dict[str, Any]]]:
-    """The spooled rows again, in blocks of ``WRITE_BLOCK``."""
+def _chunks_of(spool: Any) -> Iterator[list[dict[str, Any]]]:
+    """The rows pickled to ``spool`` (from where it stands), in blocks of ``WRITE_BLOCK``."""
     import pickle
 
     block: list[dict[str, Any]] = []
