@@ -4,7 +4,10 @@ metrics table equals the in-memory one; the protocol's [compute] table is checke
 
 from __future__ import annotations
 
+import os
+import subprocess
 import sys
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -353,3 +356,55 @@ def test_a_baseline_measure_on_dask_is_byte_identical_to_local(tmp_path, cluster
     write_metrics(logs, proto, dask, compute=Compute(cluster, chunk_size=2))
     assert dask.read_bytes() == local.read_bytes()
     assert "steering_entropy" in local.read_text().splitlines()[0]
+
+
+#: threading.active_count() in this process at every fork while _FORKS is armed
+_FORKS: list[int] = []
+_ARMED: list[bool] = []
+os.register_at_fork(before=lambda: _ARMED and _FORKS.append(threading.active_count()))
+
+
+def test_analyze_on_dask_forks_nothing_beside_its_threads_and_writes_the_same_bytes(
+        tmp_path, cluster) -> None:
+    """The in-process cluster's scheduler, workers and client loop are threads of this
+    process, as a dask client's are after 'analyze --scheduler dask': no figure worker may be
+    forked beside them (a lock one holds would stay held in the child). The outputs are those
+    of a plain local run, in a process of its own (figure workers forked there)."""
+    from test_pipeline import make_logs
+
+    from trialstats.pipeline import analyze
+
+    logs = make_logs(tmp_path / "logs")
+    local = tmp_path / "local"
+    proc = subprocess.run([sys.executable, "-m", "trialstats.cli", "analyze", str(logs),
+                           "--out", str(local), "-j", "2"], capture_output=True, text=True,
+                          timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    assert threading.active_count() > 1  # the cluster's threads
+    _FORKS.clear()
+    _ARMED.append(True)
+    try:
+        res = analyze(logs, out=tmp_path / "dask", jobs=2, scheduler=cluster.scheduler.address)
+    finally:
+        _ARMED.clear()
+    assert _FORKS == []  # (a fork with only this thread alive would show as [1, ...])
+    assert len([p for p in res.outputs if p.startswith("figures/")]) >= 6  # drawn by workers
+    names = sorted(p.relative_to(local).as_posix() for p in local.rglob("*") if p.is_file())
+    assert names == sorted(p.relative_to(res.out).as_posix() for p in res.out.rglob("*")
+                           if p.is_file())
+    for name in names:
+        assert (local / name).read_bytes() == (res.out / name).read_bytes(), name
+
+
+def test_workers_are_forked_when_no_other_thread_runs_and_never_beside_one() -> None:
+    from trialstats._pool import worker_context
+
+    code = ("import threading, time\n"
+            "from trialstats._pool import worker_context\n"
+            "first = worker_context().get_start_method()\n"
+            "threading.Thread(target=time.sleep, args=(2,), daemon=True).start()\n"
+            "print(first, worker_context().get_start_method())\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=120, check=True).stdout.split()
+    assert out == ["fork", "forkserver"]
+    assert threading.active_count() == 1 or worker_context().get_start_method() != "fork"

@@ -329,11 +329,12 @@ def _local_pool(func: Callable[[Any, Any], Any], items: list[Any], context: Any,
     import multiprocessing as mp
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
-    from trialstats._pool import stop_pool
+    from trialstats._pool import stop_pool, worker_context
 
     # fork (where there is one) starts workers without importing everything again and hands
-    # them the context without pickling it
-    ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else None
+    # them the context without pickling it; a forkserver instead while other threads run
+    # here (a dask client's, after a run on dask): a fork could copy a lock one of them holds
+    ctx = worker_context()
     counter = (ctx or mp).Value("q", 0)
     with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_local,
                              initargs=(context, counter)) as pool:

@@ -268,18 +268,20 @@ def _draw(job: FigureJob) -> DrawnFigure:
     return job.draw()
 
 
-def _die_with_parent(parent: int) -> None:
+def _die_with_parent(parent: int | None) -> None:
     """A figure worker's initializer: on Linux, be killed when the parent dies.
 
     A worker whose parent is killed outright (SIGKILL, the out-of-memory killer) would wait on
-    its task queue forever; ``PR_SET_PDEATHSIG`` makes the kernel kill it instead."""
+    its task queue forever; ``PR_SET_PDEATHSIG`` makes the kernel kill it instead. ``parent``:
+    the pid of the process that forked the worker, or None when a forkserver did (the worker's
+    parent is then the server, which exits when this process dies)."""
     try:
         import ctypes
 
         ctypes.CDLL(None).prctl(1, signal.SIGKILL)  # 1: PR_SET_PDEATHSIG
     except (OSError, AttributeError):  # not Linux: the queue's pipes end it when they can
         return
-    if os.getppid() != parent:  # the parent died before the request took effect
+    if parent is not None and os.getppid() != parent:  # it died before the request took effect
         os._exit(1)
 
 
@@ -359,17 +361,22 @@ class FigureDrawer:
         if self.workers == 1 or not jobs:
             return
         if self._pool is None:
-            import multiprocessing as mp
             from concurrent.futures import ProcessPoolExecutor
 
+            from trialstats._pool import is_fork, worker_context
+
             # fork: the workers start with matplotlib imported; with fork every worker is
-            # started at the first submit, so threads started later here are not copied
-            ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else None
-            if ctx is not None:
+            # started at the first submit, so threads started later here are not copied. But
+            # never fork while another thread runs (after analyze --scheduler dask, a dask
+            # client's loop and offload threads live on): a lock one of them holds would stay
+            # held in the child, which could hang drawing; worker_context gives a forkserver
+            ctx = worker_context()
+            forked = is_fork(ctx)
+            if forked:
                 warm_up()
             self._pool = ProcessPoolExecutor(self.workers, mp_context=ctx,
                                              initializer=_die_with_parent,
-                                             initargs=(os.getpid(),))
+                                             initargs=(os.getpid() if forked else None,))
         from trialstats._pool import long_lived_heap
 
         # the workers are forked at the first submit: what exists then stays out of their
