@@ -69,6 +69,44 @@ def test_road_lookups_and_projection_are_the_numpy_bits(monkeypatch, shape) -> N
         _equal(*_both(monkeypatch, func))
 
 
+def _open_road() -> RoadTable:
+    from trialstats.protocol import RouteSpec
+
+    spec = RouteSpec(width_m=7.0, start=(0.0, 0.0), segments=({"straight": 100.0},),
+                     closed=False)
+    return RoadTable(Route.from_spec(spec))
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+@pytest.mark.parametrize("road", ["closed", "open"])
+def test_a_non_finite_arc_length_raises_the_same_error_both_ways(monkeypatch, bad,
+                                                                   road) -> None:
+    """No cell of the table fits NaN or +-inf: the kernels clamped it and gave NaN coordinates
+    (or, for an infinite one on an open road, the end's), the numpy code an IndexError (or
+    the end); both now raise the same error, from every look-up that meets one."""
+    table = ROAD if road == "closed" else _open_road()
+    rng = np.random.default_rng(8)
+    x, y, s = _points(rng, (6, 5))
+    s[2, 3] = bad
+    cfg = SimConfig()
+    pose = {"x": x[:, 0], "y": y[:, 0], "psi": np.zeros(6)}
+    x_nan = x.copy()
+    x_nan[2, 3] = np.nan  # a NaN position: the Newton step makes its arc length NaN
+    calls = [lambda: table.frame(s), lambda: table.curvature(s),
+             lambda: table.project(x, y, s), lambda: table.project(x_nan, y, np.ones_like(s))]
+    if road == "closed":  # the road bound (runner), a fused kernel's look-ups
+        calls.append(lambda: _bound_visible(ROAD, x, y, s, pose, cfg, None))
+    for call in calls:
+        for enabled in (True, False):
+            monkeypatch.setattr(kernels, "ENABLED", enabled)
+            with np.errstate(invalid="ignore"), pytest.raises(FloatingPointError) as err:
+                call()
+            assert str(err.value) == kernels.NONFINITE_ARC
+    monkeypatch.setattr(kernels, "ENABLED", True)
+    # beside it, finite values give what they gave (the last cell of an open road's table)
+    _equal(*_both(monkeypatch, lambda: table.frame(np.array([table.length, 1e6, -1e6]))))
+
+
 def test_projection_broadcasts_like_numpy(monkeypatch) -> None:
     rng = np.random.default_rng(4)
     x, y, s = _points(rng, (5, 1))

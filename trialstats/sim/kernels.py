@@ -119,18 +119,29 @@ def _maximum(a, b):
 
 
 # -- the road table -----------------------------------------------------------------------------
+#: what the road table's look-ups raise (as FloatingPointError) for an arc length that is NaN
+#: or infinite, compiled or numpy (RoadTable._index) alike
+NONFINITE_ARC = ("the simulator looked up a non-finite arc length (NaN or infinite) on the "
+                 "road: a simulated trial's state diverged")
+
+
 @_jit
 def _road_cell(s, step, n, closed):
     """RoadTable._index for one arc length: the cell and the fraction within it."""
     u = s / step
+    # NaN or +-inf (u - u is NaN for both, 0 for any finite u: one test): no cell of the table
+    # is right. numpy's look-up raises for it (RoadTable._index, the same error); clamping it
+    # here instead, as before, gave NaN coordinates the numpy code never gives
+    if u - u != 0.0:
+        raise FloatingPointError(NONFINITE_ARC)
     if closed:
         if not 0.0 < u < n - 1:  # (inside the table the modulo is u itself, exactly)
             u = np.mod(u, n - 1)
     else:
         u = _clip(u, 0.0, n - 1 - 1e-9)
-    i = int(u) if u == u else 0
-    # a guard numpy does not need (it raises on such an index): a NaN arc length, or the
-    # modulo of a tiny negative number rounding up to n - 1, stays inside the table
+    i = int(u)
+    # a guard numpy does not need (it raises on such an index): the modulo of a tiny negative
+    # number rounding up to n - 1 stays inside the table
     if i < 0:
         i = 0
     elif i > n - 2:

@@ -47,6 +47,11 @@ class RoadTable:
 
     def _index(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         u = s / self.step
+        # NaN or +-inf has no cell: the compiled look-up raises the same (kernels._road_cell),
+        # not numpy's IndexError for the integer a NaN is cast to (nor, on an open road, the
+        # table's end for an infinite one)
+        if not np.isfinite(u).all():
+            raise FloatingPointError(kernels.NONFINITE_ARC)
         if self.closed:
             u = np.mod(u, self.n - 1)
         else:
