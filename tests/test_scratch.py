@@ -164,3 +164,25 @@ def test_an_unusable_tmpdir_stops_a_sweep_and_a_dask_cluster_before_they_start(
 
     with pytest.raises(UsageError, match=r"TMPDIR=.* does not exist"):
         list(map_ordered(pow, [1, 2], context=2, compute=Compute("dask", 1)))
+
+
+def test_a_figure_png_that_cannot_be_made_leaves_no_report_folder(tmp_path, monkeypatch,
+                                                                  capsys) -> None:
+    """analyze draws the figures (here in this process, -j 1) after the statistics: the
+    scratch folder failing then is one line, and the output folder is not half-built."""
+    from test_pipeline import make_metrics_csv, write_protocol
+
+    def no_room(*args, **kwargs):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    make_metrics_csv(tmp_path / "m.csv")
+    proto = write_protocol(tmp_path / "proto")
+    monkeypatch.setenv("TMPDIR", str(tmp_path))
+    monkeypatch.setattr(tempfile, "TemporaryDirectory", no_room)
+    out = tmp_path / "out"
+    out.mkdir()
+    assert main(["analyze", str(tmp_path / "m.csv"), "--protocol", str(proto), "--out",
+                 str(out / "report"), "-j", "1"]) == 2
+    line = _one_line(capsys.readouterr().err)
+    assert f"the temporary folder of a figure's PNG in {tmp_path} failed" in line
+    assert list(out.iterdir()) == []
