@@ -262,20 +262,35 @@ def map_ordered(func: Callable[[Any, T], R], items: Iterable[T], *, context: Any
     weight = units or (lambda _item: 1)
     if total is None:
         total = sum(weight(it) for it in items)
-    bar_cm = progress_bar(total, description) if show_progress else contextlib.nullcontext()
     side = _Alongside(alongside)
-    with bar_cm as set_done:
-        bar = _Bar(set_done)
+    with contextlib.ExitStack() as stack:
+        bar = _Bar(None)
+        shown: list[bool] = []
+
+        def show_bar() -> None:
+            if show_progress and not shown:
+                shown.append(True)
+                bar.set_done = stack.enter_context(progress_bar(total, description))
+
+        def started() -> None:
+            # once the first tasks are submitted: the local workers are forked by then, and
+            # the bar (on a terminal, rich redraws it from a thread of its own) and the
+            # alongside thread start after the fork, never beside it; a thread alive at the
+            # fork would make the pool start from a forkserver instead (_pool.worker_context)
+            show_bar()
+            side.start()
+
         try:
             if compute.is_local:
                 workers = compute.workers or default_workers or default_cores()
                 if workers <= 1 or len(items) <= 1:
+                    show_bar()
                     yield from _in_process(func, items, context, weight, bar)
                 else:
                     yield from _local_pool(func, items, context, min(workers, len(items)),
-                                           weight, bar, side)
+                                           weight, bar, started)
             else:
-                yield from _dask(func, items, context, compute, weight, bar, side)
+                yield from _dask(func, items, context, compute, weight, bar, started)
         finally:
             side.join()
 
@@ -325,7 +340,8 @@ def _in_process(func: Callable[[Any, Any], Any], items: list[Any], context: Any,
 
 
 def _local_pool(func: Callable[[Any, Any], Any], items: list[Any], context: Any, workers: int,
-                weight: Callable[[Any], int], bar: _Bar, side: _Alongside) -> Iterator[Any]:
+                weight: Callable[[Any], int], bar: _Bar,
+                started: Callable[[], None]) -> Iterator[Any]:
     import multiprocessing as mp
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
@@ -342,7 +358,7 @@ def _local_pool(func: Callable[[Any, Any], Any], items: list[Any], context: Any,
             # with fork every worker is forked at the first submit (concurrent.futures)
             yield from _ordered(lambda _i, item: pool.submit(_run_local, func, item), items,
                                 workers, weight, bar, lambda fs: wait(fs, 0.1, FIRST_COMPLETED),
-                                lambda: counter.value, started=side.start)
+                                lambda: counter.value, started=started)
         except BaseException:  # SIGTERM reaches only this process: end the workers now
             stop_pool(pool)
             raise
@@ -388,7 +404,7 @@ _TOPIC_COUNT = iter(range(1 << 62))
 
 
 def _dask(func: Callable[[Any, Any], Any], items: list[Any], context: Any, compute: Compute,
-          weight: Callable[[Any], int], bar: _Bar, side: _Alongside) -> Iterator[Any]:
+          weight: Callable[[Any], int], bar: _Bar, started: Callable[[], None]) -> Iterator[Any]:
     try:
         import distributed
     except ImportError:
@@ -416,7 +432,7 @@ def _dask(func: Callable[[Any, Any], Any], items: list[Any], context: Any, compu
                     pass
 
             yield from _ordered(submit, items, n_workers, weight, bar, wait_some,
-                                lambda: 0, with_ticks=True, started=side.start)
+                                lambda: 0, with_ticks=True, started=started)
         finally:
             client.unsubscribe_topic(topic)
 
