@@ -154,24 +154,18 @@ def pdf_to_png(pdf: bytes, dpi: float = PNG_DPI) -> bytes:
 
     import typst
 
-    from trialstats._scratch import scratch, scratch_error
+    from trialstats._scratch import scratch
 
     w, h = _media_box(pdf)
     # Typst reads the PDF from a file: a folder in the scratch space ($TMPDIR); the machine
-    # failing it (full, unwritable) is a one-line usage error, not a traceback
-    with scratch("the temporary folder of a figure's PNG") as folder:
-        holder = tempfile.TemporaryDirectory(prefix="trialstats-png-", dir=folder)
-        tmp = holder.name
+    # failing it (full, unwritable) is a one-line usage error, not a traceback (Typst's own
+    # errors are no OSError, and stay what they are)
+    with scratch("the temporary folder of a figure's PNG") as folder, \
+            tempfile.TemporaryDirectory(prefix="trialstats-png-", dir=folder) as tmp:
         (Path(tmp) / "figure.pdf").write_bytes(pdf)
-    try:
         page = _PNG_PAGE.format(w=f"{w:g}", h=f"{h:g}").encode()
         png = typst.Compiler(page, root=tmp, ignore_system_fonts=True).compile(
             format="png", ppi=dpi)
-    finally:
-        try:
-            holder.cleanup()
-        except OSError as exc:
-            raise scratch_error("the temporary folder of a figure's PNG", exc, folder) from None
     page_png = png[0] if isinstance(png, list) else png
     if not isinstance(page_png, bytes):
         raise RuntimeError("typst returned no PNG for a figure")
