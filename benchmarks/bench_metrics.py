@@ -7,11 +7,15 @@ a temporary folder, then times, in the same run and on the same warm page cache:
 * the command: ``python -m trialstats.cli metrics LOGS -o OUT.csv`` as a fresh process
   (interpreter start, imports, route, reading, projection, metrics, CSV), default ``--jobs``;
 * the same command with ``--jobs 1``;
-* a per-stage breakdown of the serial work in this process (read, project, metrics).
+* the command with the projection's numpy code (``TRIALSTATS_NUMBA=0``: what runs without
+  numba), in the same interleaved rounds, and its outputs compared byte for byte;
+* a per-stage breakdown of the serial work in this process (read, project, metrics), the
+  projection both by the numba kernels and by the numpy code.
 
-Goal (issue 2): command / baseline <= 1.5. Usage::
+Goal (issue 2): command / baseline <= 1.5; issue 17: command / ``ParquetFile.read`` <= 1.25.
+Usage::
 
-    python benchmarks/bench_metrics.py [--n 2000] [--keep DIR]
+    python benchmarks/bench_metrics.py [--n 2000] [--rounds 5] [--keep DIR]
 """
 
 from __future__ import annotations
@@ -35,7 +39,7 @@ import pyarrow.parquet as pq
 from trialstats.logs import discover_trials, read_log_arrays, read_sidecar, sidecar_path
 from trialstats.metrics import metrics_from_projection
 from trialstats.protocol import bundled_protocol_path, load_protocol
-from trialstats.route import Route
+from trialstats.route import Route, numpy_projection, prepare_projection
 
 
 def generate(folder: Path, n: int, plain: bool = False, seed: int = 1) -> None:
@@ -102,14 +106,16 @@ def bare_read_file(folder: Path) -> float:
     return time.perf_counter() - start
 
 
-def run_command(folder: Path, out: Path, jobs: int | None) -> tuple[float, float]:
+def run_command(folder: Path, out: Path, jobs: int | None,
+                numba: bool = True) -> tuple[float, float]:
     """Wall and CPU seconds (user + system, all processes) of the command."""
     cmd = [sys.executable, "-m", "trialstats.cli", "metrics", str(folder), "-o", str(out)]
     if jobs is not None:
         cmd += ["--jobs", str(jobs)]
+    env = {**os.environ, "TRIALSTATS_NUMBA": "1" if numba else "0"}
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     start = time.perf_counter()
-    subprocess.run(cmd, check=True, stderr=subprocess.DEVNULL)
+    subprocess.run(cmd, check=True, stderr=subprocess.DEVNULL, env=env)
     wall = time.perf_counter() - start
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
@@ -125,7 +131,10 @@ def timed(read) -> tuple[float, float]:
 def stages(folder: Path) -> dict[str, float]:
     proto = load_protocol(folder / "protocol.toml")
     route = Route.from_protocol(proto)
-    totals = dict.fromkeys(("read_log_arrays", "read_sidecar", "project_path", "metrics",
+    numba = prepare_projection()  # loaded before the clock starts, as the command does
+    totals = dict.fromkeys(("read_log_arrays", "read_sidecar",
+                            "project_path" + (" (numba kernels)" if numba else " (numpy)"),
+                            "metrics", "(project_path by the numpy code)",
                             "(k-d tree query of every sample)"), 0.0)
     for path in discover_trials(folder):
         t0 = time.process_time()
@@ -141,8 +150,12 @@ def stages(folder: Path) -> dict[str, float]:
         t4 = time.process_time()
         totals["read_log_arrays"] += t1 - t0
         totals["read_sidecar"] += t2 - t1
-        totals["project_path"] += t3 - t2
+        totals["project_path" + (" (numba kernels)" if numba else " (numpy)")] += t3 - t2
         totals["metrics"] += t4 - t3
+        with numpy_projection():
+            t5 = time.process_time()
+            route.project_path(x, y)
+            totals["(project_path by the numpy code)"] += time.process_time() - t5
         # for comparison: a k-d tree query of every sample, what the anchors replace
         t5 = time.process_time()
         route._tree.query(np.column_stack([x, y]))
@@ -175,11 +188,15 @@ def main() -> int:
         bare_read(work)  # warm the page cache
         # interleaved rounds, so a burst of load from elsewhere hits both sides alike
         times: dict[str, list[tuple[float, float]]] = {"read_table": [], "ParquetFile": [],
-                                                       "cmd": [], "cmd1": []}
+                                                       "cmd": [], "cmd_numpy": [], "cmd1": []}
+        out_numpy = work.parent / f"{work.name}_metrics_numpy.csv"
         for _ in range(args.rounds):
             times["read_table"].append(timed(lambda: bare_read(work)))
             times["ParquetFile"].append(timed(lambda: bare_read_file(work)))
             times["cmd"].append(run_command(work, out, None))
+            times["cmd_numpy"].append(run_command(work, out_numpy, None, numba=False))
+        same = out.read_bytes() == out_numpy.read_bytes()
+        out_numpy.unlink(missing_ok=True)
         times["cmd1"].append(run_command(work, out, 1))
         best = {k: min(v) for k, v in times.items()}  # the round with the least wall time
         table = pd.read_csv(out)
@@ -189,6 +206,7 @@ def main() -> int:
         rows = [("pyarrow read_table, serial (baseline)", best["read_table"]),
                 ("pyarrow ParquetFile.read, serial", best["ParquetFile"]),
                 ("trialstats metrics (default jobs)", best["cmd"]),
+                ("  the same, numpy projection (no numba)", best["cmd_numpy"]),
                 ("trialstats metrics --jobs 1", best["cmd1"])]
         print(f"\n{'what (best of ' + str(args.rounds) + ' rounds)':<42}{'wall s':>8}"
               f"{'ratio':>7}{'cpu s':>8}{'ratio':>7}")
@@ -202,9 +220,20 @@ def main() -> int:
               + ", ".join(f"{c[0] / r[0]:.2f}" for c, r in zip(times["cmd"],
                                                                   times["read_table"],
                                                                   strict=True)))
+        print("command / ParquetFile.read, round by round: "
+              + ", ".join(f"{c[0] / r[0]:.2f}" for c, r in zip(times["cmd"],
+                                                                  times["ParquetFile"],
+                                                                  strict=True))
+              + "; numpy projection: "
+              + ", ".join(f"{c[0] / r[0]:.2f}" for c, r in zip(times["cmd_numpy"],
+                                                                  times["ParquetFile"],
+                                                                  strict=True)))
+        print(f"metrics.csv byte-identical with and without the numba kernels: {same}")
         print(f"goal: command / read_table <= 1.5 -> {ratio:.2f} "
               f"({'met' if ratio <= 1.5 else 'missed'}); command / ParquetFile.read = "
-              f"{best['cmd'][0] / best['ParquetFile'][0]:.2f}")
+              f"{best['cmd'][0] / best['ParquetFile'][0]:.2f} (goal 1.25; numpy projection "
+              f"{best['cmd_numpy'][0] / best['ParquetFile'][0]:.2f}); load average "
+              f"{os.getloadavg()[0]:.1f} at the end")
         out.unlink(missing_ok=True)
     finally:
         if args.keep is None:

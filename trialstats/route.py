@@ -14,11 +14,12 @@ last segments extend as straight lines, so ``s < 0`` before the start and ``s > 
 
 from __future__ import annotations
 
+import contextlib
 import math
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from functools import cached_property
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -46,6 +47,14 @@ WINDOW_AHEAD_M = 10.0
 #: among the 2 * LOCAL_HALF + 1 vertices around a guess interpolated between their anchors
 ANCHOR_EVERY = 8
 LOCAL_HALF = 2
+#: the compiled projection finds the exact nearest vertex in a grid of cells this size (m),
+#: searching at most this many rings of cells around a point before asking the k-d tree
+GRID_CELL_M = 2.0
+GRID_RINGS = 8
+#: the fewest trials a command loads the compiled projection for (prepare_projection): on
+#: fewer, numba's start-up costs more than it saves (sample_logs/, 432 trials: 0.05-0.1 s
+#: slower with it; 2,000 trials: faster, benchmarks/README.md)
+KERNEL_MIN_TRIALS = 1000
 
 
 @dataclass(frozen=True)
@@ -132,6 +141,26 @@ class Route:
         from scipy.spatial import cKDTree
 
         return cKDTree(self.xy[:-1] if self.closed else self.xy)
+
+    @cached_property
+    def _grid(self) -> tuple[Any, ...]:
+        """The tree's vertices in a uniform grid, for the compiled projection's exact nearest
+        vertex (``trialstats._route_kernels.nearest_grid``): ``gx, gy, x0, y0, cell, nx, ny,
+        start, items, max_ring``. Cells of 2 m (coarser on a route so large that there would
+        be more than four per vertex); a point more than GRID_RINGS cells from every vertex
+        is asked of the k-d tree."""
+        xy = self.xy[:-1] if self.closed else self.xy
+        gx, gy = xy[:, 0].copy(), xy[:, 1].copy()
+        x0, y0 = float(gx.min()), float(gy.min())
+        wx, wy = float(gx.max()) - x0, float(gy.max()) - y0
+        cell = max(GRID_CELL_M, math.sqrt(max(wx, 1.0) * max(wy, 1.0) / (4.0 * len(gx))))
+        nx, ny = int(wx // cell) + 1, int(wy // cell) + 1
+        ix = np.minimum(np.floor((gx - x0) / cell).astype(np.intp), nx - 1)
+        iy = np.minimum(np.floor((gy - y0) / cell).astype(np.intp), ny - 1)
+        c = ix * ny + iy
+        items = np.argsort(c, kind="stable").astype(np.intp)
+        start = np.searchsorted(c[items], np.arange(nx * ny + 1)).astype(np.intp)
+        return gx, gy, x0, y0, float(cell), nx, ny, start, items, GRID_RINGS
 
     # -- construction -----------------------------------------------------------------------
     @classmethod
@@ -387,11 +416,7 @@ class Route:
         pts = np.column_stack([x, y])
         if n <= 2 * ANCHOR_EVERY:
             return self._tree.query(pts)[1]
-        starts = np.zeros(1, dtype=np.intp) if starts is None else np.asarray(starts, np.intp)
-        ends = np.append(starts[1:], n) - 1
-        # every path's first and last samples are anchors, so no block spans two paths
-        anchors = np.concatenate([np.append(np.arange(a, b, ANCHOR_EVERY), b)
-                                  for a, b in zip(starts, ends, strict=True)])
+        anchors = _anchors(starts, n)
         nv = self._tree.n
         va = self._tree.query(pts[anchors])[1]
         # per block of samples between two anchors: the change of vertex index, and whether
@@ -488,10 +513,56 @@ class Route:
         offsets = np.concatenate([[0], np.cumsum(lens)]).astype(np.intp)
         if offsets[-1] == 0:
             return [(np.empty(0), np.empty(0)) for _ in paths]
-        sg, eg = self._project_global(np.concatenate(xs), np.concatenate(ys),
-                                      offsets[:-1][lens > 0])
+        x, y = np.concatenate(xs), np.concatenate(ys)
+        # the compiled kernels (same bits) where numba is there; a chunk of a few samples
+        # is asked of the tree alone (_nearest_vertex), so it stays numpy's
+        kernels = (_kernels() if offsets[-1] > 2 * ANCHOR_EVERY and not _FEW_TRIALS[0]
+                   else None)
+        if kernels is not None:
+            done = self._project_compiled(kernels, xs, ys, x, y, offsets, lens)
+            if done is not None:
+                return done
+        sg, eg = self._project_global(x, y, offsets[:-1][lens > 0])
         return [self._track(xs[k], ys[k], sg[offsets[k]:offsets[k + 1]],
                             eg[offsets[k]:offsets[k + 1]]) for k in range(len(paths))]
+
+    def _project_compiled(self, kernels: Any, xs: list[np.ndarray], ys: list[np.ndarray],
+                          x: np.ndarray, y: np.ndarray, offsets: np.ndarray, lens: np.ndarray
+                          ) -> list[tuple[np.ndarray, np.ndarray]] | None:
+        """:meth:`project_paths` by the numba kernels (``trialstats._route_kernels``): the
+        same nearest vertices (the tree answers for the anchors and for every sample the
+        numpy code asks it for), the same feet, the same tracking; a path whose globally
+        nearest points leave the tracking window is tracked by :meth:`_track`. None for input
+        the kernels do not take (the caller runs the numpy code)."""
+        n = len(x)
+        grid = self._grid
+        anchors = np.empty(n, dtype=np.intp)
+        va = np.empty(n, dtype=np.intp)
+        na = kernels.anchors_grid(x, y, offsets, ANCHOR_EVERY, *grid, anchors, va)
+        if na < 0:
+            return None
+        anchors, va = anchors[:na], va[:na]
+        ask = np.flatnonzero(va < 0)
+        if ask.size:  # near-ties and points far from the route: the tree decides
+            va[ask] = self._tree.query(np.column_stack([x[anchors[ask]], y[anchors[ask]]]))[1]
+        v, step = np.empty(n, dtype=np.intp), np.empty(n)
+        redo = np.zeros(n, dtype=bool)
+        px, py, pidx = self._padded
+        count = kernels.nearest_local(x, y, anchors, va, len(grid[0]), self.closed,
+                                      self._max_seglen, px, py, pidx, *grid, v, redo, step)
+        if count:
+            again = np.flatnonzero(redo)
+            v[again] = self._tree.query(np.column_stack([x[again], y[again]]))[1]
+        sg, eg, s = np.empty(n), np.empty(n), np.empty(n)
+        ok = np.empty(len(lens), dtype=bool)
+        kernels.project_track(x, y, v, offsets, self.closed, self.length, self.s, self._seglen,
+                              *self._seg_arrays, WINDOW_BACK_M, WINDOW_AHEAD_M, step, sg, eg, s,
+                              ok)
+        out = []
+        for k in range(len(lens)):
+            a, b = offsets[k], offsets[k + 1]
+            out.append((s[a:b], eg[a:b]) if ok[k] else self._track(xs[k], ys[k], sg[a:b], eg[a:b]))
+        return out
 
     def _track(self, x: np.ndarray, y: np.ndarray, sg: np.ndarray,
                eg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -535,6 +606,123 @@ class Route:
                     break
             i = j
         return s, e
+
+
+def _anchors(starts: np.ndarray | None, n: int) -> np.ndarray:
+    """The samples of a chunk of ``n`` that ``_nearest_vertex`` asks the k-d tree for: every
+    ``ANCHOR_EVERY``-th of each path (starting at ``starts``) and its last one."""
+    starts = np.zeros(1, dtype=np.intp) if starts is None else np.asarray(starts, np.intp)
+    ends = np.append(starts[1:], n) - 1
+    # every path's first and last samples are anchors, so no block spans two paths
+    return np.concatenate([np.append(np.arange(a, b, ANCHOR_EVERY), b)
+                           for a, b in zip(starts, ends, strict=True)])
+
+
+#: the compiled projection: None where it is not used (see _kernels); False: not loaded yet
+_KERNELS: Any = False
+#: whether the last prepare_projection was told of too few trials to load the kernels for
+_FEW_TRIALS = [False]
+
+
+def _kernels() -> Any:
+    """``trialstats._route_kernels`` if numba is there and its kernels give the numpy code's
+    bits on a check (:func:`prepare_projection`), else None; loaded on first use."""
+    global _KERNELS
+    if _KERNELS is False:
+        _KERNELS = None
+        try:
+            from trialstats import _route_kernels as kernels
+        except Exception:  # pragma: no cover - a broken numba: the numpy code runs
+            return None
+        if kernels.ENABLED and _self_check(kernels):
+            _KERNELS = kernels
+    return _KERNELS
+
+
+def prepare_projection(trials: int | None = None) -> bool:
+    """Load the compiled projection now, e.g. before forking workers that would each load
+    it; whether this process (and what it forks) projects by it.
+
+    Loading costs about 0.45 s of CPU (numba's import, its CPU target, which imports
+    scipy.linalg, and the cached kernels), about 0.2 s more than the numpy code's own start
+    (scipy.spatial for its k-d tree), and saves about 0.25 ms of CPU per trial of 2,000
+    samples (benchmarks/README.md): given the number of ``trials`` to come, the kernels are
+    used from ``KERNEL_MIN_TRIALS`` on (and the numpy code, with the same results, below).
+    Without numba (or with ``TRIALSTATS_NUMBA=0``) this is False.
+    """
+    _FEW_TRIALS[0] = trials is not None and trials < KERNEL_MIN_TRIALS
+    return not _FEW_TRIALS[0] and _kernels() is not None
+
+
+@contextlib.contextmanager
+def numpy_projection() -> Iterator[None]:
+    """Project by the numpy code inside the block, numba or not (the reference that tests and
+    benchmarks compare the kernels with).
+
+    >>> with numpy_projection():
+    ...     _kernels() is None
+    True
+    """
+    global _KERNELS
+    saved, _KERNELS = _KERNELS, None
+    try:
+        yield
+    finally:
+        _KERNELS = saved
+
+
+def _self_check(kernels: Any) -> bool:
+    """Whether the kernels give the numpy code's bits on a small closed and open route with
+    paths that follow, wander off, jump and reverse (a wrong build of numba or llvmlite, or a
+    C library whose ``hypot`` differs from numpy's, must not change a single result)."""
+    rng = np.random.default_rng(17)
+    phi = np.linspace(0.0, 2.0 * np.pi, 201)
+    ring = np.column_stack([30.0 * np.cos(phi), 20.0 * np.sin(phi)])
+    t = np.linspace(0.0, 4.0 * np.pi, 300)
+    paths = [(31.0 * np.cos(t) + rng.normal(0, 0.5, t.size),
+              19.0 * np.sin(t) + rng.normal(0, 0.5, t.size)),
+             # along y = 5 inside the ring, then back along y = 18, near its other side
+             (np.concatenate([np.arange(-20.0, 20.0, 0.7), np.arange(20.0, -25.0, -0.9)]),
+              np.repeat([5.0, 18.0], [58, 50])),
+             (np.array([1.0]), np.array([2.0])), (np.array([]), np.array([]))]
+    for route in (Route(ring, 5.0, True), Route(ring[:120], 5.0, False)):
+        # a brute-force tree, so that this check (run before the metrics workers fork) does
+        # not import scipy.spatial (0.25 s of CPU), which the kernels never need on laps
+        route.__dict__["_tree"] = _BruteTree(route.xy[:-1] if route.closed else route.xy)
+        try:
+            with np.errstate(all="ignore"):
+                fast = route._project_compiled(kernels, *_chunk(paths))
+        except Exception:  # pragma: no cover - a kernel that fails to compile or run
+            return False
+        with numpy_projection():
+            slow = route.project_paths(paths)
+        if fast is None or not all(np.array_equal(a.view(np.int64), b.view(np.int64))
+                                   for pf, ps in zip(fast, slow, strict=True)
+                                   for a, b in zip(pf, ps, strict=True)):
+            return False
+    return True
+
+
+class _BruteTree:
+    """The part of ``scipy.spatial.cKDTree`` the projection uses (``n``, ``query`` of the
+    nearest vertex), by brute force; for the self-check's small routes."""
+
+    def __init__(self, xy: np.ndarray) -> None:
+        self.xy, self.n = xy, len(xy)
+
+    def query(self, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        d2 = ((pts[:, None, :] - self.xy[None, :, :]) ** 2).sum(axis=2)
+        i = np.argmin(d2, axis=1)
+        return np.sqrt(d2[np.arange(len(pts)), i]), i
+
+
+def _chunk(paths: Sequence[tuple[np.ndarray, np.ndarray]]) -> tuple[Any, ...]:
+    """The arguments of ``Route._project_compiled`` for ``paths``."""
+    xs = [np.asarray(x, dtype=float) for x, _ in paths]
+    ys = [np.asarray(y, dtype=float) for _, y in paths]
+    lens = np.array([len(x) for x in xs], dtype=np.intp)
+    offsets = np.concatenate([[0], np.cumsum(lens)]).astype(np.intp)
+    return xs, ys, np.concatenate(xs), np.concatenate(ys), offsets, lens
 
 
 def _check_length(length: float, what: str) -> None:

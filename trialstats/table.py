@@ -38,7 +38,7 @@ from trialstats.plausibility import check_trial
 from trialstats.protocol import Protocol, all_numeric
 from trialstats.readers import read_trial_arrays
 from trialstats.readers.manifest import load_manifest
-from trialstats.route import Route
+from trialstats.route import Route, prepare_projection
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -231,6 +231,8 @@ def _row_chunks(logs_dir: Path, protocol: Protocol, compute: Compute,
     size = compute.chunk_size or (16 if serial else auto_chunk(len(rels), workers,
                                                                hi=MAX_CHUNK))
     chunks = chunked(rels, size)
+    if compute.is_local:  # the compiled projection or not; loaded once, before any fork
+        prepare_projection(len(rels))
     if not serial and compute.is_local:
         import pyarrow.parquet  # noqa: F401  (imported once, before the workers fork)
     results = map_ordered(_analyze_chunk, chunks, context=(logs_dir, protocol, route),
