@@ -227,6 +227,28 @@ def test_ties_the_earlier_segment_and_vertex_win() -> None:
         xs = np.concatenate([side, np.full(80, 20.0), side + 0.125, [21.0, 22.0, -1.0, 0.0]])
         ys = np.concatenate([np.zeros(80), side, np.full(80, 0.5), [-1.0, -2.0, -1.0, 0.0]])
         same_bits(route, [(xs, ys), (xs[::-1], ys[::-1])])
+    # exactly on the vertices of an ellipse (segments in every direction) and of a route far
+    # from the origin (map coordinates), both ways round
+    phi = np.linspace(0.0, 2.0 * np.pi, 301)
+    ring = np.column_stack([30.0 * np.cos(phi), 20.0 * np.sin(phi)])
+    for xy in (ring, ring + np.array([4.5e5, 5.5e6])):
+        for closed in (True, False):
+            route = Route(xy if closed else xy[:200], 3.0, closed)
+            vx, vy = route.xy[:, 0], route.xy[:, 1]
+            same_bits(route, [(vx, vy), (vx[::-1], vy[::-1]), (vx + 0.5, vy - 0.25)])
+
+
+@needs_numba
+def test_a_large_route_with_coarse_grid_cells() -> None:
+    # 5 km: more grid cells of 2 m than vertices, so the cells are coarser (about 9 m)
+    route = Route.from_protocol(parse_protocol(
+        DESIGN + '[route]\nwidth_m = 4.0\nsegments = [' + ", ".join(
+            ['{ straight = 1200.0 }, { arc_radius = 50.0, angle_deg = 90.0 }'] * 4) + ']\n'))
+    assert route.closed and route._grid[4] > 5.0
+    rng = np.random.default_rng(12)
+    s = np.arange(-20.0, route.length + 40.0, 0.35)
+    wide = offset_points(route, np.mod(s, route.length), 30.0 * np.sin(s / 90.0))
+    same_bits(route, [wide, *laps(route, rng, 2)])
 
 
 @needs_numba
@@ -254,11 +276,13 @@ def test_an_opendrive_lane_route(tmp_path: Path) -> None:
 @needs_numba
 @settings(max_examples=40, deadline=None)
 @given(st.lists(st.integers(0, 400), min_size=1, max_size=6), st.integers(0, 2**31),
-       st.sampled_from(["study", "open", "hairpin"]), st.floats(0.0, 8.0),
+       st.sampled_from(["study", "open", "hairpin", "far"]), st.floats(0.0, 8.0),
        st.floats(0.0, 0.05))
 def test_random_paths(sizes, seed, which, spread, jump_rate) -> None:
-    route = {"study": Route.from_protocol(STUDY), "open": open_route(),
-             "hairpin": hairpin_route()}[which]
+    study = Route.from_protocol(STUDY)
+    route = {"study": study, "open": open_route(), "hairpin": hairpin_route(),
+             # in map coordinates (UTM-like), where a cell edge is rounded to 1e-9 m
+             "far": Route(study.xy + np.array([4.5e5, 5.5e6]), study.width_m, True)}[which]
     rng = np.random.default_rng(seed)
     paths = []
     for n in sizes:

@@ -87,6 +87,8 @@ def nearest_grid(xk, yk, gx, gy, x0, y0, cell, nx, ny, start, items, max_ring):
     The rings of cells around the point's cell are searched until no vertex outside them can
     be nearer than the best one (or near-tied with it).
     """
+    # a few thousand ulps of the largest coordinate of the grid
+    slack = 1e-12 * (abs(x0) + abs(y0) + (nx + ny) * cell)
     cx = int(np.floor((xk - x0) / cell))
     cy = int(np.floor((yk - y0) / cell))
     cx = min(max(cx, 0), nx - 1)
@@ -121,7 +123,9 @@ def nearest_grid(xk, yk, gx, gy, x0, y0, cell, nx, ny, start, items, max_ring):
             bound = min(bound, yk - (y0 + (cy - r) * cell))
         if cy + r < ny - 1:
             bound = min(bound, y0 + (cy + r + 1) * cell - yk)
-        # (with margins: the tree's own rounding must not matter)
+        # (with margins: a vertex on a cell's edge may sit in the cell beside it by the
+        # rounding of its cell index, and the tree's own rounding must not matter)
+        bound -= slack
         if bound == np.inf or (bound > 0.0 and bound * bound * (1.0 - 1e-9)
                                > best * (1.0 + 1e-9)):
             if bi < 0 or second <= best * (1.0 + 1e-9):

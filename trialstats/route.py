@@ -147,13 +147,13 @@ class Route:
         """The tree's vertices in a uniform grid, for the compiled projection's exact nearest
         vertex (``trialstats._route_kernels.nearest_grid``): ``gx, gy, x0, y0, cell, nx, ny,
         start, items, max_ring``. Cells of 2 m (coarser on a route so large that there would
-        be more than four per vertex); a point more than GRID_RINGS cells from every vertex
-        is asked of the k-d tree."""
+        be more cells than vertices: the grid never outweighs the polyline); a point more
+        than GRID_RINGS cells from every vertex is asked of the k-d tree."""
         xy = self.xy[:-1] if self.closed else self.xy
         gx, gy = xy[:, 0].copy(), xy[:, 1].copy()
         x0, y0 = float(gx.min()), float(gy.min())
         wx, wy = float(gx.max()) - x0, float(gy.max()) - y0
-        cell = max(GRID_CELL_M, math.sqrt(max(wx, 1.0) * max(wy, 1.0) / (4.0 * len(gx))))
+        cell = max(GRID_CELL_M, math.sqrt(max(wx, 1.0) * max(wy, 1.0) / len(gx)))
         nx, ny = int(wx // cell) + 1, int(wy // cell) + 1
         ix = np.minimum(np.floor((gx - x0) / cell).astype(np.intp), nx - 1)
         iy = np.minimum(np.floor((gy - y0) / cell).astype(np.intp), ny - 1)
