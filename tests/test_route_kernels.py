@@ -274,7 +274,7 @@ def test_an_opendrive_lane_route(tmp_path: Path) -> None:
 
 
 @needs_numba
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=100, deadline=None)
 @given(st.lists(st.integers(0, 400), min_size=1, max_size=6), st.integers(0, 2**31),
        st.sampled_from(["study", "open", "hairpin", "far"]), st.floats(0.0, 8.0),
        st.floats(0.0, 0.05))
@@ -426,3 +426,13 @@ def test_few_trials_project_by_the_numpy_code(monkeypatch) -> None:
     assert route_mod._FEW_TRIALS[0]
     assert prepare_projection(route_mod.KERNEL_MIN_TRIALS) == KERNELS
     assert not route_mod._FEW_TRIALS[0]
+
+
+def test_the_tree_for_exact_ties_is_built_before_the_workers_fork() -> None:
+    # float32 coordinates half-way between two vertices of a straight along an axis: an
+    # exact tie, which the k-d tree decides; prepare_projection builds it in the parent
+    route = Route.from_protocol(STUDY)
+    assert prepare_projection(route_mod.KERNEL_MIN_TRIALS, route) == KERNELS
+    assert ("_tree" in route.__dict__) == KERNELS
+    small = Route.from_protocol(STUDY)
+    assert not prepare_projection(10, small) and "_tree" not in small.__dict__

@@ -639,9 +639,15 @@ def _kernels() -> Any:
     return _KERNELS
 
 
-def prepare_projection(trials: int | None = None) -> bool:
+def prepare_projection(trials: int | None = None, route: Route | None = None) -> bool:
     """Load the compiled projection now, e.g. before forking workers that would each load
     it; whether this process (and what it forks) projects by it.
+
+    With the kernels in use, ``route``'s k-d tree is built here too: the kernels ask it for
+    the few samples exactly as near two vertices as each other (4 in the 4.1 million of
+    bench_metrics.py's laps: float32 coordinates on a straight along an axis), and
+    scipy.spatial costs 0.07 s of CPU here, after numba has imported scipy, but 0.25 s in
+    every worker.
 
     Loading costs about 0.45 s of CPU (numba's import, its CPU target, which imports
     scipy.linalg, and the cached kernels), about 0.2 s more than the numpy code's own start
@@ -651,7 +657,10 @@ def prepare_projection(trials: int | None = None) -> bool:
     Without numba (or with ``TRIALSTATS_NUMBA=0``) this is False.
     """
     _FEW_TRIALS[0] = trials is not None and trials < KERNEL_MIN_TRIALS
-    return not _FEW_TRIALS[0] and _kernels() is not None
+    used = not _FEW_TRIALS[0] and _kernels() is not None
+    if used and route is not None:
+        route._tree  # noqa: B018  (a cached property: built and kept)
+    return used
 
 
 @contextlib.contextmanager
