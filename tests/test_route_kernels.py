@@ -416,7 +416,16 @@ def test_metrics_without_the_kernels_writes_the_same_bytes(tmp_path: Path, study
     subprocess.run([sys.executable, "-m", "trialstats.cli", "metrics", str(logs), "-o",
                     str(out)], check=True, env={**os.environ, "TRIALSTATS_NUMBA": "0"})
     outs.append(out.read_bytes())
-    assert outs[0] == outs[1] == outs[2]
+    # and where numba cannot be imported at all (as if not installed), the threshold lowered
+    out = tmp_path / "m_no_import.csv"
+    code = ("import sys; sys.modules['numba'] = None\n"
+            "from trialstats import route; route.KERNEL_MIN_TRIALS = 0\n"
+            "assert not route.prepare_projection()\n"
+            "from trialstats.cli import main\n"
+            f"sys.exit(main(['metrics', {str(logs)!r}, '-o', {str(out)!r}]))\n")
+    subprocess.run([sys.executable, "-c", code], check=True)
+    outs.append(out.read_bytes())
+    assert outs[0] == outs[1] == outs[2] == outs[3]
     assert outs[0].count(b"\n") == 13
 
 
