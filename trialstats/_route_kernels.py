@@ -29,8 +29,10 @@ copied too) make :func:`nearest_local` return -1, and the caller runs the numpy 
 numba is optional (``pip install 'trialstats[fast]'``); without it, with ``TRIALSTATS_NUMBA``
 set to ``0``, ``false``, ``no`` or ``off``, when it fails to load, when numba finds no
 writable folder to cache the compiled code in (compiling costs seconds, more than the numpy
-code on any fleet), or when :func:`self_check` finds a difference, :data:`ENABLED` is False
-and the numpy code runs: the same output, slower. This module is imported only when a
+code on any fleet), :data:`ENABLED` is False, and where ``trialstats.route._self_check``
+finds a difference the kernels are not used either: the numpy code runs, the same output,
+slower. The first run on a machine compiles the kernels (about 2 s of CPU) into numba's
+cache. This module is imported only when a
 projection first runs (the simulator and the statistics never need it), and
 :func:`trialstats.route.prepare_projection` loads it before the metrics workers fork, so
 they inherit the loaded kernels.
