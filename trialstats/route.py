@@ -658,8 +658,9 @@ def prepare_projection(trials: int | None = None, route: Route | None = None) ->
     """
     _FEW_TRIALS[0] = trials is not None and trials < KERNEL_MIN_TRIALS
     used = not _FEW_TRIALS[0] and _kernels() is not None
-    if used and route is not None:
-        route._tree  # noqa: B018  (a cached property: built and kept)
+    if used and route is not None:  # cached properties: built here, inherited by a fork
+        route._tree  # noqa: B018
+        route._grid  # noqa: B018
     return used
 
 
