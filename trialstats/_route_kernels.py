@@ -2,14 +2,18 @@
 
 :meth:`trialstats.route.Route.project_paths` projects every sample of every trial; its numpy
 code (``_nearest_vertex``, ``_project_global``, ``_track``) builds a dozen temporaries of the
-chunk's size per pass, and those, not the arithmetic, are most of its cost. The two kernels
-here run the same passes sample by sample in one loop each:
+chunk's size per pass, and those, not the arithmetic, are most of its cost. The kernels here
+run the same passes sample by sample, one loop each:
 
-* :func:`nearest_local` -- ``_nearest_vertex`` after the k-d tree's answers for the anchors:
-  the guess interpolated between two anchors, the 5-vertex search around it, and the marks of
-  the samples that numpy asks the tree for (a window edge, a jump between anchors). The tree
-  itself stays scipy's (the caller asks it for the anchors and the marked samples), so the
-  nearest vertex of every sample is the numpy code's, ties included.
+* :func:`anchors_grid` -- the samples ``_nearest_vertex`` asks the k-d tree for (every 8th of
+  each path and its last: the anchors) and their nearest vertex, found exactly in a uniform
+  grid of the vertices (:func:`nearest_grid`) instead: the same vertex as the tree's, since
+  wherever two vertices are (nearly) equally near, or a point lies far from the route, the
+  grid answers -1 and the caller asks the tree, whose own tie rule then decides;
+* :func:`nearest_local` -- the rest of ``_nearest_vertex``: the guess interpolated between
+  two anchors, the 5-vertex search around it, and for the samples numpy asks the tree for (a
+  window edge, a jump between anchors) the grid, else the tree (marked for the caller). So
+  the nearest vertex of every sample is the numpy code's, ties included.
 * :func:`project_track` -- ``_project_global`` (the foot of the perpendicular on the two
   segments at that vertex, the earlier one winning a tie) and the part of ``_track`` that
   finds out whether the globally nearest points of a path all lie in the tracking window of
@@ -24,7 +28,7 @@ The arithmetic is numpy's, operation for operation and in the same order (``x * 
 (no fused multiply-add, no reordering), so ``s`` and ``e`` are the same bits
 (``tests/test_route_kernels.py`` compares them with the numpy code's). Inputs the kernels do
 not take (a non-finite or huge coordinate, where numpy's overflow rules would have to be
-copied too) make :func:`nearest_local` return -1, and the caller runs the numpy code.
+copied too) make :func:`anchors_grid` return -1, and the caller runs the numpy code.
 
 numba is optional (``pip install 'trialstats[fast]'``); without it, with ``TRIALSTATS_NUMBA``
 set to ``0``, ``false``, ``no`` or ``off``, when it fails to load, when numba finds no

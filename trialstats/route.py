@@ -530,10 +530,11 @@ class Route:
                           x: np.ndarray, y: np.ndarray, offsets: np.ndarray, lens: np.ndarray
                           ) -> list[tuple[np.ndarray, np.ndarray]] | None:
         """:meth:`project_paths` by the numba kernels (``trialstats._route_kernels``): the
-        same nearest vertices (the tree answers for the anchors and for every sample the
-        numpy code asks it for), the same feet, the same tracking; a path whose globally
-        nearest points leave the tracking window is tracked by :meth:`_track`. None for input
-        the kernels do not take (the caller runs the numpy code)."""
+        same nearest vertices (those the numpy code asks the k-d tree for come from the
+        vertex grid, exactly, and from the tree where two vertices tie), the same feet, the
+        same tracking; a path whose globally nearest points leave the tracking window is
+        tracked by :meth:`_track`. None for input the kernels do not take (the caller runs
+        the numpy code)."""
         n = len(x)
         grid = self._grid
         anchors = np.empty(n, dtype=np.intp)
