@@ -169,14 +169,15 @@ def anchors_grid(x, y, offsets, every, gx, gy, x0, y0, cell, nx, ny, start, item
 
 
 @_jit
-def nearest_local(x, y, anchors, va, nv, closed, max_seglen, px, py, pidx, gx, gy, x0, y0,
-                  cell, nx, ny, start, items, max_ring, v, redo, step):
+def nearest_local(x, y, anchors, va, nv, closed, max_seglen, px, py, pidx, width, gx, gy,
+                  x0, y0, cell, nx, ny, start, items, max_ring, v, redo, step):
     """``Route._nearest_vertex`` given the nearest vertices ``va`` of the samples ``anchors``.
 
-    Writes the nearest vertex of every sample into ``v``; where numpy asks the k-d tree, the
-    grid answers (:func:`nearest_grid`), and where it cannot, ``redo[i] = True`` (the caller
-    asks the tree). The distance from each sample to the one before goes into ``step``
-    (``step[0]`` is not written). Returns the number of those.
+    ``width`` vertices are searched around each guess (``px, py, pidx``: the padded vertex
+    arrays). Writes the nearest vertex of every sample into ``v``; where numpy asks the k-d
+    tree, the grid answers (:func:`nearest_grid`), and where it cannot, ``redo[i] = True``
+    (the caller asks the tree). The distance from each sample to the one before goes into
+    ``step`` (``step[0]`` is not written). Returns the number of samples marked.
     """
     na = anchors.size
     half = nv // 2
@@ -209,14 +210,14 @@ def nearest_local(x, y, anchors, va, nv, closed, max_seglen, px, py, pidx, gx, g
             best = 0
             qx, qy = px[first] - x[k], py[first] - y[k]
             bd = qx * qx + qy * qy  # numpy's ``** 2`` of an array is ``x * x``
-            for j in range(1, 5):
+            for j in range(1, width):
                 qx, qy = px[first + j] - x[k], py[first + j] - y[k]
                 d2 = qx * qx + qy * qy
                 if d2 < bd:  # argmin: the first of equal values
                     best, bd = j, d2
             vk = pidx[first + best]
             v[k] = vk
-            edge = best == 0 or best == 4
+            edge = best == 0 or best == width - 1
             if not closed:  # the ends of an open route are real minima
                 edge = edge and vk != 0 and vk != nv - 1
             if edge or jump:

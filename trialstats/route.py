@@ -550,7 +550,8 @@ class Route:
         redo = np.zeros(n, dtype=bool)
         px, py, pidx = self._padded
         count = kernels.nearest_local(x, y, anchors, va, len(grid[0]), self.closed,
-                                      self._max_seglen, px, py, pidx, *grid, v, redo, step)
+                                      self._max_seglen, px, py, pidx, 2 * LOCAL_HALF + 1,
+                                      *grid, v, redo, step)
         if count:
             again = np.flatnonzero(redo)
             v[again] = self._tree.query(np.column_stack([x[again], y[again]]))[1]
