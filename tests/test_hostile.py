@@ -30,6 +30,17 @@ from trialstats.route import Route
 from trialstats.table import metrics_table
 
 
+def _communicate(proc: subprocess.Popen, timeout: float) -> tuple[str, str]:
+    """``proc.communicate`` that kills the child if it does not end in time (a child that
+    missed its signal would otherwise go on, e.g. drawing figures, after the test failed)."""
+    try:
+        return proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.communicate()
+        raise
+
+
 def _sigint_default() -> None:
     """In a child about to receive SIGINT: the default disposition. A shell starts background
     jobs with SIGINT ignored, and a Python started so installs no KeyboardInterrupt handler,
@@ -454,7 +465,7 @@ def test_sigterm_cleans_up_like_sigint(tmp_path: Path) -> None:
     assert proc.stdout.readline().strip() == "building"
     assert any(p.name.startswith(".out.building") for p in tmp_path.iterdir())
     proc.send_signal(signal.SIGTERM)
-    _, err = proc.communicate(timeout=60)
+    _, err = _communicate(proc, 60)
     assert proc.returncode == 128 + signal.SIGTERM
     assert "Traceback" not in err
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []
@@ -491,7 +502,7 @@ def test_a_signal_while_plotting_stops_the_run(tmp_path: Path, sig: int) -> None
 
     time.sleep(1.0)  # inside matplotlib's drawing and saving
     proc.send_signal(sig)
-    _, err = proc.communicate(timeout=60)
+    _, err = _communicate(proc, 60)
     assert proc.returncode == (130 if sig == signal.SIGINT else 143), err
     assert "Traceback" not in err
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []
@@ -522,7 +533,7 @@ def test_sigterm_while_figure_workers_draw_ends_them_too(tmp_path: Path) -> None
     worker = int(line[1])
     assert worker != proc.pid
     proc.send_signal(signal.SIGTERM)
-    _, err = proc.communicate(timeout=60)
+    _, err = _communicate(proc, 60)
     assert proc.returncode == 128 + signal.SIGTERM, err
     assert "Traceback" not in err
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []
@@ -580,7 +591,7 @@ def test_sigterm_ends_the_simulators_workers_at_once(tmp_path: Path) -> None:
     time.sleep(1.0)  # the workers are simulating (the whole study takes minutes)
     proc.send_signal(signal.SIGTERM)
     sent = time.monotonic()
-    _, err = proc.communicate(timeout=120)
+    _, err = _communicate(proc, 120)
     assert proc.returncode == 128 + signal.SIGTERM, err
     assert time.monotonic() - sent < 15
     assert "Traceback" not in err and not out.exists()
