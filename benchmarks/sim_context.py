@@ -31,51 +31,28 @@ import argparse
 
 import numpy as np
 from scipy.optimize import minimize_scalar
+from sim_lane_prior import drive_frame  # this folder: the same frames as the prior's
 
 from trialstats.protocol import bundled_protocol_path, load_protocol
 from trialstats.route import Route
 from trialstats.sim.config import SimConfig
 from trialstats.sim.design import schedule
-from trialstats.sim.guidance import in_window, ptgc_curvature, steer_to_curvature
+from trialstats.sim.guidance import steer_to_curvature
 from trialstats.sim.prior import STRAIGHT_KAPPA
 from trialstats.sim.road import RoadTable
 from trialstats.sim.runner import simulate_batch
-
-LOG_DT = 0.05  # the log's 20 Hz
-EVERY = 10  # a path every 0.5 s
 
 
 def curvatures(log: dict[str, np.ndarray], road: RoadTable,
                cfg: SimConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(the commands' curvature, the visible road's (NaN beyond the window), the curvature
-    really driven), (starts, horizons) each, for one trial's log."""
-    x, y, v, steer = (np.asarray(log[k], dtype=float) for k in ("x", "y", "speed", "steer"))
+    steered ``tau`` later), (starts, horizons) each, for one trial's log."""
+    f = drive_frame(log, road, cfg)
     applied = np.asarray(log["steer_applied"], dtype=float)
-    taus = np.arange(round(cfg.horizon_s / cfg.pred_dt_s) + 1) * cfg.pred_dt_s
-    lags = np.round(taus / LOG_DT).astype(int)
-    step = round(cfg.tick_s / LOG_DT)
-    n_hist = max(2, round(cfg.trend_s / cfg.tick_s) + 1)
-    # the heading: the centre of gravity's course less the slip angle of the logged road-wheel
-    # angle (the vehicle model's kinematic bicycle), as in sim_lane_prior.py
-    course_cg = np.unwrap(np.arctan2(np.gradient(y), np.gradient(x)))
-    delta = np.radians(applied / cfg.steering_ratio)
-    psi = course_cg - np.arctan(cfg.cg_to_rear_m / cfg.wheelbase_m * np.tan(delta))
-    lf = cfg.wheelbase_m - cfg.cg_to_rear_m
-    s, _ = road.project(x, y, np.cumsum(np.concatenate([[0.0], np.hypot(np.diff(x),
-                                                                         np.diff(y))])))
-    first = step * (n_hist - 1) + 40  # after the start-up and a full command history
-    starts = np.arange(first, len(x) - lags[-1] - 1, EVERY)
-    starts = starts[v[starts] > 2.0]
-    hist = steer[starts[:, None] - step * np.arange(n_hist - 1, -1, -1)[None, :]]
-    k_cmd = ptgc_curvature(hist, cfg, taus)
-    s_ahead = s[starts, None] + lf + v[starts, None] * taus[None, :]
-    cx, cy = road.point(s_ahead)
-    visible = in_window(cx, cy, x[starts], y[starts], psi[starts], cfg.lidar_window_m)
-    k_road = np.where(visible, road.curvature(s_ahead), np.nan)
     # what the operator will be steering then: the curvature of the road wheels' logged angle
     # (the commands' own measure; the path built from it is then the tracker's to follow)
-    k_true = steer_to_curvature(applied[starts[:, None] + lags[None, :]], cfg)
-    return k_cmd, k_road, k_true
+    rows = f["starts"][:, None] + f["lags"][None, :]
+    return f["k_cmd"], f["k_road"], steer_to_curvature(applied[rows], cfg)
 
 
 def curve_gate(k_cmd: np.ndarray, k_road: np.ndarray) -> np.ndarray:

@@ -47,46 +47,59 @@ LOG_DT = 0.05  # the log's 20 Hz
 EVERY = 10  # a path every 0.5 s
 
 
-def path_offsets(log: dict[str, np.ndarray], road: RoadTable,
-                 cfg: SimConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(the commands' path's offsets, the offsets really reached, whether the prior acts on
-    the point: the LiDAR window shows it on a straight), (starts, horizons) each, for one
-    trial's log."""
+def drive_frame(log: dict[str, np.ndarray], road: RoadTable,
+                cfg: SimConfig) -> dict[str, np.ndarray]:
+    """One trial's log as the predictor sees it every 0.5 s (after the start-up, above 2 m/s):
+    the log's ``x, y, v`` and the heading ``psi``; the horizons ``taus`` and their log lags
+    ``lags``; the ``starts`` (log rows); per start and horizon the commands' curvature
+    ``k_cmd``, the arc length ``s_ahead`` of the centreline the path will be at and the road's
+    curvature there ``k_road`` (NaN beyond the LiDAR window). Also used by sim_context.py."""
     x, y, v, steer = (np.asarray(log[k], dtype=float) for k in ("x", "y", "speed", "steer"))
     taus = np.arange(round(cfg.horizon_s / cfg.pred_dt_s) + 1) * cfg.pred_dt_s
     lags = np.round(taus / LOG_DT).astype(int)
     step = round(cfg.tick_s / LOG_DT)
     n_hist = max(2, round(cfg.trend_s / cfg.tick_s) + 1)
     # the log has no heading: the centre of gravity moves at the slip angle beta off it (the
-    # vehicle model's kinematic bicycle), beta from the road wheels' logged angle
+    # vehicle model's kinematic slip), beta from the road wheels' logged angle
     course_cg = np.unwrap(np.arctan2(np.gradient(y), np.gradient(x)))
     delta = np.radians(np.asarray(log["steer_applied"], dtype=float) / cfg.steering_ratio)
     psi = course_cg - np.arctan(cfg.cg_to_rear_m / cfg.wheelbase_m * np.tan(delta))
     lf = cfg.wheelbase_m - cfg.cg_to_rear_m
-    fx, fy = x + lf * np.cos(psi), y + lf * np.sin(psi)
     s, _ = road.project(x, y, np.cumsum(np.concatenate([[0.0], np.hypot(np.diff(x),
                                                                          np.diff(y))])))
-    _, e_front = road.project(fx, fy, s + lf)
     first = step * (n_hist - 1) + 40  # after the start-up and a full command history
     starts = np.arange(first, len(x) - lags[-1] - 1, EVERY)
     starts = starts[v[starts] > 2.0]
     hist = steer[starts[:, None] - step * np.arange(n_hist - 1, -1, -1)[None, :]]
-    k_cmd = ptgc_curvature(hist, cfg, taus)
     s_ahead = s[starts, None] + lf + v[starts, None] * taus[None, :]
     cx, cy = road.point(s_ahead)
     visible = in_window(cx, cy, x[starts], y[starts], psi[starts], cfg.lidar_window_m)
-    k_road = np.where(visible, road.curvature(s_ahead), np.nan)
-    kappa = shape_by_context(k_cmd, k_road, taus, cfg)
+    return {"x": x, "y": y, "v": v, "psi": psi, "s": s, "taus": taus, "lags": lags,
+            "starts": starts, "k_cmd": ptgc_curvature(hist, cfg, taus), "s_ahead": s_ahead,
+            "k_road": np.where(visible, road.curvature(s_ahead), np.nan)}
+
+
+def path_offsets(log: dict[str, np.ndarray], road: RoadTable,
+                 cfg: SimConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(the commands' path's offsets, the offsets really reached, whether the prior acts on
+    the point: the LiDAR window shows it on a straight), (starts, horizons) each, for one
+    trial's log."""
+    f = drive_frame(log, road, cfg)
+    x, y, v, psi, starts, taus = f["x"], f["y"], f["v"], f["psi"], f["starts"], f["taus"]
+    lf = cfg.wheelbase_m - cfg.cg_to_rear_m
+    fx, fy = x + lf * np.cos(psi), y + lf * np.sin(psi)
+    _, e_front = road.project(fx, fy, f["s"] + lf)
+    kappa = shape_by_context(f["k_cmd"], f["k_road"], taus, cfg)
     yaw_rate = np.gradient(psi, LOG_DT)[starts]
     course = psi[starts] + np.arctan(cfg.wheelbase_m * yaw_rate / np.maximum(v[starts], 1.0))
     px, py = integrate_path(fx[starts], fy[starts], course, v[starts], kappa, cfg.pred_dt_s)
-    s_path, e_path = road.project(px, py, s_ahead)
+    s_path, e_path = road.project(px, py, f["s_ahead"])
     # as in the simulator (runner._bound_visible): up to the first point out of the window or
     # in a curve
     prior = np.logical_and.accumulate(
         in_window(px, py, x[starts], y[starts], psi[starts], cfg.lidar_window_m)
         & (np.abs(road.curvature(s_path)) < STRAIGHT_KAPPA), axis=1)
-    return e_path, e_front[starts[:, None] + lags[None, :]], prior
+    return e_path, e_front[starts[:, None] + f["lags"][None, :]], prior
 
 
 def main() -> None:

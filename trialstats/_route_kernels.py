@@ -44,29 +44,17 @@ they inherit the loaded kernels.
 
 from __future__ import annotations
 
-import os
-import warnings
 from typing import Any
 
 import numpy as np
 
-#: the values of ``TRIALSTATS_NUMBA`` that switch the kernels off (as the simulator's)
-OFF_VALUES = ("0", "false", "no", "off")
+from trialstats import _numba
+
 #: coordinates beyond this (m) go to the numpy code: squares and sums of such values can
 #: overflow, and the kernels do not copy numpy's handling of inf and NaN
 MAX_COORD = 1.0e100
 
-numba: Any = None
-if os.environ.get("TRIALSTATS_NUMBA", "1").strip().lower() not in OFF_VALUES:
-    try:  # numba is an optional extra: without it the numpy code runs
-        import numba
-    except ImportError:  # pragma: no cover - depends on the environment
-        numba = None
-    except Exception as exc:  # pragma: no cover - e.g. llvmlite's library fails to load
-        warnings.warn(f"trialstats: numba could not be loaded ({type(exc).__name__}: {exc}); "
-                      "the route projection runs its numpy code (the same results, slower)",
-                      RuntimeWarning, stacklevel=2)
-        numba = None
+numba: Any = _numba.load("the route projection")
 
 _UNCACHED: list[str] = []  # kernels numba found no folder to cache in
 

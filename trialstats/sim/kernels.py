@@ -37,27 +37,14 @@ the package folder is read-only), so only the first run on a machine pays the co
 from __future__ import annotations
 
 import math
-import os
 import warnings
 from typing import Any
 
 import numpy as np
 
-#: the values of ``TRIALSTATS_NUMBA`` that switch the kernels off
-OFF_VALUES = ("0", "false", "no", "off")
+from trialstats import _numba
 
-numba: Any = None
-if os.environ.get("TRIALSTATS_NUMBA", "1").strip().lower() not in OFF_VALUES:
-    try:  # numba is an optional extra: without it the callers use their numpy code
-        import numba
-    except ImportError:  # pragma: no cover - depends on the environment
-        numba = None
-    except Exception as exc:  # pragma: no cover - e.g. llvmlite's library fails to load
-        # (OSError): a broken install must not stop the simulator, which runs without it
-        warnings.warn(f"trialstats: numba could not be loaded ({type(exc).__name__}: {exc}); "
-                      "the simulator runs its numpy code (the same files, slower)",
-                      RuntimeWarning, stacklevel=2)
-        numba = None
+numba: Any = _numba.load("the simulator")
 
 #: whether the compiled kernels are in use (tests switch it off to run the numpy code)
 ENABLED = numba is not None
