@@ -22,7 +22,7 @@ the points): the defaults. With a delay ``d`` the vehicle tracks the path from `
 so the weight near ``d`` is what the context adds at that delay.
 Usage::
 
-    python benchmarks/sim_context.py [--seeds 0 1 2 3 4]
+    python benchmarks/sim_context.py [--seeds 0 1 2 3 4] [--target wheels|course]
 """
 
 from __future__ import annotations
@@ -43,16 +43,25 @@ from trialstats.sim.road import RoadTable
 from trialstats.sim.runner import simulate_batch
 
 
-def curvatures(log: dict[str, np.ndarray], road: RoadTable,
-               cfg: SimConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def curvatures(log: dict[str, np.ndarray], road: RoadTable, cfg: SimConfig,
+               target: str = "wheels") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(the commands' curvature, the visible road's (NaN beyond the window), the curvature
-    steered ``tau`` later), (starts, horizons) each, for one trial's log."""
+    ``tau`` later), (starts, horizons) each, for one trial's log. ``target``: ``wheels``, the
+    curvature of the road wheels' logged angle (what the operator will be steering then, the
+    commands' own measure; the default); ``course``, the front axle's course per metre from
+    the simulated log's unrounded positions (the path driven, with the vehicle's understeer
+    and yaw lag, and the steering rate's share of the front axle's turning)."""
     f = drive_frame(log, road, cfg)
-    applied = np.asarray(log["steer_applied"], dtype=float)
-    # what the operator will be steering then: the curvature of the road wheels' logged angle
-    # (the commands' own measure; the path built from it is then the tracker's to follow)
     rows = f["starts"][:, None] + f["lags"][None, :]
-    return f["k_cmd"], f["k_road"], steer_to_curvature(applied[rows], cfg)
+    if target == "wheels":
+        applied = np.asarray(log["steer_applied"], dtype=float)
+        return f["k_cmd"], f["k_road"], steer_to_curvature(applied[rows], cfg)
+    lf = cfg.wheelbase_m - cfg.cg_to_rear_m
+    fx, fy = f["x"] + lf * np.cos(f["psi"]), f["y"] + lf * np.sin(f["psi"])
+    dfx, dfy = np.gradient(fx), np.gradient(fy)
+    k_course = np.gradient(np.unwrap(np.arctan2(dfy, dfx))) / np.maximum(np.hypot(dfx, dfy),
+                                                                         1e-6)
+    return f["k_cmd"], f["k_road"], k_course[rows]
 
 
 def curve_gate(k_cmd: np.ndarray, k_road: np.ndarray) -> np.ndarray:
@@ -70,6 +79,8 @@ def fusion(taus: np.ndarray, horizon: float) -> np.ndarray:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
+    parser.add_argument("--target", choices=("wheels", "course"), default="wheels",
+                        help="what the drives did tau later (see curvatures)")
     args = parser.parse_args()
     proto = load_protocol(bundled_protocol_path())
     cfg = SimConfig.from_protocol(proto)
@@ -78,8 +89,8 @@ def main() -> None:
     parts: list[tuple[np.ndarray, ...]] = []
     for seed in args.seeds:
         trials = [t for t in schedule(proto, seed=seed) if t.delay_ms == 0]
-        parts += [curvatures(res.log, road, cfg) for res in simulate_batch(proto, trials, cfg,
-                                                                            route)]
+        results = simulate_batch(proto, trials, cfg, route)
+        parts += [curvatures(res.log, road, cfg, args.target) for res in results]
     k_cmd, k_road, k_true = (np.concatenate([p[i] for p in parts]) for i in range(3))
     taus = np.arange(k_cmd.shape[1]) * cfg.pred_dt_s
     curve = curve_gate(k_cmd, k_road)

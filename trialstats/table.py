@@ -13,6 +13,8 @@ from __future__ import annotations
 import contextlib
 import math
 import os
+import shutil
+import tempfile
 from collections.abc import Callable, Iterator, Sequence
 from functools import partial
 from pathlib import Path
@@ -357,8 +359,6 @@ class _Spool:
     WHAT = "the temporary file of metrics rows"
 
     def __init__(self) -> None:
-        import tempfile
-
         from trialstats._scratch import scratch
 
         with scratch(self.WHAT) as folder:
@@ -420,13 +420,17 @@ class _Ledger:
 
         from trialstats._scratch import scratch
 
-        # "": a private temporary database on disk, deleted when it is closed; SQLite puts
-        # it (and its sort files) in $TMPDIR, which scratch() checked (else SQLite would fall
-        # back to /tmp without a word)
+        # a database file of its own, in a private folder of the scratch folder that
+        # scratch() checked: SQLite's own temporary databases ("") go where SQLite chooses
+        # (with TMPDIR unset, /var/tmp before /tmp), so an error could name the wrong folder;
+        # its sort files go there too (temp_store_directory)
         with scratch(self.WHAT) as folder:
             self.folder = folder
-            self.db = sqlite3.connect("")
+            self._dir = tempfile.mkdtemp(prefix="trialstats-keys-", dir=folder)
+            self.db = sqlite3.connect(os.path.join(self._dir, "keys.sqlite"))
             with self._machine_errors():
+                quoted = self._dir.replace("'", "''")
+                self.db.execute(f"PRAGMA temp_store_directory = '{quoted}'")
                 self.db.execute("CREATE TABLE keys (key TEXT, n INTEGER, file TEXT)")
                 self.db.execute("CREATE TABLE parts (item INTEGER, subject BLOB, n INTEGER, "
                                 "part BLOB)")
@@ -451,6 +455,7 @@ class _Ledger:
 
     def __exit__(self, *exc: object) -> None:
         self.db.close()
+        shutil.rmtree(self._dir, ignore_errors=True)
 
     def add_key(self, key: tuple[str, ...], n: int, file: str) -> None:
         import json

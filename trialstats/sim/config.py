@@ -41,7 +41,7 @@ class SimConfig:
     overrun_m: float = 5.0  # keep driving this far past the finish line
     start_speed: float = 0.0  # at rest at the route start
 
-    # -- vehicle (kinematic bicycle) ---------------------------------------------------------
+    # -- vehicle (bicycle model) ---------------------------------------------------------------
     wheelbase_m: float = 2.8
     cg_to_rear_m: float = 1.4
     half_width_m: float = 0.9  # half the vehicle's width (its body leaves the road before its CG)
@@ -179,7 +179,6 @@ class SimConfig:
         for key in positive:
             if getattr(self, key) <= 0:
                 raise UsageError(f"{where}: key 'simulator.{key}': expected a number > 0")
-        # context weights above 1 would turn the path past the road's curvature
         for key, upper in (("uplink_share", 1.0), ("loss", 0.9), ("state_period_s", 0.1)):
             if not 0 <= getattr(self, key) <= upper:
                 raise UsageError(f"{where}: key 'simulator.{key}': expected a number in "
