@@ -570,6 +570,33 @@ def test_simulator_table_keys_are_validated(tmp_path) -> None:
         SimConfig.from_mapping({"loss": 0.95}, "x.toml")
 
 
+@pytest.mark.parametrize(("values", "message"), [
+    ({"accel_max": 1e300}, r"'simulator\.accel_max': expected at most 100 \(m/s\^2: 10 g\)"),
+    ({"time_limit_s": 1e9}, r"'simulator\.time_limit_s': expected at most 3600"),
+    ({"pred_dt_s": 1e-6}, r"expected at most 1000 predicted points per path, got 3000000"),
+])
+def test_simulator_values_no_experiment_has_are_refused(values, message) -> None:
+    # they would overflow to inf or allocate the predicted paths and logs beyond any memory
+    with pytest.raises(UsageError, match=message):
+        SimConfig.from_mapping(values, "x.toml")
+    SimConfig.from_mapping({"accel_max": 100.0, "pred_dt_s": 0.003})  # the bounds themselves
+
+
+def test_a_diverging_simulation_is_one_line_naming_the_simulator_table(tmp_path, monkeypatch,
+                                                                      capsys) -> None:
+    from trialstats.cli import main
+    from trialstats.sim import kernels, parallel
+
+    def diverge(*args, **kwargs):
+        raise FloatingPointError(kernels.NONFINITE_ARC)
+
+    monkeypatch.setattr(parallel, "simulate_to_dir", diverge)
+    assert main(["simulate", "--out", str(tmp_path / "logs")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "[simulator]" in err and "diverged" in err
+    assert not (tmp_path / "logs").exists()
+
+
 def test_lane_prior_acts_only_on_the_straight_the_lidar_shows(route: Route) -> None:
     # a straight path 1 m left of the centreline, drifting 0.02 m per point, from 40 m on the
     # first straight into the 11 m curve at 80 m: the points the window (about a pose at the

@@ -65,8 +65,12 @@ def run(args: argparse.Namespace) -> int:
     if foreign:
         raise UsageError(f"--out: {out} is a non-empty folder without protocol.toml (not "
                          "simulated logs); refusing to replace it, choose a new folder")
-    summary = simulate_to_dir(protocol, args.out, participants=args.participants,
-                              repetitions=args.repetitions, seed=args.seed,
-                              compute=compute_of(args, protocol))
+    try:
+        summary = simulate_to_dir(protocol, args.out, participants=args.participants,
+                                  repetitions=args.repetitions, seed=args.seed,
+                                  compute=compute_of(args, protocol))
+    except FloatingPointError as exc:  # a model driven out of range by the [simulator] values
+        raise UsageError(f"{protocol.path or '<protocol>'}: [simulator]: {exc}; check its "
+                         "values") from None
     print(summary)
     return 0

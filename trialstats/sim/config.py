@@ -183,6 +183,20 @@ class SimConfig:
             if not 0 <= getattr(self, key) <= upper:
                 raise UsageError(f"{where}: key 'simulator.{key}': expected a number in "
                                  f"[0, {upper:g}]")
+        # sizes and magnitudes no experiment has, which would exhaust the memory (the arrays
+        # of predicted points and of the log are allocated up front) or overflow to inf
+        for key, upper, what in (
+                ("time_limit_s", 3600.0, "s: an hour per trial"),
+                ("accel_max", 100.0, "m/s^2: 10 g"), ("brake_max", 100.0, "m/s^2: 10 g"),
+                ("friction_acc", 100.0, "m/s^2: 10 g"), ("start_speed", 100.0, "m/s"),
+                ("v_pref", 100.0, "m/s")):
+            if getattr(self, key) > upper:
+                raise UsageError(f"{where}: key 'simulator.{key}': expected at most {upper:g} "
+                                 f"({what})")
+        if self.horizon_s / self.pred_dt_s > 1000:
+            raise UsageError(f"{where}: keys 'simulator.horizon_s' / 'simulator.pred_dt_s': "
+                             "expected at most 1000 predicted points per path, got "
+                             f"{self.horizon_s / self.pred_dt_s:.0f}")
         if not 0 < self.cg_to_rear_m < self.wheelbase_m:
             raise UsageError(f"{where}: key 'simulator.cg_to_rear_m': expected a number "
                              "between 0 and the wheelbase")
