@@ -32,42 +32,34 @@ def test_a_bar_on_a_terminal_and_every_item_still(monkeypatch) -> None:
     assert "reading logs" in term.getvalue() and "simulating" in term.getvalue()
 
 
-_FORKS: list[list[str]] = []
-_ARMED: list[bool] = []
-
-
-def _record_fork() -> None:
-    import threading
-
-    if _ARMED:
-        _FORKS.append([t.name for t in threading.enumerate()])
-
-
-def test_on_a_terminal_the_workers_are_forked_before_the_bar_starts_its_thread(
-        monkeypatch) -> None:
+def test_on_a_terminal_the_workers_are_forked_before_the_bar_starts_its_thread() -> None:
     """rich redraws a bar from a thread of its own: the local workers are forked before it
     starts (with only this thread alive a fork copies no lock another thread holds, and the
-    pool is not moved to a forkserver, trialstats._pool.worker_context)."""
-    import os
-    import threading
+    pool is not moved to a forkserver, trialstats._pool.worker_context). In a fresh process:
+    earlier tests leave threads (dask's) in this one."""
+    import subprocess
+    import textwrap
 
-    from trialstats.compute import Compute, map_ordered
+    script = textwrap.dedent("""\
+        import io, os, sys, threading
+        from trialstats.compute import Compute, map_ordered
 
-    if threading.active_count() > 1:
-        import pytest
+        class Terminal(io.StringIO):
+            def isatty(self):
+                return True
 
-        pytest.skip("another thread runs in this test process")
-    if not _ARMED and not _FORKS:
-        os.register_at_fork(before=_record_fork)
-    term = _Terminal()
-    monkeypatch.setattr(sys, "stderr", term)
-    _FORKS.clear()
-    _ARMED.append(True)
-    try:
+        forks = []
+        os.register_at_fork(before=lambda: forks.append(
+            [t.name for t in threading.enumerate()]))
+        term = Terminal()
+        sys.stderr = term
         got = list(map_ordered(pow, range(8), context=2, compute=Compute("local", 2),
                                show_progress=True, description="squares"))
-    finally:
-        _ARMED.clear()
-    assert got == [2**k for k in range(8)]
-    assert _FORKS == [["MainThread"], ["MainThread"]]  # two workers, forked from this thread
-    assert "squares" in term.getvalue()
+        sys.stderr = sys.__stderr__
+        print(got == [2**k for k in range(8)], forks, "squares" in term.getvalue())
+        """)
+    res = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                         timeout=120)
+    assert res.returncode == 0, res.stderr
+    # the results, two workers forked from this thread alone, the bar drawn
+    assert res.stdout.strip() == "True [['MainThread'], ['MainThread']] True", res.stdout
