@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import os
 import warnings
+from collections.abc import Callable
 from typing import Any
 
 #: the values of ``TRIALSTATS_NUMBA`` that switch the kernels off
@@ -33,3 +34,14 @@ def load(what: str) -> Any:
                       RuntimeWarning, stacklevel=3)
         return None
     return numba
+
+
+def njit_cached(numba: Any, func: Callable[..., Any]) -> Callable[..., Any] | None:
+    """``func`` compiled by numba with its disk cache (beside the module, or numba's per-user
+    folder), without fast-math and with numpy's error model; None where numba finds no
+    writable folder to cache it in (numba raises RuntimeError then), for the caller to
+    decide: compile at every run, or run the numpy code."""
+    try:
+        return numba.njit(cache=True, nogil=True, error_model="numpy")(func)
+    except RuntimeError:
+        return None

@@ -62,13 +62,13 @@ _UNCACHED: list[str] = []  # kernels numba found no folder to cache in
 def _jit(func):
     if numba is None:  # pragma: no cover
         return func
-    try:
-        return numba.njit(cache=True, nogil=True, error_model="numpy")(func)
-    except RuntimeError:
+    compiled = _numba.njit_cached(numba, func)
+    if compiled is None:
         # no writable cache folder: compiling at every run would cost more than the numpy
         # code saves, so the numpy code runs (ENABLED below)
         _UNCACHED.append(func.__name__)
         return func
+    return compiled
 
 
 @_jit

@@ -74,12 +74,10 @@ _UNCACHED: list[str] = []  # the kernels compiled without a disk cache (warned o
 def _jit(func):
     if numba is None:  # pragma: no cover
         return func
-    try:
-        return numba.njit(cache=True, nogil=True, error_model="numpy")(func)
-    except RuntimeError:
-        # no writable cache folder anywhere (numba raises this when it finds no cache
-        # locator): compile in memory, at every run; say so once, since it costs every run
-        # the first run's compilation
+    compiled = _numba.njit_cached(numba, func)
+    if compiled is None:
+        # no writable cache folder anywhere: compile in memory, at every run; say so once,
+        # since it costs every run the first run's compilation
         if not _UNCACHED:
             warnings.warn("trialstats: numba finds no writable folder to cache the simulator's "
                           "compiled kernels in, so every run compiles them again (15-25 s of "
@@ -87,6 +85,7 @@ def _jit(func):
                           stacklevel=2)
         _UNCACHED.append(func.__name__)
         return numba.njit(nogil=True, error_model="numpy")(func)
+    return compiled
 
 
 @_jit
