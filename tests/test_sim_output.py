@@ -266,3 +266,58 @@ def test_the_bar_moves_per_simulated_second_then_per_trial_written(monkeypatch, 
     assert seen == sorted(seen) and seen[-1] == totals[0]
     if jobs == 1:  # in this process every count is seen: each second of the batch
         assert seen[:12] == list(range(1, 13))
+
+
+def test_parquet_bytes_are_pyarrows_own_conversion() -> None:
+    """The writer builds its Arrow arrays over the numpy memory (no pandas import); the
+    bytes are those of ``pa.table`` on the same columns (pyarrow's own conversion), NaN
+    stored as a value, not a null."""
+    import io
+
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from trialstats.sim import writer
+
+    rng = np.random.default_rng(5)
+    gaze = {"t": np.arange(40) / 90, "gaze_x": rng.random(40), "gaze_y": rng.random(40)}
+    gaze["gaze_x"][[3, 17]] = np.nan
+    log = {c: rng.normal(size=25) for c in ("t", *writer.LOG_DECIMALS)}
+    log["rollover"] = np.arange(25) > 20
+    for columns in (writer.gaze_columns(gaze), writer.log_columns(log),
+                    # a strided column (a view of the runner's sample-major store)
+                    {"t": np.arange(30.0)[::3], "x": np.ones(10, dtype=np.float32)}):
+        ours = writer._parquet_bytes(columns)
+        buf = io.BytesIO()
+        floats = [k for k, v in columns.items() if v.dtype.kind == "f"]
+        pq.write_table(pa.table(columns), buf, compression="zstd",
+                       compression_level=writer.ZSTD_LEVEL,
+                       use_dictionary=[k for k in columns if k in writer.DICTIONARY] or False,
+                       use_byte_stream_split=[k for k in floats if k not in writer.DICTIONARY]
+                       or False, write_statistics=False, store_schema=False)
+        assert ours == buf.getvalue()
+    back = pq.read_table(io.BytesIO(writer._parquet_bytes(writer.gaze_columns(gaze))))
+    assert back.column("gaze_x").null_count == 0
+    assert np.isnan(back.column("gaze_x").to_numpy()[[3, 17]]).all()
+
+
+def test_simulating_does_not_import_pandas(tmp_path) -> None:
+    """``trialstats simulate`` needs nothing of pandas (its import was a quarter of a second
+    in every worker): a fresh interpreter simulates and writes a trial without it."""
+    import subprocess
+    import sys
+
+    code = ("import sys\n"
+            "from trialstats.protocol import bundled_protocol_path, load_protocol\n"
+            "from trialstats.sim import simulate_to_dir\n"
+            "from pathlib import Path\n"
+            "p = Path(sys.argv[1]) / 'short.toml'\n"
+            "p.write_text(bundled_protocol_path().read_text()"
+            " + '\\n[simulator]\\ntime_limit_s = 2.0\\n')\n"
+            "simulate_to_dir(load_protocol(p), Path(sys.argv[1]) / 'out', participants=1,"
+            " repetitions=1, jobs=1, show_progress=False)\n"
+            "print('pandas' in sys.modules)\n")
+    done = subprocess.run([sys.executable, "-c", code, str(tmp_path)], capture_output=True,
+                          text=True, check=True)
+    assert done.stdout.strip() == "False"
+    assert len(list((tmp_path / "out").glob("*.gaze.parquet"))) == 16

@@ -35,8 +35,24 @@ DICTIONARY = ("throttle", "brake", "roll", "gaze_x", "gaze_y")
 ZSTD_LEVEL = 3
 
 
+def _arrow(values: np.ndarray) -> pa.Array:
+    """A numpy column as an Arrow array over the same memory (no nulls: NaN stays a value).
+
+    ``pa.array`` gives the same array, but asks pyarrow's pandas shim whether the values are
+    pandas objects, which imports pandas: 0.25-0.4 s in every worker process of ``trialstats
+    simulate``, which needs nothing of pandas (the files' bytes are the same).
+
+    >>> a = _arrow(np.array([1.5, np.nan], dtype=np.float32))
+    >>> a.type, a.null_count, a.to_pylist()
+    (DataType(float), 0, [1.5, nan])
+    """
+    values = np.ascontiguousarray(values)
+    return pa.Array.from_buffers(pa.from_numpy_dtype(values.dtype), len(values),
+                                 [None, pa.py_buffer(values)])
+
+
 def _parquet_bytes(columns: dict[str, np.ndarray]) -> bytes:
-    table = pa.table(columns)
+    table = pa.Table.from_arrays([_arrow(v) for v in columns.values()], names=list(columns))
     buf = io.BytesIO()
     floats = [k for k, v in columns.items() if np.asarray(v).dtype.kind == "f"]
     pq.write_table(table, buf, compression="zstd", compression_level=ZSTD_LEVEL,
