@@ -463,3 +463,41 @@ def test_no_writable_cache_folder_is_said_once(monkeypatch) -> None:
     assert len(record) == 1
     assert f(1.5) == 3.0 and g(1.5) == 4.5
     assert kernels._UNCACHED == ["twice", "thrice"]
+
+
+@pytest.mark.parametrize("k", [4, 6])
+def test_the_state_message_is_the_numpy_bits(monkeypatch, k) -> None:
+    from trialstats.sim.guidance import state_message
+
+    rng = np.random.default_rng(11)
+    n = 300
+    states = np.stack([rng.normal(0, 200, (n, k)), rng.normal(0, 200, (n, k)),
+                       rng.uniform(-np.pi, np.pi, (n, k)), rng.uniform(0, 30, (n, k))], axis=-1)
+    # headings across the +-pi seam, standing still, a signed zero, a repeated state
+    states[:50, :, 2] = np.pi - 0.01 + 0.02 * (np.arange(k) % 2)
+    states[50:60, :, 2] = -0.0
+    states[60:70] = states[60:70, :1]
+    age = rng.uniform(0.0, 0.1, n)
+    age[:5] = 0.1
+    fast, slow = _both(monkeypatch, lambda: state_message(states, age, 0.1))
+    _equal(fast, slow)
+
+
+@pytest.mark.parametrize("m", [1, 2, 31])
+def test_the_integrated_path_is_the_numpy_bits(monkeypatch, m) -> None:
+    from trialstats.sim.guidance import integrate_path
+
+    rng = np.random.default_rng(12)
+    n = 200
+    x0, y0 = rng.normal(0, 300, n), rng.normal(0, 300, n)
+    psi0 = rng.uniform(-4.0, 4.0, n)
+    psi0[:3] = -0.0
+    v = rng.uniform(2.0, 25.0, (n, m))
+    kappa = rng.normal(0, 0.05, (n, m))
+    kappa[:10] = 0.0
+    fast, slow = _both(monkeypatch, lambda: integrate_path(x0, y0, psi0, v, kappa, 0.1))
+    _equal(fast, slow)
+    # a speed per row (n,), and float32 input: the numpy code both ways
+    _equal(*_both(monkeypatch, lambda: integrate_path(x0, y0, psi0, v[:, 0], kappa, 0.1)))
+    _equal(*_both(monkeypatch, lambda: integrate_path(x0, y0, psi0, v.astype(np.float32),
+                                                      kappa, 0.1)))

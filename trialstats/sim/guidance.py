@@ -72,11 +72,24 @@ def max_curvature(cfg: SimConfig) -> float:
     return float(np.sin(np.radians(cfg.road_wheel_limit_deg)) / cfg.wheelbase_m)
 
 
+def _all_float64(*arrays: np.ndarray) -> bool:
+    """Whether every argument is a float64 array (what the compiled twins compute in)."""
+    return all(isinstance(a, np.ndarray) and a.dtype == np.float64 for a in arrays)
+
+
 def integrate_path(x0: np.ndarray, y0: np.ndarray, psi0: np.ndarray, v: np.ndarray,
                    kappa: np.ndarray, dtau: float) -> tuple[np.ndarray, np.ndarray]:
     """Points of a path from poses (n,) with curvature (n, M) at speed v: (n, M) x and y.
 
     ``v``: the speed per row (n,), or per point (n, M)."""
+    if (kernels.ENABLED and v.ndim == 2 and v.shape == kappa.shape
+            and _all_float64(x0, y0, psi0, v, kappa)):
+        n = kappa.shape[0]  # one compiled loop (the same bits): a fifth of the predictor's time
+        xs, ys = np.empty(kappa.shape), np.empty(kappa.shape)
+        kernels.integrate_path(kernels.rows(x0, n), kernels.rows(y0, n), kernels.rows(psi0, n),
+                               np.ascontiguousarray(v, dtype=float),
+                               np.ascontiguousarray(kappa, dtype=float), float(dtau), xs, ys)
+        return xs, ys
     ds = v[:, :-1] * dtau if v.ndim == 2 else np.repeat((v * dtau)[:, None],
                                                           kappa.shape[1] - 1, axis=1)
     dpsi = kappa[:, :-1] * ds
@@ -124,6 +137,13 @@ def state_message(states: np.ndarray, age: np.ndarray,
     >>> round(float(psi[0]), 4), round(float(r[0]), 4)
     (0.125, 0.5)
     """
+    if (kernels.ENABLED and states.ndim == 3 and states.shape[1] >= 4 and states.shape[2] == 4
+            and _all_float64(states, age)):
+        n = states.shape[0]  # one compiled loop, the same bits (about twenty numpy calls)
+        out = tuple(np.empty(n) for _ in range(5))
+        kernels.state_message(np.ascontiguousarray(states, dtype=float), kernels.rows(age, n),
+                              float(tick_s), *out)
+        return out
     d_psi = (np.diff(states[..., 2], axis=1) + np.pi) % (2.0 * np.pi) - np.pi
     lin = states.copy()
     lin[:, 1:, 2] = states[:, :1, 2] + np.cumsum(d_psi, axis=1)

@@ -6,9 +6,11 @@ of them is mostly call overhead. These kernels fuse the hottest ones -- the proj
 the road table (:class:`~trialstats.sim.road.RoadTable`), the vehicle model
 (:class:`~trialstats.sim.vehicle.VehicleBatch`), the Stanley tracker's step
 (:class:`~trialstats.sim.guidance.StanleyTracker`), the FIFO queues
-(:class:`~trialstats.sim.network.FifoLink`), the gaze (:mod:`trialstats.sim.gaze`) -- into one
-loop each over the trials, and the vehicle's ten steps between two operator ticks into one
-call (:func:`vehicle_tick`, used by :mod:`trialstats.sim.fused`).
+(:class:`~trialstats.sim.network.FifoLink`), the gaze (:mod:`trialstats.sim.gaze`), the
+predictor's state message and path integration (:func:`~trialstats.sim.guidance.state_message`,
+:func:`~trialstats.sim.guidance.integrate_path`) -- into one loop each over the trials, and
+the vehicle's ten steps between two operator ticks into one call (:func:`vehicle_tick`, used
+by :mod:`trialstats.sim.fused`).
 
 Each kernel does the same IEEE arithmetic in the same order as the numpy code it replaces, so
 the seeded outputs are the same bytes with or without numba (``tests/test_sim_kernels.py``
@@ -187,6 +189,54 @@ def in_window(xs, ys, x, y, psi, half, out):
         for q in range(xs.shape[1]):
             dx, dy = xs[r, q] - x[r], ys[r, q] - y[r]
             out[r, q] = abs(dx * c + dy * s_) <= half and abs(-dx * s_ + dy * c) <= half
+
+
+@_jit
+def state_message(states, age, tick_s, x, y, psi, v, yaw_rate):
+    """guidance.state_message: the newest state message (x, y, psi, v) of each row of
+    ``states`` (n, k >= 4, 4) and its yaw rate, from the messages' unwrapped headings (numpy's
+    ``%`` and its sequential ``cumsum``, in the same operations)."""
+    k = states.shape[1]
+    two_pi = 2.0 * np.pi
+    lin = np.empty(k)
+    for r in range(states.shape[0]):
+        h0 = states[r, 0, 2]
+        lin[0] = h0
+        acc = 0.0
+        for j in range(1, k):
+            d = np.mod(states[r, j, 2] - states[r, j - 1, 2] + np.pi, two_pi) - np.pi
+            acc = d if j == 1 else acc + d
+            lin[j] = h0 + acc
+        w = 1.0 - age[r] / tick_s
+        x[r] = states[r, k - 2, 0] + w * (states[r, k - 1, 0] - states[r, k - 2, 0])
+        y[r] = states[r, k - 2, 1] + w * (states[r, k - 1, 1] - states[r, k - 2, 1])
+        v[r] = states[r, k - 2, 3] + w * (states[r, k - 1, 3] - states[r, k - 2, 3])
+        m1 = lin[k - 2] + w * (lin[k - 1] - lin[k - 2])
+        m2 = lin[k - 3] + w * (lin[k - 2] - lin[k - 3])
+        m3 = lin[k - 4] + w * (lin[k - 3] - lin[k - 4])
+        psi[r] = m1
+        yaw_rate[r] = (3.0 * m1 - 4.0 * m2 + m3) / (2.0 * tick_s)
+
+
+@_jit
+def integrate_path(x0, y0, psi0, v, kappa, dtau, xs, ys):
+    """guidance.integrate_path with a speed per point (n, M): the midpoint headings' cosines
+    and sines summed along each row as numpy's ``cumsum`` sums them (from the first term)."""
+    m = kappa.shape[1]
+    for r in range(kappa.shape[0]):
+        xs[r, 0] = x0[r] + 0.0  # (numpy adds the leading zero of its concatenated sums)
+        ys[r, 0] = y0[r] + 0.0
+        c_psi, c_x, c_y = 0.0, 0.0, 0.0
+        for j in range(m - 1):
+            ds = v[r, j] * dtau
+            d_psi = kappa[r, j] * ds
+            mid = (psi0[r] + (0.0 if j == 0 else c_psi)) + 0.5 * d_psi
+            c_psi = d_psi if j == 0 else c_psi + d_psi
+            tx, ty = ds * math.cos(mid), ds * math.sin(mid)
+            c_x = tx if j == 0 else c_x + tx
+            c_y = ty if j == 0 else c_y + ty
+            xs[r, j + 1] = x0[r] + c_x
+            ys[r, j + 1] = y0[r] + c_y
 
 
 @_jit
