@@ -501,3 +501,18 @@ def test_the_integrated_path_is_the_numpy_bits(monkeypatch, m) -> None:
     _equal(*_both(monkeypatch, lambda: integrate_path(x0, y0, psi0, v[:, 0], kappa, 0.1)))
     _equal(*_both(monkeypatch, lambda: integrate_path(x0, y0, psi0, v.astype(np.float32),
                                                       kappa, 0.1)))
+
+
+def test_the_allowed_speed_is_the_numpy_bits(monkeypatch) -> None:
+    from trialstats.sim.operator import OperatorBatch
+
+    cfg = SimConfig.from_protocol(PROTO)
+    rng = np.random.default_rng(13)
+    n = 250
+    op = OperatorBatch(cfg, ROAD, {"gain": np.ones(n)})
+    s = rng.uniform(-50.0, ROAD.length + 50.0, n)  # across the loop's seam both ways
+    lat = rng.uniform(1.0, 5.0, n)
+    lat[:3] = [0.0, np.nan, np.inf]  # a standstill limit, NaN and inf propagate as in numpy
+    fast, slow = _both(monkeypatch, lambda: (op.allowed_speed(s, lat),))
+    _equal(fast, slow)
+    assert np.isnan(fast[0][1]) and np.isfinite(fast[0][3:]).all()

@@ -8,7 +8,9 @@ the road table (:class:`~trialstats.sim.road.RoadTable`), the vehicle model
 (:class:`~trialstats.sim.guidance.StanleyTracker`), the FIFO queues
 (:class:`~trialstats.sim.network.FifoLink`), the gaze (:mod:`trialstats.sim.gaze`), the
 predictor's state message and path integration (:func:`~trialstats.sim.guidance.state_message`,
-:func:`~trialstats.sim.guidance.integrate_path`) -- into one loop each over the trials, and
+:func:`~trialstats.sim.guidance.integrate_path`), the operator's speed limit
+(:meth:`~trialstats.sim.operator.OperatorBatch.allowed_speed`) -- into one loop each over the
+trials, and
 the vehicle's ten steps between two operator ticks into one call (:func:`vehicle_tick`, used
 by :mod:`trialstats.sim.fused`).
 
@@ -154,6 +156,21 @@ def road_curvature(s, rk, step, n, closed, out):
     for p in range(s.size):
         i, _ = _road_cell(s[p], step, n, closed)
         out[p] = rk[i]
+
+
+@_jit
+def allowed_speed(s, lat_acc, d, two_decel, rk, step, n, closed, out):
+    """OperatorBatch.allowed_speed: per row, the least over the preview points ``d`` of
+    sqrt(lat_acc / max(|curvature|, 1e-4) + two_decel * d) (NaN propagates, as in numpy's
+    min)."""
+    for r in range(s.size):
+        low = math.nan
+        for q in range(d.size):
+            i, _ = _road_cell(s[r] + d[q], step, n, closed)
+            val = math.sqrt(lat_acc[r] / _maximum(abs(rk[i]), 1e-4) + two_decel * d[q])
+            if q == 0 or (low == low and (val < low or val != val)):
+                low = val
+        out[r] = low
 
 
 @_jit

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from trialstats.sim import kernels
 from trialstats.sim.config import SimConfig
 from trialstats.sim.prior import STRAIGHT_KAPPA, drift_kept
 from trialstats.sim.road import RoadTable
@@ -144,6 +145,13 @@ class OperatorBatch:
         each): v^2 = v_curve^2 + 2 a d."""
         cfg = self.cfg
         d = np.linspace(0.0, cfg.speed_preview_m, 21)
+        if kernels.ENABLED and s.ndim == 1 and s.dtype == lat_acc.dtype == np.float64:
+            road, n = self.road, len(s)  # one compiled loop, the same bits
+            out = np.empty(n)
+            kernels.allowed_speed(np.ascontiguousarray(s), kernels.rows(lat_acc, n), d,
+                                  2.0 * cfg.decel_comfort, road.kappa, road.step, road.n,
+                                  road.closed, out)
+            return out
         kappa = np.abs(self.road.curvature(s[:, None] + d[None, :]))
         v_curve2 = lat_acc[:, None] / np.maximum(kappa, 1e-4)
         return np.sqrt(v_curve2 + 2.0 * cfg.decel_comfort * d[None, :]).min(axis=1)

@@ -479,11 +479,15 @@ class _Batch:
         out = []
         for i, tr in enumerate(self.trials):
             m = int(self.n_log[i])
-            trial_log = {c: self.log[c][i, :m].copy() for c in LOG_COLUMNS}
-            g = int(self.n_tick[i]) * cfg.gaze_per_tick
+            # one copy of the trial's samples, column-major: each column a contiguous row
+            cols = np.ascontiguousarray(self._log_store[:m, i, :].T)
+            trial_log = dict(zip(LOG_COLUMNS, cols, strict=True))
+            k = int(self.n_tick[i])
+            g = k * cfg.gaze_per_tick
             tg = np.arange(g) / (cfg.gaze_per_tick / cfg.tick_s)
-            out.append(TrialResult(tr, trial_log, {"t": tg, "gaze_x": self.gaze_x[i].ravel()[:g],
-                                                   "gaze_y": self.gaze_y[i].ravel()[:g]},
+            out.append(TrialResult(tr, trial_log, {"t": tg,
+                                                   "gaze_x": self.gaze_x[i, :k].ravel(),
+                                                   "gaze_y": self.gaze_y[i, :k].ravel()},
                                    bool(self.finished[i]), bool(self.rolled[i])))
         return out
 
