@@ -10,9 +10,8 @@ the road table (:class:`~trialstats.sim.road.RoadTable`), the vehicle model
 predictor's state message and path integration (:func:`~trialstats.sim.guidance.state_message`,
 :func:`~trialstats.sim.guidance.integrate_path`), the operator's speed limit
 (:meth:`~trialstats.sim.operator.OperatorBatch.allowed_speed`) -- into one loop each over the
-trials, and
-the vehicle's ten steps between two operator ticks into one call (:func:`vehicle_tick`, used
-by :mod:`trialstats.sim.fused`).
+trials, and the vehicle's ten steps between two operator ticks into one call
+(:func:`vehicle_tick`, used by :mod:`trialstats.sim.fused`).
 
 Each kernel does the same IEEE arithmetic in the same order as the numpy code it replaces, so
 the seeded outputs are the same bytes with or without numba (``tests/test_sim_kernels.py``
