@@ -516,3 +516,59 @@ def test_the_allowed_speed_is_the_numpy_bits(monkeypatch) -> None:
     fast, slow = _both(monkeypatch, lambda: (op.allowed_speed(s, lat),))
     _equal(fast, slow)
     assert np.isnan(fast[0][1]) and np.isfinite(fast[0][3:]).all()
+
+
+@pytest.mark.parametrize("k", [1, 2, 4, 9, 17])
+@pytest.mark.parametrize("hold", [0.0, 0.4])
+def test_ptgc_s_curvature_is_the_numpy_bits(monkeypatch, k, hold) -> None:
+    import dataclasses
+
+    from trialstats.sim.guidance import ptgc_curvature
+
+    cfg = dataclasses.replace(SimConfig.from_protocol(PROTO), trend_hold_s=hold)
+    rng = np.random.default_rng(14)
+    hist = rng.normal(0.0, 60.0, (150, k))
+    hist[:5] = 400.0  # beyond the road wheels' limit: clipped
+    hist[5:8] = -0.0
+    taus = np.arange(31) * cfg.pred_dt_s
+    _equal(*_both(monkeypatch, lambda: (ptgc_curvature(hist, cfg, taus),)))
+
+
+def _curvatures(rng, shape):
+    """Curvatures about the straight/curve threshold, NaN beyond the LiDAR window."""
+    from trialstats.sim.prior import STRAIGHT_KAPPA
+
+    k = rng.choice([-1.0, 1.0], shape) * rng.uniform(0.0, 4.0 * STRAIGHT_KAPPA, shape)
+    k[rng.random(shape) < 0.2] = np.nan
+    k[0, :3] = [STRAIGHT_KAPPA, -STRAIGHT_KAPPA, -0.0]
+    return k
+
+
+def test_the_context_and_the_intention_s_paths_are_the_numpy_bits(monkeypatch) -> None:
+    from trialstats.sim.gaze import LEFT, RIGHT, STRAIGHT
+    from trialstats.sim.guidance import (
+        eptgc_curvature,
+        road_turns_as_intended,
+        shape_by_context,
+    )
+
+    cfg = SimConfig.from_protocol(PROTO)
+    rng = np.random.default_rng(15)
+    n, m = 160, 31
+    taus = np.arange(m) * cfg.pred_dt_s
+    k_cmd, k_road = _curvatures(rng, (n, m)), _curvatures(rng, (n, m))
+    k_cmd[1, :4] = np.nan
+    k_road[2, :2] = [np.inf, -np.inf]  # (nan_to_num's largest floats)
+    k_road[100:] *= 0.2  # rows about straight, some not turning
+    intent = rng.choice([STRAIGHT, LEFT, RIGHT], n)
+    aoi = rng.uniform(0.2, 0.8, (n, 4))
+    on_road = rng.random(n) > 0.2
+    _equal(*_both(monkeypatch, lambda: (shape_by_context(k_cmd, k_road, taus, cfg),)))
+    fast, slow = _both(monkeypatch, lambda: (road_turns_as_intended(intent, k_road),))
+    _equal(fast, slow)
+    assert 0 < fast[0].sum() < n  # both answers occur
+    for extra in ({}, {"on_road": on_road, "k_road": k_road},
+                  {"on_road": on_road, "k_road": k_road, "fits": fast[0]},
+                  {"k_road": k_road}):
+        _equal(*_both(monkeypatch, lambda extra=extra: (eptgc_curvature(aoi, intent, k_cmd, cfg,
+                                                                        **extra),)))

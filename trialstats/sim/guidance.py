@@ -162,9 +162,18 @@ def ptgc_curvature(steer_hist: np.ndarray, cfg: SimConfig, taus: np.ndarray) -> 
     extrapolated for ``trend_hold_s`` (0: the window's mean). Built from past commands, the
     prediction lags the operator and smooths a fast oversteer (paper IV-D).
     """
-    k_hist = steer_to_curvature(steer_hist, cfg)
-    n = k_hist.shape[1]
+    n = steer_hist.shape[1]
     tt = (np.arange(n) - 0.5 * (n - 1)) * cfg.tick_s
+    if kernels.ENABLED and steer_hist.ndim == 2 and _all_float64(steer_hist, taus):
+        trend = cfg.trend_hold_s > 0 and n > 1  # one compiled loop, the same bits
+        out = np.empty((len(steer_hist), len(taus)))
+        kernels.ptgc_curvature(np.ascontiguousarray(steer_hist), cfg.steering_ratio,
+                               cfg.road_wheel_limit_deg, cfg.wheelbase_m, tt,
+                               float((tt * tt).sum()) if trend else 1.0,
+                               tt[-1] + np.minimum(taus, cfg.trend_hold_s), trend,
+                               max_curvature(cfg), out)
+        return out
+    k_hist = steer_to_curvature(steer_hist, cfg)
     mean = k_hist.mean(axis=1)
     if cfg.trend_hold_s > 0 and n > 1:
         rate = (k_hist * tt[None, :]).sum(axis=1) / float((tt * tt).sum())
@@ -197,6 +206,16 @@ def shape_by_context(k_commands: np.ndarray, k_road: np.ndarray, taus: np.ndarra
     >>> [round(float(v), 3) for v in k[0]]
     [0.05, 0.075, 0.095]
     """
+    if (kernels.ENABLED and k_commands.ndim == 2 and k_commands.shape == k_road.shape
+            and _all_float64(k_commands, k_road)):
+        out = np.empty(k_commands.shape)  # one compiled loop, the same bits
+        kernels.shape_by_context(np.ascontiguousarray(k_commands), np.ascontiguousarray(k_road),
+                                 np.ascontiguousarray(context_taken(taus, cfg.context_curve_s),
+                                                      dtype=float),
+                                 np.ascontiguousarray(context_taken(taus,
+                                                                    cfg.context_straight_s),
+                                                      dtype=float), STRAIGHT_KAPPA, out)
+        return out
     straight = np.abs(k_road) < STRAIGHT_KAPPA  # NaN (beyond the window): neither
     turning = ((np.abs(k_road) >= STRAIGHT_KAPPA) & (k_commands * k_road > 0)
                & (np.abs(k_commands) >= STRAIGHT_KAPPA))
@@ -232,6 +251,20 @@ def eptgc_curvature(aoi: np.ndarray, intent: np.ndarray, k_commands: np.ndarray,
     k_concentric = -side * np.abs(Y) / (D * D)
     k_tight = np.where(np.abs(k_concentric) > np.abs(k_beside), k_concentric, k_beside)
     k_gaze = (1.0 - cfg.tp_tighten) * k_beside + cfg.tp_tighten * k_tight
+    w = cfg.command_weight
+    turning = (intent == LEFT) | (intent == RIGHT)
+    if on_road is not None:
+        turning &= on_road
+    if (k_road is not None and kernels.ENABLED and k_commands.ndim == 2
+            and k_commands.shape == k_road.shape and _all_float64(k_commands, k_road, k_gaze)):
+        if fits is None:
+            fits = road_turns_as_intended(intent, k_road)
+        out = np.empty(k_commands.shape)  # the paths in one compiled loop, the same bits
+        kernels.eptgc_blend(k_gaze, kernels.rows(fits, len(k_gaze), bool),
+                            kernels.rows(turning, len(k_gaze), bool),
+                            np.ascontiguousarray(k_commands), np.ascontiguousarray(k_road),
+                            w, out)
+        return out
     k_int = np.repeat(k_gaze[:, None], k_commands.shape[1], axis=1)
     if k_road is not None:
         # intention + context (the MT module's mode for the intended manoeuvre): where the
@@ -242,10 +275,6 @@ def eptgc_curvature(aoi: np.ndarray, intent: np.ndarray, k_commands: np.ndarray,
             fits = road_turns_as_intended(intent, k_road)
         # beyond the visible road, what the commands say
         k_int = np.where(fits[:, None], np.where(np.isnan(k_road), k_commands, k_road), k_int)
-    w = cfg.command_weight
-    turning = (intent == LEFT) | (intent == RIGHT)
-    if on_road is not None:
-        turning &= on_road
     blended = (1.0 - w) * k_int + w * k_commands
     return np.where(turning[:, None], blended, k_commands)
 
@@ -253,6 +282,12 @@ def eptgc_curvature(aoi: np.ndarray, intent: np.ndarray, k_commands: np.ndarray,
 def road_turns_as_intended(intent: np.ndarray, k_road: np.ndarray) -> np.ndarray:
     """Whether the visible road (curvature ``k_road`` (n, M), NaN beyond the LiDAR window) has a
     curve the way a "left" or "right" intention says (n,)."""
+    if (kernels.ENABLED and k_road.ndim == 2 and len(intent) == len(k_road)
+            and _all_float64(k_road) and np.asarray(intent).dtype.kind in "iu"):
+        out = np.empty(len(k_road), dtype=bool)  # one compiled loop, the same answer
+        kernels.road_turns_as_intended(np.ascontiguousarray(intent, dtype=np.int64),
+                                       np.ascontiguousarray(k_road), LEFT, STRAIGHT_KAPPA, out)
+        return out
     k = np.nan_to_num(k_road) * np.where(intent == LEFT, 1.0, -1.0)[:, None]
     return (k > STRAIGHT_KAPPA).any(axis=1)  # NaN (not visible) is 0 here: no curve
 

@@ -7,8 +7,9 @@ the road table (:class:`~trialstats.sim.road.RoadTable`), the vehicle model
 (:class:`~trialstats.sim.vehicle.VehicleBatch`), the Stanley tracker's step
 (:class:`~trialstats.sim.guidance.StanleyTracker`), the FIFO queues
 (:class:`~trialstats.sim.network.FifoLink`), the gaze (:mod:`trialstats.sim.gaze`), the
-predictor's state message and path integration (:func:`~trialstats.sim.guidance.state_message`,
-:func:`~trialstats.sim.guidance.integrate_path`), the operator's speed limit
+predictor's state message, curvatures and path integration (:mod:`trialstats.sim.guidance`:
+``state_message``, ``ptgc_curvature``, ``shape_by_context``, ``road_turns_as_intended``,
+``eptgc_curvature``'s paths, ``integrate_path``), the operator's speed limit
 (:meth:`~trialstats.sim.operator.OperatorBatch.allowed_speed`) -- into one loop each over the
 trials, and the vehicle's ten steps between two operator ticks into one call
 (:func:`vehicle_tick`, used by :mod:`trialstats.sim.fused`).
@@ -253,6 +254,90 @@ def integrate_path(x0, y0, psi0, v, kappa, dtau, xs, ys):
             c_y = ty if j == 0 else c_y + ty
             xs[r, j + 1] = x0[r] + c_x
             ys[r, j + 1] = y0[r] + c_y
+
+
+@_jit
+def _nan_to_num(a):
+    """numpy's nan_to_num for one float: NaN 0, +-inf the largest finite float of its sign."""
+    if a != a:
+        return 0.0
+    if a == math.inf:
+        return 1.7976931348623157e308
+    if a == -math.inf:
+        return -1.7976931348623157e308
+    return a
+
+
+@_jit
+def ptgc_curvature(hist, ratio, limit, wheelbase, tt, tt2, ahead, trend, k_max, out):
+    """guidance.ptgc_curvature: per row of the commands ``hist`` (n, k, deg), their curvature
+    (steer_to_curvature), its mean (numpy's sum / k) and, with ``trend``, its least-squares
+    rate (sum of curvature x ``tt`` / ``tt2``) extrapolated to ``ahead`` (M,); clipped to
+    ``k_max``. ``out`` (n, M)."""
+    k = hist.shape[1]
+    kh, prod = np.empty(k), np.empty(k)
+    for r in range(hist.shape[0]):
+        for i in range(k):
+            kh[i] = math.sin(_clip(hist[r, i] / ratio, -limit, limit) * DEG2RAD) / wheelbase
+        mean = _row_sum(kh) / k
+        if trend:
+            for i in range(k):
+                prod[i] = kh[i] * tt[i]
+            rate = _row_sum(prod) / tt2
+            for q in range(out.shape[1]):
+                out[r, q] = _clip(mean + rate * ahead[q], -k_max, k_max)
+        else:
+            for q in range(out.shape[1]):
+                out[r, q] = _clip(mean, -k_max, k_max)
+
+
+@_jit
+def shape_by_context(kc, kr, w_curve, w_straight, straight_kappa, out):
+    """guidance.shape_by_context: the commands' curvature ``kc`` pulled towards the road's
+    ``kr`` (NaN: not visible) by ``w_curve`` in a curve they turn into, towards straight by
+    ``w_straight`` on a straight (both per point, (M,))."""
+    for r in range(kc.shape[0]):
+        for q in range(kc.shape[1]):
+            c, k = kc[r, q], kr[r, q]
+            if abs(k) >= straight_kappa and c * k > 0 and abs(c) >= straight_kappa:
+                out[r, q] = c + w_curve[q] * (_nan_to_num(k) - c)
+            elif abs(k) < straight_kappa:
+                out[r, q] = (1.0 - w_straight[q]) * c
+            else:
+                out[r, q] = c
+
+
+@_jit
+def road_turns_as_intended(intent, kr, left, straight_kappa, out):
+    """guidance.road_turns_as_intended: whether a row's visible road curvature (NaN: 0) has a
+    point beyond ``straight_kappa`` the way its intention says (``left``: positive)."""
+    for r in range(kr.shape[0]):
+        sign = 1.0 if intent[r] == left else -1.0
+        hit = False
+        for q in range(kr.shape[1]):
+            if _nan_to_num(kr[r, q]) * sign > straight_kappa:
+                hit = True
+                break
+        out[r] = hit
+
+
+@_jit
+def eptgc_blend(k_gaze, fits, turning, kc, kr, w, out):
+    """guidance.eptgc_curvature's paths (n, M): in a turn, the road's curvature where the road
+    turns as intended (the commands' beyond the visible road), else the gaze arc's, blended
+    with the commands' by ``w``; the commands' elsewhere."""
+    for r in range(kc.shape[0]):
+        for q in range(kc.shape[1]):
+            c = kc[r, q]
+            if turning[r]:
+                if fits[r]:
+                    k = kr[r, q]
+                    ki = c if k != k else k
+                else:
+                    ki = k_gaze[r]
+                out[r, q] = (1.0 - w) * ki + w * c
+            else:
+                out[r, q] = c
 
 
 @_jit
