@@ -121,6 +121,22 @@ def log_sample(batch: _Batch, p: TickParams, step: int) -> tuple[int, int]:
                               _rows(batch), _outputs(batch), _road(batch))
 
 
+def _downlink(down) -> tuple:
+    return (down.arrival, down.lost, down.next, down.last_arrival, down.sbuf, down.sent,
+            down.field_indices(DOWNLINK_FIELDS))
+
+
+def downlink_send(batch: _Batch, p: TickParams, step: int) -> None:
+    """_Batch.advance's downlink packet at ``step`` (the vehicle's state, the step's jitter and
+    loss draws) in one compiled call (:func:`~trialstats.sim.kernels.downlink_send`)."""
+    car, down, noise = batch.car, batch.down, batch.noise
+    down._due, down.sent, overflow = kernels.downlink_send(
+        step, p, tuple(getattr(car, name) for name in car.STATE), _downlink(down), down.sent,
+        down._due, batch.rows.d_down, (noise.normals, noise.uniforms, noise.k))
+    if overflow:
+        raise RuntimeError("FifoLink capacity exceeded: raise it (a bug, not a user error)")
+
+
 def vehicle_tick(batch: _Batch, p: TickParams, s0: int, n_sub: int) -> tuple[int, int]:
     """Run ``n_sub`` steps of ``batch`` from step ``s0`` (within one operator tick; step
     ``s0``'s log, downlink packet and station already done). Returns the step at which every
@@ -132,9 +148,7 @@ def vehicle_tick(batch: _Batch, p: TickParams, s0: int, n_sub: int) -> tuple[int
         tuple(getattr(trk, name) for name in trk.STATE),
         (up.arrival, up.lost, up.next, up.good, up.sbuf, up.scur, up.vbuf, up.vcur, up.sent),
         up._due,
-        (down.arrival, down.lost, down.next, down.last_arrival, down.sbuf, down.sent,
-         down.field_indices(DOWNLINK_FIELDS)),
-        down._due,
+        _downlink(down), down._due,
         _rows(batch), (noise.normals, noise.uniforms, noise.k), _outputs(batch), _road(batch))
     if overflow:
         raise RuntimeError("FifoLink capacity exceeded: raise it (a bug, not a user error)")

@@ -922,6 +922,47 @@ def log_sample(t, p, car, rows, out, road):
 
 
 @_jit
+def downlink_send(s, p, car, down, d_sent, d_due, d_down, noise):
+    """FifoLink.send of the downlink's packet at step ``s`` (the vehicle's state, now; the
+    step's jitter and loss draws), as runner._Batch.advance sends it; ``d_sent`` packets were
+    sent before. Returns the downlink's next arrival time, the packets sent, and 1 if its ring
+    is full (nothing sent), else 0."""
+    x, y, psi, v, sw, yaw_rate = car[0], car[1], car[2], car[3], car[4], car[8]
+    d_arr, d_lost, d_next, d_last, d_sbuf = down[0], down[1], down[2], down[3], down[4]
+    d_fields = down[6]
+    normals, uniforms, k = noise
+    n = x.size
+    cap = d_arr.shape[1]
+    t = s * p.dt
+    if d_sent - d_next.min() >= cap:
+        return d_due, d_sent, 1
+    slot = d_sent % cap
+    sub = s % p.operator_every
+    first = np.inf
+    for r in range(n):
+        a = t + d_down[r]
+        if p.jitter > 0.0:
+            a = a + abs(p.jitter * normals[r, k, p.jitter_col + sub])
+        a = _maximum(a, d_last[r])
+        d_arr[r, slot] = a
+        d_last[r] = a
+        first = min(first, a)
+        d_lost[r, slot] = (uniforms[r, k, p.loss_col + sub] < p.loss if p.loss > 0.0
+                           else False)
+    if first < d_due:
+        d_due = first
+    for r in range(n):
+        d_sbuf[d_fields[0], r, slot] = x[r]
+        d_sbuf[d_fields[1], r, slot] = y[r]
+        d_sbuf[d_fields[2], r, slot] = psi[r]
+        d_sbuf[d_fields[3], r, slot] = v[r]
+        d_sbuf[d_fields[4], r, slot] = yaw_rate[r]
+        d_sbuf[d_fields[5], r, slot] = sw[r]
+        d_sbuf[d_fields[6], r, slot] = t
+    return d_due, d_sent + 1, 0
+
+
+@_jit
 def vehicle_tick(s0, n_sub, p, loops, car, trk, up, u_due, down, d_due, rows, noise, out,
                  road):
     """``n_sub`` 100 Hz steps from step ``s0`` (all within one operator tick) in one call:
@@ -934,12 +975,8 @@ def vehicle_tick(s0, n_sub, p, loops, car, trk, up, u_due, down, d_due, rows, no
     uplink's and the downlink's next arrival time, packets sent on the downlink; 1 if the
     downlink's ring overflowed, else 0).
     """
-    x, y, psi, v, sw, yaw_rate = car[0], car[1], car[2], car[3], car[4], car[8]
-    d_arr, d_lost, d_next, d_last, d_sbuf, d_sent, d_fields = down
+    d_sent = down[5]
     active, s_car, guided, d_down = rows[1], rows[2], rows[6], rows[7]
-    normals, uniforms, k = noise
-    n = x.size
-    cap = d_arr.shape[1]
     n_ended = 0
     for j in range(n_sub):
         s = s0 + j
@@ -951,32 +988,10 @@ def vehicle_tick(s0, n_sub, p, loops, car, trk, up, u_due, down, d_due, rows, no
                 if n_active == 0:
                     return s, n_ended, u_due, d_due, d_sent, 0
             # FifoLink.send of the downlink's packet (the vehicle's state, now)
-            if d_sent - d_next.min() >= cap:
+            d_due, d_sent, overflow = downlink_send(s, p, car, down, d_sent, d_due, d_down,
+                                                    noise)
+            if overflow:
                 return -1, n_ended, u_due, d_due, d_sent, 1
-            slot = d_sent % cap
-            sub = s % p.operator_every
-            first = np.inf
-            for r in range(n):
-                a = t + d_down[r]
-                if p.jitter > 0.0:
-                    a = a + abs(p.jitter * normals[r, k, p.jitter_col + sub])
-                a = _maximum(a, d_last[r])
-                d_arr[r, slot] = a
-                d_last[r] = a
-                first = min(first, a)
-                d_lost[r, slot] = (uniforms[r, k, p.loss_col + sub] < p.loss if p.loss > 0.0
-                                   else False)
-            if first < d_due:
-                d_due = first
-            for r in range(n):
-                d_sbuf[d_fields[0], r, slot] = x[r]
-                d_sbuf[d_fields[1], r, slot] = y[r]
-                d_sbuf[d_fields[2], r, slot] = psi[r]
-                d_sbuf[d_fields[3], r, slot] = v[r]
-                d_sbuf[d_fields[4], r, slot] = yaw_rate[r]
-                d_sbuf[d_fields[5], r, slot] = sw[r]
-                d_sbuf[d_fields[6], r, slot] = t
-            d_sent += 1
         u_due = _vehicle_step(t, p, loops, car, trk, up, u_due, guided, active, s_car, road)
     return -1, n_ended, u_due, d_due, d_sent, 0
 

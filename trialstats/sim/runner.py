@@ -272,12 +272,15 @@ class _Batch:
         t = step * cfg.dt_s
         r, car = self.rows, self.car
         sub = step % cfg.operator_every
-        # (no jitter, no loss: None and False, which the queue takes as zeros for every row)
-        jitter = (self.jitter * self.noise.normal("downlink_jitter")[:, sub] if self.jitter
-                  else None)
-        lost = self.noise.uniform("downlink_loss")[:, sub] < cfg.loss if cfg.loss else False
-        self.down.send(t, r.d_down, jitter, lost, x=car.x, y=car.y, psi=car.psi, v=car.v,
-                       yaw_rate=car.yaw_rate, sw=car.sw, t=t)
+        if self._tick is not None:  # the same packet in one compiled call
+            fused.downlink_send(self, self._tick, step)
+        else:
+            # (no jitter, no loss: None and False, which the queue takes as zeros for every row)
+            jitter = (self.jitter * self.noise.normal("downlink_jitter")[:, sub] if self.jitter
+                      else None)
+            lost = self.noise.uniform("downlink_loss")[:, sub] < cfg.loss if cfg.loss else False
+            self.down.send(t, r.d_down, jitter, lost, x=car.x, y=car.y, psi=car.psi, v=car.v,
+                           yaw_rate=car.yaw_rate, sw=car.sw, t=t)
         if step % cfg.operator_every == 0:
             self.station(step // cfg.operator_every, t)
         if self._tick is None:
