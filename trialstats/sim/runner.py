@@ -234,10 +234,12 @@ class _Batch:
         self._log_store = np.zeros((n_log, n, len(LOG_COLUMNS)))
         self.log = {c: self._log_store[:, :, i].T for i, c in enumerate(LOG_COLUMNS)}
         self.n_log = np.zeros(n, dtype=np.int64)
-        self.gaze_x = np.full((n_ticks, n, cfg.gaze_per_tick), np.nan,
-                              dtype=np.float32).transpose(1, 0, 2)
-        self.gaze_y = np.full((n_ticks, n, cfg.gaze_per_tick), np.nan,
-                              dtype=np.float32).transpose(1, 0, 2)
+        # (uninitialised: a trial's first n_tick ticks are all written before results() reads
+        # them, and a store filled up front touched all its pages, most trials ending early)
+        self.gaze_x = np.empty((n_ticks, n, cfg.gaze_per_tick),
+                               dtype=np.float32).transpose(1, 0, 2)
+        self.gaze_y = np.empty((n_ticks, n, cfg.gaze_per_tick),
+                               dtype=np.float32).transpose(1, 0, 2)
         self.n_tick = np.zeros(n, dtype=np.int64)
         self.finished = np.zeros(n, dtype=bool)
         self.rolled = np.zeros(n, dtype=bool)
