@@ -572,3 +572,20 @@ def test_the_context_and_the_intention_s_paths_are_the_numpy_bits(monkeypatch) -
                   {"k_road": k_road}):
         _equal(*_both(monkeypatch, lambda extra=extra: (eptgc_curvature(aoi, intent, k_cmd, cfg,
                                                                         **extra),)))
+
+
+def test_eptgc_s_lane_mode_is_the_numpy_bits(monkeypatch) -> None:
+    from trialstats.sim.guidance import follow_lane
+
+    cfg = SimConfig.from_protocol(PROTO)
+    rng = np.random.default_rng(16)
+    xs, ys, s = _points(rng, (90, 31))
+    visible = rng.random((90, 31)) > 0.3
+    taus = np.arange(31) * cfg.pred_dt_s
+    _equal(*_both(monkeypatch, lambda: follow_lane(ROAD, xs, ys, s, visible, taus, cfg)))
+    # a diverged arc length where the window shows nothing raises the same error both ways
+    s[3, 30], visible[3, 30] = np.nan, False
+    for enabled in (True, False):
+        monkeypatch.setattr(kernels, "ENABLED", enabled)
+        with pytest.raises(FloatingPointError, match="non-finite arc length"):
+            follow_lane(ROAD, xs, ys, s, visible, taus, cfg)

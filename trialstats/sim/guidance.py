@@ -47,7 +47,7 @@ import numpy as np
 
 from trialstats.sim import kernels
 from trialstats.sim.config import SimConfig
-from trialstats.sim.gaze import LEFT, RIGHT, screen_to_ground
+from trialstats.sim.gaze import LEFT, RIGHT, _screen_span, screen_to_ground
 from trialstats.sim.prior import STRAIGHT_KAPPA, context_taken, offset_kept
 from trialstats.sim.road import RoadTable
 
@@ -239,27 +239,26 @@ def eptgc_curvature(aoi: np.ndarray, intent: np.ndarray, k_commands: np.ndarray,
     (``on_road`` False: a glance above the horizon) the path is the PTGC one. ``fits``:
     :func:`road_turns_as_intended` of ``intent`` and ``k_road``, if already known.
     """
-    X, Y = screen_to_ground(aoi[:, 0], aoi[:, 1], cfg)
-    D = np.sqrt(X * X + Y * Y)
-    side = np.where(intent == LEFT, -1.0, 1.0)
-    ax = np.maximum(X - side * cfg.tp_offset_m * Y / D, 1.0)  # left normal of the sight: (-Y, X)
-    ay = Y + side * cfg.tp_offset_m * X / D
-    k_beside = 2.0 * ay / (ax * ax + ay * ay)
-    # past the apex the aim point drifts off the centreline; the tangent-point relation of
-    # Land and Lee (1994), kappa = sin(theta) / D (the arc concentric with the inner edge),
-    # holds there: move towards the tighter of the two by ``tp_tighten``
-    k_concentric = -side * np.abs(Y) / (D * D)
-    k_tight = np.where(np.abs(k_concentric) > np.abs(k_beside), k_concentric, k_beside)
-    k_gaze = (1.0 - cfg.tp_tighten) * k_beside + cfg.tp_tighten * k_tight
+    compiled = (k_road is not None and kernels.ENABLED and k_commands.ndim == 2
+                and k_commands.shape == k_road.shape and aoi.ndim == 2
+                and _all_float64(k_commands, k_road, aoi))
+    if compiled:  # the gaze arc and the paths in two compiled loops, the same bits
+        k_gaze = np.empty(len(aoi))
+        tx, ty = _screen_span(cfg)
+        kernels.eptgc_gaze_arc(np.ascontiguousarray(aoi), kernels.rows(intent, len(aoi),
+                                                                       np.int64),
+                               LEFT, tx, ty, cfg.camera_height_m, cfg.tp_offset_m,
+                               cfg.tp_tighten, k_gaze)
+    else:
+        k_gaze = _gaze_arc(aoi, intent, cfg)
     w = cfg.command_weight
     turning = (intent == LEFT) | (intent == RIGHT)
     if on_road is not None:
         turning &= on_road
-    if (k_road is not None and kernels.ENABLED and k_commands.ndim == 2
-            and k_commands.shape == k_road.shape and _all_float64(k_commands, k_road, k_gaze)):
+    if compiled:
         if fits is None:
             fits = road_turns_as_intended(intent, k_road)
-        out = np.empty(k_commands.shape)  # the paths in one compiled loop, the same bits
+        out = np.empty(k_commands.shape)
         kernels.eptgc_blend(k_gaze, kernels.rows(fits, len(k_gaze), bool),
                             kernels.rows(turning, len(k_gaze), bool),
                             np.ascontiguousarray(k_commands), np.ascontiguousarray(k_road),
@@ -277,6 +276,23 @@ def eptgc_curvature(aoi: np.ndarray, intent: np.ndarray, k_commands: np.ndarray,
         k_int = np.where(fits[:, None], np.where(np.isnan(k_road), k_commands, k_road), k_int)
     blended = (1.0 - w) * k_int + w * k_commands
     return np.where(turning[:, None], blended, k_commands)
+
+
+def _gaze_arc(aoi: np.ndarray, intent: np.ndarray, cfg: SimConfig) -> np.ndarray:
+    """:func:`eptgc_curvature`'s gaze arc per row (the numpy code of
+    :func:`~trialstats.sim.kernels.eptgc_gaze_arc`)."""
+    X, Y = screen_to_ground(aoi[:, 0], aoi[:, 1], cfg)
+    D = np.sqrt(X * X + Y * Y)
+    side = np.where(intent == LEFT, -1.0, 1.0)
+    ax = np.maximum(X - side * cfg.tp_offset_m * Y / D, 1.0)  # left normal of the sight: (-Y, X)
+    ay = Y + side * cfg.tp_offset_m * X / D
+    k_beside = 2.0 * ay / (ax * ax + ay * ay)
+    # past the apex the aim point drifts off the centreline; the tangent-point relation of
+    # Land and Lee (1994), kappa = sin(theta) / D (the arc concentric with the inner edge),
+    # holds there: move towards the tighter of the two by ``tp_tighten``
+    k_concentric = -side * np.abs(Y) / (D * D)
+    k_tight = np.where(np.abs(k_concentric) > np.abs(k_beside), k_concentric, k_beside)
+    return (1.0 - cfg.tp_tighten) * k_beside + cfg.tp_tighten * k_tight
 
 
 def road_turns_as_intended(intent: np.ndarray, k_road: np.ndarray) -> np.ndarray:
@@ -316,6 +332,17 @@ def follow_lane(road: RoadTable, xs: np.ndarray, ys: np.ndarray, s_ahead: np.nda
     [1.0, 0.5, 0.0]
     """
     _, e0 = road.project(xs[:, 0], ys[:, 0], s_ahead[:, 0], iterations=4)
+    if (kernels.ENABLED and xs.ndim == 2 and xs.shape == ys.shape == s_ahead.shape
+            == visible.shape and _all_float64(xs, ys, s_ahead)):
+        ox, oy = np.empty(xs.shape), np.empty(xs.shape)  # one compiled loop, the same bits
+        kernels.follow_lane(np.ascontiguousarray(xs), np.ascontiguousarray(ys),
+                            np.ascontiguousarray(s_ahead),
+                            np.ascontiguousarray(visible, dtype=bool), e0,
+                            np.ascontiguousarray(offset_kept(taus, cfg.prior_offset_s),
+                                                 dtype=float),
+                            cfg.command_weight, road.x, road.y, road.cos_h, road.sin_h,
+                            road.step, road.n, road.closed, ox, oy)
+        return ox, oy
     cx, cy, c, sn, _ = road.frame(s_ahead)
     e_lane = e0[:, None] * offset_kept(taus, cfg.prior_offset_s)[None, :]
     w = cfg.command_weight

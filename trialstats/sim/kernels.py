@@ -9,7 +9,7 @@ the road table (:class:`~trialstats.sim.road.RoadTable`), the vehicle model
 (:class:`~trialstats.sim.network.FifoLink`), the gaze (:mod:`trialstats.sim.gaze`), the
 predictor's state message, curvatures and path integration (:mod:`trialstats.sim.guidance`:
 ``state_message``, ``ptgc_curvature``, ``shape_by_context``, ``road_turns_as_intended``,
-``eptgc_curvature``'s paths, ``integrate_path``), the operator's speed limit
+``eptgc_curvature``, ``follow_lane``, ``integrate_path``), the operator's speed limit
 (:meth:`~trialstats.sim.operator.OperatorBatch.allowed_speed`) -- into one loop each over the
 trials, and the vehicle's ten steps between two operator ticks into one call
 (:func:`vehicle_tick`, used by :mod:`trialstats.sim.fused`).
@@ -322,6 +322,25 @@ def road_turns_as_intended(intent, kr, left, straight_kappa, out):
 
 
 @_jit
+def eptgc_gaze_arc(aoi, intent, left, tx, ty, cam_h, tp, tighten, out):
+    """guidance.eptgc_curvature's gaze arc per row: the AOI centre on the ground
+    (gaze.screen_to_ground), the aim point beside it, the tighter of the pure-pursuit and the
+    concentric arc by ``tighten`` (the same operations, in the same order)."""
+    for r in range(aoi.shape[0]):
+        below = _maximum((aoi[r, 1] - 0.5) * ty, cam_h / 60.0)
+        gx = cam_h / below
+        gy = gx * (0.5 - aoi[r, 0]) * tx
+        d = math.sqrt(gx * gx + gy * gy)
+        side = -1.0 if intent[r] == left else 1.0
+        ax = _maximum(gx - side * tp * gy / d, 1.0)
+        ay = gy + side * tp * gx / d
+        k_beside = 2.0 * ay / (ax * ax + ay * ay)
+        k_conc = -side * abs(gy) / (d * d)
+        k_tight = k_conc if abs(k_conc) > abs(k_beside) else k_beside
+        out[r] = (1.0 - tighten) * k_beside + tighten * k_tight
+
+
+@_jit
 def eptgc_blend(k_gaze, fits, turning, kc, kr, w, out):
     """guidance.eptgc_curvature's paths (n, M): in a turn, the road's curvature where the road
     turns as intended (the commands' beyond the visible road), else the gaze arc's, blended
@@ -338,6 +357,25 @@ def eptgc_blend(k_gaze, fits, turning, kc, kr, w, out):
                 out[r, q] = (1.0 - w) * ki + w * c
             else:
                 out[r, q] = c
+
+
+@_jit
+def follow_lane(xs, ys, s, visible, e0, kept, w, rx, ry, rc, rs, step, n, closed, ox, oy):
+    """guidance.follow_lane after the start's projection (``e0``): within the window, the
+    centreline at ``s`` moved along its normal by ``e0 * kept``, blended with the commands'
+    path by ``w``; beyond it the commands' path."""
+    for r in range(xs.shape[0]):
+        for q in range(xs.shape[1]):
+            # (looked up where not visible too: a non-finite arc length raises as in numpy)
+            i, f = _road_cell(s[r, q], step, n, closed)
+            if not visible[r, q]:
+                ox[r, q], oy[r, q] = xs[r, q], ys[r, q]
+                continue
+            cx = rx[i] + f * (rx[i + 1] - rx[i])
+            cy = ry[i] + f * (ry[i + 1] - ry[i])
+            e_lane = e0[r] * kept[q]
+            ox[r, q] = (1.0 - w) * (cx - rs[i] * e_lane) + w * xs[r, q]
+            oy[r, q] = (1.0 - w) * (cy + rc[i] * e_lane) + w * ys[r, q]
 
 
 @_jit
