@@ -66,11 +66,12 @@ def test_one_log_sidecar_and_gaze_per_trial_and_the_protocol(logs, quick_protoco
 
 
 def test_same_seed_same_bytes_whatever_the_jobs(tmp_path, logs, quick_protocol) -> None:
-    again = tmp_path / "again"
-    assert main(["simulate", "--protocol", str(quick_protocol), "--out", str(again),
-                 "--participants", "2", "--repetitions", "1", "--seed", "7", "--jobs",
-                 "1"]) == 0
-    assert _files(again) == _files(logs)
+    for jobs in ("1", "3"):  # one batch in this process; three batches of 10 or 11 trials
+        again = tmp_path / f"again{jobs}"
+        assert main(["simulate", "--protocol", str(quick_protocol), "--out", str(again),
+                     "--participants", "2", "--repetitions", "1", "--seed", "7", "--jobs",
+                     jobs]) == 0
+        assert _files(again) == _files(logs)
     other = tmp_path / "other"
     assert main(["simulate", "--protocol", str(quick_protocol), "--out", str(other),
                  "--participants", "2", "--repetitions", "1", "--seed", "8"]) == 0
