@@ -16,6 +16,8 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, NamedTuple
 
+import numpy as np
+
 from trialstats.sim import kernels
 from trialstats.sim.guidance import max_curvature
 
@@ -133,6 +135,24 @@ def downlink_send(batch: _Batch, p: TickParams, step: int) -> None:
     down._due, down.sent, overflow = kernels.downlink_send(
         step, p, tuple(getattr(car, name) for name in car.STATE), _downlink(down), down.sent,
         down._due, batch.rows.d_down, (noise.normals, noise.uniforms, noise.k))
+    if overflow:
+        raise RuntimeError("FifoLink capacity exceeded: raise it (a bug, not a user error)")
+
+
+def uplink_send(batch: _Batch, p: TickParams, t: float, steer: np.ndarray,
+                throttle: np.ndarray, brake: np.ndarray, t_seen: np.ndarray, xs: np.ndarray,
+                ys: np.ndarray) -> None:
+    """_Batch.station's uplink packet at ``t`` (the commands, the frame's time, the predicted
+    path; the tick's jitter and loss draws) in one compiled call
+    (:func:`~trialstats.sim.kernels.uplink_send`)."""
+    up, noise, n = batch.up, batch.noise, len(batch.rows.ids)
+    up._due, up.sent, overflow = kernels.uplink_send(
+        t, p, (up.arrival, up.lost, up.next, up.last_arrival, up.sbuf, up.vbuf), up.sent,
+        up._due, batch.rows.d_up, (noise.normals, noise.uniforms, noise.k),
+        noise.normal_cols["uplink_jitter"].start, noise.uniform_cols["uplink_loss"].start,
+        kernels.rows(steer, n), kernels.rows(throttle, n), kernels.rows(brake, n),
+        kernels.rows(t_seen, n), np.ascontiguousarray(xs, dtype=float),
+        np.ascontiguousarray(ys, dtype=float))
     if overflow:
         raise RuntimeError("FifoLink capacity exceeded: raise it (a bug, not a user error)")
 

@@ -1001,6 +1001,44 @@ def downlink_send(s, p, car, down, d_sent, d_due, d_down, noise):
 
 
 @_jit
+def uplink_send(t, p, up, sent, due, d_up, noise, jitter_col, loss_col, steer, throttle,
+                brake, t_seen, xs, ys):
+    """FifoLink.send of the station's packet at time ``t`` on the uplink (the commands, the
+    video frame's time, the predicted path), with the tick's jitter and loss draws (columns
+    ``jitter_col``, ``loss_col``), as runner._Batch.station sends it; ``sent`` packets were
+    sent before. Returns the uplink's next arrival time, the packets sent, and 1 if its ring
+    is full (nothing sent), else 0."""
+    u_arr, u_lost, u_next, u_last, u_sbuf, u_vbuf = up
+    normals, uniforms, k = noise
+    n = u_arr.shape[0]
+    cap = u_arr.shape[1]
+    if sent - u_next.min() >= cap:
+        return due, sent, 1
+    slot = sent % cap
+    first = np.inf
+    for r in range(n):
+        a = t + d_up[r]
+        if p.jitter > 0.0:
+            a = a + abs(p.jitter * normals[r, k, jitter_col])
+        a = _maximum(a, u_last[r])
+        u_arr[r, slot] = a
+        u_last[r] = a
+        first = min(first, a)
+        u_lost[r, slot] = uniforms[r, k, loss_col] < p.loss if p.loss > 0.0 else False
+    if first < due:
+        due = first
+    for r in range(n):
+        u_sbuf[p.f_steer, r, slot] = steer[r]
+        u_sbuf[p.f_throttle, r, slot] = throttle[r]
+        u_sbuf[p.f_brake, r, slot] = brake[r]
+        u_sbuf[p.f_t_seen, r, slot] = t_seen[r]
+        for q in range(p.n_pts):
+            u_vbuf[r, slot, p.traj_x + q] = xs[r, q]
+            u_vbuf[r, slot, p.traj_y + q] = ys[r, q]
+    return due, sent + 1, 0
+
+
+@_jit
 def vehicle_tick(s0, n_sub, p, loops, car, trk, up, u_due, down, d_due, rows, noise, out,
                  road):
     """``n_sub`` 100 Hz steps from step ``s0`` (all within one operator tick) in one call:

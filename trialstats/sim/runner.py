@@ -371,6 +371,9 @@ class _Batch:
             fx, fy = self.car.front_axle()
             self.probe.record(k, r.ids, r.guided & r.active & down.has_packet, r.eptgc,
                               t, fx, fy, t_seen, xs, ys)
+        if self._tick is not None:  # the same packet in one compiled call
+            fused.uplink_send(self, self._tick, t, steer, throttle, brake, t_seen, xs, ys)
+            return
         lost = self.noise.uniform("uplink_loss")[:, 0] < cfg.loss if cfg.loss else False
         jitter = self.jitter * self.noise.normal("uplink_jitter")[:, 0] if self.jitter else None
         self.up.send(t, r.d_up, jitter, lost, steer=steer, throttle=throttle, brake=brake,
