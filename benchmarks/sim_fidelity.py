@@ -17,7 +17,9 @@ where it is stated per delay, so a seed has 59 checks:
 * the overall score P at 400-1000 ms within 15 points of the study's Table V (8; the issue's
   claim is on the mean over seeds, which the table prints below)
 
-Simulator parameters can be overridden (``--set key=value``, as the protocol's
+It prints the claims per seed, the simulated Table V (overall P, mean over the seeds) and the
+same per measure (P before the significance gate, and on how many seeds the gate passed)
+beside the study's. Simulator parameters can be overridden (``--set key=value``, as the protocol's
 ``[simulator]`` table would) to see what a change does across seeds. Usage::
 
     python benchmarks/sim_fidelity.py [--seeds 0 1 2 3 4] [--set caution=0.5 ...] [--means]
@@ -66,6 +68,10 @@ def protocol_with(overrides: list[str], parser: argparse.ArgumentParser) -> Prot
 #: the study's Table V: overall P (%) at 400, 600, 800, 1000 ms
 TABLE_V = {"PTGC": (30, 49, 41, 27), "ePTGC": (60, 71, 61, 41)}
 TABLE_V_DELAYS = (400, 600, 800, 1000)
+#: ... and per measure (P_D2C, P_TCT, P_SE; 0 where the improvement was not significant)
+TABLE_V_MEASURES = {("PTGC", "D2C"): (41, 59, 60, 35), ("PTGC", "TCT"): (48, 49, 33, 21),
+                    ("PTGC", "SE"): (0, 38, 28, 23), ("ePTGC", "D2C"): (82, 57, 44, 27),
+                    ("ePTGC", "TCT"): (98, 83, 68, 45), ("ePTGC", "SE"): (0, 73, 70, 50)}
 
 
 def log_d2c(proto: Protocol) -> Protocol:
@@ -96,6 +102,15 @@ def table_v(res: AnalysisResult) -> dict[tuple[str, int], float]:
     """The simulated Table V: overall P (%) per guided method and delay."""
     s = res.scores.set_index(["method", "delay_ms"])["P_overall"]
     return {(m, d): 100.0 * float(s.loc[(m, d)]) for m in TABLE_V for d in TABLE_V_DELAYS}
+
+
+def table_v_measures(res: AnalysisResult) -> dict[tuple[str, str, int], tuple[float, bool]]:
+    """Per guided method, measure and delay: P (%) before the gate, and whether the gate
+    passed (a significant improvement), from the pipeline's scores."""
+    s = res.scores.set_index(["method", "delay_ms"])
+    return {(m, metric, d): (100.0 * float(s.loc[(m, d), f"P_{metric}"]),
+                             bool(s.loc[(m, d), f"gate_{metric}"] > 0))
+            for (m, metric) in TABLE_V_MEASURES for d in TABLE_V_DELAYS}
 
 
 def claim_names(delays: tuple[int, ...] = (200, 400, 600, 800, 1000)) -> list[str]:
@@ -171,12 +186,14 @@ def main() -> None:
     results: dict[int, list[tuple[str, bool, bool]]] = {}
     means: dict[int, dict[str, float]] = {}
     tables_v: dict[int, dict[tuple[str, int], float]] = {}
+    by_measure: dict[int, dict[tuple[str, str, int], tuple[float, bool]]] = {}
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="sim_fidelity_") as tmp:
         for seed in args.seeds:
             table, res = study(proto, seed, Path(tmp) / f"seed{seed}")
             results[seed] = checks(table, res)
             tables_v[seed] = table_v(res)
+            by_measure[seed] = table_v_measures(res)
             means[seed] = _means_row(table)
     names = [c[0] for c in results[args.seeds[0]]]
     counted = {c[0]: c[2] for c in results[args.seeds[0]]}
@@ -201,6 +218,15 @@ def main() -> None:
                                          zip(sim, study_p, strict=True))
               + "  within 15: " + str(all(abs(v - p) <= 15 for v, p in
                                            zip(sim, study_p, strict=True))))
+    print("per measure: P % before the gate, mean over the seeds [seeds whose improvement is "
+          "significant] (the study's, 0: not significant):")
+    for (method, metric), study_p in TABLE_V_MEASURES.items():
+        cells = []
+        for d, p in zip(TABLE_V_DELAYS, study_p, strict=True):
+            vals = [by_measure[s][(method, metric, d)] for s in args.seeds]
+            cells.append(f"{np.mean([v for v, _ in vals]):5.0f} [{sum(g for _, g in vals)}] "
+                         f"({p:2d})")
+        print(f"  {method:6s} {metric:4s} " + " ".join(cells))
     if args.means:
         frame = pd.DataFrame(means).T
         with pd.option_context("display.width", 200, "display.max_columns", 40):
