@@ -24,7 +24,11 @@ inflated much less by other jobs than the wall time):
 The figure is trial-steps per second: 100 Hz vehicle steps summed over the trials, as simulated
 (each trial runs until it ends). Goal (issue 17): the design in at most 4 s. Usage::
 
-    python benchmarks/bench_sim.py [--repeat 3] [--against TREE]
+    python benchmarks/bench_sim.py [--repeat 3] [--against TREE] [--alternate N]
+
+``--alternate N`` (with ``--against``): only the command, this tree's and TREE's taken in turn
+N times each, their median and least wall and CPU seconds and the ratio of the medians: on a
+shared machine, whose speed drifts over minutes, the comparison the other rows cannot give.
 """
 
 from __future__ import annotations
@@ -106,11 +110,48 @@ def _in_process(func, repeat: int) -> tuple[float, float, object]:
     return best
 
 
+def _alternate(tree: Path, rounds: int) -> None:
+    """``trialstats simulate`` of this tree and of ``tree`` in turn, ``rounds`` times each."""
+    import statistics
+
+    env = dict(os.environ)
+    runs = {"this tree": env, tree.name: {**env, "PYTHONPATH": str(tree.resolve())}}
+    work = Path(tempfile.mkdtemp(prefix="bench_sim_"))
+    load_before = os.getloadavg()
+    times: dict[str, list[tuple[float, float]]] = {name: [] for name in runs}
+    try:
+        out = work / "logs"
+        for run_env in runs.values():  # the kernels compiled and cached, if they were not yet
+            _command(out, None, run_env, 1)
+        for _ in range(rounds):
+            for name, run_env in runs.items():
+                times[name].append(_command(out, None, run_env, 1))
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    load_after = os.getloadavg()
+    print(f"Python {sys.version.split()[0]}, {os.cpu_count()} cores, {rounds} rounds taken in "
+          f"turn; load average {load_before[0]:.1f} before, {load_after[0]:.1f} after")
+    print(f"{'`trialstats simulate`':32s} {'median s':>9s} {'least s':>8s} {'CPU s':>7s}")
+    med = {}
+    for name, values in times.items():
+        walls, cpus = [w for w, _ in values], [c for _, c in values]
+        med[name] = statistics.median(walls)
+        print(f"{name:32s} {med[name]:9.2f} {min(walls):8.2f} {statistics.median(cpus):7.2f}")
+    print(f"this tree / {tree.name} (medians): {med['this tree'] / med[tree.name]:.3f}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=3, help="runs per row (best counts)")
     parser.add_argument("--against", type=Path, help="also time this source tree's command")
+    parser.add_argument("--alternate", type=int, metavar="N",
+                        help="only the command, this tree's and --against's in turn, N times")
     args = parser.parse_args()
+    if args.alternate:
+        if args.against is None:
+            sys.exit("bench_sim.py: --alternate needs --against TREE")
+        _alternate(args.against, args.alternate)
+        return
     if not kernels.ENABLED:
         sys.exit("bench_sim.py compares the numba kernels with the numpy code: install numba")
     proto = load_protocol(bundled_protocol_path())
