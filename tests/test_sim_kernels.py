@@ -589,3 +589,47 @@ def test_eptgc_s_lane_mode_is_the_numpy_bits(monkeypatch) -> None:
         monkeypatch.setattr(kernels, "ENABLED", enabled)
         with pytest.raises(FloatingPointError, match="non-finite arc length"):
             follow_lane(ROAD, xs, ys, s, visible, taus, cfg)
+
+
+@pytest.mark.parametrize("drift_s", [1.15, 0.0])
+def test_the_operator_s_tick_is_the_numpy_bits(monkeypatch, drift_s) -> None:
+    """Five ticks of OperatorBatch.tick, compiled and numpy, from the same start: the commands
+    and every state array the same bits (the first tick has no angles yet, some operators look
+    away, the station draws a path for some)."""
+    import dataclasses
+
+    from trialstats.sim.operator import OperatorBatch, draw_participant, trial_parameters
+
+    if not kernels.FUSED:
+        pytest.skip("numpy's inner loops are not callable here: the tick stays numpy's")
+    cfg = dataclasses.replace(SimConfig.from_protocol(PROTO), prior_drift_s=drift_s)
+    rng = np.random.default_rng(17)
+    n = 120
+    person = draw_participant(np.random.default_rng(1), cfg)
+    params = [trial_parameters(np.random.default_rng(i), cfg, person, 0.2 * (i % 6), 0.5)
+              for i in range(n)]
+    p = {k: np.array([q[k] for q in params]) for k in params[0]}
+    s0 = rng.uniform(0.0, ROAD.length, n)
+    x0, y0 = ROAD.point(s0)
+    x0, y0 = x0 + rng.normal(0, 1.0, n), y0 + rng.normal(0, 1.0, n)
+    psi0 = rng.uniform(-np.pi, np.pi, n)
+    views = [{"x": x0 + 1.5 * k, "y": y0, "psi": psi0 + 0.01 * k,
+              "v": rng.uniform(0.0, 20.0, n), "yaw_rate": rng.normal(0, 0.2, n)}
+             for k in range(5)]
+    noises = [rng.standard_normal((n, 3)) for _ in range(5)]
+    holds = [None] + [rng.random(n) < 0.2 for _ in range(4)]
+    displays = [None, None] + [{"shown": rng.random(n) < 0.6, "departs": rng.random(n) < 0.2}
+                               for _ in range(3)]
+
+    def run():
+        op = OperatorBatch(cfg, ROAD, p)
+        op.s_seen = s0.copy()
+        out = []
+        for seen, noise, hold, display in zip(views, noises, holds, displays, strict=True):
+            out += list(op.tick(seen, noise, hold=hold, display=display))
+            out += [getattr(op, name) for name in OperatorBatch.STATE] + list(op.pedals)
+        return out
+
+    fast, slow = _both(monkeypatch, run)
+    _equal(fast, slow)
+    assert np.isfinite(fast[-1]).all() and (fast[0] != 0).any()

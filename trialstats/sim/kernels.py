@@ -9,10 +9,11 @@ the road table (:class:`~trialstats.sim.road.RoadTable`), the vehicle model
 (:class:`~trialstats.sim.network.FifoLink`), the gaze (:mod:`trialstats.sim.gaze`), the
 predictor's state message, curvatures and path integration (:mod:`trialstats.sim.guidance`:
 ``state_message``, ``ptgc_curvature``, ``shape_by_context``, ``road_turns_as_intended``,
-``eptgc_curvature``, ``follow_lane``, ``integrate_path``), the operator's speed limit
-(:meth:`~trialstats.sim.operator.OperatorBatch.allowed_speed`) -- into one loop each over the
-trials, and the vehicle's ten steps between two operator ticks into one call
-(:func:`vehicle_tick`, used by :mod:`trialstats.sim.fused`).
+``eptgc_curvature``, ``follow_lane``, ``integrate_path``), the operator's tick
+(:meth:`~trialstats.sim.operator.OperatorBatch.tick`, with numpy's own ``arctan2``; its speed
+limit ``allowed_speed`` also alone) -- into one loop each over the trials, and the vehicle's
+ten steps between two operator ticks into one call (:func:`vehicle_tick`, used by
+:mod:`trialstats.sim.fused`).
 
 Each kernel does the same IEEE arithmetic in the same order as the numpy code it replaces, so
 the seeded outputs are the same bytes with or without numba (``tests/test_sim_kernels.py``
@@ -1070,6 +1071,102 @@ def vehicle_tick(s0, n_sub, p, loops, car, trk, up, u_due, down, d_due, rows, no
                 return -1, n_ended, u_due, d_due, d_sent, 1
         u_due = _vehicle_step(t, p, loops, car, trk, up, u_due, guided, active, s_car, road)
     return -1, n_ended, u_due, d_due, d_sent, 0
+
+
+# -- the operator's tick ------------------------------------------------------------------------
+@_jit
+def _minimum(a, b):
+    """numpy's minimum for floats: NaN propagates."""
+    return a if (a <= b or a != a) else b
+
+
+@_jit
+def operator_tick(loops, x, y, psi, v, yr, noise, looked, shown, departs, display, state,
+                  params, c, road):
+    """OperatorBatch.tick (the operator's 10 Hz decision from the delayed view) in the same
+    operations: the seen and the predicted arc length (RoadTable.project), the supervision's
+    share (supervise), the two-point steering with numpy's own arctan2, the speed choice
+    (allowed_speed) and the pedals. ``state`` (steer, theta_near, theta_far, s_seen, s_pred,
+    worry, effort, throttle, brake: copies the caller keeps) is updated in place; ``looked``:
+    the rows that look at the screen; ``display``: whether ``shown`` and ``departs`` are
+    given. ``params`` (skill, perceived_delay, noise, gain, lat_acc, v_pref); ``c`` the
+    configuration's scalars."""
+    steer, th_near_old, th_far_old, s_seen, s_pred, worry, effort, ped_t, ped_b = state
+    skill, pd, p_noise, p_gain, lat_acc, v_pref = params
+    (tick_s, cap, drift_s, straight_kappa, preview_per_delay, near_dist, far_time, perc,
+     k_far, k_near, k_int, gain_ref, motor, sw_limit, a_tick, effort_ref, caution,
+     effort_caution, speed_gain, two_decel) = c
+    rx, ry, rc, rs, rk, step, n_road, closed, d = road
+    n = x.size
+    guess, e_seen = np.empty(n), np.empty(n)
+    for r in range(n):
+        guess[r] = s_seen[r] + v[r] * tick_s
+    road_project(x, y, guess, 3, rx, ry, rc, rs, rk, step, n_road, closed, s_seen, e_seen)
+    tau, psi_p, xp, yp = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+    comp = np.empty(n)
+    for r in range(n):
+        t = _minimum(skill[r] * pd[r], cap)
+        tau[r] = t
+        psi_p[r] = psi[r] + yr[r] * t
+        xp[r] = x[r] + v[r] * t * math.cos(psi[r] + 0.5 * yr[r] * t)
+        yp[r] = y[r] + v[r] * t * math.sin(psi[r] + 0.5 * yr[r] * t)
+        guess[r] = s_seen[r] + v[r] * t
+        comp[r] = 1.0
+        if display:  # supervise: drift_kept of the perceived delay where the road is straight
+            i, _ = _road_cell(s_seen[r] + v[r] * pd[r], step, n_road, closed)
+            if shown[r] and not departs[r] and abs(rk[i]) < straight_kappa:
+                if drift_s > 0:
+                    q = pd[r] / drift_s
+                    comp[r] = 1.0 / (1.0 + q * q)
+    e_pred = np.empty(n)
+    road_project(xp, yp, guess, 3, rx, ry, rc, rs, rk, step, n_road, closed, s_pred, e_pred)
+    nx, ny, fx, fy = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+    for r in range(n):
+        lag = pd[r] * preview_per_delay
+        sin_p, cos_p = math.sin(psi_p[r]), math.cos(psi_p[r])
+        for far in range(2):
+            s_pt = (s_pred[r] + near_dist + 0.5 * v[r] * lag if far == 0
+                    else s_pred[r] + _maximum(v[r] * (far_time + lag), 10.0))
+            i, f = _road_cell(s_pt, step, n_road, closed)
+            dx = (rx[i] + f * (rx[i + 1] - rx[i])) - xp[r]
+            dy = (ry[i] + f * (ry[i + 1] - ry[i])) - yp[r]
+            fwd, left = dx * cos_p + dy * sin_p, -dx * sin_p + dy * cos_p
+            if far == 0:
+                nx[r], ny[r] = fwd, left
+            else:
+                fx[r], fy[r] = fwd, left
+    at_near, at_far = np.empty(n), np.empty(n)
+    np_binary(loops[ARCTAN2], ny, nx, at_near)
+    np_binary(loops[ARCTAN2], fy, fx, at_far)
+    v_allow = np.empty(n)
+    allowed_speed(s_pred, lat_acc, d, two_decel, rk, step, n_road, closed, v_allow)
+    for r in range(n):
+        pr = perc * p_noise[r]
+        th_near = at_near[r] + pr * noise[r, 0]
+        th_far = at_far[r] + pr * noise[r, 1]
+        first = th_near_old[r] != th_near_old[r]
+        d_near = 0.0 if first else th_near - th_near_old[r]
+        d_far = 0.0 if first else th_far - th_far_old[r]
+        if looked[r]:
+            th_near_old[r], th_far_old[r] = th_near, th_far
+        gain = p_gain[r] * gain_ref / _maximum(v[r], gain_ref)
+        d_phi = gain * (k_far * d_far + comp[r] * (k_near * d_near + k_int * th_near * tick_s))
+        new = steer[r] + d_phi * RAD2DEG + motor * p_noise[r] * noise[r, 2]
+        new = _clip(new, -sw_limit, sw_limit)
+        if not looked[r]:
+            new = steer[r]
+        rate = abs(new - steer[r]) / tick_s
+        steer[r] = new
+        a = a_tick if looked[r] else 0.0
+        worry[r] = (1.0 - a) * worry[r] + a * abs(e_seen[r])
+        effort[r] = (1.0 - a) * effort[r] + a * rate
+        strain = _maximum(effort[r] - effort_ref, 0.0)
+        v_des = _minimum(v_pref[r], v_allow[r]) / (1.0 + caution * worry[r]
+                                                   + effort_caution * strain)
+        u = speed_gain * (v_des - v[r])
+        if looked[r]:
+            ped_t[r] = _clip(u, 0.0, 1.0)
+            ped_b[r] = _clip(-0.6 * u, 0.0, 1.0)
 
 
 # -- the gaze's targets -------------------------------------------------------------------------

@@ -194,6 +194,39 @@ class OperatorBatch:
         straight = np.abs(self.road.curvature(s_ahead)) < STRAIGHT_KAPPA
         return np.where(shown & ~departs & straight, kept, 1.0)
 
+    def _tick_compiled(self, x: np.ndarray, y: np.ndarray, psi: np.ndarray, v: np.ndarray,
+                       yr: np.ndarray, noise: np.ndarray, hold: np.ndarray | None,
+                       display: dict[str, np.ndarray] | None) -> tuple[np.ndarray, ...]:
+        """:meth:`tick` as one compiled call (:func:`~trialstats.sim.kernels.operator_tick`:
+        the same operations, numpy's own arctan2); the state arrays are replaced by updated
+        copies, as the numpy code replaces them."""
+        cfg, p, road = self.cfg, self.p, self.road
+        n = len(x)
+        state = tuple(np.array(a, dtype=float) for a in (
+            self.steer, self.theta_near, self.theta_far, self.s_seen, self.s_pred, self.worry,
+            self.effort, self.pedals[0], self.pedals[1]))
+        looked = np.ones(n, dtype=bool) if hold is None else ~kernels.rows(hold, n, bool)
+        no = np.zeros(n, dtype=bool)
+        shown = no if display is None else kernels.rows(display["shown"], n, bool)
+        departs = no if display is None else kernels.rows(display["departs"], n, bool)
+        consts = (cfg.tick_s, cfg.prediction_cap_s, cfg.prior_drift_s, STRAIGHT_KAPPA,
+                  cfg.preview_per_delay, cfg.near_dist_m, cfg.far_time_s,
+                  float(np.radians(cfg.perc_noise_deg)), cfg.k_far, cfg.k_near, cfg.k_int,
+                  cfg.gain_speed_ref, cfg.motor_noise_deg, float(self.sw_limit),
+                  cfg.tick_s / cfg.caution_tau_s, cfg.effort_ref_deg_s, cfg.caution,
+                  cfg.effort_caution, cfg.speed_gain, 2.0 * cfg.decel_comfort)
+        params = tuple(kernels.rows(p[k], n) for k in ("skill", "perceived_delay", "noise",
+                                                       "gain", "lat_acc", "v_pref"))
+        tables = (road.x, road.y, road.cos_h, road.sin_h, road.kappa, road.step, road.n,
+                  road.closed, np.linspace(0.0, cfg.speed_preview_m, 21))
+        kernels.operator_tick(kernels.LOOPS, *(kernels.rows(a, n) for a in (x, y, psi, v, yr)),
+                              np.ascontiguousarray(noise), looked, shown, departs,
+                              display is not None, state, params, consts, tables)
+        (self.steer, self.theta_near, self.theta_far, self.s_seen, self.s_pred, self.worry,
+         self.effort) = state[:7]
+        self.pedals = (state[7], state[8])
+        return self.steer.copy(), self.pedals[0], self.pedals[1]
+
     def tick(self, seen: dict[str, np.ndarray], noise: np.ndarray,
              hold: np.ndarray | None = None,
              display: dict[str, np.ndarray] | None = None) -> tuple[np.ndarray, ...]:
@@ -207,6 +240,9 @@ class OperatorBatch:
         """
         cfg, p, road = self.cfg, self.p, self.road
         x, y, psi, v, yr = (seen[k] for k in ("x", "y", "psi", "v", "yaw_rate"))
+        if kernels.ENABLED and kernels.FUSED and len(x) and all(
+                a.dtype == np.float64 for a in (x, y, psi, v, yr, noise)):
+            return self._tick_compiled(x, y, psi, v, yr, noise, hold, display)
         self.s_seen, e_seen = road.project(x, y, self.s_seen + v * cfg.tick_s)
         # internal model: extrapolate the seen pose by part of the perceived delay
         tau = np.minimum(p["skill"] * p["perceived_delay"], cfg.prediction_cap_s)
