@@ -18,7 +18,8 @@ inflated much less by other jobs than the wall time):
 * in this process: one worker's share of the default split (216 trials, simulation only); one
   batch of all 432 trials (simulation only), with numba, with numba but
   ``kernels.FUSED`` off (the kernels called one by one with numpy's ``tan``, ``arctan``,
-  ``arctan2`` calls between them, as before the fused tick; no gaze kernels), without numba,
+  ``arctan2`` calls between them, as before the fused tick; no gaze kernels, no compiled
+  operator tick or link packets), without numba,
   and writing the 1,296 files alone.
 
 The figure is trial-steps per second: 100 Hz vehicle steps summed over the trials, as simulated
@@ -190,7 +191,7 @@ def main() -> None:
                 wall, cpu, _ = _in_process(lambda: simulate_batch(proto, trials, cfg), 1)
             finally:
                 kernels.FUSED = True
-            rows.append(("the same, kernels.FUSED off (no fused tick, no gaze kernels)", wall,
+            rows.append(("the same, kernels.FUSED off (no fused/gaze/operator ticks)", wall,
                          cpu))
         kernels.ENABLED = False
         try:
