@@ -63,3 +63,54 @@ def test_on_a_terminal_the_workers_are_forked_before_the_bar_starts_its_thread()
     assert res.returncode == 0, res.stderr
     # the results, two workers forked from this thread alone, the bar drawn
     assert res.stdout.strip() == "True [['MainThread'], ['MainThread']] True", res.stdout
+
+
+def test_a_status_line_on_a_terminal_only_and_no_thread_left(monkeypatch) -> None:
+    import threading
+
+    from trialstats._progress import status
+
+    monkeypatch.setattr(sys, "stderr", io.StringIO())
+    with status("loading the kernels"):
+        pass
+    assert sys.stderr.getvalue() == ""
+    term = _Terminal()
+    monkeypatch.setattr(sys, "stderr", term)
+    before = threading.enumerate()
+    with status("loading the kernels"):
+        assert threading.enumerate() == before  # no redrawing thread: a fork may follow
+        assert "loading the kernels" in term.getvalue()  # drawn before the work
+    assert threading.enumerate() == before
+
+
+def test_simulate_on_a_terminal_says_it_loads_the_kernels_and_still_forks_its_workers(
+        tmp_path) -> None:
+    """The status line before the simulator's workers start leaves no thread behind, so they
+    are forked (inheriting the loaded kernels) rather than started by a forkserver."""
+    import subprocess
+    import textwrap
+
+    script = textwrap.dedent(f"""\
+        import io, os, sys, threading
+        from trialstats.protocol import bundled_protocol_path, load_protocol
+        from trialstats.sim.parallel import simulate_to_dir
+
+        class Terminal(io.StringIO):
+            def isatty(self):
+                return True
+
+        forks = []
+        os.register_at_fork(before=lambda: forks.append(
+            [t.name for t in threading.enumerate()]))
+        term = Terminal()
+        sys.stderr = term
+        simulate_to_dir(load_protocol(bundled_protocol_path()), {str(tmp_path / "logs")!r},
+                        participants=1, repetitions=1, seed=3, jobs=2)
+        sys.stderr = sys.__stderr__
+        from trialstats.sim import kernels
+        print(forks, ("compiled kernels" in term.getvalue()) == kernels.ENABLED)
+        """)
+    res = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                         timeout=300)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.strip() == "[['MainThread'], ['MainThread']] True", res.stdout

@@ -39,6 +39,26 @@ def progress_bar(total: int | None,
         yield lambda done: bar.update(task, completed=done)
 
 
+@contextmanager
+def status(message: str) -> Iterator[None]:
+    """``message`` as one line on stderr while the block runs, if stderr is a terminal (for
+    work that cannot count its progress), cleared when the block ends. Drawn once, without
+    rich's redrawing thread: a fork right after the block (the local workers) must find this
+    process single-threaded (``trialstats._pool.worker_context``), and rich stops that thread
+    without waiting for it."""
+    if not sys.stderr.isatty():
+        yield
+        return
+    from rich.console import Console
+    from rich.live import Live
+    from rich.text import Text
+
+    with Live(Text(message), console=Console(stderr=True), auto_refresh=False,
+              transient=True) as live:
+        live.refresh()
+        yield
+
+
 def progress(items: Iterable[T], total: int | None = None, description: str = "") -> Iterator[T]:
     """Yield ``items``, drawing a rich progress bar on stderr if it is a terminal."""
     with progress_bar(total, description) as set_done:

@@ -16,8 +16,10 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+from contextlib import nullcontext
 from pathlib import Path
 
+from trialstats._progress import status
 from trialstats.compute import Compute, default_cores, map_ordered, tick
 from trialstats.protocol import Protocol
 from trialstats.sim.config import SimConfig
@@ -49,7 +51,7 @@ def simulate_to_dir(protocol: Protocol, out: str | os.PathLike[str], participant
     compute = (compute or protocol.compute).but(workers=jobs)
     parts = _batches(trials, compute)
     if compute.is_local:
-        _warm_up(protocol, cfg, trials)
+        _warm_up(protocol, cfg, trials, show_progress)
     with atomic_dir(out) as work:
         write_protocol(work, protocol)
         folder = Path(work) if compute.is_local else None
@@ -67,7 +69,8 @@ def simulate_to_dir(protocol: Protocol, out: str | os.PathLike[str], participant
             f"{len(trials) - n_fin - n_roll} unfinished) into {out}")
 
 
-def _warm_up(protocol: Protocol, cfg: SimConfig, trials: list[Trial]) -> None:
+def _warm_up(protocol: Protocol, cfg: SimConfig, trials: list[Trial],
+             show_progress: bool = False) -> None:
     """Load (or, the first time on a machine, compile) the numba kernels in this process, so
     that the forked workers inherit them instead of each loading them again."""
     from trialstats.sim import kernels
@@ -76,7 +79,12 @@ def _warm_up(protocol: Protocol, cfg: SimConfig, trials: list[Trial]) -> None:
         return
     # a guided trial (every kernel, the tracker's included) and the shortest possible run
     guided = sorted((t for t in trials if t.method != "DC"), key=lambda t: t.delay_ms)
-    simulate_batch(protocol, (guided or trials)[:1], dataclasses.replace(cfg, time_limit_s=0.5))
+    # on a machine's first run numba compiles the kernels here, for half a minute, before
+    # the bar can count anything: say so on a terminal (a flash on the later runs)
+    with status("loading the simulator's compiled kernels (the first run on a machine "
+                "compiles them: about half a minute)") if show_progress else nullcontext():
+        simulate_batch(protocol, (guided or trials)[:1],
+                       dataclasses.replace(cfg, time_limit_s=0.5))
 
 
 def _batches(trials: list[Trial], compute: Compute) -> list[list[Trial]]:
