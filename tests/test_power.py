@@ -3,6 +3,8 @@ effects files and pilots, and the ``trialstats power`` command."""
 
 from __future__ import annotations
 
+from unittest import mock
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -51,8 +53,12 @@ def test_paired_t_matches_scipy(a, b):
 @settings(max_examples=25, deadline=None)
 def test_every_adjustment_matches_statsmodels(method, p):
     ours = adjust_batch(p, method)
-    for i in range(len(p)):
-        np.testing.assert_allclose(ours[i], multipletests(p[i], method=method)[1], atol=1e-10)
+    # statsmodels' Holm ends with gc.collect(), a full collection of this test process's heap
+    # per call (14 s of the suite for these 75 calls); the values do not depend on it
+    with mock.patch("gc.collect", lambda *args: 0):
+        for i in range(len(p)):
+            np.testing.assert_allclose(ours[i], multipletests(p[i], method=method)[1],
+                                       atol=1e-10)
     if method == "holm":  # the name the Monte Carlo tests use
         np.testing.assert_array_equal(holm_adjust(p), ours)
 
