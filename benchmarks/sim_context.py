@@ -31,12 +31,13 @@ import argparse
 
 import numpy as np
 from scipy.optimize import minimize_scalar
-from sim_lane_prior import drive_frame  # this folder: the same frames as the prior's
+from sim_lane_prior import (  # this folder: the same frames as the prior's
+    drive_frame,
+    zero_delay_study,
+    zero_delay_trials,
+)
 
-from trialstats.protocol import bundled_protocol_path, load_protocol
-from trialstats.route import Route
 from trialstats.sim.config import SimConfig
-from trialstats.sim.design import schedule
 from trialstats.sim.guidance import steer_to_curvature
 from trialstats.sim.prior import STRAIGHT_KAPPA
 from trialstats.sim.road import RoadTable
@@ -82,14 +83,10 @@ def main() -> None:
     parser.add_argument("--target", choices=("wheels", "course"), default="wheels",
                         help="what the drives did tau later (see curvatures)")
     args = parser.parse_args()
-    proto = load_protocol(bundled_protocol_path())
-    cfg = SimConfig.from_protocol(proto)
-    route = Route.from_protocol(proto)
-    road = RoadTable(route)
+    proto, cfg, route, road = zero_delay_study()
     parts: list[tuple[np.ndarray, ...]] = []
     for seed in args.seeds:
-        trials = [t for t in schedule(proto, seed=seed) if t.delay_ms == 0]
-        results = simulate_batch(proto, trials, cfg, route)
+        results = simulate_batch(proto, zero_delay_trials(proto, seed), cfg, route)
         parts += [curvatures(res.log, road, cfg, args.target) for res in results]
     k_cmd, k_road, k_true = (np.concatenate([p[i] for p in parts]) for i in range(3))
     taus = np.arange(k_cmd.shape[1]) * cfg.pred_dt_s

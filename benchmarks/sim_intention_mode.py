@@ -34,15 +34,19 @@ import argparse
 import numpy as np
 from scipy.optimize import minimize_scalar
 from sim_context import fusion  # this folder: the same form as the context's
-from sim_lane_prior import LOG_DT, drive_frame
+from sim_lane_prior import (
+    LOG_DT,
+    commands_path,
+    drive_frame,
+    zero_delay_study,
+    zero_delay_trials,
+)
 
-from trialstats.protocol import bundled_protocol_path, load_protocol
 from trialstats.route import Route
 from trialstats.sim import runner
 from trialstats.sim.config import SimConfig
-from trialstats.sim.design import schedule
 from trialstats.sim.gaze import LEFT, RIGHT
-from trialstats.sim.guidance import integrate_path, road_turns_as_intended, shape_by_context
+from trialstats.sim.guidance import road_turns_as_intended
 from trialstats.sim.prior import offset_kept
 from trialstats.sim.road import RoadTable
 
@@ -75,15 +79,9 @@ def mode_offsets(log, road: RoadTable, cfg: SimConfig, intent: np.ndarray,
     in the mode: the gate holds at the start and the LiDAR window shows the point), (starts,
     horizons) each, for one trial's log and its classes per tick."""
     f = drive_frame(log, road, cfg)
-    x, y, v, psi, starts, taus = f["x"], f["y"], f["v"], f["psi"], f["starts"], f["taus"]
-    lf = cfg.wheelbase_m - cfg.cg_to_rear_m
-    fx, fy = x + lf * np.cos(psi), y + lf * np.sin(psi)
-    _, e_front = road.project(fx, fy, f["s"] + lf)
-    kappa = shape_by_context(f["k_cmd"], f["k_road"], taus, cfg)
-    yaw_rate = np.gradient(psi, LOG_DT)[starts]
-    course = psi[starts] + np.arctan(cfg.wheelbase_m * yaw_rate / np.maximum(v[starts], 1.0))
-    px, py = integrate_path(fx[starts], fy[starts], course, v[starts], kappa, cfg.pred_dt_s)
-    _, e_path = road.project(px, py, f["s_ahead"])
+    starts, taus = f["starts"], f["taus"]
+    p = commands_path(f, road, cfg)
+    px, py, e_path, e_front = p["px"], p["py"], p["e_path"], p["e_front"]
     ticks = starts * round(LOG_DT / cfg.dt_s) // cfg.operator_every
     cls, seen_road = intent[ticks], on_road[ticks]
     turn = ((cls == LEFT) | (cls == RIGHT)) & seen_road
@@ -99,14 +97,11 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
     args = parser.parse_args()
-    proto = load_protocol(bundled_protocol_path())
-    cfg = SimConfig.from_protocol(proto)
-    route = Route.from_protocol(proto)
-    road = RoadTable(route)
+    proto, cfg, route, road = zero_delay_study()
     parts: list[tuple[np.ndarray, ...]] = []
     for seed in args.seeds:
-        trials = [t for t in schedule(proto, seed=seed) if t.delay_ms == 0]
-        results, intent, on_road = simulate_with_classes(proto, trials, cfg, route)
+        results, intent, on_road = simulate_with_classes(proto, zero_delay_trials(proto, seed),
+                                                         cfg, route)
         parts += [mode_offsets(res.log, road, cfg, intent[i], on_road[i])
                   for i, res in enumerate(results)]
     e_pt, e_lane, e_true, mode = (np.concatenate([p[i] for p in parts]) for i in range(4))

@@ -29,10 +29,10 @@ from collections.abc import Callable
 import numpy as np
 from scipy.optimize import minimize_scalar
 
-from trialstats.protocol import bundled_protocol_path, load_protocol
+from trialstats.protocol import Protocol, bundled_protocol_path, load_protocol
 from trialstats.route import Route
 from trialstats.sim.config import SimConfig
-from trialstats.sim.design import schedule
+from trialstats.sim.design import Trial, schedule
 from trialstats.sim.guidance import (
     in_window,
     integrate_path,
@@ -79,42 +79,64 @@ def drive_frame(log: dict[str, np.ndarray], road: RoadTable,
             "k_road": np.where(visible, road.curvature(s_ahead), np.nan)}
 
 
+def commands_path(f: dict[str, np.ndarray], road: RoadTable,
+                  cfg: SimConfig) -> dict[str, np.ndarray]:
+    """The commands' path from every start of a :func:`drive_frame`, as the predictor builds it
+    (``shape_by_context`` with the road in the LiDAR window, integrated from the front axle
+    along the direction it moves in, at the logged speed): its points ``px, py`` and their
+    arc length ``s_path`` and offset ``e_path`` on the centreline (starts, horizons), and the
+    front axle's offset ``e_front`` at every log row. Also used by sim_intention_mode.py."""
+    x, y, v, psi, starts = f["x"], f["y"], f["v"], f["psi"], f["starts"]
+    lf = cfg.wheelbase_m - cfg.cg_to_rear_m
+    fx, fy = x + lf * np.cos(psi), y + lf * np.sin(psi)
+    _, e_front = road.project(fx, fy, f["s"] + lf)
+    kappa = shape_by_context(f["k_cmd"], f["k_road"], f["taus"], cfg)
+    yaw_rate = np.gradient(psi, LOG_DT)[starts]
+    course = psi[starts] + np.arctan(cfg.wheelbase_m * yaw_rate / np.maximum(v[starts], 1.0))
+    px, py = integrate_path(fx[starts], fy[starts], course, v[starts], kappa, cfg.pred_dt_s)
+    s_path, e_path = road.project(px, py, f["s_ahead"])
+    return {"px": px, "py": py, "s_path": s_path, "e_path": e_path, "e_front": e_front}
+
+
 def path_offsets(log: dict[str, np.ndarray], road: RoadTable,
                  cfg: SimConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(the commands' path's offsets, the offsets really reached, whether the prior acts on
     the point: the LiDAR window shows it on a straight), (starts, horizons) each, for one
     trial's log."""
     f = drive_frame(log, road, cfg)
-    x, y, v, psi, starts, taus = f["x"], f["y"], f["v"], f["psi"], f["starts"], f["taus"]
-    lf = cfg.wheelbase_m - cfg.cg_to_rear_m
-    fx, fy = x + lf * np.cos(psi), y + lf * np.sin(psi)
-    _, e_front = road.project(fx, fy, f["s"] + lf)
-    kappa = shape_by_context(f["k_cmd"], f["k_road"], taus, cfg)
-    yaw_rate = np.gradient(psi, LOG_DT)[starts]
-    course = psi[starts] + np.arctan(cfg.wheelbase_m * yaw_rate / np.maximum(v[starts], 1.0))
-    px, py = integrate_path(fx[starts], fy[starts], course, v[starts], kappa, cfg.pred_dt_s)
-    s_path, e_path = road.project(px, py, f["s_ahead"])
+    x, y, psi, starts = f["x"], f["y"], f["psi"], f["starts"]
+    p = commands_path(f, road, cfg)
     # as in the simulator (runner._bound_visible): up to the first point out of the window or
     # in a curve
     prior = np.logical_and.accumulate(
-        in_window(px, py, x[starts], y[starts], psi[starts], cfg.lidar_window_m)
-        & (np.abs(road.curvature(s_path)) < STRAIGHT_KAPPA), axis=1)
-    return e_path, e_front[starts[:, None] + f["lags"][None, :]], prior
+        in_window(p["px"], p["py"], x[starts], y[starts], psi[starts], cfg.lidar_window_m)
+        & (np.abs(road.curvature(p["s_path"])) < STRAIGHT_KAPPA), axis=1)
+    return p["e_path"], p["e_front"][starts[:, None] + f["lags"][None, :]], prior
+
+
+def zero_delay_study() -> tuple[Protocol, SimConfig, Route, RoadTable]:
+    """The bundled protocol, its simulator settings, route and road table (the zero-delay
+    DC trials of a seed: :func:`zero_delay_trials`). Also used by sim_context.py and
+    sim_intention_mode.py."""
+    proto = load_protocol(bundled_protocol_path())
+    route = Route.from_protocol(proto)
+    return proto, SimConfig.from_protocol(proto), route, RoadTable(route)
+
+
+def zero_delay_trials(proto: Protocol, seed: int) -> list[Trial]:
+    """The zero-delay trials (DC: no prediction steers them) of the study's design."""
+    return [t for t in schedule(proto, seed=seed) if t.delay_ms == 0]
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
     args = parser.parse_args()
-    proto = load_protocol(bundled_protocol_path())
-    cfg = SimConfig.from_protocol(proto)
-    route = Route.from_protocol(proto)
-    road = RoadTable(route)
+    proto, cfg, route, road = zero_delay_study()
     paths, truths, masks = [], [], []
     n_trials = 0
     for seed in args.seeds:
-        trials = [t for t in schedule(proto, seed=seed) if t.delay_ms == 0]
-        for res in simulate_batch(proto, trials, cfg, route):
+        for res in simulate_batch(proto, zero_delay_trials(proto, seed), cfg, route):
             e_path, e_true, prior = path_offsets(res.log, road, cfg)
             paths.append(e_path)
             truths.append(e_true)

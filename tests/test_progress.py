@@ -32,37 +32,46 @@ def test_a_bar_on_a_terminal_and_every_item_still(monkeypatch) -> None:
     assert "reading logs" in term.getvalue() and "simulating" in term.getvalue()
 
 
-def test_on_a_terminal_the_workers_are_forked_before_the_bar_starts_its_thread() -> None:
-    """rich redraws a bar from a thread of its own: the local workers are forked before it
-    starts (with only this thread alive a fork copies no lock another thread holds, and the
-    pool is not moved to a forkserver, trialstats._pool.worker_context). In a fresh process:
-    earlier tests leave threads (dask's) in this one."""
+#: the start of a script run in a fresh process (earlier tests leave threads, dask's, in this
+#: one): stderr a terminal (``term``), and the threads alive at every fork (``forks``)
+_ON_A_TERMINAL = """\
+import io, os, sys, threading
+
+class Terminal(io.StringIO):
+    def isatty(self):
+        return True
+
+forks = []
+os.register_at_fork(before=lambda: forks.append([t.name for t in threading.enumerate()]))
+term = Terminal()
+sys.stderr = term
+"""
+
+
+def _run_on_a_terminal(body: str) -> str:
+    """``body`` run after :data:`_ON_A_TERMINAL` in a fresh interpreter; its stdout."""
     import subprocess
     import textwrap
 
-    script = textwrap.dedent("""\
-        import io, os, sys, threading
+    res = subprocess.run([sys.executable, "-c", _ON_A_TERMINAL + textwrap.dedent(body)],
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    return res.stdout.strip()
+
+
+def test_on_a_terminal_the_workers_are_forked_before_the_bar_starts_its_thread() -> None:
+    """rich redraws a bar from a thread of its own: the local workers are forked before it
+    starts (with only this thread alive a fork copies no lock another thread holds, and the
+    pool is not moved to a forkserver, trialstats._pool.worker_context)."""
+    out = _run_on_a_terminal("""\
         from trialstats.compute import Compute, map_ordered
-
-        class Terminal(io.StringIO):
-            def isatty(self):
-                return True
-
-        forks = []
-        os.register_at_fork(before=lambda: forks.append(
-            [t.name for t in threading.enumerate()]))
-        term = Terminal()
-        sys.stderr = term
         got = list(map_ordered(pow, range(8), context=2, compute=Compute("local", 2),
                                show_progress=True, description="squares"))
         sys.stderr = sys.__stderr__
         print(got == [2**k for k in range(8)], forks, "squares" in term.getvalue())
         """)
-    res = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
-                         timeout=120)
-    assert res.returncode == 0, res.stderr
     # the results, two workers forked from this thread alone, the bar drawn
-    assert res.stdout.strip() == "True [['MainThread'], ['MainThread']] True", res.stdout
+    assert out == "True [['MainThread'], ['MainThread']] True", out
 
 
 def test_a_status_line_on_a_terminal_only_and_no_thread_left(monkeypatch) -> None:
@@ -87,30 +96,13 @@ def test_simulate_on_a_terminal_says_it_loads_the_kernels_and_still_forks_its_wo
         tmp_path) -> None:
     """The status line before the simulator's workers start leaves no thread behind, so they
     are forked (inheriting the loaded kernels) rather than started by a forkserver."""
-    import subprocess
-    import textwrap
-
-    script = textwrap.dedent(f"""\
-        import io, os, sys, threading
+    out = _run_on_a_terminal(f"""\
         from trialstats.protocol import bundled_protocol_path, load_protocol
+        from trialstats.sim import kernels
         from trialstats.sim.parallel import simulate_to_dir
-
-        class Terminal(io.StringIO):
-            def isatty(self):
-                return True
-
-        forks = []
-        os.register_at_fork(before=lambda: forks.append(
-            [t.name for t in threading.enumerate()]))
-        term = Terminal()
-        sys.stderr = term
         simulate_to_dir(load_protocol(bundled_protocol_path()), {str(tmp_path / "logs")!r},
                         participants=1, repetitions=1, seed=3, jobs=2)
         sys.stderr = sys.__stderr__
-        from trialstats.sim import kernels
         print(forks, ("compiled kernels" in term.getvalue()) == kernels.ENABLED)
         """)
-    res = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
-                         timeout=300)
-    assert res.returncode == 0, res.stderr
-    assert res.stdout.strip() == "[['MainThread'], ['MainThread']] True", res.stdout
+    assert out == "[['MainThread'], ['MainThread']] True", out
