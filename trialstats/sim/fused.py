@@ -123,6 +123,12 @@ def log_sample(batch: _Batch, p: TickParams, step: int) -> tuple[int, int]:
                               _rows(batch), _outputs(batch), _road(batch))
 
 
+def _check_capacity(overflow: bool) -> None:
+    """The compiled links' answer to a queue that filled up (``network.FifoLink.send``'s)."""
+    if overflow:
+        raise RuntimeError("FifoLink capacity exceeded: raise it (a bug, not a user error)")
+
+
 def _downlink(down) -> tuple:
     return (down.arrival, down.lost, down.next, down.last_arrival, down.sbuf, down.sent,
             down.field_indices(DOWNLINK_FIELDS))
@@ -135,8 +141,7 @@ def downlink_send(batch: _Batch, p: TickParams, step: int) -> None:
     down._due, down.sent, overflow = kernels.downlink_send(
         step, p, tuple(getattr(car, name) for name in car.STATE), _downlink(down), down.sent,
         down._due, batch.rows.d_down, (noise.normals, noise.uniforms, noise.k))
-    if overflow:
-        raise RuntimeError("FifoLink capacity exceeded: raise it (a bug, not a user error)")
+    _check_capacity(overflow)
 
 
 def uplink_send(batch: _Batch, p: TickParams, t: float, steer: np.ndarray,
@@ -153,8 +158,7 @@ def uplink_send(batch: _Batch, p: TickParams, t: float, steer: np.ndarray,
         kernels.rows(steer, n), kernels.rows(throttle, n), kernels.rows(brake, n),
         kernels.rows(t_seen, n), np.ascontiguousarray(xs, dtype=float),
         np.ascontiguousarray(ys, dtype=float))
-    if overflow:
-        raise RuntimeError("FifoLink capacity exceeded: raise it (a bug, not a user error)")
+    _check_capacity(overflow)
 
 
 def vehicle_tick(batch: _Batch, p: TickParams, s0: int, n_sub: int) -> tuple[int, int]:
@@ -170,7 +174,6 @@ def vehicle_tick(batch: _Batch, p: TickParams, s0: int, n_sub: int) -> tuple[int
         up._due,
         _downlink(down), down._due,
         _rows(batch), (noise.normals, noise.uniforms, noise.k), _outputs(batch), _road(batch))
-    if overflow:
-        raise RuntimeError("FifoLink capacity exceeded: raise it (a bug, not a user error)")
+    _check_capacity(overflow)
     return ended_at, n_ended
 

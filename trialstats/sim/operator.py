@@ -139,12 +139,16 @@ class OperatorBatch:
         self.p = {k: v[keep] for k, v in self.p.items()}
         self.pedals = (self.pedals[0][keep], self.pedals[1][keep])
 
+    def preview_distances(self) -> np.ndarray:
+        """The distances ahead (m) at which :meth:`allowed_speed` reads the road's curvature."""
+        return np.linspace(0.0, self.cfg.speed_preview_m, 21)
+
     def allowed_speed(self, s: np.ndarray, lat_acc: np.ndarray) -> np.ndarray:
         """The speed at arc length ``s`` from which the operator can brake comfortably
         (``decel_comfort``) to every curve in the next ``speed_preview_m`` (``lat_acc`` in
         each): v^2 = v_curve^2 + 2 a d."""
         cfg = self.cfg
-        d = np.linspace(0.0, cfg.speed_preview_m, 21)
+        d = self.preview_distances()
         if kernels.ENABLED and s.ndim == 1 and s.dtype == lat_acc.dtype == np.float64:
             road, n = self.road, len(s)  # one compiled loop, the same bits
             out = np.empty(n)
@@ -218,7 +222,7 @@ class OperatorBatch:
         params = tuple(kernels.rows(p[k], n) for k in ("skill", "perceived_delay", "noise",
                                                        "gain", "lat_acc", "v_pref"))
         tables = (road.x, road.y, road.cos_h, road.sin_h, road.kappa, road.step, road.n,
-                  road.closed, np.linspace(0.0, cfg.speed_preview_m, 21))
+                  road.closed, self.preview_distances())
         kernels.operator_tick(kernels.LOOPS, *(kernels.rows(a, n) for a in (x, y, psi, v, yr)),
                               np.ascontiguousarray(noise), looked, shown, departs,
                               display is not None, state, params, consts, tables)

@@ -39,8 +39,8 @@ def _arrow(values: np.ndarray) -> pa.Array:
     """A numpy column as an Arrow array over the same memory (no nulls: NaN stays a value).
 
     ``pa.array`` gives the same array, but asks pyarrow's pandas shim whether the values are
-    pandas objects, which imports pandas: 0.25-0.4 s in every worker process of ``trialstats
-    simulate``, which needs nothing of pandas (the files' bytes are the same).
+    pandas objects, which imports pandas in every worker process of ``trialstats simulate``
+    (a share of the work the workers did not need; the files' bytes are the same).
 
     >>> a = _arrow(np.array([1.5, np.nan], dtype=np.float32))
     >>> a.type, a.null_count, a.to_pylist()
