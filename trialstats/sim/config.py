@@ -122,6 +122,10 @@ class SimConfig:
     # most the tick; 0: the exact state of the video frame)
     trend_s: float = 0.3  # PTGC: commands' trend measured over this window ...
     trend_hold_s: float = 0.1  # ... and extrapolated for this long
+    # over a path's first round trip, the share of the curvature taken from the paths already
+    # sent (what the vehicle drives then; 1: the station's Smith predictor, 0: the latest
+    # commands from the seen pose on)
+    in_flight_share: float = 1.0
     context_curve_s: float = 0.89
     context_straight_s: float = 1.11
     lidar_window_m: float = 32.0  # the LiDAR's square window around the vehicle (side, m):
@@ -179,7 +183,8 @@ class SimConfig:
         for key in positive:
             if getattr(self, key) <= 0:
                 raise UsageError(f"{where}: key 'simulator.{key}': expected a number > 0")
-        for key, upper in (("uplink_share", 1.0), ("loss", 0.9), ("state_period_s", 0.1)):
+        for key, upper in (("uplink_share", 1.0), ("loss", 0.9), ("state_period_s", 0.1),
+                           ("in_flight_share", 1.0)):
             if not 0 <= getattr(self, key) <= upper:
                 raise UsageError(f"{where}: key 'simulator.{key}': expected a number in "
                                  f"[0, {upper:g}]")

@@ -15,6 +15,11 @@ seen speed:
   turn starts when the gaze does, before the operator steers; a misclassified intention bends
   the path the wrong way, or too early, or not at all.
 
+Over a path's first round trip the vehicle still drives the paths sent before (each is tracked
+from its point a round trip ahead until the next arrives), so that part of the new path takes
+their curvature (:func:`in_flight_curvature`, ``in_flight_share``): the latest commands act from
+a round trip on, as under DC, and not a round trip early.
+
 The road context then bounds the path to the drivable area: every point is moved along the road
 normal to at most ``width/2 - road_margin_m`` from the centreline (the LiDAR drivable area of
 the paper). Neither use of the context adds a turn the commands or the intention did not ask
@@ -223,6 +228,47 @@ def shape_by_context(k_commands: np.ndarray, k_road: np.ndarray, taus: np.ndarra
     w_straight = context_taken(taus, cfg.context_straight_s)[None, :]
     return np.where(turning, k_commands + w_curve * (np.nan_to_num(k_road) - k_commands),
                     np.where(straight, (1.0 - w_straight) * k_commands, k_commands))
+
+
+def in_flight_curvature(kappa: np.ndarray, sent: np.ndarray, taus: np.ndarray,
+                        round_trip: np.ndarray, tick_s: float, share: float
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """The path's first round trip from the paths already sent: a Smith predictor (n, M).
+
+    The vehicle tracks each path from its point ``round_trip`` ahead on (the truncation),
+    until the next one arrives a tick later. So over the first ``round_trip`` of a new path,
+    which starts at the pose the video showed, the vehicle drives the paths the station sent
+    before, each at its own point ``round_trip`` ahead, and the latest commands act only from
+    there on. The station knows what it sent: the point ``tau`` ahead (``tau < round_trip``)
+    takes the curvature of the path sent ``round(round_trip - tau) / tick_s`` ticks ago, moved
+    from the new path's by ``share`` (1: the paths sent; 0: the latest commands from the seen
+    pose on). Without this, a path applies the operator's latest command, already early by
+    the operator's own anticipation of the delay, a round trip early again: the guided
+    vehicle turned in at a curve's start at long delays (docs/dev/simulator-calibration.md,
+    ninth pass).
+
+    ``kappa`` (n, M): the new paths' curvature at ``taus``; ``sent`` (n, K): the curvature each
+    earlier path had at its point ``round_trip`` ahead, newest first (zeros before the first:
+    no path yet, the wheels straight); ``round_trip`` (n,) in s. Returns the curvature to
+    integrate and ``sent`` with the new paths' entry in front.
+
+    >>> kappa = np.full((1, 6), 0.05)
+    >>> sent = np.array([[0.01, 0.02, 0.03, 0.04]])
+    >>> k, sent2 = in_flight_curvature(kappa, sent, np.arange(6) * 0.1, np.array([0.3]),
+    ...                                0.1, 1.0)
+    >>> [round(float(v), 3) for v in k[0]], [round(float(v), 3) for v in sent2[0]]
+    ([0.03, 0.02, 0.01, 0.05, 0.05, 0.05], [0.05, 0.01, 0.02, 0.03])
+    """
+    n, m = kappa.shape
+    at_trip = np.minimum(np.rint(round_trip / (taus[1] - taus[0])).astype(np.intp), m - 1)
+    ago = np.rint((round_trip[:, None] - taus[None, :]) / tick_s).astype(np.intp)
+    past = ago >= 1
+    if share > 0 and sent.shape[1] and past.any():
+        earlier = np.take_along_axis(sent, np.clip(ago - 1, 0, sent.shape[1] - 1), axis=1)
+        # (1 - share) * kappa + share * earlier is exactly ``earlier`` at share 1
+        kappa = np.where(past, (1.0 - share) * kappa + share * earlier, kappa)
+    newest = kappa[np.arange(n), at_trip]
+    return kappa, np.concatenate([newest[:, None], sent[:, :-1]], axis=1)
 
 
 def eptgc_curvature(aoi: np.ndarray, intent: np.ndarray, k_commands: np.ndarray,

@@ -42,6 +42,7 @@ from trialstats.sim.guidance import (
     StanleyTracker,
     eptgc_curvature,
     follow_lane,
+    in_flight_curvature,
     in_window,
     integrate_path,
     ptgc_curvature,
@@ -160,6 +161,9 @@ class _Rows:
     # 10 Hz state clock against the station's; fixed per trial)
     states: np.ndarray
     state_age: np.ndarray
+    # the curvature of the paths the station sent at its last ticks, each at its point a
+    # round trip ahead (what the vehicle drives of it), newest first (in_flight_curvature)
+    sent_kappa: np.ndarray
 
     def take(self, keep: np.ndarray) -> _Rows:
         return _Rows(**{f.name: getattr(self, f.name)[keep] for f in dataclasses.fields(self)})
@@ -223,7 +227,8 @@ class _Batch:
                           shown=np.zeros(n, dtype=bool), departs=np.zeros(n, dtype=bool),
                           states=np.zeros((n, 4, 4)),
                           state_age=cfg.state_period_s * np.array([_state_phase(t.seed)
-                                                                   for t in trials]))
+                                                                   for t in trials]),
+                          sent_kappa=np.zeros((n, n_pts)))
         self.lf = cfg.wheelbase_m - cfg.cg_to_rear_m
         # the outputs, indexed by trial
         n_log = self.n_steps // cfg.log_every + 2
@@ -426,6 +431,10 @@ class _Batch:
         fits = road_turns_as_intended(intent, k_road)
         k_ep = eptgc_curvature(aoi, intent, k_pt, cfg, on_road, k_road, fits)
         kappa = np.where(eptgc[:, None], k_ep, k_pt)
+        # over the first round trip the vehicle drives the paths already sent
+        kappa, r.sent_kappa[g] = in_flight_curvature(kappa, r.sent_kappa[g], taus,
+                                                     r.d_up[g] + r.d_down[g], cfg.tick_s,
+                                                     cfg.in_flight_share)
         # from the front axle, along the direction it moves in: the heading plus the road
         # wheels' angle that turns the vehicle at the messages' yaw rate (kinematic bicycle)
         course = psi0 + np.arctan(cfg.wheelbase_m * yaw_rate / np.maximum(v0, 1.0))

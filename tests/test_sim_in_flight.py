@@ -1,0 +1,115 @@
+"""The guided path's first round trip taken from the paths already sent (a Smith predictor).
+
+The vehicle tracks each path from its point a round trip ahead until the next path arrives a
+tick later, so over a new path's first round trip it drives earlier paths. These tests check
+the bookkeeping against that definition, that the choice leaves DC alone, and, on simulated
+trials, the effect it was built for: the guided vehicle no longer turns in at a curve's start
+at a long delay.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from trialstats.protocol import bundled_protocol_path, load_protocol
+from trialstats.route import Route
+from trialstats.sim.config import SimConfig
+from trialstats.sim.design import schedule
+from trialstats.sim.guidance import in_flight_curvature
+from trialstats.sim.runner import simulate_batch
+
+TICK = 0.1
+TAUS = np.arange(31) * 0.1  # the default horizon (3 s) at the default spacing
+
+
+def test_a_constant_command_history_changes_nothing() -> None:
+    # every path sent had the curvature the new one has: the in-flight part is the same
+    kappa = np.full((2, len(TAUS)), 0.02)
+    sent = np.full((2, len(TAUS)), 0.02)
+    out, sent2 = in_flight_curvature(kappa, sent, TAUS, np.array([0.4, 1.0]), TICK, 1.0)
+    assert np.array_equal(out, kappa) and np.array_equal(sent2, sent)
+
+
+def test_each_point_takes_the_path_sent_a_round_trip_minus_tau_ago() -> None:
+    # the station sends one path a tick, path k of uniform curvature c_k = 0.001 k; at tick K
+    # the point tau ahead of the seen pose is driven, by the definition, by the path sent
+    # (D - tau) / tick ticks before, for tau < D, and by the new path from D on
+    trips = np.array([0.2, 0.6, 1.0])
+    sent = np.zeros((3, len(TAUS)))
+    ticks = 25
+    for k in range(ticks + 1):
+        kappa = np.full((3, len(TAUS)), 0.001 * k)
+        out, sent = in_flight_curvature(kappa, sent, TAUS, trips, TICK, 1.0)
+    for row, trip in enumerate(trips):
+        for i, tau in enumerate(TAUS):
+            ago = round((trip - tau) / TICK)
+            want = 0.001 * (ticks - ago) if ago >= 1 else 0.001 * ticks
+            assert out[row, i] == pytest.approx(want, abs=1e-15), (trip, tau)
+
+
+def test_before_the_first_path_the_wheels_are_straight_and_a_share_blends() -> None:
+    kappa = np.full((1, len(TAUS)), 0.05)
+    empty = np.zeros((1, len(TAUS)))
+    full, _ = in_flight_curvature(kappa, empty, TAUS, np.array([0.4]), TICK, 1.0)
+    half, _ = in_flight_curvature(kappa, empty, TAUS, np.array([0.4]), TICK, 0.5)
+    none, _ = in_flight_curvature(kappa, empty, TAUS, np.array([0.4]), TICK, 0.0)
+    assert full[0, :4].tolist() == [0.0] * 4 and np.all(full[0, 4:] == 0.05)
+    assert half[0, :4] == pytest.approx([0.025] * 4) and np.all(half[0, 4:] == 0.05)
+    assert np.array_equal(none, kappa)
+
+
+def test_the_share_is_checked() -> None:
+    from trialstats.errors import UsageError
+
+    with pytest.raises(UsageError, match="in_flight_share"):
+        SimConfig.from_mapping({"in_flight_share": 1.5})
+
+
+@pytest.fixture(scope="module")
+def long_delay_trials() -> tuple[Route, list, list]:
+    # one participant's DC and PTGC trials at 1000 ms, simulated with and without the
+    # in-flight paths
+    proto = load_protocol(bundled_protocol_path())
+    trials = [t for t in schedule(proto, participants=2, repetitions=3, seed=5)
+              if t.delay_ms == 1000 and t.method in ("DC", "PTGC")]
+    route = Route.from_protocol(proto)
+    cfg = SimConfig.from_protocol(proto)
+    on = simulate_batch(proto, trials, cfg, route)
+    off = simulate_batch(proto, trials, dataclasses.replace(cfg, in_flight_share=0.0), route)
+    return route, on, off
+
+
+def test_dc_does_not_depend_on_it(long_delay_trials: tuple[Route, list, list]) -> None:
+    _, on, off = long_delay_trials
+    for a, b in zip(on, off, strict=True):
+        same = all(np.array_equal(a.log[c], b.log[c]) for c in a.log)
+        assert same == (a.trial.method == "DC"), a.trial
+
+
+def test_the_guided_vehicle_no_longer_turns_in_at_a_curve_start(
+        long_delay_trials: tuple[Route, list, list]) -> None:
+    # the mean offset towards the inside of the curve over its first 10 m, PTGC at 1000 ms:
+    # with the latest commands applied from the seen pose on, the path turns in a round trip
+    # early (docs/dev/simulator-calibration.md, ninth pass: about 0.5 m inside); with the
+    # paths in flight it is nearer the centreline
+    route, on, off = long_delay_trials
+
+    def inside_at_entries(results: list) -> float:
+        vals = []
+        for res in results:
+            if res.trial.method != "PTGC":
+                continue
+            s, e = route.project_path(res.log["x"], res.log["y"])
+            for curve in route.curves:
+                rel = s - curve.start_s
+                sel = (rel >= 0.0) & (rel < 10.0)
+                if sel.any():
+                    vals.append(np.sign(curve.angle_deg) * e[sel].mean())
+        return float(np.mean(vals))
+
+    with_sent, latest = inside_at_entries(on), inside_at_entries(off)
+    assert latest > 0.25
+    assert with_sent < latest - 0.2
