@@ -1,13 +1,12 @@
 """Fidelity on the evaluation seeds: the study's claims on simulated studies never used to tune.
 
-Seeds 600-604 were fixed before the sixth issue-13 pass (the vehicle's yaw response, the
-context's pull measured on zero-delay drives) and run once, after its model was frozen
-(docs/dev/simulator-seeds.md; ``benchmarks/sim_fidelity.py --seeds 600 601 602 603 604``
-prints the table docs/simulator.md quotes). Of the 59 claims, 45 held on all five; those must
-hold on each seed checked here (600 and 601), and no seed may fail more than 10 (the most any
-of the five failed: 7, 6, 3, 10, 8). The bounds were read off that one run, so this is a guard
-against a change that loses claims, not a second estimate. Each seed is a whole study
-simulated and analyzed by the real pipeline.
+Seeds 700-704 were fixed before the seventh issue-13 pass and run once, in the ninth, after its
+model (the paths in flight) was frozen (docs/dev/simulator-seeds.md; ``benchmarks/
+sim_fidelity.py --seeds 700 701 702 703 704`` prints the table docs/simulator.md quotes). Of
+the 59 claims, 45 held on all five; those must hold on each seed checked here (700 and 701),
+and no seed may fail more than 10 (the most any of the five failed: 6, 6, 10, 3, 8). The
+bounds were read off that one run, so this is a guard against a change that loses claims, not
+a second estimate. Each seed is a whole study simulated and analyzed by the real pipeline.
 """
 
 from __future__ import annotations
@@ -20,17 +19,17 @@ pytestmark = pytest.mark.slow
 
 #: claims that did not hold on all five evaluation seeds (holds on how many of the 5)
 NOT_EVERY_SEED = {
-    "DC SE grows": 4, "PTGC < DC D2C 200": 4, "ePTGC overall > PTGC 200": 4,
-    "D2C method:delay_ms p_gg < .05": 1, "SE method:delay_ms p_gg < .05": 4,
-    "Delay within ePTGC SE p_gg < .05": 2,
-    "Table V PTGC 400 within 15 (30)": 2, "Table V PTGC 600 within 15 (49)": 4,
-    "Table V PTGC 800 within 15 (41)": 3, "Table V PTGC 1000 within 15 (27)": 1,
-    "Table V ePTGC 400 within 15 (60)": 0, "Table V ePTGC 600 within 15 (71)": 4,
-    "Table V ePTGC 800 within 15 (61)": 2, "Table V ePTGC 1000 within 15 (41)": 1,
+    "DC SE grows": 4, "PTGC < DC D2C 200": 4, "ePTGC overall > PTGC 200": 3,
+    "D2C method:delay_ms p_gg < .05": 1, "SE method:delay_ms p_gg < .05": 1,
+    "Delay within ePTGC SE p_gg < .05": 3,
+    "Table V PTGC 400 within 15 (30)": 2, "Table V PTGC 600 within 15 (49)": 3,
+    "Table V PTGC 800 within 15 (41)": 3, "Table V PTGC 1000 within 15 (27)": 4,
+    "Table V ePTGC 400 within 15 (60)": 2, "Table V ePTGC 600 within 15 (71)": 2,
+    "Table V ePTGC 800 within 15 (61)": 2, "Table V ePTGC 1000 within 15 (41)": 3,
 }
 
 
-@pytest.fixture(scope="module", params=[600, 601])
+@pytest.fixture(scope="module", params=[700, 701])
 def seed_checks(request, tmp_path_factory, fidelity) -> tuple[int, list[tuple[str, bool, bool]]]:
     proto = load_protocol(bundled_protocol_path())
     folder = tmp_path_factory.mktemp(f"seed{request.param}") / "logs"
