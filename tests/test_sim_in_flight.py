@@ -70,7 +70,7 @@ def test_the_share_is_checked() -> None:
 
 @pytest.fixture(scope="module")
 def long_delay_trials() -> tuple[Route, list, list]:
-    # one participant's DC and PTGC trials at 1000 ms, simulated with and without the
+    # two participants' DC and PTGC trials at 1000 ms, simulated with and without the
     # in-flight paths
     proto = load_protocol(bundled_protocol_path())
     trials = [t for t in schedule(proto, participants=2, repetitions=3, seed=5)

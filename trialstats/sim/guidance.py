@@ -240,7 +240,7 @@ def in_flight_curvature(kappa: np.ndarray, sent: np.ndarray, taus: np.ndarray,
     which starts at the pose the video showed, the vehicle drives the paths the station sent
     before, each at its own point ``round_trip`` ahead, and the latest commands act only from
     there on. The station knows what it sent: the point ``tau`` ahead (``tau < round_trip``)
-    takes the curvature of the path sent ``round(round_trip - tau) / tick_s`` ticks ago, moved
+    takes the curvature of the path sent ``round((round_trip - tau) / tick_s)`` ticks ago, moved
     from the new path's by ``share`` (1: the paths sent; 0: the latest commands from the seen
     pose on). Without this, a path applies the operator's latest command, already early by
     the operator's own anticipation of the delay, a round trip early again: the guided
@@ -249,7 +249,8 @@ def in_flight_curvature(kappa: np.ndarray, sent: np.ndarray, taus: np.ndarray,
 
     ``kappa`` (n, M): the new paths' curvature at ``taus``; ``sent`` (n, K): the curvature each
     earlier path had at its point ``round_trip`` ahead, newest first (zeros before the first:
-    no path yet, the wheels straight); ``round_trip`` (n,) in s. Returns the curvature to
+    no path yet, the wheels straight); ``round_trip`` (n,) in s, the link's nominal round trip
+    (with jitter the truncation point varies about it). Returns the curvature to
     integrate and ``sent`` with the new paths' entry in front.
 
     >>> kappa = np.full((1, 6), 0.05)
