@@ -33,21 +33,33 @@ def test_a_constant_command_history_changes_nothing() -> None:
     assert np.array_equal(out, kappa) and np.array_equal(sent2, sent)
 
 
-def test_each_point_takes_the_path_sent_a_round_trip_minus_tau_ago() -> None:
-    # the station sends one path a tick, path k of uniform curvature c_k = 0.001 k; at tick K
-    # the point tau ahead of the seen pose is driven, by the definition, by the path sent
-    # (D - tau) / tick ticks before, for tau < D, and by the new path from D on
-    trips = np.array([0.2, 0.6, 1.0])
+def test_each_point_takes_what_the_vehicle_will_be_driving_then() -> None:
+    # the oracle is the truncation rule itself, on time stamps: station tick k (time 0.1 k)
+    # sends path k, seen from the pose of 0.1 k - d_down, whose point tau' ahead has the
+    # curvature c_k(tau') = 0.001 k + 0.01 tau'; it arrives at 0.1 k + d_up, and from then on
+    # (until the next one) the vehicle at time T drives it at tau' = T - (0.1 k - d_down). The
+    # new path's point tau is the vehicle at T = 0.1 K - d_down + tau: for tau below the round
+    # trip, what the latest path arrived by T says there; from the round trip on, its own
+    d_up, d_down = np.array([0.1, 0.3, 0.5]), np.array([0.1, 0.3, 0.5])
+    trips = d_up + d_down
     sent = np.zeros((3, len(TAUS)))
+
+    def path(k: int) -> np.ndarray:
+        return np.tile(0.001 * k + 0.01 * TAUS, (3, 1))
+
     ticks = 25
     for k in range(ticks + 1):
-        kappa = np.full((3, len(TAUS)), 0.001 * k)
-        out, sent = in_flight_curvature(kappa, sent, TAUS, trips, TICK, 1.0)
-    for row, trip in enumerate(trips):
+        out, sent = in_flight_curvature(path(k), sent, TAUS, trips, TICK, 1.0)
+    for row in range(3):
         for i, tau in enumerate(TAUS):
-            ago = round((trip - tau) / TICK)
-            want = 0.001 * (ticks - ago) if ago >= 1 else 0.001 * ticks
-            assert out[row, i] == pytest.approx(want, abs=1e-15), (trip, tau)
+            T = TICK * ticks - d_down[row] + tau
+            if T >= TICK * ticks + d_up[row] - 1e-9:  # the new path has arrived by then
+                want = path(ticks)[row, i]
+            else:
+                j = int(np.floor((T - d_up[row]) / TICK + 1e-9))  # the latest arrived by T
+                at = T - (TICK * j - d_down[row])  # its point driven at T
+                want = 0.001 * j + 0.01 * at
+            assert out[row, i] == pytest.approx(want, abs=1e-12), (trips[row], tau)
 
 
 def test_before_the_first_path_the_wheels_are_straight_and_a_share_blends() -> None:
