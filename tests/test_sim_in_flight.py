@@ -18,7 +18,7 @@ from trialstats.protocol import bundled_protocol_path, load_protocol
 from trialstats.route import Route
 from trialstats.sim.config import SimConfig
 from trialstats.sim.design import schedule
-from trialstats.sim.guidance import in_flight_curvature
+from trialstats.sim.guidance import in_flight_curvature, in_flight_steps
 from trialstats.sim.runner import simulate_batch
 
 TICK = 0.1
@@ -29,7 +29,8 @@ def test_a_constant_command_history_changes_nothing() -> None:
     # every path sent had the curvature the new one has: the in-flight part is the same
     kappa = np.full((2, len(TAUS)), 0.02)
     sent = np.full((2, len(TAUS)), 0.02)
-    out, sent2 = in_flight_curvature(kappa, sent, TAUS, np.array([0.4, 1.0]), TICK, 1.0)
+    out, sent2 = in_flight_curvature(kappa, sent, *in_flight_steps(TAUS, np.array([0.4, 1.0]),
+                                                                   TICK), 1.0)
     assert np.array_equal(out, kappa) and np.array_equal(sent2, sent)
 
 
@@ -48,8 +49,9 @@ def test_each_point_takes_what_the_vehicle_will_be_driving_then() -> None:
         return np.tile(0.001 * k + 0.01 * TAUS, (3, 1))
 
     ticks = 25
+    steps = in_flight_steps(TAUS, trips, TICK)
     for k in range(ticks + 1):
-        out, sent = in_flight_curvature(path(k), sent, TAUS, trips, TICK, 1.0)
+        out, sent = in_flight_curvature(path(k), sent, *steps, 1.0)
     for row in range(3):
         for i, tau in enumerate(TAUS):
             T = TICK * ticks - d_down[row] + tau
@@ -65,9 +67,10 @@ def test_each_point_takes_what_the_vehicle_will_be_driving_then() -> None:
 def test_before_the_first_path_the_wheels_are_straight_and_a_share_blends() -> None:
     kappa = np.full((1, len(TAUS)), 0.05)
     empty = np.zeros((1, len(TAUS)))
-    full, _ = in_flight_curvature(kappa, empty, TAUS, np.array([0.4]), TICK, 1.0)
-    half, _ = in_flight_curvature(kappa, empty, TAUS, np.array([0.4]), TICK, 0.5)
-    none, _ = in_flight_curvature(kappa, empty, TAUS, np.array([0.4]), TICK, 0.0)
+    steps = in_flight_steps(TAUS, np.array([0.4]), TICK)
+    full, _ = in_flight_curvature(kappa, empty, *steps, 1.0)
+    half, _ = in_flight_curvature(kappa, empty, *steps, 0.5)
+    none, _ = in_flight_curvature(kappa, empty, *steps, 0.0)
     assert full[0, :4].tolist() == [0.0] * 4 and np.all(full[0, 4:] == 0.05)
     assert half[0, :4] == pytest.approx([0.025] * 4) and np.all(half[0, 4:] == 0.05)
     assert np.array_equal(none, kappa)

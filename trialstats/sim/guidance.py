@@ -230,45 +230,56 @@ def shape_by_context(k_commands: np.ndarray, k_road: np.ndarray, taus: np.ndarra
                     np.where(straight, (1.0 - w_straight) * k_commands, k_commands))
 
 
-def in_flight_curvature(kappa: np.ndarray, sent: np.ndarray, taus: np.ndarray,
-                        round_trip: np.ndarray, tick_s: float, share: float
-                        ) -> tuple[np.ndarray, np.ndarray]:
+def in_flight_steps(taus: np.ndarray, round_trip: np.ndarray, tick_s: float
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """For :func:`in_flight_curvature`: per row, how many ticks before the new path the one
+    the vehicle will be driving at each of its points was sent (n, M; 0 from the round trip
+    on: the new path itself), and the index of the point a round trip ahead (n,). They depend
+    only on the rows' round trips, so a batch computes them once.
+
+    >>> ago, at = in_flight_steps(np.arange(6) * 0.1, np.array([0.3]), 0.1)
+    >>> ago.tolist(), at.tolist()
+    ([[3, 2, 1, 0, 0, 0]], [3])
+    """
+    ago = np.rint((round_trip[:, None] - taus[None, :]) / tick_s).astype(np.intp)
+    at_trip = np.rint(round_trip / (taus[1] - taus[0])).astype(np.intp)
+    return np.maximum(ago, 0), np.minimum(at_trip, len(taus) - 1)
+
+
+def in_flight_curvature(kappa: np.ndarray, sent: np.ndarray, ago: np.ndarray,
+                        at_trip: np.ndarray, share: float) -> tuple[np.ndarray, np.ndarray]:
     """The path's first round trip from the paths already sent: a Smith predictor (n, M).
 
-    The vehicle tracks each path from its point ``round_trip`` ahead on (the truncation),
-    until the next one arrives a tick later. So over the first ``round_trip`` of a new path,
+    The vehicle tracks each path from its point a round trip ahead on (the truncation),
+    until the next one arrives a tick later. So over the first round trip of a new path,
     which starts at the pose the video showed, the vehicle drives the paths the station sent
-    before, each at its own point ``round_trip`` ahead, and the latest commands act only from
-    there on. The station knows what it sent: the point ``tau`` ahead (``tau < round_trip``)
-    takes the curvature of the path sent ``round((round_trip - tau) / tick_s)`` ticks ago, moved
-    from the new path's by ``share`` (1: the paths sent; 0: the latest commands from the seen
-    pose on). Without this, a path applies the operator's latest command, already early by
-    the operator's own anticipation of the delay, a round trip early again: the guided
-    vehicle turned in at a curve's start at long delays (docs/dev/simulator-calibration.md,
-    ninth pass).
+    before, each at its own point a round trip ahead, and the latest commands act only from
+    there on. The station knows what it sent: the point ``tau`` ahead (below the round trip)
+    takes the curvature of the path sent ``ago`` ticks before (``round((round_trip - tau) /
+    tick_s)``, :func:`in_flight_steps`), moved from the new path's by ``share`` (1: the paths
+    sent; 0: the latest commands from the seen pose on). Without this, a path applies the
+    operator's latest command, already early by the operator's own anticipation of the
+    delay, a round trip early again (docs/simulator.md, "The paths in flight").
 
-    ``kappa`` (n, M): the new paths' curvature at ``taus``; ``sent`` (n, K): the curvature each
-    earlier path had at its point ``round_trip`` ahead, newest first (zeros before the first:
-    no path yet, the wheels straight); ``round_trip`` (n,) in s, the link's nominal round trip
-    (with jitter the truncation point varies about it). Returns the curvature to
-    integrate and ``sent`` with the new paths' entry in front.
+    ``kappa`` (n, M): the new paths' curvature; ``sent`` (n, K): the curvature each earlier
+    path had at its point a round trip ahead, newest first (zeros before the first: no path
+    yet, the wheels straight); ``ago`` and ``at_trip`` from :func:`in_flight_steps` (the
+    round trip is the link's nominal one: with jitter the truncation point varies about it).
+    Returns the curvature to integrate and ``sent`` with the new paths' entry in front.
 
-    >>> kappa = np.full((1, 6), 0.05)
-    >>> sent = np.array([[0.01, 0.02, 0.03, 0.04]])
-    >>> k, sent2 = in_flight_curvature(kappa, sent, np.arange(6) * 0.1, np.array([0.3]),
-    ...                                0.1, 1.0)
+    >>> ago, at = in_flight_steps(np.arange(6) * 0.1, np.array([0.3]), 0.1)
+    >>> k, sent2 = in_flight_curvature(np.full((1, 6), 0.05), np.array([[0.01, 0.02, 0.03,
+    ...                                0.04]]), ago, at, 1.0)
     >>> [round(float(v), 3) for v in k[0]], [round(float(v), 3) for v in sent2[0]]
     ([0.03, 0.02, 0.01, 0.05, 0.05, 0.05], [0.05, 0.01, 0.02, 0.03])
     """
-    n, m = kappa.shape
-    at_trip = np.minimum(np.rint(round_trip / (taus[1] - taus[0])).astype(np.intp), m - 1)
-    ago = np.rint((round_trip[:, None] - taus[None, :]) / tick_s).astype(np.intp)
     past = ago >= 1
-    if share > 0 and sent.shape[1] and past.any():
-        earlier = np.take_along_axis(sent, np.clip(ago - 1, 0, sent.shape[1] - 1), axis=1)
+    if share > 0 and sent.shape[1]:
+        earlier = np.take_along_axis(sent, np.minimum(ago - 1, sent.shape[1] - 1) * past, axis=1)
         # (1 - share) * kappa + share * earlier is exactly ``earlier`` at share 1
-        kappa = np.where(past, (1.0 - share) * kappa + share * earlier, kappa)
-    newest = kappa[np.arange(n), at_trip]
+        blended = earlier if share == 1.0 else (1.0 - share) * kappa + share * earlier
+        kappa = np.where(past, blended, kappa)
+    newest = kappa[np.arange(len(kappa)), at_trip]
     return kappa, np.concatenate([newest[:, None], sent[:, :-1]], axis=1)
 
 

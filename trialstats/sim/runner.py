@@ -43,6 +43,7 @@ from trialstats.sim.guidance import (
     eptgc_curvature,
     follow_lane,
     in_flight_curvature,
+    in_flight_steps,
     in_window,
     integrate_path,
     ptgc_curvature,
@@ -162,8 +163,12 @@ class _Rows:
     states: np.ndarray
     state_age: np.ndarray
     # the curvature of the paths the station sent at its last ticks, each at its point a
-    # round trip ahead (what the vehicle drives of it), newest first (in_flight_curvature)
+    # round trip ahead (what the vehicle drives of it), newest first; and per path point how
+    # many ticks before a new path the one driven there was sent, and the point a round trip
+    # ahead (in_flight_steps: fixed per trial)
     sent_kappa: np.ndarray
+    flight_ago: np.ndarray
+    flight_at: np.ndarray
 
     def take(self, keep: np.ndarray) -> _Rows:
         return _Rows(**{f.name: getattr(self, f.name)[keep] for f in dataclasses.fields(self)})
@@ -220,6 +225,7 @@ class _Batch:
         self.tracker = StanleyTracker(cfg, n, n_pts)
         n_hist = max(2, round(cfg.trend_s / cfg.tick_s) + 1)
         zeros = np.zeros(n)
+        flight_ago, flight_at = in_flight_steps(self.taus, d_up + d_down, cfg.tick_s)
         self.rows = _Rows(ids=np.arange(n), active=np.ones(n, dtype=bool), s_car=zeros.copy(),
                           throttle=zeros.copy(), brake=zeros.copy(),
                           steer_hist=np.zeros((n, n_hist)), d_up=d_up, d_down=d_down,
@@ -228,7 +234,8 @@ class _Batch:
                           states=np.zeros((n, 4, 4)),
                           state_age=cfg.state_period_s * np.array([_state_phase(t.seed)
                                                                    for t in trials]),
-                          sent_kappa=np.zeros((n, n_pts)))
+                          sent_kappa=np.zeros((n, n_pts)), flight_ago=flight_ago,
+                          flight_at=flight_at)
         self.lf = cfg.wheelbase_m - cfg.cg_to_rear_m
         # the outputs, indexed by trial
         n_log = self.n_steps // cfg.log_every + 2
@@ -432,9 +439,8 @@ class _Batch:
         k_ep = eptgc_curvature(aoi, intent, k_pt, cfg, on_road, k_road, fits)
         kappa = np.where(eptgc[:, None], k_ep, k_pt)
         # over the first round trip the vehicle drives the paths already sent
-        kappa, r.sent_kappa[g] = in_flight_curvature(kappa, r.sent_kappa[g], taus,
-                                                     r.d_up[g] + r.d_down[g], cfg.tick_s,
-                                                     cfg.in_flight_share)
+        kappa, r.sent_kappa[g] = in_flight_curvature(kappa, r.sent_kappa[g], r.flight_ago[g],
+                                                     r.flight_at[g], cfg.in_flight_share)
         # from the front axle, along the direction it moves in: the heading plus the road
         # wheels' angle that turns the vehicle at the messages' yaw rate (kinematic bicycle)
         course = psi0 + np.arctan(cfg.wheelbase_m * yaw_rate / np.maximum(v0, 1.0))
