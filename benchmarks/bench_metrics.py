@@ -15,9 +15,13 @@ a temporary folder, then times, in the same run and on the same warm page cache:
   projection both by the numba kernels and by the numpy code.
 
 Goal (issue 2): command / baseline <= 1.5; issue 17: command / ``ParquetFile.read`` <= 1.25.
+``--start`` instead times only what the command does on one core before its workers fork, in
+fresh processes (the imports and the route, numba's import, the compiled projection's first
+call with its k-d tree; or, without numba, the k-d tree alone), the median of ``--rounds``.
 Usage::
 
     python benchmarks/bench_metrics.py [--n 2000] [--rounds 5] [--keep DIR]
+    python benchmarks/bench_metrics.py --start [--rounds 5]
 """
 
 from __future__ import annotations
@@ -174,6 +178,45 @@ def stages(folder: Path) -> dict[str, float]:
     return totals
 
 
+#: run in a fresh process by ``--start``: the command's serial start, stage by stage (wall s)
+START_SCRIPT = """
+import json, os, sys, time
+t0 = time.perf_counter()
+import trialstats.table  # noqa: F401  (what the metrics command imports)
+from trialstats.protocol import bundled_protocol_path, load_protocol
+from trialstats.route import Route, prepare_projection
+route = Route.from_protocol(load_protocol(bundled_protocol_path()))
+t1 = time.perf_counter()
+if os.environ.get("TRIALSTATS_NUMBA") != "0":
+    import numba  # noqa: F401
+t2 = time.perf_counter()
+prepare_projection(2000, route, forking=True)
+t3 = time.perf_counter()
+json.dump([t1 - t0, t2 - t1, t3 - t2], sys.stdout)
+"""
+
+
+def serial_start(rounds: int) -> None:
+    """Print the median wall seconds of the command's start before its workers fork."""
+    rows = []
+    for numba in (True, False):
+        env = {**os.environ, "TRIALSTATS_NUMBA": "1" if numba else "0"}
+        runs = [json.loads(subprocess.run([sys.executable, "-c", START_SCRIPT], check=True,
+                                          capture_output=True, text=True, env=env).stdout)
+                for _ in range(rounds)]
+        med = np.median(np.array(runs), axis=0)
+        tag = "numba" if numba else "numpy"
+        what = ("numba's import", "the kernels' first call and the k-d tree") if numba else \
+            ("(no numba)", "the k-d tree (scipy.spatial)")
+        rows += [(f"{tag}: trialstats.table, the protocol, the route", med[0]),
+                 (f"{tag}: {what[0]}", med[1]), (f"{tag}: {what[1]}", med[2]),
+                 (f"{tag}: total", med.sum())]
+    print(f"the metrics command's serial start, median of {rounds} fresh processes (wall s); "
+          f"load average {os.getloadavg()[0]:.1f}")
+    for name, value in rows:
+        print(f"  {name:<52} {value:6.3f}")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=2000, help="number of trial logs (default 2000)")
@@ -183,7 +226,12 @@ def main() -> int:
                     help="interleaved rounds of baseline and command; the minimum counts")
     ap.add_argument("--keep", type=Path, default=None,
                     help="generate into this folder and keep it (default: a temporary folder)")
+    ap.add_argument("--start", action="store_true",
+                    help="only time the command's serial start, in fresh processes")
     args = ap.parse_args()
+    if args.start:
+        serial_start(args.rounds)
+        return 0
     work = args.keep or Path(tempfile.mkdtemp(prefix="bench_metrics_"))
     work.mkdir(parents=True, exist_ok=True)
     try:

@@ -234,8 +234,9 @@ class _Batch:
                           states=np.zeros((n, 4, 4)),
                           state_age=cfg.state_period_s * np.array([_state_phase(t.seed)
                                                                    for t in trials]),
-                          sent_kappa=np.zeros((n, n_pts)), flight_ago=flight_ago,
-                          flight_at=flight_at)
+                          # as many sent paths as the longest round trip spans
+                          sent_kappa=np.zeros((n, max(1, int(flight_ago.max())))),
+                          flight_ago=flight_ago, flight_at=flight_at)
         self.lf = cfg.wheelbase_m - cfg.cg_to_rear_m
         # the outputs, indexed by trial
         n_log = self.n_steps // cfg.log_every + 2
