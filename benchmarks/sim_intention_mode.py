@@ -4,7 +4,7 @@ lane through the turn the gaze announces) move the commands' path, per horizon.
 ePTGC's multimodal module (paper Section III) predicts, for an intention of "left" or "right",
 the path of that manoeuvre. In the simulator that mode is the lane through the visible turn
 (``trialstats.sim.guidance.follow_lane``), blended with the commands' path by a constant
-``command_weight`` (0.7, chosen on calibration seeds). A predictor fitted by least squares to
+``command_weight`` (0.8, chosen on calibration seeds). A predictor fitted by least squares to
 drives would learn the mode's share per horizon instead: how far the offset from the
 centreline really reached ``tau`` later lies from PTGC's path towards the lane mode's. That
 share, put in the simulator in place of the constant, made ePTGC too strong (the seventh pass

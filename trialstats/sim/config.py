@@ -86,7 +86,7 @@ class SimConfig:
     v_pref: float = 13.0  # preferred speed on straights (m/s)
     v_pref_sd: float = 0.08  # log-sd across participants
     lat_acc_comfort: float = 3.0  # lateral acceleration chosen in curves (m/s^2)
-    speed_delay_slowing: float = 0.25  # speed x 1 / (1 + c * perceived delay in s)
+    speed_delay_slowing: float = 0.15  # speed x 1 / (1 + c * perceived delay in s)
     speed_preview_m: float = 50.0  # curvature ahead considered for speed choice ...
     decel_comfort: float = 2.0  # ... reached by braking at most this hard (m/s^2)
     caution: float = 0.45  # speed x 1 / (1 + c * recent mean |lateral error seen| in m)
@@ -141,7 +141,7 @@ class SimConfig:
     intention_sd_max: float = 0.06  # ... AOI sd x above which the last class is kept
     tp_offset_m: float = 3.5  # ePTGC: the path passes a tangent point this far out (half road)
     tp_tighten: float = 0.5  # ePTGC: 0 the aim-point arc, 1 the tighter of it and sin(th)/D
-    command_weight: float = 0.7  # ePTGC: share of the commands' curvature in the path
+    command_weight: float = 0.8  # ePTGC: share of the commands' curvature in the path
     # guided operator: the compensatory steering is relaxed (to the share of the commands' drift
     # the vehicle follows at the delay perceived) while the predicted path stays within this
     # of the centreline
