@@ -78,10 +78,10 @@ def prediction_errors():
 
 #: the cells of Table II the simulated predictors do not reach within 25 % (seed 0): ePTGC's
 #: 3-s FDE is about 1.5 times the paper's (as PTGC's: the speed the operators will drive is
-#: what both predict worst, and the gaze does not tell it), PTGC's 2-s FDE and 3-s ADE about
-#: 0.7 times the paper's (the lane prior keeps PTGC's path nearer where the vehicle goes);
+#: what both predict worst, and the gaze does not tell it), PTGC's 2-s FDE 0.75 times the
+#: paper's, just outside (the lane prior keeps PTGC's path nearer where the vehicle goes);
 #: strict, so a model that reaches them must say so here
-MISSED = {("FDE", 3, "ePTGC"), ("FDE", 2, "PTGC"), ("ADE", 3, "PTGC")}
+MISSED = {("FDE", 3, "ePTGC"), ("FDE", 2, "PTGC")}
 
 
 def _cells() -> list:
