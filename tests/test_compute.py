@@ -274,9 +274,9 @@ def test_power_on_dask_is_the_same_table(cluster) -> None:
 @pytest.mark.slow
 def test_a_tiny_sweep_on_a_dask_cluster_is_the_local_sweep_byte_for_byte(tmp_path,
                                                                           cluster) -> None:
-    # seed 1: one study analysed (caution 0.5) and one a row with the reason (with the
-    # vehicle's yaw response of issue 13's sixth pass; seed 4 before it)
-    args = ["simulate-sweep", "--set", "caution=0.5,1", "--seeds", "1:2", "--participants", "3",
+    # seed 3: one study analysed (caution 0.5) and one a row with the reason (with the
+    # simulator of issue 13's eleventh pass; seed 1 before it, seed 4 before the sixth)
+    args = ["simulate-sweep", "--set", "caution=0.5,1", "--seeds", "3:4", "--participants", "3",
             "--repetitions", "1"]
     local, dask = tmp_path / "local", tmp_path / "dask"
     assert main([*args, "--out", str(local), "-j", "1"]) == 0
@@ -284,7 +284,7 @@ def test_a_tiny_sweep_on_a_dask_cluster_is_the_local_sweep_byte_for_byte(tmp_pat
     text = (local / "sweep.csv").read_bytes()
     assert text == (dask / "sweep.csv").read_bytes()
     table = pd.read_csv(local / "sweep.csv")
-    assert list(table["caution"]) == [0.5, 1.0] and list(table["seed"]) == [1, 1]
+    assert list(table["caution"]) == [0.5, 1.0] and list(table["seed"]) == [3, 3]
     # with 3 participants and 1 repetition an invalid trial can leave too few complete
     # participants: such a study is a row with the reason and no statistics
     analysed = table["error"].isna()

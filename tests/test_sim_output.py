@@ -190,8 +190,8 @@ def test_a_trial_does_not_depend_on_its_batch_when_the_batch_is_compacted(tmp_pa
     # (runner._Batch.take); the survivors must still match their runs alone, row for row
     from trialstats.sim import runner
 
-    # (1.4 deg: 6 of the 16 roll over, enough for a cut at 30 %)
-    proto, trials = _rolly(tmp_path, 1.4)
+    # (1.2 deg: 10 of the 16 roll over, enough for two cuts)
+    proto, trials = _rolly(tmp_path, 1.2)
     cuts: list[int] = []
     original = runner._Batch.take
 
