@@ -19,6 +19,7 @@ from trialstats.sim.config import SimConfig
 from trialstats.sim.design import schedule
 from trialstats.sim.guidance import StanleyTracker, in_window
 from trialstats.sim.network import FifoLink
+from trialstats.sim.prior import horizons
 from trialstats.sim.road import RoadTable
 from trialstats.sim.runner import _bound_visible, simulate_batch
 from trialstats.sim.vehicle import VehicleBatch
@@ -124,7 +125,7 @@ def test_in_window_and_the_road_bound_are_the_numpy_bits(monkeypatch) -> None:
     taus = np.arange(m) * cfg.pred_dt_s
     _equal(*_both(monkeypatch, lambda: (in_window(xs, ys, pose["x"], pose["y"], pose["psi"],
                                                   cfg.lidar_window_m),)))
-    for t in (taus, None):
+    for t in (taus, horizons(taus, rng.uniform(0.0, 1.0, n), 0.5), None):
         fast, slow = _both(monkeypatch, lambda t=t: _bound_visible(ROAD, xs, ys, s, pose, cfg, t))
         _equal(fast, slow)
         assert (fast[2] > 0).any() and (fast[2] == 0).any()  # both branches were taken
@@ -564,6 +565,8 @@ def test_the_context_and_the_intention_s_paths_are_the_numpy_bits(monkeypatch) -
     aoi = rng.uniform(0.2, 0.8, (n, 4))
     on_road = rng.random(n) > 0.2
     _equal(*_both(monkeypatch, lambda: (shape_by_context(k_cmd, k_road, taus, cfg),)))
+    per_path = horizons(taus, rng.uniform(0.0, 1.0, n), 1.0)  # predictor_delay_share
+    _equal(*_both(monkeypatch, lambda: (shape_by_context(k_cmd, k_road, per_path, cfg),)))
     fast, slow = _both(monkeypatch, lambda: (road_turns_as_intended(intent, k_road),))
     _equal(fast, slow)
     assert 0 < fast[0].sum() < n  # both answers occur
@@ -583,6 +586,8 @@ def test_eptgc_s_lane_mode_is_the_numpy_bits(monkeypatch) -> None:
     visible = rng.random((90, 31)) > 0.3
     taus = np.arange(31) * cfg.pred_dt_s
     _equal(*_both(monkeypatch, lambda: follow_lane(ROAD, xs, ys, s, visible, taus, cfg)))
+    per_path = horizons(taus, rng.uniform(0.0, 1.0, 90), 1.0)  # predictor_delay_share
+    _equal(*_both(monkeypatch, lambda: follow_lane(ROAD, xs, ys, s, visible, per_path, cfg)))
     # a diverged arc length where the window shows nothing raises the same error both ways
     s[3, 30], visible[3, 30] = np.nan, False
     for enabled in (True, False):
@@ -591,8 +596,8 @@ def test_eptgc_s_lane_mode_is_the_numpy_bits(monkeypatch) -> None:
             follow_lane(ROAD, xs, ys, s, visible, taus, cfg)
 
 
-@pytest.mark.parametrize("drift_s", [1.15, 0.0])
-def test_the_operator_s_tick_is_the_numpy_bits(monkeypatch, drift_s) -> None:
+@pytest.mark.parametrize(("drift_s", "share"), [(1.15, 0.0), (0.0, 0.0), (1.15, 0.7)])
+def test_the_operator_s_tick_is_the_numpy_bits(monkeypatch, drift_s, share) -> None:
     """Five ticks of OperatorBatch.tick, compiled and numpy, from the same start: the commands
     and every state array the same bits (the first tick has no angles yet, some operators look
     away, the station draws a path for some)."""
@@ -602,7 +607,8 @@ def test_the_operator_s_tick_is_the_numpy_bits(monkeypatch, drift_s) -> None:
 
     if not kernels.FUSED:
         pytest.skip("numpy's inner loops are not callable here: the tick stays numpy's")
-    cfg = dataclasses.replace(SimConfig.from_protocol(PROTO), prior_drift_s=drift_s)
+    cfg = dataclasses.replace(SimConfig.from_protocol(PROTO), prior_drift_s=drift_s,
+                              predictor_delay_share=share)
     rng = np.random.default_rng(17)
     n = 120
     person = draw_participant(np.random.default_rng(1), cfg)

@@ -320,7 +320,10 @@ def test_guided_operator_relaxes_compensatory_steering_only_inside_the_band(rout
             ("inside", SimConfig(), inside),
             ("departs", SimConfig(), {"shown": np.ones(1, bool), "departs": np.ones(1, bool)}),
             # the drift trusted for no time at all: none of the near-point terms kept
-            ("far only", SimConfig(prior_drift_s=1e-9), inside)):
+            ("far only", SimConfig(prior_drift_s=1e-9), inside),
+            # a predictor whose horizons count from where the commands act: at share 1 the
+            # vehicle follows all of a correction, so the operator keeps it all
+            ("delay-aware", SimConfig(predictor_delay_share=1.0), inside)):
         op, seen = _operator(cfg, route, delay_s=0.8)
         seen["y"] = seen["y"] + 0.8  # off the centreline: the near point asks for a correction
         op.theta_near[:], op.theta_far[:] = 0.0, 0.0
@@ -330,6 +333,7 @@ def test_guided_operator_relaxes_compensatory_steering_only_inside_the_band(rout
     kept = 1.0 / (1.0 + (perceived / SimConfig().prior_drift_s) ** 2)
     assert 0.2 < kept < 0.9
     assert turns["departs"] == pytest.approx(turns["DC"])
+    assert turns["delay-aware"] == pytest.approx(turns["DC"])
     assert turns["inside"] == pytest.approx(turns["far only"]
                                             + kept * (turns["DC"] - turns["far only"]))
     assert abs(turns["far only"]) < abs(turns["inside"]) < abs(turns["DC"])
@@ -376,6 +380,29 @@ def test_context_shapes_a_turn_the_commands_began_and_never_starts_one() -> None
     # a gentle curve (1/400 m) is a curve, not a straight: straight commands stay straight
     assert np.all(shape_by_context(np.zeros((1, 3)), np.full((1, 3), 1 / 400), taus[:3],
                                    cfg) == 0.0)
+
+
+def test_a_delay_aware_predictor_reads_the_context_from_where_the_commands_act() -> None:
+    """predictor_delay_share: the horizons count from tau - share x round trip (prior.horizons),
+    so with share 1 the commands' curvature is trusted in full up to the round trip and the
+    road's pull at tau > D is the zero-delay one at tau - D (the closed form of
+    context_taken)."""
+    from trialstats.sim.prior import horizons
+
+    cfg = SimConfig(context_curve_s=1.0)
+    taus = np.array([0.0, 0.5, 1.0, 2.0])
+    k_road = np.full((2, 4), 0.1)
+    k = np.full((2, 4), 0.04)
+    hz = horizons(taus, np.array([0.0, 1.0]), 1.0)
+    shaped = shape_by_context(k, k_road, hz, cfg)
+    # the first path (no delay) as with one row of horizons
+    np.testing.assert_array_equal(shaped[0], shape_by_context(k[:1], k_road[:1], taus, cfg)[0])
+    # the second: nothing of the road up to 1 s, then (q^2 / (1 + q^2)) with q = tau - 1 s
+    np.testing.assert_array_equal(shaped[1, :3], [0.04, 0.04, 0.04])
+    assert shaped[1, 3] == pytest.approx(0.04 + 0.5 * (0.1 - 0.04))
+    # share 0 is the zero-delay predictor whatever the round trip
+    np.testing.assert_array_equal(horizons(taus, np.array([0.4, 1.0]), 0.0),
+                                  np.vstack([taus, taus]))
 
 
 def _operator(cfg: SimConfig, route: Route,

@@ -137,6 +137,10 @@ class SimConfig:
     # commands' path adds to it, T = prior_drift_s (0: all of it)
     prior_offset_s: float = 3.34
     prior_drift_s: float = 1.15
+    # the share of the round trip the predictor counts its horizons from (the context's and the
+    # lane prior's shares, and so the supervising operator's): 0, from the seen pose (fitted to
+    # zero-delay drives); 1, from where the latest command acts (fitted at the trial's delay)
+    predictor_delay_share: float = 0.0
     intention_deg: float = 15.0  # ePTGC: AOI bearing beyond which a turn is classified
     intention_sd_max: float = 0.06  # ... AOI sd x above which the last class is kept
     tp_offset_m: float = 3.5  # ePTGC: the path passes a tangent point this far out (half road)
@@ -184,7 +188,7 @@ class SimConfig:
             if getattr(self, key) <= 0:
                 raise UsageError(f"{where}: key 'simulator.{key}': expected a number > 0")
         for key, upper in (("uplink_share", 1.0), ("loss", 0.9), ("state_period_s", 0.1),
-                           ("in_flight_share", 1.0)):
+                           ("in_flight_share", 1.0), ("predictor_delay_share", 1.0)):
             if not 0 <= getattr(self, key) <= upper:
                 raise UsageError(f"{where}: key 'simulator.{key}': expected a number in "
                                  f"[0, {upper:g}]")

@@ -195,12 +195,13 @@ def shape_by_context(k_commands: np.ndarray, k_road: np.ndarray, taus: np.ndarra
 
     ``k_road`` is the centreline's curvature where each predicted point will be (the LiDAR
     view, within its window ``lidar_window_m``; NaN beyond it), ``taus`` (M,) the points'
-    horizons. The predictor, like one fitted to zero-delay drives that stay on the road
-    (``benchmarks/sim_context.py``), trusts the commands for the next few tenths of a second
-    and the road ever more after: a point ``tau`` ahead moves from the commands' curvature
-    towards the road's by :func:`~trialstats.sim.prior.context_taken` (``context_curve_s``)
-    in a curve the commands are turning into (commands of a radius under 500 m, the road's
-    way), and towards straight by ``context_straight_s``'s share where the road is straight.
+    horizons, or (n, M) per path (:func:`~trialstats.sim.prior.horizons`). The predictor,
+    like one fitted to zero-delay drives that stay on the road (``benchmarks/sim_context.py``),
+    trusts the commands for the next few tenths of a second and the road ever more after: a
+    point ``tau`` ahead moves from the commands' curvature towards the road's by
+    :func:`~trialstats.sim.prior.context_taken` (``context_curve_s``) in a curve the commands
+    are turning into (commands of a radius under 500 m, the road's way), and towards straight
+    by ``context_straight_s``'s share where the road is straight.
     So the context shapes a turn the commands have begun (its radius, its exit) but never
     starts one: with straight commands before a curve, or commands turning against it, the
     path is the commands'.
@@ -211,21 +212,20 @@ def shape_by_context(k_commands: np.ndarray, k_road: np.ndarray, taus: np.ndarra
     >>> [round(float(v), 3) for v in k[0]]
     [0.05, 0.075, 0.095]
     """
+    shape = np.shape(k_commands)
+    w_curve = np.broadcast_to(context_taken(taus, cfg.context_curve_s), shape)
+    w_straight = np.broadcast_to(context_taken(taus, cfg.context_straight_s), shape)
     if (kernels.ENABLED and k_commands.ndim == 2 and k_commands.shape == k_road.shape
             and _all_float64(k_commands, k_road)):
         out = np.empty(k_commands.shape)  # one compiled loop, the same bits
         kernels.shape_by_context(np.ascontiguousarray(k_commands), np.ascontiguousarray(k_road),
-                                 np.ascontiguousarray(context_taken(taus, cfg.context_curve_s),
-                                                      dtype=float),
-                                 np.ascontiguousarray(context_taken(taus,
-                                                                    cfg.context_straight_s),
-                                                      dtype=float), STRAIGHT_KAPPA, out)
+                                 np.ascontiguousarray(w_curve, dtype=float),
+                                 np.ascontiguousarray(w_straight, dtype=float), STRAIGHT_KAPPA,
+                                 out)
         return out
     straight = np.abs(k_road) < STRAIGHT_KAPPA  # NaN (beyond the window): neither
     turning = ((np.abs(k_road) >= STRAIGHT_KAPPA) & (k_commands * k_road > 0)
                & (np.abs(k_commands) >= STRAIGHT_KAPPA))
-    w_curve = context_taken(taus, cfg.context_curve_s)[None, :]
-    w_straight = context_taken(taus, cfg.context_straight_s)[None, :]
     return np.where(turning, k_commands + w_curve * (np.nan_to_num(k_road) - k_commands),
                     np.where(straight, (1.0 - w_straight) * k_commands, k_commands))
 
@@ -377,7 +377,7 @@ def follow_lane(road: RoadTable, xs: np.ndarray, ys: np.ndarray, s_ahead: np.nda
     road, not only shaped like it (a road
     curvature integrated from a heading that is off the road's keeps the heading error and
     drifts off the lane). Blended with the commands' path (``xs, ys``) by ``command_weight``;
-    beyond the window the commands' path.
+    beyond the window the commands' path. ``taus``: the points' horizons, (M,) or (n, M).
 
     >>> from trialstats.route import Route
     >>> from trialstats.protocol import load_protocol, bundled_protocol_path
@@ -390,19 +390,19 @@ def follow_lane(road: RoadTable, xs: np.ndarray, ys: np.ndarray, s_ahead: np.nda
     [1.0, 0.5, 0.0]
     """
     _, e0 = road.project(xs[:, 0], ys[:, 0], s_ahead[:, 0], iterations=4)
+    kept = np.broadcast_to(offset_kept(taus, cfg.prior_offset_s), np.shape(xs))
     if (kernels.ENABLED and xs.ndim == 2 and xs.shape == ys.shape == s_ahead.shape
             == visible.shape and _all_float64(xs, ys, s_ahead)):
         ox, oy = np.empty(xs.shape), np.empty(xs.shape)  # one compiled loop, the same bits
         kernels.follow_lane(np.ascontiguousarray(xs), np.ascontiguousarray(ys),
                             np.ascontiguousarray(s_ahead),
                             np.ascontiguousarray(visible, dtype=bool), e0,
-                            np.ascontiguousarray(offset_kept(taus, cfg.prior_offset_s),
-                                                 dtype=float),
+                            np.ascontiguousarray(kept, dtype=float),
                             cfg.command_weight, road.x, road.y, road.cos_h, road.sin_h,
                             road.step, road.n, road.closed, ox, oy)
         return ox, oy
     cx, cy, c, sn, _ = road.frame(s_ahead)
-    e_lane = e0[:, None] * offset_kept(taus, cfg.prior_offset_s)[None, :]
+    e_lane = e0[:, None] * kept
     w = cfg.command_weight
     lx = (1.0 - w) * (cx - sn * e_lane) + w * xs
     ly = (1.0 - w) * (cy + c * e_lane) + w * ys

@@ -296,14 +296,14 @@ def ptgc_curvature(hist, ratio, limit, wheelbase, tt, tt2, ahead, trend, k_max, 
 def shape_by_context(kc, kr, w_curve, w_straight, straight_kappa, out):
     """guidance.shape_by_context: the commands' curvature ``kc`` pulled towards the road's
     ``kr`` (NaN: not visible) by ``w_curve`` in a curve they turn into, towards straight by
-    ``w_straight`` on a straight (both per point, (M,))."""
+    ``w_straight`` on a straight (both per path and point, (n, M))."""
     for r in range(kc.shape[0]):
         for q in range(kc.shape[1]):
             c, k = kc[r, q], kr[r, q]
             if abs(k) >= straight_kappa and c * k > 0 and abs(c) >= straight_kappa:
-                out[r, q] = c + w_curve[q] * (_nan_to_num(k) - c)
+                out[r, q] = c + w_curve[r, q] * (_nan_to_num(k) - c)
             elif abs(k) < straight_kappa:
-                out[r, q] = (1.0 - w_straight[q]) * c
+                out[r, q] = (1.0 - w_straight[r, q]) * c
             else:
                 out[r, q] = c
 
@@ -374,7 +374,7 @@ def follow_lane(xs, ys, s, visible, e0, kept, w, rx, ry, rc, rs, step, n, closed
                 continue
             cx = rx[i] + f * (rx[i + 1] - rx[i])
             cy = ry[i] + f * (ry[i + 1] - ry[i])
-            e_lane = e0[r] * kept[q]
+            e_lane = e0[r] * kept[r, q]
             ox[r, q] = (1.0 - w) * (cx - rs[i] * e_lane) + w * xs[r, q]
             oy[r, q] = (1.0 - w) * (cy + rc[i] * e_lane) + w * ys[r, q]
 
@@ -384,10 +384,10 @@ def bound_visible(xs, ys, s, e, kept, kept_drift, x, y, psi, half, lim, rx, ry, 
                   straight, step, n, closed, ox, oy, ooff):
     """runner._bound_visible after the projection (s, e of every point): the lane prior
     (``kept``, ``kept_drift``: the shares of the start's offset and of the drift kept per
-    point, trialstats.sim.prior; empty: none) on the points up to the first one out of the
-    window about the pose or off a straight (``|curvature| < straight``), every later point
-    moved by the shift of the last of them; then the points inside the window moved into
-    ``|e| <= lim`` along the road normal."""
+    path and point (n, M), trialstats.sim.prior; empty: none) on the points up to the first
+    one out of the window about the pose or off a straight (``|curvature| < straight``),
+    every later point moved by the shift of the last of them; then the points inside the
+    window moved into ``|e| <= lim`` along the road normal."""
     lane = kept.size > 0
     for r in range(xs.shape[0]):
         c_p, s_p = math.cos(psi[r]), math.sin(psi[r])
@@ -409,7 +409,7 @@ def bound_visible(xs, ys, s, e, kept, kept_drift, x, y, psi, half, lim, rx, ry, 
             eq = e[r, q]
             held = held or abs(rk[i]) >= straight
             if lane and not held:
-                eq = kept[q] * e[r, 0] + kept_drift[q] * (eq - e[r, 0])
+                eq = kept[r, q] * e[r, 0] + kept_drift[r, q] * (eq - e[r, 0])
                 shift_x = (cx - sn * eq) - xs[r, q]
                 shift_y = (cy + c * eq) - ys[r, q]
                 px, py = cx - sn * eq, cy + c * eq
@@ -869,8 +869,8 @@ def _receive_paths(t, p, loops, car, trk, up, fresh, guided, s_car, road):
                  e_out.reshape(cnt * m))
     bx, by, off = np.empty((cnt, m)), np.empty((cnt, m)), np.empty((cnt, m))
     # (no prior on the vehicle: the curvature bound of the prior's straights is not read)
-    bound_visible(px, py, s_out, e_out, np.empty(0), np.empty(0), pose_x, pose_y, pose_psi,
-                  p.lidar_half, p.lim, rx, ry, rc, rs, rk, 0.0, p.road_step, p.road_n,
+    bound_visible(px, py, s_out, e_out, np.empty((0, 0)), np.empty((0, 0)), pose_x, pose_y,
+                  pose_psi, p.lidar_half, p.lim, rx, ry, rc, rs, rk, 0.0, p.road_step, p.road_n,
                   p.road_closed, bx, by, off)
     # StanleyTracker.load_xy
     dx, dy, seg = np.empty((cnt, m - 1)), np.empty((cnt, m - 1)), np.empty((cnt, m - 1))
@@ -1093,8 +1093,8 @@ def operator_tick(loops, x, y, psi, v, yr, noise, looked, shown, departs, displa
     configuration's scalars."""
     steer, th_near_old, th_far_old, s_seen, s_pred, worry, effort, ped_t, ped_b = state
     skill, pd, p_noise, p_gain, lat_acc, v_pref = params
-    (tick_s, cap, drift_s, straight_kappa, preview_per_delay, near_dist, far_time, perc,
-     k_far, k_near, k_int, gain_ref, motor, sw_limit, a_tick, effort_ref, caution,
+    (tick_s, cap, drift_s, drift_delay, straight_kappa, preview_per_delay, near_dist, far_time,
+     perc, k_far, k_near, k_int, gain_ref, motor, sw_limit, a_tick, effort_ref, caution,
      effort_caution, speed_gain, two_decel) = c
     rx, ry, rc, rs, rk, step, n_road, closed, d = road
     n = x.size
@@ -1116,7 +1116,7 @@ def operator_tick(loops, x, y, psi, v, yr, noise, looked, shown, departs, displa
             i, _ = _road_cell(s_seen[r] + v[r] * pd[r], step, n_road, closed)
             if shown[r] and not departs[r] and abs(rk[i]) < straight_kappa:
                 if drift_s > 0:
-                    q = pd[r] / drift_s
+                    q = (drift_delay * pd[r]) / drift_s
                     comp[r] = 1.0 / (1.0 + q * q)
     e_pred = np.empty(n)
     road_project(xp, yp, guess, 3, rx, ry, rc, rs, rk, step, n_road, closed, s_pred, e_pred)

@@ -194,7 +194,9 @@ class OperatorBatch:
         operator keeps it all. With the delay the operator perceives: about 0.97 kept at
         200 ms, 0.57 at 1 s.
         """
-        kept = drift_kept(self.p["perceived_delay"], self.cfg.prior_drift_s)
+        # (the prior's horizon counts from where the command acts, ``predictor_delay_share``)
+        kept = drift_kept((1.0 - self.cfg.predictor_delay_share) * self.p["perceived_delay"],
+                          self.cfg.prior_drift_s)
         straight = np.abs(self.road.curvature(s_ahead)) < STRAIGHT_KAPPA
         return np.where(shown & ~departs & straight, kept, 1.0)
 
@@ -213,7 +215,8 @@ class OperatorBatch:
         no = np.zeros(n, dtype=bool)
         shown = no if display is None else kernels.rows(display["shown"], n, bool)
         departs = no if display is None else kernels.rows(display["departs"], n, bool)
-        consts = (cfg.tick_s, cfg.prediction_cap_s, cfg.prior_drift_s, STRAIGHT_KAPPA,
+        consts = (cfg.tick_s, cfg.prediction_cap_s, cfg.prior_drift_s,
+                  1.0 - cfg.predictor_delay_share, STRAIGHT_KAPPA,
                   cfg.preview_per_delay, cfg.near_dist_m, cfg.far_time_s,
                   float(np.radians(cfg.perc_noise_deg)), cfg.k_far, cfg.k_near, cfg.k_int,
                   cfg.gain_speed_ref, cfg.motor_noise_deg, float(self.sw_limit),

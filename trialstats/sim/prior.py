@@ -70,6 +70,24 @@ def context_taken(taus: np.ndarray, trust_s: float) -> np.ndarray:
         np.asarray(taus), dtype=float)
 
 
+def horizons(taus: np.ndarray, round_trip: np.ndarray, share: float) -> np.ndarray:
+    """The horizons the prior and the context are read at, per path (n, M): ``tau - share x
+    D``, at least 0, for paths whose round trip is ``D`` (n,).
+
+    The shares above are least-squares fits over the horizon from the pose the predictor
+    sees. A predictor fitted to zero-delay drives (``share`` 0) counts it from there; one
+    fitted to drives at the trial's delay has learnt that the operator's latest command acts
+    on the vehicle only a round trip after the pose the station sees, so its horizons
+    count from then (``share`` 1: the commands' extrapolation is trusted at the point where
+    they take effect as at the start of a zero-delay path, and the lane's pull starts there).
+
+    >>> horizons(np.array([0.0, 0.5, 1.0, 2.0]), np.array([0.0, 0.6]), 1.0).tolist()
+    [[0.0, 0.5, 1.0, 2.0], [0.0, 0.0, 0.4, 1.4]]
+    """
+    taus = np.asarray(taus, dtype=float)[None, :]
+    return np.maximum(taus - share * np.asarray(round_trip, dtype=float)[:, None], 0.0)
+
+
 def _fused(taus: np.ndarray, horizon_s: float) -> np.ndarray:
     if horizon_s <= 0:
         return np.ones_like(np.asarray(taus), dtype=float)

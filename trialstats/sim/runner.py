@@ -53,7 +53,7 @@ from trialstats.sim.guidance import (
 )
 from trialstats.sim.network import FifoLink
 from trialstats.sim.operator import OperatorBatch, draw_participant, trial_parameters
-from trialstats.sim.prior import STRAIGHT_KAPPA, drift_kept, offset_kept
+from trialstats.sim.prior import STRAIGHT_KAPPA, drift_kept, horizons, offset_kept
 from trialstats.sim.road import RoadTable
 from trialstats.sim.vehicle import VehicleBatch
 
@@ -435,7 +435,9 @@ class _Batch:
         cx, cy = road.point(s_ahead)
         visible = in_window(cx, cy, x0, y0, psi0, cfg.lidar_window_m)
         k_road = np.where(visible, road.curvature(s_ahead), np.nan)
-        k_pt = shape_by_context(k_pt, k_road, taus, cfg)
+        # the horizons the context and the lane prior are read at (predictor_delay_share)
+        hz = horizons(taus, r.d_up[g] + r.d_down[g], cfg.predictor_delay_share)
+        k_pt = shape_by_context(k_pt, k_road, hz, cfg)
         fits = road_turns_as_intended(intent, k_road)
         k_ep = eptgc_curvature(aoi, intent, k_pt, cfg, on_road, k_road, fits)
         kappa = np.where(eptgc[:, None], k_ep, k_pt)
@@ -451,10 +453,10 @@ class _Batch:
         mode = eptgc & on_road & ((intent == LEFT) | (intent == RIGHT)) & fits
         if mode.any():
             m = np.flatnonzero(mode)
-            xs[m], ys[m] = follow_lane(road, xs[m], ys[m], s_ahead[m], visible[m], taus, cfg)
+            xs[m], ys[m] = follow_lane(road, xs[m], ys[m], s_ahead[m], visible[m], hz[m], cfg)
         # the context: the lane prior, and the drivable area the delayed LiDAR view shows
         pose = {"x": x0, "y": y0, "psi": psi0}
-        bx, by, off = _bound_visible(road, xs, ys, s_ahead, pose, cfg, taus)
+        bx, by, off = _bound_visible(road, xs, ys, s_ahead, pose, cfg, hz)
         # what the station draws over the video: whether the path leaves the operator's band
         # where the vehicle will drive it (from the perceived delay on; the part before it is
         # past by the time a command arrives)
@@ -575,12 +577,15 @@ def _bound_visible(road: RoadTable, xs: np.ndarray, ys: np.ndarray, s_guess: np.
     """
     s, e = road.project(xs, ys, s_guess, iterations=4)
     lane = taus is not None and (cfg.prior_offset_s > 0 or cfg.prior_drift_s > 0)
-    kept = offset_kept(taus, cfg.prior_offset_s) if lane else np.zeros(0)
-    kept_drift = drift_kept(taus, cfg.prior_drift_s) if lane else np.zeros(0)
+    # the shares per path and point (taus: (M,) or per path (n, M), prior.horizons)
+    kept = (np.broadcast_to(offset_kept(taus, cfg.prior_offset_s), e.shape) if lane
+            else np.zeros((0, 0)))
+    kept_drift = (np.broadcast_to(drift_kept(taus, cfg.prior_drift_s), e.shape) if lane
+                  else np.zeros((0, 0)))
     if kernels.ENABLED:  # the rest in one compiled loop (the same bits)
         out_x, out_y, off = np.empty(e.shape), np.empty(e.shape), np.empty(e.shape)
-        kernels.bound_visible(np.ascontiguousarray(xs), np.ascontiguousarray(ys), s, e, kept,
-                              kept_drift,
+        kernels.bound_visible(np.ascontiguousarray(xs), np.ascontiguousarray(ys), s, e,
+                              np.ascontiguousarray(kept), np.ascontiguousarray(kept_drift),
                               np.ascontiguousarray(pose["x"]), np.ascontiguousarray(pose["y"]),
                               np.ascontiguousarray(pose["psi"]), 0.5 * cfg.lidar_window_m,
                               0.5 * road.width_m - cfg.road_margin_m, road.x, road.y,
@@ -597,7 +602,7 @@ def _bound_visible(road: RoadTable, xs: np.ndarray, ys: np.ndarray, s_guess: np.
         # starts a turn and uses no road the LiDAR does not show
         straight = np.logical_and.accumulate(visible & (np.abs(k_road) < STRAIGHT_KAPPA),
                                              axis=1)
-        e_kept = kept[None, :] * e[:, :1] + kept_drift[None, :] * (e - e[:, :1])
+        e_kept = kept * e[:, :1] + kept_drift * (e - e[:, :1])
         at_x, at_y = cx - sn * e_kept, cy + c * e_kept
         cols = np.arange(e.shape[1])[None, :]
         last = np.maximum.accumulate(np.where(straight, cols, -1), axis=1)
