@@ -405,6 +405,21 @@ def test_a_delay_aware_predictor_reads_the_context_from_where_the_commands_act()
                                   np.vstack([taus, taus]))
 
 
+def test_the_guided_operator_softens_for_its_share_of_the_perceived_delay() -> None:
+    # gain x 1 / (1 + softening x g x perceived delay) under guidance, g = guided_softening;
+    # the same draws either way, so only the softening differs
+    cfg = SimConfig(guided_softening=0.25)
+    person = draw_participant(np.random.default_rng(3), cfg)
+    dc = trial_parameters(np.random.default_rng(4), cfg, person, 0.8, 0.0)
+    guided = trial_parameters(np.random.default_rng(4), cfg, person, 0.8, 0.0, guided=True)
+    d, c = dc["perceived_delay"], person["softening"]
+    assert guided["perceived_delay"] == d and 0.0 < c
+    assert guided["gain"] / dc["gain"] == pytest.approx((1.0 + c * d) / (1.0 + c * 0.25 * d))
+    # at the default (1) the guided operator softens as under DC
+    same = trial_parameters(np.random.default_rng(4), SimConfig(), person, 0.8, 0.0, guided=True)
+    assert same["gain"] == dc["gain"]
+
+
 def _operator(cfg: SimConfig, route: Route,
               delay_s: float = 0.0) -> tuple[OperatorBatch, dict[str, np.ndarray]]:
     """One operator, and a view of the vehicle at 10 m/s on the first straight."""

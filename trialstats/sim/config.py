@@ -80,6 +80,7 @@ class SimConfig:
     perc_noise_deg: float = 0.25  # perceptual noise on the near and far angles
     motor_noise_deg: float = 3.0  # per-tick steering noise (steering-wheel degrees)
     delay_softening: float = 0.5  # gains x 1 / (1 + c * perceived delay in s)
+    guided_softening: float = 1.0  # ... under guidance: for this share of the perceived delay
     delay_perception_sd: float = 0.25  # log-sd of the perceived delay around the true one
     prediction_skill: float = 0.5  # share of the delay a participant extrapolates internally
     prediction_cap_s: float = 0.8  # ... at most this far ahead

@@ -55,11 +55,15 @@ def draw_participant(rng: np.random.Generator, cfg: SimConfig) -> dict[str, floa
 
 
 def trial_parameters(rng: np.random.Generator, cfg: SimConfig, person: dict[str, float],
-                     delay_s: float, practice: float) -> dict[str, float]:
-    """A trial's operator parameters; ``practice`` runs from 0 (first trial) to 1 (last)."""
+                     delay_s: float, practice: float, guided: bool = False) -> dict[str, float]:
+    """A trial's operator parameters; ``practice`` runs from 0 (first trial) to 1 (last).
+
+    ``guided``: a PTGC or ePTGC trial, whose gains are softened for ``guided_softening`` of
+    the perceived delay (1: as under DC)."""
     perceived = delay_s * float(np.exp(rng.normal(0.0, cfg.delay_perception_sd)))
     learn = cfg.learning * practice
-    soften = 1.0 / (1.0 + person["softening"] * perceived)
+    adapted = cfg.guided_softening * perceived if guided else perceived
+    soften = 1.0 / (1.0 + person["softening"] * adapted)
     return {
         "perceived_delay": perceived,
         "gain": person["gain"] * soften * float(np.exp(rng.normal(0.0, 0.05))),

@@ -195,7 +195,7 @@ class _Batch:
         persons = {t.person_seed: draw_participant(np.random.default_rng(t.person_seed), cfg)
                    for t in trials}
         params = [trial_parameters(r, cfg, persons[t.person_seed], t.delay_ms / 1000.0,
-                                   (t.order - 1) / max(t.n_trials - 1, 1))
+                                   (t.order - 1) / max(t.n_trials - 1, 1), t.method != "DC")
                   for r, t in zip(rngs, trials, strict=True)]
         p = {k: np.array([q[k] for q in params]) for k in params[0]}
         self.noise = _Noise(rngs)
