@@ -169,6 +169,9 @@ class _Rows:
     sent_kappa: np.ndarray
     flight_ago: np.ndarray
     flight_at: np.ndarray
+    # the horizons the predictor reads its context and lane prior at (prior.horizons, from the
+    # round trip and ``predictor_delay_share``; fixed per trial)
+    horizons: np.ndarray
 
     def take(self, keep: np.ndarray) -> _Rows:
         return _Rows(**{f.name: getattr(self, f.name)[keep] for f in dataclasses.fields(self)})
@@ -236,7 +239,9 @@ class _Batch:
                                                                    for t in trials]),
                           # as many sent paths as the longest round trip spans
                           sent_kappa=np.zeros((n, max(1, int(flight_ago.max())))),
-                          flight_ago=flight_ago, flight_at=flight_at)
+                          flight_ago=flight_ago, flight_at=flight_at,
+                          horizons=horizons(self.taus, d_up + d_down,
+                                            cfg.predictor_delay_share))
         self.lf = cfg.wheelbase_m - cfg.cg_to_rear_m
         # the outputs, indexed by trial
         n_log = self.n_steps // cfg.log_every + 2
@@ -435,8 +440,7 @@ class _Batch:
         cx, cy = road.point(s_ahead)
         visible = in_window(cx, cy, x0, y0, psi0, cfg.lidar_window_m)
         k_road = np.where(visible, road.curvature(s_ahead), np.nan)
-        # the horizons the context and the lane prior are read at (predictor_delay_share)
-        hz = horizons(taus, r.d_up[g] + r.d_down[g], cfg.predictor_delay_share)
+        hz = r.horizons[g]  # where the context and the lane prior are read
         k_pt = shape_by_context(k_pt, k_road, hz, cfg)
         fits = road_turns_as_intended(intent, k_road)
         k_ep = eptgc_curvature(aoi, intent, k_pt, cfg, on_road, k_road, fits)
