@@ -197,9 +197,10 @@ class _Batch:
         rngs = [np.random.default_rng(t.seed) for t in trials]
         persons = {t.person_seed: draw_participant(np.random.default_rng(t.person_seed), cfg)
                    for t in trials}
+        # (guided as for the rows below: a method after DC)
         params = [trial_parameters(r, cfg, persons[t.person_seed], t.delay_ms / 1000.0,
-                                   (t.order - 1) / max(t.n_trials - 1, 1), t.method != "DC")
-                  for r, t in zip(rngs, trials, strict=True)]
+                                   (t.order - 1) / max(t.n_trials - 1, 1), bool(m > 0))
+                  for r, t, m in zip(rngs, trials, method, strict=True)]
         p = {k: np.array([q[k] for q in params]) for k in params[0]}
         self.noise = _Noise(rngs)
         dt = cfg.dt_s
